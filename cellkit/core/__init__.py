@@ -1,0 +1,1 @@
+"""Pure computation on numpy arrays: no Panel, no file paths, no printing."""

@@ -1,0 +1,120 @@
+"""Rigid transforms and the pinhole camera with OpenCV's 5-coefficient distortion, vectorised."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def rotvec_to_matrix(rotvec: np.ndarray) -> np.ndarray:
+    """Rodrigues' formula for any number of rotation vectors.
+
+    Parameters
+    ----------
+    rotvec : ndarray, shape (..., 3), radians
+
+    Returns
+    -------
+    R : ndarray, shape (..., 3, 3)
+    """
+    rotvec = np.asarray(rotvec, dtype=np.float64)
+    theta = np.linalg.norm(rotvec, axis=-1, keepdims=True)
+    small = theta < 1e-12
+    axis = np.where(small, 0.0, rotvec / np.where(small, 1.0, theta))
+    x, y, z = axis[..., 0], axis[..., 1], axis[..., 2]
+    zero = np.zeros_like(x)
+    cross = np.stack([zero, -z, y, z, zero, -x, -y, x, zero], axis=-1).reshape(axis.shape[:-1] + (3, 3))
+    s = np.sin(theta)[..., None]
+    c = np.cos(theta)[..., None]
+    eye = np.broadcast_to(np.eye(3), cross.shape)
+    outer = axis[..., :, None] * axis[..., None, :]
+    return c * eye + s * cross + (1.0 - c) * outer
+
+
+def matrix_to_rotvec(R: np.ndarray) -> np.ndarray:
+    """Inverse of `rotvec_to_matrix` for any number of rotation matrices.
+
+    Parameters
+    ----------
+    R : ndarray, shape (..., 3, 3)
+
+    Returns
+    -------
+    rotvec : ndarray, shape (..., 3), radians
+    """
+    from scipy.spatial.transform import Rotation
+
+    R = np.asarray(R, dtype=np.float64)
+    flat = R.reshape(-1, 3, 3)
+    return Rotation.from_matrix(flat).as_rotvec().reshape(R.shape[:-2] + (3,))
+
+
+def rotation_angle_deg(R_a: np.ndarray, R_b: np.ndarray) -> np.ndarray:
+    """Angle of the rotation that takes ``R_b`` to ``R_a``, in degrees (shape (...))."""
+    rel = np.einsum("...ij,...kj->...ik", R_a, R_b)
+    cos = (np.trace(rel, axis1=-2, axis2=-1) - 1.0) / 2.0
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+
+
+def compose(R_ab: np.ndarray, t_ab: np.ndarray, R_bc: np.ndarray, t_bc: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Chain two transforms: x_a = R_ab x_b + t_ab and x_b = R_bc x_c + t_bc give x_a = R_ac x_c + t_ac."""
+    return R_ab @ R_bc, R_ab @ t_bc + t_ab
+
+
+def invert(R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Inverse of x' = R x + t."""
+    return R.T, -R.T @ t
+
+
+def camera_center(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Camera centre in world coordinates, -R^T t, shape (3,)."""
+    return -R.T @ t
+
+
+def distort_normalized(xy: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """Apply OpenCV's radial-tangential model to normalised image coordinates.
+
+    Parameters
+    ----------
+    xy : ndarray, shape (..., 2)
+        Normalised coordinates (X/Z, Y/Z).
+    dist : ndarray, shape (5,) or broadcastable (..., 5)
+        k1, k2, p1, p2, k3.
+
+    Returns
+    -------
+    ndarray, shape (..., 2)
+    """
+    dist = np.asarray(dist, dtype=np.float64)
+    k1, k2, p1, p2, k3 = (dist[..., i] for i in range(5))
+    x, y = xy[..., 0], xy[..., 1]
+    r2 = x * x + y * y
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+    yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+    return np.stack([xd, yd], axis=-1)
+
+
+def project_points(points: np.ndarray, K: np.ndarray, dist: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Project world points into one camera (x_cam = R x_world + t).
+
+    Parameters
+    ----------
+    points : ndarray, shape (n, 3), mm
+    K : ndarray, shape (3, 3)
+    dist : ndarray, shape (5,)
+    R : ndarray, shape (3, 3)
+    t : ndarray, shape (3,), mm
+
+    Returns
+    -------
+    pixels : ndarray, shape (n, 2)
+        (x, y) pixels; NaN for points at or behind the camera plane.
+    """
+    cam = points @ R.T + t
+    z = cam[:, 2:3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xy = np.where(z > 1e-9, cam[:, :2] / z, np.nan)
+    xd = distort_normalized(xy, dist)
+    u = K[0, 0] * xd[:, 0] + K[0, 1] * xd[:, 1] + K[0, 2]
+    v = K[1, 1] * xd[:, 1] + K[1, 2]
+    return np.stack([u, v], axis=1)

@@ -1,0 +1,1 @@
+"""Files <-> objects: sessions, calibration files, keypoint files, the annotation store."""

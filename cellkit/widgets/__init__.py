@@ -1,0 +1,1 @@
+"""Panel Viewer components, one per file."""
