@@ -1,0 +1,112 @@
+"""Reading images and video frames, with errors that name the file and what is wrong."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from cellkit.core.errors import InputError
+
+IMAGE_SUFFIXES = frozenset({".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"})
+VIDEO_SUFFIXES = frozenset({".mp4", ".avi", ".mov", ".mkv"})
+
+_SIGNATURES = {
+    ".png": b"\x89PNG\r\n\x1a\n",
+    ".jpg": b"\xff\xd8",
+    ".jpeg": b"\xff\xd8",
+}
+
+
+def _check_complete(path: Path, data: bytes) -> None:
+    """Refuse empty, mislabelled or truncated files that OpenCV would decode silently or half."""
+    if not data:
+        raise InputError(f"{path}: the file is empty")
+    suffix = path.suffix.lower()
+    signature = _SIGNATURES.get(suffix)
+    if signature is not None and not data.startswith(signature):
+        raise InputError(f"{path}: not a {suffix[1:].upper()} image (wrong file signature)")
+    if suffix == ".png" and b"IEND" not in data[-16:]:
+        raise InputError(f"{path}: truncated PNG (no IEND chunk at the end)")
+    if suffix in (".jpg", ".jpeg") and b"\xff\xd9" not in data[-64:]:
+        raise InputError(f"{path}: truncated JPEG (no end-of-image marker)")
+
+
+def _decode(path: Path, flags: int) -> np.ndarray:
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise InputError(f"{path}: the image file does not exist") from None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read the file ({exc.strerror})") from None
+    _check_complete(path, data)
+    image = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
+    if image is None:
+        raise InputError(f"{path}: OpenCV cannot decode this file as an image")
+    return image
+
+
+def read_video_frame(path: Path, index: int, *, color: bool) -> np.ndarray:
+    """Frame ``index`` of a video file; InputError naming the file when it cannot be decoded."""
+    capture = cv2.VideoCapture(str(path))
+    try:
+        if not capture.isOpened():
+            raise InputError(f"{path}: the video cannot be opened or decoded")
+        capture.set(cv2.CAP_PROP_POS_FRAMES, index)
+        ok, frame = capture.read()
+    finally:
+        capture.release()
+    if not ok or frame is None:
+        raise InputError(f"{path}: cannot decode frame {index} of the video")
+    return frame if color else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+
+
+def _source(frame_or_path) -> tuple[Path, int | None]:
+    if isinstance(frame_or_path, (str, Path)):
+        return Path(frame_or_path), None
+    return Path(frame_or_path.path), frame_or_path.video_index
+
+
+def load_gray(frame_or_path) -> np.ndarray:
+    """Load one capture as 8-bit grey.
+
+    Parameters
+    ----------
+    frame_or_path : cellkit.io.session.Frame or path-like
+        A frame of a session (image file or video frame) or an image path.
+
+    Returns
+    -------
+    ndarray, shape (H, W), uint8
+
+    Raises
+    ------
+    InputError
+        Missing, empty, truncated, mislabelled or undecodable file; the message names it.
+    """
+    path, video_index = _source(frame_or_path)
+    if video_index is not None:
+        return read_video_frame(path, video_index, color=False)
+    image = _decode(path, cv2.IMREAD_UNCHANGED)
+    if image.ndim == 3:
+        image = cv2.cvtColor(image, cv2.COLOR_BGRA2GRAY if image.shape[2] == 4 else cv2.COLOR_BGR2GRAY)
+    if image.dtype != np.uint8:
+        image = cv2.convertScaleAbs(image, alpha=255.0 / max(float(image.max()), 1.0))
+    return image
+
+
+def load_color(frame_or_path) -> np.ndarray:
+    """Load one capture as 8-bit RGB, shape (H, W, 3); same errors as `load_gray`."""
+    path, video_index = _source(frame_or_path)
+    if video_index is not None:
+        bgr = read_video_frame(path, video_index, color=True)
+    else:
+        bgr = _decode(path, cv2.IMREAD_COLOR)
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
+def image_size(frame_or_path) -> tuple[int, int]:
+    """(width, height) of a capture without keeping the pixels around."""
+    gray = load_gray(frame_or_path)
+    return int(gray.shape[1]), int(gray.shape[0])

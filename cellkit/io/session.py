@@ -1,0 +1,241 @@
+"""Reading a capture session folder (layout in docs/design.md)."""
+
+from __future__ import annotations
+
+import csv
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from cellkit.core.board import Board
+from cellkit.core.errors import InputError
+from cellkit.io.images import IMAGE_SUFFIXES, VIDEO_SUFFIXES
+
+CONFIG_NAME = "cellkit.toml"
+RESERVED_DIRS = frozenset({"intrinsics", ".cellkit", "calibration", "KP"})
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One capture of one camera: an image file, or frame ``video_index`` of a video file."""
+
+    camera: str
+    time_ms: float
+    path: Path
+    video_index: int | None = None
+
+    @property
+    def label(self) -> str:
+        """Short human name: the file name, with the frame number for videos."""
+        return self.path.name if self.video_index is None else f"{self.path.name}#{self.video_index}"
+
+
+@dataclass(frozen=True)
+class Session:
+    """A capture session on disk.
+
+    Parameters
+    ----------
+    root : Path
+    cameras : tuple of str
+        Camera names in rig order.
+    frames : dict of str -> tuple of Frame
+        Synchronisation captures per camera, sorted by time.
+    closeups : dict of str -> tuple of Frame
+        Optional close-up captures per camera for intrinsics (``intrinsics/<cam>/``); time is NaN.
+    board : Board or None
+        From ``cellkit.toml`` when given there.
+    reference : str or None
+    sync_tolerance_ms : float
+    factory : dict of str -> (K (3, 3), dist (5,))
+        Factory intrinsics per camera from ``cellkit.toml``.
+    warnings : tuple of str
+        Things worth telling the user that did not stop reading (ignored files...).
+    """
+
+    root: Path
+    cameras: tuple[str, ...]
+    frames: dict
+    closeups: dict = field(default_factory=dict)
+    board: Board | None = None
+    reference: str | None = None
+    sync_tolerance_ms: float = 60.0
+    factory: dict = field(default_factory=dict)
+    warnings: tuple[str, ...] = ()
+
+    @property
+    def state_dir(self) -> Path:
+        """``SESSION/.cellkit``: caches and the decision store live here."""
+        return self.root / ".cellkit"
+
+
+def read_config(root: Path) -> dict:
+    """Parse ``SESSION/cellkit.toml`` (empty dict when absent); InputError naming the file when malformed."""
+    path = root / CONFIG_NAME
+    if not path.exists():
+        return {}
+    try:
+        return tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: not valid TOML ({exc})") from None
+
+
+def _board_from(config: dict, path: Path) -> Board | None:
+    spec = config.get("board")
+    if not spec:
+        return None
+    try:
+        return Board(int(spec["cols"]), int(spec["rows"]), float(spec["square_mm"]))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"{path}: [board] needs integer cols, rows and a number square_mm ({exc})") from None
+
+
+def _factory_from(config: dict, path: Path) -> dict:
+    factory = {}
+    for cam, entry in (config.get("factory") or {}).items():
+        try:
+            K = np.asarray(entry["K"], dtype=np.float64).reshape(3, 3)
+            dist = np.zeros(5)
+            given = np.asarray(entry.get("dist", []), dtype=np.float64).ravel()
+            dist[: min(5, given.size)] = given[:5]
+        except (KeyError, ValueError) as exc:
+            raise InputError(f"{path}: [factory.{cam}] needs K (3x3) and dist ({exc})") from None
+        if not (np.isfinite(K).all() and np.isfinite(dist).all()):
+            raise InputError(f"{path}: [factory.{cam}] contains NaN or inf")
+        factory[cam] = (K, dist)
+    return factory
+
+
+def _timestamps_csv(folder: Path) -> dict[str, float]:
+    path = folder / "timestamps.csv"
+    if not path.exists():
+        return {}
+    times = {}
+    with path.open(newline="") as handle:
+        for row in csv.DictReader(handle):
+            try:
+                times[row["file"]] = float(row["time_ms"])
+            except (KeyError, TypeError, ValueError):
+                raise InputError(f"{path}: needs columns file,time_ms with numeric times") from None
+    return times
+
+
+def _image_frames(camera: str, folder: Path, warnings: list[str]) -> tuple[Frame, ...]:
+    csv_times = _timestamps_csv(folder)
+    frames = []
+    for path in sorted(folder.iterdir()):
+        if path.is_dir() or path.name.startswith(".") or path.name == "timestamps.csv":
+            continue
+        if path.suffix.lower() not in IMAGE_SUFFIXES:
+            warnings.append(f"{path}: ignored (not an image file: expected {', '.join(sorted(IMAGE_SUFFIXES))})")
+            continue
+        if path.name in csv_times:
+            time_ms = csv_times[path.name]
+        else:
+            try:
+                time_ms = float(int(path.stem))
+            except ValueError:
+                raise InputError(
+                    f"{path}: the file stem must be the capture time in integer milliseconds "
+                    "(e.g. 1702560000123.png), or list the file in a timestamps.csv beside it"
+                ) from None
+        frames.append(Frame(camera, time_ms, path))
+    if not frames:
+        raise InputError(f"{folder}: camera folder '{camera}' holds no images")
+    return tuple(sorted(frames, key=lambda f: f.time_ms))
+
+
+def _video_frames(camera: str, path: Path) -> tuple[Frame, ...]:
+    capture = cv2.VideoCapture(str(path))
+    try:
+        if not capture.isOpened():
+            raise InputError(f"{path}: the video of camera '{camera}' cannot be opened or decoded")
+        count = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
+        fps = capture.get(cv2.CAP_PROP_FPS) or 30.0
+    finally:
+        capture.release()
+    if count <= 0:
+        raise InputError(f"{path}: the video of camera '{camera}' has no frames")
+    # Videos are synchronised by frame index: time = index * period.
+    period = 1000.0 / fps if math.isfinite(fps) and fps > 0 else 1000.0 / 30.0
+    return tuple(Frame(camera, i * period, path, i) for i in range(count))
+
+
+def _discover_cameras(root: Path) -> dict[str, Path]:
+    found = {}
+    for path in sorted(root.iterdir()):
+        if path.name.startswith(".") or path.name in RESERVED_DIRS:
+            continue
+        if path.is_dir() and any(p.suffix.lower() in IMAGE_SUFFIXES for p in path.iterdir()):
+            found[path.name] = path
+        elif path.is_file() and path.suffix.lower() in VIDEO_SUFFIXES:
+            found[path.stem] = path
+    return found
+
+
+def read_session(root: str | Path) -> Session:
+    """Read a session folder.
+
+    Parameters
+    ----------
+    root : path-like
+        ``SESSION/`` with optional ``cellkit.toml``, optional ``intrinsics/<cam>/*``, and per camera
+        either a folder ``<cam>/`` of images named by capture time (ms) or a video ``<cam>.mp4``.
+
+    Returns
+    -------
+    Session
+
+    Raises
+    ------
+    InputError
+        Missing folder, malformed ``cellkit.toml``, a camera named there without captures, an empty
+        camera folder, file stems that are not times; each message names the path.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise InputError(f"{root}: the session folder does not exist")
+    config = read_config(root)
+    config_path = root / CONFIG_NAME
+    rig = config.get("rig", {})
+    discovered = _discover_cameras(root)
+    names = list(rig.get("cameras") or discovered)
+    if not names:
+        raise InputError(f"{root}: no camera folders with images and no videos found")
+    warnings: list[str] = []
+    frames = {}
+    for name in names:
+        source = discovered.get(name)
+        if source is None:
+            folder = root / name
+            if folder.is_dir():
+                raise InputError(f"{folder}: camera folder '{name}' holds no images")
+            raise InputError(f"{config_path}: camera '{name}' is listed but {folder} does not exist")
+        frames[name] = _video_frames(name, source) if source.is_file() else _image_frames(name, source, warnings)
+    closeups = {}
+    for name in names:
+        folder = root / "intrinsics" / name
+        if folder.is_dir():
+            paths = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+            closeups[name] = tuple(Frame(name, float("nan"), p) for p in paths)
+    reference = rig.get("reference")
+    if reference is not None and reference not in names:
+        raise InputError(f"{config_path}: reference camera '{reference}' is not one of {', '.join(names)}")
+    tolerance = float(rig.get("sync_tolerance_ms", 60.0))
+    if not (math.isfinite(tolerance) and tolerance > 0):
+        raise InputError(f"{config_path}: sync_tolerance_ms must be a positive number")
+    return Session(
+        root=root,
+        cameras=tuple(names),
+        frames=frames,
+        closeups=closeups,
+        board=_board_from(config, config_path),
+        reference=reference,
+        sync_tolerance_ms=tolerance,
+        factory=_factory_from(config, config_path),
+        warnings=tuple(warnings),
+    )
