@@ -1,0 +1,68 @@
+"""Progress bars and executors shared by the CLI commands."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import sys
+from concurrent.futures import Executor, ProcessPoolExecutor
+
+from tqdm import tqdm
+
+
+class ProgressBar:
+    """A tqdm bar usable as a ``progress(done, total)`` callback; quiet when stderr is not a terminal."""
+
+    def __init__(self, description: str):
+        self._bar = tqdm(desc=description, unit="img", file=sys.stderr, dynamic_ncols=True,
+                         disable=None, leave=False)
+
+    def __call__(self, done: int, total: int) -> None:
+        if self._bar.total != total:
+            self._bar.total = total
+        self._bar.n = done
+        self._bar.refresh()
+
+    def close(self) -> None:
+        self._bar.close()
+
+
+class StageBar:
+    """A bar for ``progress(stage, fraction)`` callbacks of the calibration pipeline."""
+
+    def __init__(self, description: str):
+        self._bar = tqdm(desc=description, total=100, file=sys.stderr, dynamic_ncols=True, disable=None,
+                         leave=False, bar_format="{desc}: {percentage:3.0f}%|{bar}| {postfix}")
+
+    def __call__(self, stage: str, fraction: float) -> None:
+        self._bar.set_postfix_str(stage)
+        self._bar.n = int(round(100 * fraction))
+        self._bar.refresh()
+
+    def close(self) -> None:
+        self._bar.close()
+
+
+@contextlib.contextmanager
+def executor_for(jobs: int | None, scheduler: str | None):
+    """The executor long work runs on: a dask.distributed cluster when ``scheduler`` is given,
+    else a local process pool of ``jobs`` workers (all cores by default)."""
+    if scheduler:
+        from distributed import Client
+
+        with Client(scheduler) as client:
+            yield client.get_executor()
+        return
+    workers = jobs or os.cpu_count() or 1
+    pool: Executor = ProcessPoolExecutor(max_workers=workers)
+    try:
+        yield pool
+    finally:
+        pool.shutdown(cancel_futures=True)
+
+
+def add_executor_options(parser) -> None:
+    """--jobs and --scheduler, the same on every command that runs long work."""
+    parser.add_argument("--jobs", type=int, default=None, help="worker processes (default: all cores)")
+    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                        help="run on a dask.distributed scheduler, e.g. tcp://127.0.0.1:8786")
