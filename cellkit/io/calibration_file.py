@@ -1,0 +1,381 @@
+"""The ``cellkit.calibration/1`` JSON file: atomic writing, validated reading.
+
+Layout (design.md, "Calibration file")::
+
+    format: "cellkit.calibration/1"
+    board: {inner_cols, inner_rows, square_mm} | null (null: imported from a tool that has no board)
+    reference: camera name, units: "mm"
+    cameras: [{name, image_size [w, h], K 3x3, dist [k1, k2, p1, p2, k3], R 3x3, t [3], rms_px, n_views}]
+    pairs: [{a, b, n_shared, rms_px, mse_px2, enabled}]
+    metrics: {rms_px, per_camera_rms_px, method, ...}
+
+x_cam = R @ x_world + t, millimetres. Numbers that are not known (NaN) are written as ``null``; K, dist,
+R and t must always be finite.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+
+from cellkit.core.board import Board
+from cellkit.core.calibration import Calibration, CameraModel, PairResult
+from cellkit.core.errors import BoardError, CalibrationError, InputError
+
+FORMAT = "cellkit.calibration/1"
+ROTATION_TOLERANCE = 1e-6
+_TOP_LEVEL_KEYS = ("format", "board", "reference", "units", "cameras", "pairs", "metrics")
+_CAMERA_KEYS = ("name", "image_size", "K", "dist", "R", "t", "rms_px", "n_views")
+
+
+@contextmanager
+def replacing(path: Path) -> Iterator[Path]:
+    """Write to a temporary sibling of ``path`` and move it over ``path`` only when writing succeeded.
+
+    Yields the temporary path (same folder, same suffix, so format-sniffing writers such as
+    ``cv2.FileStorage`` behave). A crash or an exception leaves the previous ``path`` untouched and
+    removes the temporary file; ``os.replace`` is atomic on one file system.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}")
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        yield tmp
+        with open(tmp, "rb+") as f:  # flush to disk before the rename makes it visible
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o644)  # mkstemp creates 0600
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def write_calibration(calibration: Calibration, path: str | os.PathLike) -> Path:
+    """Write a calibration as ``cellkit.calibration/1`` JSON, atomically.
+
+    Parameters
+    ----------
+    calibration : Calibration
+        K, dist, R and t of every camera must be finite and R a rotation; unknown RMS values (NaN) and
+        NaN/inf inside ``metrics`` are written as ``null``. Extra ``metrics`` entries may be any nesting
+        of dicts, lists, numpy arrays, numbers, strings, booleans and None.
+    path : str or path-like
+        Destination; missing parent folders are created. An existing file is replaced only once the new
+        one is completely written.
+
+    Returns
+    -------
+    path : Path
+
+    Raises
+    ------
+    CalibrationError
+        The calibration cannot be represented (non-finite K/dist/R/t, R not a rotation, unknown reference,
+        a metrics value JSON cannot hold); the previous file, if any, is left as it was.
+    """
+    path = Path(path)
+    document = calibration_to_dict(calibration)
+    try:
+        calibration_from_dict(document, source="the calibration to write")
+    except InputError as err:
+        raise CalibrationError(f"cannot write {path}: {err}") from None
+    with replacing(path) as tmp:
+        with open(tmp, "w", encoding="utf-8") as f:
+            for chunk in _emit_json(document, 0, "calibration"):  # streamed: a bad value fails mid-file
+                f.write(chunk)
+            f.write("\n")
+    return path
+
+
+def read_calibration(path: str | os.PathLike) -> Calibration:
+    """Read and validate a ``cellkit.calibration/1`` JSON file.
+
+    Parameters
+    ----------
+    path : str or path-like
+
+    Returns
+    -------
+    calibration : Calibration
+        Arrays are float64; ``null`` RMS values become NaN.
+
+    Raises
+    ------
+    InputError
+        Naming the file and the field: missing or unreadable file, invalid or truncated JSON, wrong or
+        missing ``format``, missing keys, wrong shapes, NaN/inf in K/dist/R/t, R not a rotation
+        (determinant and orthogonality within 1e-6), a reference or pair naming an unknown camera.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError(f"calibration file {path} does not exist") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise InputError(f"cannot read calibration file {path}: {err}") from None
+    try:
+        document = json.loads(text)  # Python's json accepts NaN/Infinity; the field checks refuse them
+    except json.JSONDecodeError as err:
+        raise InputError(
+            f"{path}: not valid JSON ({err.msg} at line {err.lineno}, column {err.colno}); "
+            "the file may be truncated or not a calibration file"
+        ) from None
+    return calibration_from_dict(document, source=str(path))
+
+
+def calibration_to_dict(calibration: Calibration) -> dict:
+    """The JSON document of a calibration (plain Python containers; NaN kept, written later as null)."""
+    board = calibration.board
+    return {
+        "format": FORMAT,
+        "board": None
+        if board is None
+        else {"inner_cols": int(board.cols), "inner_rows": int(board.rows), "square_mm": float(board.square_mm)},
+        "reference": calibration.reference,
+        "units": "mm",
+        "cameras": [
+            {
+                "name": cam.name,
+                "image_size": [int(v) for v in cam.image_size],
+                "K": np.asarray(cam.K, dtype=float).tolist(),
+                "dist": np.asarray(cam.dist, dtype=float).ravel().tolist(),
+                "R": np.asarray(cam.R, dtype=float).tolist(),
+                "t": np.asarray(cam.t, dtype=float).ravel().tolist(),
+                "rms_px": float(cam.rms_px),
+                "n_views": int(cam.n_views),
+            }
+            for cam in calibration.cameras
+        ],
+        "pairs": [
+            {
+                "a": p.a,
+                "b": p.b,
+                "n_shared": int(p.n_shared),
+                "rms_px": float(p.rms_px),
+                "mse_px2": float(p.mse_px2),
+                "enabled": bool(p.enabled),
+            }
+            for p in calibration.pairs
+        ],
+        "metrics": dict(calibration.metrics),
+    }
+
+
+def calibration_from_dict(document: object, source: str) -> Calibration:
+    """Validate a parsed ``cellkit.calibration/1`` document and build the `Calibration`.
+
+    ``source`` (the file name) starts every error message.
+    """
+    if not isinstance(document, dict):
+        raise InputError(f"{source}: expected a JSON object at the top level, got {type(document).__name__}")
+    fmt = document.get("format")
+    if fmt != FORMAT:
+        found = "no 'format' key" if "format" not in document else f"'format' is {fmt!r}"
+        raise InputError(f"{source}: not a cellkit calibration file ({found}, expected {FORMAT!r})")
+    for key in _TOP_LEVEL_KEYS:
+        if key not in document:
+            raise InputError(f"{source}: missing key {key!r}")
+    if document["units"] != "mm":
+        raise InputError(f"{source}: 'units' is {document['units']!r}; only 'mm' is supported")
+    board = _board_from(document["board"], source)
+    if not isinstance(document["cameras"], list) or not document["cameras"]:
+        raise InputError(f"{source}: 'cameras' must be a non-empty list")
+    cameras = tuple(_camera_from(entry, f"cameras[{i}]", source) for i, entry in enumerate(document["cameras"]))
+    names = [cam.name for cam in cameras]
+    duplicates = sorted({n for n in names if names.count(n) > 1})
+    if duplicates:
+        raise InputError(f"{source}: camera names must be unique; repeated: {', '.join(duplicates)}")
+    reference = document["reference"]
+    if reference not in names:
+        raise InputError(f"{source}: 'reference' {reference!r} is not one of the cameras ({', '.join(names)})")
+    if not isinstance(document["pairs"], list):
+        raise InputError(f"{source}: 'pairs' must be a list")
+    pairs = tuple(_pair_from(entry, f"pairs[{i}]", source, names) for i, entry in enumerate(document["pairs"]))
+    metrics = document["metrics"]
+    if not isinstance(metrics, dict):
+        raise InputError(f"{source}: 'metrics' must be an object")
+    metrics = dict(metrics)
+    if "rms_px" in metrics:
+        metrics["rms_px"] = _optional_float(metrics["rms_px"], "metrics.rms_px", source)
+    if isinstance(metrics.get("per_camera_rms_px"), dict):
+        metrics["per_camera_rms_px"] = {
+            k: _optional_float(v, f"metrics.per_camera_rms_px.{k}", source)
+            for k, v in metrics["per_camera_rms_px"].items()
+        }
+    return Calibration(board=board, reference=reference, cameras=cameras, pairs=pairs, metrics=metrics)
+
+
+def finite_array(value: object, shape: tuple[int, ...], where: str, source: str) -> np.ndarray:
+    """``value`` as a float64 array of exactly ``shape`` with only finite numbers, else `InputError`.
+
+    ``where`` names the field (e.g. ``cameras[1] ('cam2').K``) and ``source`` the file.
+    """
+    wanted = "x".join(str(n) for n in shape)
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise InputError(f"{source}: {where} must be a {wanted} array of numbers") from None
+    if array.shape != shape:
+        raise InputError(f"{source}: {where} must have shape {wanted}, got {_shape_text(value, array)}")
+    if not np.all(np.isfinite(array)):
+        raise InputError(f"{source}: {where} contains NaN or inf; a calibration needs finite numbers there")
+    return array
+
+
+def rotation_matrix(value: object, where: str, source: str) -> np.ndarray:
+    """``value`` as a 3x3 rotation (det 1, R R^T = I within 1e-6), else `InputError` naming the field."""
+    R = finite_array(value, (3, 3), where, source)
+    det = float(np.linalg.det(R))
+    off = float(np.abs(R @ R.T - np.eye(3)).max())
+    if abs(det - 1.0) > ROTATION_TOLERANCE or off > ROTATION_TOLERANCE:
+        raise InputError(
+            f"{source}: {where} is not a rotation matrix (determinant {det:.9g}, "
+            f"largest |R R^T - I| entry {off:.3g}; both must be within {ROTATION_TOLERANCE:g})"
+        )
+    return R
+
+
+def camera_intrinsics(K: object, dist: object, where: str, source: str) -> tuple[np.ndarray, np.ndarray]:
+    """Validated (K (3, 3), dist (5,)): finite, positive focal lengths, last row of K = (0, 0, 1)."""
+    K = finite_array(K, (3, 3), f"{where}.K", source)
+    if K[0, 0] <= 0 or K[1, 1] <= 0 or not np.allclose(K[2], [0.0, 0.0, 1.0]):
+        raise InputError(f"{source}: {where}.K must have positive fx, fy and last row (0, 0, 1), got {K.tolist()}")
+    return K, finite_array(dist, (5,), f"{where}.dist", source)
+
+
+def _board_from(value: object, source: str) -> Board | None:
+    if value is None:
+        return None
+    if not isinstance(value, dict):
+        raise InputError(f"{source}: 'board' must be an object {{inner_cols, inner_rows, square_mm}} or null")
+    for key in ("inner_cols", "inner_rows", "square_mm"):
+        if key not in value:
+            raise InputError(f"{source}: missing key 'board.{key}'")
+    cols, rows = value["inner_cols"], value["inner_rows"]
+    if not all(isinstance(v, int) and not isinstance(v, bool) for v in (cols, rows)):
+        raise InputError(f"{source}: board.inner_cols and board.inner_rows must be integers")
+    try:
+        return Board(cols, rows, float(value["square_mm"]))
+    except (BoardError, TypeError, ValueError) as err:
+        raise InputError(f"{source}: invalid 'board': {err}") from None
+
+
+def _camera_from(entry: object, where: str, source: str) -> CameraModel:
+    if not isinstance(entry, dict):
+        raise InputError(f"{source}: {where} must be an object")
+    for key in _CAMERA_KEYS:
+        if key not in entry:
+            raise InputError(f"{source}: missing key '{where}.{key}'")
+    name = entry["name"]
+    if not isinstance(name, str) or not name:
+        raise InputError(f"{source}: {where}.name must be a non-empty string")
+    where = f"{where} ({name!r})"
+    size = entry["image_size"]
+    if not (isinstance(size, list) and len(size) == 2 and all(_is_positive_int(v) for v in size)):
+        raise InputError(f"{source}: {where}.image_size must be [width, height] in whole pixels, got {size!r}")
+    K, dist = camera_intrinsics(entry["K"], entry["dist"], where, source)
+    R = rotation_matrix(entry["R"], f"{where}.R", source)
+    t = finite_array(entry["t"], (3,), f"{where}.t", source)
+    n_views = entry["n_views"]
+    if not (isinstance(n_views, int) and not isinstance(n_views, bool) and n_views >= 0):
+        raise InputError(f"{source}: {where}.n_views must be a whole number >= 0, got {n_views!r}")
+    rms = _optional_float(entry["rms_px"], f"{where}.rms_px", source)
+    return CameraModel(name, (int(size[0]), int(size[1])), K, dist, R, t, rms, n_views)
+
+
+def _pair_from(entry: object, where: str, source: str, names: list[str]) -> PairResult:
+    if not isinstance(entry, dict):
+        raise InputError(f"{source}: {where} must be an object")
+    for key in ("a", "b", "n_shared"):
+        if key not in entry:
+            raise InputError(f"{source}: missing key '{where}.{key}'")
+    for key in ("a", "b"):
+        if entry[key] not in names:
+            raise InputError(f"{source}: {where}.{key} {entry[key]!r} is not one of the cameras ({', '.join(names)})")
+    n_shared = entry["n_shared"]
+    if not (isinstance(n_shared, int) and not isinstance(n_shared, bool) and n_shared >= 0):
+        raise InputError(f"{source}: {where}.n_shared must be a whole number >= 0, got {n_shared!r}")
+    enabled = entry.get("enabled", True)
+    if not isinstance(enabled, bool):
+        raise InputError(f"{source}: {where}.enabled must be true or false, got {enabled!r}")
+    return PairResult(
+        entry["a"],
+        entry["b"],
+        n_shared,
+        _optional_float(entry.get("rms_px"), f"{where}.rms_px", source),
+        _optional_float(entry.get("mse_px2"), f"{where}.mse_px2", source),
+        enabled,
+    )
+
+
+def _optional_float(value: object, where: str, source: str) -> float:
+    """A number or null (-> NaN)."""
+    if value is None:
+        return float("nan")
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise InputError(f"{source}: {where} must be a number or null, got {value!r}")
+    return float(value)
+
+
+def _is_positive_int(value: object) -> bool:
+    if isinstance(value, bool):
+        return False
+    return (isinstance(value, int) and value > 0) or (isinstance(value, float) and value.is_integer() and value > 0)
+
+
+def _shape_text(value: object, array: np.ndarray) -> str:
+    return "x".join(str(n) for n in array.shape) if array.ndim else repr(value)
+
+
+def _emit_json(value: object, depth: int, where: str) -> Iterator[str]:
+    """JSON text in chunks; lists of numbers stay on one line so K and R read as matrices."""
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
+    pad, inner = "  " * depth, "  " * (depth + 1)
+    if isinstance(value, dict):
+        if not value:
+            yield "{}"
+            return
+        yield "{\n"
+        for i, (key, item) in enumerate(value.items()):
+            if not isinstance(key, (str, int, float, bool)) or isinstance(key, bool):
+                raise CalibrationError(f"{where} has a key {key!r} that JSON cannot hold (keys must be text)")
+            yield f"{inner}{json.dumps(str(key), ensure_ascii=False)}: "
+            yield from _emit_json(item, depth + 1, f"{where}.{key}")
+            yield ",\n" if i < len(value) - 1 else "\n"
+        yield pad + "}"
+    elif isinstance(value, (list, tuple)):
+        items = [v.tolist() if isinstance(v, np.ndarray) else v for v in value]
+        if not items or all(not isinstance(v, (dict, list, tuple)) for v in items):
+            yield "[" + ", ".join(_json_scalar(v, f"{where}[{i}]") for i, v in enumerate(items)) + "]"
+            return
+        yield "[\n"
+        for i, item in enumerate(items):
+            yield inner
+            yield from _emit_json(item, depth + 1, f"{where}[{i}]")
+            yield ",\n" if i < len(items) - 1 else "\n"
+        yield pad + "]"
+    else:
+        yield _json_scalar(value, where)
+
+
+def _json_scalar(value: object, where: str) -> str:
+    if value is None:
+        return "null"
+    if isinstance(value, (bool, np.bool_)):
+        return "true" if value else "false"
+    if isinstance(value, (int, np.integer)):
+        return str(int(value))
+    if isinstance(value, (float, np.floating)):
+        return repr(float(value)) if math.isfinite(value) else "null"  # JSON has no NaN
+    if isinstance(value, str):
+        return json.dumps(value, ensure_ascii=False)
+    raise CalibrationError(f"{where} is a {type(value).__name__}, which a JSON calibration file cannot hold")
