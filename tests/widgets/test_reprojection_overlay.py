@@ -1,0 +1,53 @@
+"""ReprojectionOverlay through its public params (no browser)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cellkit.widgets.reprojection_overlay import ReprojectionOverlay
+
+
+def test_vectors_run_from_detected_to_scaled_reprojection(rig, gray_images):
+    ov = ReprojectionOverlay(observations=rig.observations, residuals=rig.residuals, images=gray_images,
+                             camera="C1", set_index=3, scale=5.0)
+    det = rig.observations.corners[0, 3]
+    proj = det + rig.residuals[0, 3]
+    np.testing.assert_allclose(np.c_[ov._proj.data["x"], ov._proj.data["y"]], proj)
+    tips = np.c_[ov._vec.data["x1"], ov._vec.data["y1"]]
+    np.testing.assert_allclose(tips, det + 5.0 * rig.residuals[0, 3])
+    assert "max 10.00 px" in ov._summary.object
+    ov.scale = 1.0
+    np.testing.assert_allclose(np.c_[ov._vec.data["x1"], ov._vec.data["y1"]], proj)
+
+
+def test_rms_bars_and_histogram_follow_the_camera(rig):
+    ov = ReprojectionOverlay(observations=rig.observations, residuals=rig.residuals, camera="C2")
+    res = rig.residuals
+    expected = [np.sqrt(np.nanmean(np.sum(res[c] ** 2, axis=-1))) for c in range(3)]
+    assert ov._bars.data["camera"] == ["C1", "C2", "C3"]
+    np.testing.assert_allclose(ov._bars.data["rms"], expected)
+    assert ov._bars.data["color"][1] != ov._bars.data["color"][0]
+    n_c2 = np.isfinite(res[1, ..., 0]).sum()
+    assert sum(ov._hist.data["top"]) == n_c2
+    ov._bars.selected.indices = [2]  # a tap on the C3 bar
+    assert ov.camera == "C3"
+    assert sum(ov._hist.data["top"]) == np.isfinite(res[2, ..., 0]).sum()
+
+
+def test_coverage_counts_every_corner_in_its_cell(rig):
+    ov = ReprojectionOverlay(observations=rig.observations, camera="C3", coverage_bins=8)
+    counts = ov.coverage()
+    assert counts.shape == (6, 8)  # 240/320 * 8
+    assert counts.sum() == 4 * 28  # C3 saw 4 of 5 sets
+    pts = rig.observations.corners[2].reshape(-1, 2)
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    col, row = int((pts[0, 0] + 0.5) // 40), int((pts[0, 1] + 0.5) // 40)
+    assert counts[row, col] >= 1
+    assert np.array_equal(ov._cov.data["image"][0], counts)
+
+
+def test_before_a_calibration_only_detections_show(rig, gray_images):
+    ov = ReprojectionOverlay(observations=rig.observations, images=gray_images, camera="C1")
+    assert len(ov._det.data["x"]) == 28 and ov._proj.data["x"] == []
+    assert ov._bars.data["rms"] == pytest.approx([0, 0, 0])
