@@ -88,7 +88,8 @@ class Calibration:
 
     Parameters
     ----------
-    board : Board
+    board : Board or None
+        None for calibrations imported from tools that do not record one (e.g. Qualisys).
     reference : str
         Name of the camera whose frame is the world frame (unless a user frame was applied).
     cameras : tuple of CameraModel
@@ -97,7 +98,7 @@ class Calibration:
         At least ``rms_px`` (float), ``per_camera_rms_px`` ({name: float}) and ``method`` (str).
     """
 
-    board: Board
+    board: Board | None
     reference: str
     cameras: tuple[CameraModel, ...]
     pairs: tuple[PairResult, ...] = ()

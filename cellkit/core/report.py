@@ -26,24 +26,25 @@ def format_report(calibration: Calibration) -> str:
     """
     m = calibration.metrics
     b = calibration.board
+    board = f"board {b.cols} x {b.rows} inner corners, {b.square_mm:g} mm squares" if b else "no board"
     out = [
-        f"cellkit calibration: {len(calibration.cameras)} cameras, board {b.cols} x {b.rows} inner corners, "
-        f"{b.square_mm:g} mm squares, method {m.get('method', '?')}, reference {calibration.reference}",
-        f"overall reprojection RMS {m.get('rms_px', float('nan')):.3f} px",
+        f"cellkit calibration: {len(calibration.cameras)} cameras, {board}, "
+        f"method {m.get('method', '?')}, reference {calibration.reference}",
+        f"overall reprojection RMS {finite_or_nan(m.get('rms_px')):.3f} px",
         "",
-        "cameras (position in the reference frame, mm)",
+        "cameras (camera centre in the world frame, mm)",
     ]
     rows = []
     for cam in calibration.cameras:
         x, y, z = cam.center
         rows.append([cam.name, f"{cam.K[0, 0]:.2f}", f"{cam.K[1, 1]:.2f}", f"{cam.K[0, 2]:.2f}", f"{cam.K[1, 2]:.2f}",
-                     f"{cam.dist[0]:+.4f}", f"{cam.rms_px:.3f}", str(cam.n_views), f"{x:.1f}", f"{y:.1f}", f"{z:.1f}"])
+                     f"{cam.dist[0]:+.4f}", f"{finite_or_nan(cam.rms_px):.3f}", str(cam.n_views), f"{x:.1f}", f"{y:.1f}", f"{z:.1f}"])
     out += _table(["camera", "fx", "fy", "cx", "cy", "k1", "rms px", "views", "X", "Y", "Z"], rows)
     if calibration.pairs:
         out += ["", "camera pairs (cross-camera MSE, px^2: board pose from the first camera, corners into the second)"]
         initial = m.get("pair_mse_initial_px2", {})
-        rows = [[f"{p.a}-{p.b}", str(p.n_shared), f"{p.rms_px:.3f}", f"{initial.get(f'{p.a}-{p.b}', float('nan')):.3f}",
-                 f"{p.mse_px2:.3f}", "yes" if p.enabled else "disabled"] for p in calibration.pairs]
+        rows = [[f"{p.a}-{p.b}", str(p.n_shared), f"{finite_or_nan(p.rms_px):.3f}",
+                 f"{finite_or_nan(initial.get(f'{p.a}-{p.b}')):.3f}", f"{finite_or_nan(p.mse_px2):.3f}", "yes" if p.enabled else "disabled"] for p in calibration.pairs]
         out += _table(["pair", "shared", "stereo rms", "initial MSE", "final MSE", "enabled"], rows)
     if m.get("tree"):
         out += ["", "spanning tree: " + ", ".join(f"{a}->{b}" for a, b in m["tree"])]
