@@ -71,12 +71,17 @@ class FrameCurator(Viewer):
         self._keep_set.on_click(lambda e: self.keep_set())
         self._blurry.on_click(lambda e: self.reject_blurry())
         self._best.on_click(lambda e: self.keep_best_per_cell(self._best_n.value))
-        filters = pn.Param(self.param, parameters=["show", "filter_camera", "sort_by", "rows"], show_name=False,
-                           default_layout=pn.Row, widgets={"filter_camera": pn.widgets.TextInput}, width=600)
+        filters = [
+            pn.widgets.Select.from_param(self.param.show, label="Show", width=130),
+            pn.widgets.Select.from_param(self.param.filter_camera, label="of camera", width=110,
+                                         options=["", *(self.observations.cameras if self.observations else ())]),
+            pn.widgets.Select.from_param(self.param.sort_by, label="Sort by", width=110),
+            pn.widgets.IntInput.from_param(self.param.rows, label="Rows", width=70),
+        ]
         self._layout = pn.Column(
             pn.Row(self._prev, self._next, self._reason, self._reject_view, self._keep_view, self._reject_set,
                    self._keep_set),
-            pn.Row(filters, self._blurry, self._best_n, self._best),
+            pn.Row(*filters, pn.Column(pn.Spacer(height=14), pn.Row(self._blurry, self._best_n, self._best))),
             self._status, self._grid, sizing_mode="stretch_width",
         )
         self._reorder()
