@@ -217,26 +217,25 @@ def _trajectory(board: Board, cameras: tuple[CameraModel, ...], n_sets: int, see
     return tuple(sets)
 
 
-def _closeups(board: Board, camera: CameraModel, n: int, seed: int, index: int, margin_mm: float) -> tuple[Closeup, ...]:
+def _closeups(board: Board, camera: CameraModel, n: int, seed: int, index: int) -> tuple[Closeup, ...]:
     rng = np.random.default_rng([seed, 2, index])
     w, h = camera.image_size
     anchors = [(-1, -1), (1, 1), (1, -1), (-1, 1), (0, 0), (0, -1), (1, 0), (0, 1), (-1, 0)]
     found = []
     for i in range(n):
         ax, ay = anchors[i % len(anchors)]
-        depth = rng.uniform(420.0, 850.0)
-        tilt_axis = rng.normal(size=2)
-        tilt = np.append(tilt_axis / np.linalg.norm(tilt_axis), 0.0) * np.radians(rng.uniform(12.0, 45.0))
-        spin = rng.uniform(-0.7, 0.7) + (np.pi / 2 if rng.random() < 0.25 else 0.0)
-        R = rotvec_to_matrix(tilt) @ rotvec_to_matrix(np.array([0.0, 0.0, spin]))
-        pull = 0.75
-        for _ in range(40):  # slide towards the image centre until the whole checker fits
+        for attempt in range(80):  # redraw, sliding towards the image centre, until the whole checker fits
+            depth = rng.uniform(420.0, 850.0)
+            tilt_axis = rng.normal(size=2)
+            tilt = np.append(tilt_axis / np.linalg.norm(tilt_axis), 0.0) * np.radians(rng.uniform(12.0, 45.0))
+            spin = rng.uniform(-0.7, 0.7) + (np.pi / 2 if rng.random() < 0.25 else 0.0)
+            R = rotvec_to_matrix(tilt) @ rotvec_to_matrix(np.array([0.0, 0.0, spin]))
+            pull = 0.85 * 0.97**attempt
             px = np.array([w / 2 + ax * pull * w / 2, h / 2 + ay * pull * h / 2])
             ray = np.linalg.solve(camera.K, np.append(px, 1.0))
             t = ray * depth - R @ _board_center_local(board)
-            if view_truth(camera, board, R, t, margin_px=6.0).visible:
+            if view_truth(camera, board, R, t, margin_px=6.0, max_angle_deg=55.0).visible:
                 break
-            pull *= 0.93
         else:
             raise AssertionError("no close-up pose fits the image")  # cannot happen for lens-like cameras
         found.append(Closeup(R, t))
@@ -262,7 +261,7 @@ def synthesize_cell(seed: int = 0, n_sets: int = 60, n_closeups: int = 12, n_cam
     board = Board(7, 4, 25.0)
     cameras = default_rig(n_cameras, seed)
     cell_sets = _trajectory(board, cameras, n_sets, seed)
-    closeups = tuple(_closeups(board, cam, n_closeups, seed, i, 25.0) for i, cam in enumerate(cameras))
+    closeups = tuple(_closeups(board, cam, n_closeups, seed, i) for i, cam in enumerate(cameras))
     return SynthCell(board, cameras, cell_sets, closeups, seed=seed)
 
 

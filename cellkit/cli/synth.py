@@ -1,0 +1,74 @@
+"""``cellkit synth OUT``: write a synthetic session with known ground truth."""
+
+from __future__ import annotations
+
+import argparse
+
+from tqdm import tqdm
+
+
+def _write_calibration(args: argparse.Namespace) -> None:
+    from cellkit.io.synth_session import write_synth_session
+
+    bars = []  # created on the first image, so an early error prints no empty bar
+
+    def progress(done: int, total: int) -> None:
+        if not bars:
+            bars.append(tqdm(total=total, unit="image", desc="rendering", disable=args.quiet))
+        bars[0].update(done - bars[0].n)
+
+    try:
+        root = write_synth_session(
+            args.out,
+            seed=args.seed,
+            n_sets=args.sets,
+            n_closeups=args.closeups,
+            n_cameras=args.cameras,
+            progress=progress,
+            jobs=args.jobs,
+        )
+    finally:
+        for bar in bars:
+            bar.close()
+    if not args.quiet:
+        print(f"wrote a synthetic calibration session to {root} (ground truth in {root / 'truth.json'})")
+
+
+def _at_least(minimum: int):
+    def parse(text: str) -> int:
+        value = int(text)
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be at least {minimum}, got {value}")
+        return value
+
+    parse.__name__ = "integer"
+    return parse
+
+
+# One writer per --kind; a new kind adds its function here and its options in register().
+KIND_WRITERS = {"calibration": _write_calibration}
+
+
+def run(args: argparse.Namespace) -> int:
+    """Write the requested kind of synthetic session; returns the exit code."""
+    KIND_WRITERS[args.kind](args)
+    return 0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``synth`` command."""
+    parser = subparsers.add_parser(
+        "synth",
+        help="write a synthetic session with ground truth",
+        description="Render a deterministic synthetic cell (six 1280x720 cameras around a table, a 7x4 board "
+        "carried around it) as a session folder with truth.json.",
+    )
+    parser.add_argument("out", help="output folder (new or empty)")
+    parser.add_argument("--kind", choices=sorted(KIND_WRITERS), default="calibration", help="what to synthesise (default: calibration)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed; the same seed gives the same session (default 0)")
+    parser.add_argument("--sets", type=_at_least(1), default=60, help="synchronised sets, 500 ms apart (default 60)")
+    parser.add_argument("--closeups", type=_at_least(0), default=12, help="close-up captures per camera for intrinsics (default 12)")
+    parser.add_argument("--cameras", type=_at_least(2), default=6, help="number of cameras (default 6)")
+    parser.add_argument("--jobs", type=_at_least(1), default=None, help="rendering threads (default: all cores)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    parser.set_defaults(func=run)
