@@ -238,6 +238,29 @@ def compare_intrinsics(result: IntrinsicsResult, K_ref: np.ndarray, dist_ref: np
     return rows
 
 
+def robust_threshold(values: np.ndarray, sigma: float) -> float:
+    """Outlier threshold of non-negative errors: max(median + sigma * 1.4826 MAD, MIN_OUTLIER_RATIO * median).
+
+    Parameters
+    ----------
+    values : ndarray, shape (n,)
+        E.g. per-view RMS, px (NaN ignored).
+    sigma : float
+        In robust standard deviations; ``inf`` gives ``inf``.
+
+    Returns
+    -------
+    float
+    """
+    values = np.asarray(values, dtype=np.float64)
+    values = values[np.isfinite(values)]
+    if not np.isfinite(sigma) or values.size == 0:
+        return float("inf")
+    med = float(np.median(values))
+    spread = 1.4826 * float(np.median(np.abs(values - med)))
+    return max(med + sigma * spread, MIN_OUTLIER_RATIO * med)
+
+
 def _zhang(views, used, board, image_size, K0, dist0, free_k3):
     obj = board.object_points().astype(np.float32)
     obj_list, img_list = [], []
@@ -264,12 +287,9 @@ def _zhang(views, used, board, image_size, K0, dist0, free_k3):
 def _outlier_views(rms, used, sigma, min_views):
     """Indices of the views to drop this round (worst first, at most a tenth of the kept views)."""
     kept = np.flatnonzero(used & np.isfinite(rms))
-    if not np.isfinite(sigma) or kept.size <= min_views:
+    if kept.size <= min_views:
         return np.array([], dtype=int)
-    values = rms[kept]
-    med = np.median(values)
-    spread = 1.4826 * np.median(np.abs(values - med))
-    over = kept[values > max(med + sigma * spread, MIN_OUTLIER_RATIO * med)]
+    over = kept[rms[kept] > robust_threshold(rms[kept], sigma)]
     budget = min(max(1, kept.size // 10), kept.size - min_views)
     return over[np.argsort(-rms[over])][:budget]
 
