@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import threading
 from collections import OrderedDict
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import panel as pn
@@ -43,10 +45,13 @@ class FrameCurator(Viewer):
     show = param.Selector(default="all", objects=list(SHOW), doc="Which sets to list.")
     sort_by = param.Selector(default="time", objects=list(SORT_KEYS), doc="Order of the listed sets.")
     blur_threshold = param.Number(default=50.0, bounds=(0, None), doc="Sharpness under which a view is blurry.")
+    prefetch = param.Boolean(default=True, doc="Prepare the thumbnails of the next sets in a background thread.")
     order = param.List(default=[], item_type=int, constant=True, doc="Set indices listed, in display order.")
 
     def __init__(self, **params):
         self._cache: OrderedDict = OrderedDict()
+        self._lock = threading.Lock()
+        self._pool: ThreadPoolExecutor | None = None
         self._grid = TileGrid(on_event=self._on_grid_event, sizing_mode="stretch_width")
         self._prev = pn.widgets.Button(label="◀ Prev set", width=100)
         self._next = pn.widgets.Button(label="Next set ▶", width=100)
@@ -208,14 +213,17 @@ class FrameCurator(Viewer):
             action()
 
     # ---- drawing ----
-    def _thumbnail(self, cam: str, s: int) -> str:
-        key = (cam, s, self.thumb_width)
-        if key in self._cache:
-            self._cache.move_to_end(key)
-            return self._cache[key]
+    def _thumbnail(self, cam: str, s: int) -> tuple[str, str]:
+        """(JPEG data URL, error message or '') of one tile, cached; safe to call from the prefetch thread."""
+        key = (cam, s, self.thumb_width, id(self.images), id(self.observations))
+        with self._lock:
+            if key in self._cache:
+                self._cache.move_to_end(key)
+                return self._cache[key]
         obs = self.observations
         w, h = obs.image_sizes[obs.index(cam)]
         corners = obs.corners[obs.index(cam), s]
+        error = ""
         try:
             if self.images is None:
                 raise LookupError("no image")
@@ -225,13 +233,22 @@ class FrameCurator(Viewer):
             scale = self.thumb_width / w
             tile = draw_corners(np.full((int(h * scale), self.thumb_width, 3), 30, np.uint8), corners, scale)
         except Exception as exc:  # a corrupt or missing image must not stop the curation
-            self.flags = {**self.flags, (cam, s): str(exc)}
+            error = str(exc)
             tile = placeholder(self.thumb_width, int(h * self.thumb_width / w), "cannot load image")
-        url = jpeg_data_url(tile)
-        self._cache[key] = url
-        if len(self._cache) > 512:
-            self._cache.popitem(last=False)
-        return url
+        value = (jpeg_data_url(tile), error)
+        with self._lock:
+            self._cache[key] = value
+            if len(self._cache) > 512:
+                self._cache.popitem(last=False)
+        return value
+
+    def _prefetch(self, sets: list[int]) -> None:
+        if not self.prefetch or self.images is None or not sets:
+            return
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(1, thread_name_prefix="cellkit-thumbs")
+        cams = list(self.observations.cameras)
+        self._pool.submit(lambda: [self._thumbnail(c, s) for s in sets for c in cams])
 
     def _visible_sets(self) -> list[int]:
         order = list(self.order) or [self.set_index]
@@ -244,13 +261,17 @@ class FrameCurator(Viewer):
         obs = self.observations
         if obs is None:
             return
-        d, seen, tiles = self.decisions, obs.seen, []
-        for s in self._visible_sets():
+        d, seen, tiles, errors = self.decisions, obs.seen, [], {}
+        visible = self._visible_sets()
+        for s in visible:
             for cam in obs.cameras:
-                url = self._thumbnail(cam, s)
+                url, error = self._thumbnail(cam, s)
+                if error and (cam, s) not in self.flags:
+                    errors[(cam, s)] = error
                 ci = obs.index(cam)
-                if (cam, s) in self.flags:
-                    status, note = "flagged", "⚠ " + self.flags[(cam, s)][-60:]
+                message = self.flags.get((cam, s)) or errors.get((cam, s))
+                if message:
+                    status, note = "flagged", "⚠ " + message[-60:]
                 elif d.view_rejected(cam, s):
                     status = "rejected"
                     note = "rejected: " + (d.rejected_sets.get(s) or d.rejected_views.get((cam, s)) or "")
@@ -262,13 +283,20 @@ class FrameCurator(Viewer):
                     note = f"sharp {sharp:.0f}" if np.isfinite(sharp) else "detected"
                 tiles.append(dict(src=url, label=f"{cam} · set {s} · {note}", status=status,
                                   selected=bool(s == self.set_index and cam == self.camera), key=[s, cam]))
-        n_flagged = len(self.flags)
+        n_flagged = len(self.flags) + len(errors)
         pos = self.order.index(self.set_index) + 1 if self.set_index in self.order else 0
         self._status.object = (f"**set {self.set_index}** ({pos} of {len(self.order)} listed) · camera "
                                f"**{self.camera}** · {len(d.rejected_sets)} sets and {len(d.rejected_views)} views "
                                f"rejected" + (f" · ⚠ {n_flagged} views could not be read" if n_flagged else ""))
         self._grid.param.update(tiles=tiles, n_cols=len(obs.cameras), tile_width=self.thumb_width,
                                 header=list(obs.cameras))
+        if errors:
+            self.flags = {**self.flags, **errors}  # re-renders once; the cached tiles make that cheap
+        order = list(self.order)
+        if visible and visible[-1] in order:
+            end = order.index(visible[-1]) + 1
+            start = order.index(visible[0])
+            self._prefetch(order[end:end + self.rows] + order[max(0, start - 1):start])
 
     @param.depends("decisions", watch=True)
     def _redraw_status(self) -> None:
