@@ -1,0 +1,387 @@
+"""Checkerboard corner detection: a cheap-first cascade, scaled sub-pixel refinement, one corner order.
+
+The passes, cheapest first (see ``benchmarks/detect.py`` for the measurements behind this order):
+
+``roi``
+    Find clusters of saddle points (X-junctions) on a small image pyramid, crop each candidate region,
+    resample it so squares are about 14 px wide and run ``cv2.findChessboardCornersSB`` on the crop only.
+    Small distant boards survive this (a plain 0.5x downscale loses them) and the detector sees a few
+    thousand pixels instead of the whole frame.
+``sb``
+    ``findChessboardCornersSB`` on the whole frame at full resolution (default flags).
+``sb_exhaustive`` (thorough only)
+    Full-frame SB with ``CALIB_CB_EXHAUSTIVE | CALIB_CB_ACCURACY``.
+``classic`` (thorough only)
+    ``cv2.findChessboardCorners`` with adaptive threshold and normalisation.
+
+Every pass ends with ``cv2.cornerSubPix`` at full resolution with a half-window of 0.4 x the smallest
+corner spacing (clamped to 2..11 px): a fixed window pulls corners toward their neighbours on small squares.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import cv2
+import numpy as np
+
+from cellkit.core.board import Board
+from cellkit.core.errors import BoardError
+from cellkit.core.quality import ViewQuality, checker_contrast, corner_spacing, measure_quality
+
+__all__ = ["Detection", "ViewQuality", "detect_corners", "diagnose_board", "CHEAP_PASSES", "THOROUGH_PASSES"]
+
+CHEAP_PASSES = ("small", "roi")
+THOROUGH_PASSES = ("sb", "sb_exhaustive", "classic")
+
+_SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 40, 0.001)
+_TARGET_SPACING_PX = 14.0  # square size the ROI pass resamples a crop to
+_SMALL_SIDE_PX = 200  # the reduced-resolution pass searches a pyramid level with a longer side of 200..400 px
+
+
+@dataclass(frozen=True)
+class Detection:
+    """Result of detecting one board in one image.
+
+    Parameters
+    ----------
+    corners : ndarray, shape (n_points, 2), float64, or None
+        Pixel (x, y) of every inner corner in board order (row-major, x fastest; the square diagonally
+        before corner 0 is black); None when the board was not found.
+    quality : ViewQuality or None
+        None when the board was not found.
+    pass_name : str
+        The cascade pass that found the board, or ``""`` when none did.
+    thorough : bool
+        Whether the thorough passes were tried (so a cached miss is not retried needlessly).
+    """
+
+    corners: np.ndarray | None
+    quality: ViewQuality | None
+    pass_name: str
+    thorough: bool = False
+
+    @property
+    def found(self) -> bool:
+        return self.corners is not None
+
+
+def _saddle_points(gray: np.ndarray) -> np.ndarray:
+    """Integer (x, y) of strong saddle points (negative Hessian determinant maxima), shape (n, 2)."""
+    g = cv2.GaussianBlur(gray, (0, 0), 1.2).astype(np.float32)
+    ixx = cv2.Sobel(g, cv2.CV_32F, 2, 0, ksize=3)
+    iyy = cv2.Sobel(g, cv2.CV_32F, 0, 2, ksize=3)
+    ixy = cv2.Sobel(g, cv2.CV_32F, 1, 1, ksize=3)
+    s = np.maximum(ixy * ixy - ixx * iyy, 0.0)
+    # a relative threshold: board X-junctions are the strongest saddles in most scenes
+    sample = s[::3, ::3].ravel()
+    k = max(sample.size - max(sample.size // 5000, 1), 0)
+    strong = float(np.partition(sample, k)[k]) if sample.size else 0.0
+    peak = (s == cv2.dilate(s, np.ones((5, 5), np.uint8))) & (s > max(0.05 * strong, 1e-6))
+    ys, xs = np.nonzero(peak)
+    return np.column_stack([xs, ys])
+
+
+def _candidate_boxes(gray: np.ndarray, n_points: int, max_boxes: int = 4) -> list[tuple[float, ...]]:
+    """Regions dense in regularly spaced saddle points, most board-like first.
+
+    Returns (x0, y0, x1, y1, spacing_estimate) in full-resolution pixels. Each pyramid level contributes its
+    densest clusters; they are ranked by how even the nearest-neighbour distances are (a grid is even,
+    text and texture are not).
+    """
+    scored = []
+    level_img, scale, cell = gray, 1.0, 32
+    while min(level_img.shape) >= 3 * cell:
+        pts = _saddle_points(level_img)
+        if len(pts) >= n_points // 2:
+            h, w = level_img.shape
+            counts = np.zeros((h // cell + 1, w // cell + 1), np.float32)
+            np.add.at(counts, (pts[:, 1] // cell, pts[:, 0] // cell), 1)
+            density = cv2.boxFilter(counts, -1, (3, 3), normalize=False, borderType=cv2.BORDER_CONSTANT)
+            for _ in range(3):
+                r, c = np.unravel_index(np.argmax(density), density.shape)
+                if density[r, c] < 0.5 * n_points:
+                    break
+                density[max(r - 3, 0):r + 4, max(c - 3, 0):c + 4] = 0
+                near = (np.abs(pts[:, 0] // cell - c) <= 2) & (np.abs(pts[:, 1] // cell - r) <= 2)
+                if near.sum() > 6 * n_points:  # far too many saddles for one board: texture
+                    continue
+                (x0, y0), (x1, y1) = pts[near].min(axis=0), pts[near].max(axis=0)
+                spacing, unevenness = _nearest_neighbour_spacing(pts[near])
+                # pyrDown centres level pixel x on full-resolution pixel x * scale
+                box = (x0 * scale, y0 * scale, x1 * scale, y1 * scale, max(spacing * scale, 2.0))
+                scored.append((unevenness, box))
+        level_img, scale = cv2.pyrDown(level_img), scale * 2
+    boxes: list[tuple[float, ...]] = []
+    for _, box in sorted(scored, key=lambda item: item[0]):
+        if not any(_inside(box, b) for b in boxes):
+            boxes.append(box)
+    return boxes[:max_boxes]
+
+
+def _nearest_neighbour_spacing(pts: np.ndarray) -> tuple[float, float]:
+    """Median nearest-neighbour distance (the board's smaller corner spacing) and its relative spread."""
+    d = np.linalg.norm(pts[:, None, :] - pts[None, :, :], axis=-1).astype(np.float64)
+    np.fill_diagonal(d, np.inf)
+    nn = d.min(axis=1)
+    median = float(np.median(nn))
+    q25, q75 = np.percentile(nn, [25, 75])
+    return median, float((q75 - q25) / max(median, 1e-9))
+
+
+def _inside(a: tuple[float, ...], b: tuple[float, ...]) -> bool:
+    """Whether box a's centre lies in box b (a coarser level found the same board again)."""
+    cx, cy = (a[0] + a[2]) / 2, (a[1] + a[3]) / 2
+    return b[0] <= cx <= b[2] and b[1] <= cy <= b[3]
+
+
+def _board_homography(corners: np.ndarray, board: Board) -> np.ndarray | None:
+    """Least-squares homography from board coordinates in squares to the corners as detected."""
+    ii, jj = np.meshgrid(np.arange(board.cols), np.arange(board.rows))
+    plane = np.column_stack([ii.ravel(), jj.ravel()]).astype(np.float64)
+    H, _ = cv2.findHomography(plane, np.asarray(corners, np.float64).reshape(-1, 2), 0)
+    return H
+
+
+def _plausible(gray: np.ndarray, corners: np.ndarray, board: Board) -> bool:
+    """Reject grids a detector hallucinated in texture: they must be near-projective and alternate in colour."""
+    if not np.isfinite(corners).all():
+        return False
+    grid = corners.reshape(board.rows, board.cols, 2)
+    spacing = corner_spacing(grid)
+    H = _board_homography(corners, board)
+    if spacing < 1.5 or H is None:
+        return False
+    ii, jj = np.meshgrid(np.arange(board.cols), np.arange(board.rows))
+    plane = np.column_stack([ii.ravel(), jj.ravel()]).astype(np.float64)
+    fitted = cv2.perspectiveTransform(plane[None], H)[0]
+    # lens distortion bends a large board a little; a false grid is far off a homography
+    if np.sqrt(np.mean(np.sum((fitted - corners.reshape(-1, 2)) ** 2, axis=1))) > 0.25 * spacing:
+        return False
+    return checker_contrast(gray, H, board.cols, board.rows) > 3.0
+
+
+def _find_sb(gray: np.ndarray, board: Board, flags: int = 0) -> np.ndarray | None:
+    ok, corners = cv2.findChessboardCornersSB(gray, board.pattern_size, flags=flags)
+    return corners.reshape(-1, 2).astype(np.float64) if ok else None
+
+
+def _crop_for(gray: np.ndarray, box: tuple[float, ...]) -> tuple[np.ndarray, tuple[int, int, int, int]]:
+    """The box plus a margin for the outer squares, resampled so squares are about 14 px wide."""
+    h, w = gray.shape
+    x0, y0, x1, y1, spacing = box
+    margin = 2.5 * spacing + 8
+    cx0, cy0 = int(max(x0 - margin, 0)), int(max(y0 - margin, 0))
+    cx1, cy1 = int(min(x1 + margin + 1, w)), int(min(y1 + margin + 1, h))
+    crop = gray[cy0:cy1, cx0:cx1]
+    s = float(np.clip(_TARGET_SPACING_PX / spacing, 0.25, 3.0))
+    if abs(s - 1.0) > 0.15:
+        crop = cv2.resize(crop, None, fx=s, fy=s, interpolation=cv2.INTER_CUBIC if s > 1 else cv2.INTER_AREA)
+    return crop, (cx0, cy0, cx1, cy1)
+
+
+def _uncrop(found: np.ndarray, crop: np.ndarray, window: tuple[int, int, int, int]) -> np.ndarray:
+    cx0, cy0, cx1, cy1 = window
+    sx, sy = crop.shape[1] / (cx1 - cx0), crop.shape[0] / (cy1 - cy0)
+    return np.column_stack([(found[:, 0] + 0.5) / sx - 0.5 + cx0, (found[:, 1] + 0.5) / sy - 0.5 + cy0])
+
+
+def _pass_roi(gray: np.ndarray, board: Board) -> np.ndarray | None:
+    boxes = _candidate_boxes(gray, board.n_corners)
+    crops = [_crop_for(gray, box) for box in boxes]
+    found = []
+    # classic on a small crop takes ~1-2 ms against ~40 ms for SB: try it on every candidate, because a scene
+    # may hold a second, smaller board (a monitor showing the camera feed); the nearest (largest) one wins
+    for crop, window in crops:
+        ok, corners = cv2.findChessboardCorners(crop, board.pattern_size, flags=0)
+        if ok:
+            full = _uncrop(corners.reshape(-1, 2).astype(np.float64), crop, window)
+            if _plausible(gray, full, board):
+                found.append(full)
+    if not found and crops:  # SB rescues the most board-like candidate only
+        corners = _find_sb(*crops[0][:1], board)
+        if corners is not None:
+            full = _uncrop(corners, *crops[0])
+            if _plausible(gray, full, board):
+                found.append(full)
+    if not found:
+        return None
+    return max(found, key=lambda c: corner_spacing(c.reshape(board.rows, board.cols, 2)))
+
+
+def _pass_small(gray: np.ndarray, board: Board) -> np.ndarray | None:
+    """Classic detector on a pyramid level of 200..400 px: ~3 ms, and enough for boards with big squares.
+
+    (SB is no cheaper on a small image: it spends ~100 ms failing on any image without a board.)
+    """
+    small, scale = gray, 1
+    while max(small.shape) > 2 * _SMALL_SIDE_PX:
+        small, scale = cv2.pyrDown(small), scale * 2
+    flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_FAST_CHECK
+    ok, corners = cv2.findChessboardCorners(small, board.pattern_size, flags=flags)
+    # pyrDown centres level pixel x on full-resolution pixel x * scale
+    return corners.reshape(-1, 2).astype(np.float64) * scale if ok else None
+
+
+def _pass_classic(gray: np.ndarray, board: Board) -> np.ndarray | None:
+    flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+    ok, corners = cv2.findChessboardCorners(gray, board.pattern_size, flags=flags)
+    return corners.reshape(-1, 2).astype(np.float64) if ok else None
+
+
+_PASSES: dict[str, Callable[[np.ndarray, Board], np.ndarray | None]] = {
+    "small": _pass_small,
+    "roi": _pass_roi,
+    "sb": lambda gray, board: _find_sb(gray, board),
+    "sb_exhaustive": lambda gray, board: _find_sb(gray, board, cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY),
+    "classic": _pass_classic,
+}
+
+
+def refine_corners(gray: np.ndarray, grid: np.ndarray) -> np.ndarray:
+    """Sub-pixel corners with a window scaled to the corner spacing.
+
+    Parameters
+    ----------
+    gray : ndarray, shape (H, W), uint8
+    grid : ndarray, shape (rows, cols, 2), float64
+        Initial corners, pixels.
+
+    Returns
+    -------
+    refined : ndarray, shape (rows, cols, 2), float64
+        A new array; corners that moved by more than 0.4 x the spacing keep their initial position.
+    """
+    spacing = corner_spacing(grid)
+    half = int(np.clip(round(0.4 * spacing), 2, 11))
+    start = grid.reshape(-1, 1, 2).astype(np.float32)
+    out = cv2.cornerSubPix(gray, start.copy(), (half, half), (-1, -1), _SUBPIX_CRITERIA).reshape(grid.shape)
+    out = out.astype(np.float64)
+    moved = np.linalg.norm(out - grid, axis=-1) > 0.4 * spacing
+    out[moved] = grid[moved]
+    return out
+
+
+def _square_contrast(gray: np.ndarray, H: np.ndarray, corner: tuple[float, float], step: tuple[int, int]) -> float:
+    """Mean brightness of the two squares beside an outer corner square minus that square's brightness.
+
+    ``corner`` is the centre of the outer square in board units (squares); ``step`` points into the board.
+    """
+    u = np.array([-0.25, 0.0, 0.25])
+    du, dv = np.meshgrid(u, u)
+    offsets = np.column_stack([du.ravel(), dv.ravel()])
+    centres = np.array([corner, (corner[0] + step[0], corner[1]), (corner[0], corner[1] + step[1])])
+    pts = (centres[:, None, :] + offsets[None]).reshape(-1, 2)
+    img = cv2.perspectiveTransform(pts[None].astype(np.float64), H)[0].astype(np.float32)
+    vals = cv2.remap(gray, img[:, 0].reshape(1, -1), img[:, 1].reshape(1, -1), cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_REPLICATE).astype(np.float64).reshape(3, -1).mean(axis=1)
+    return float((vals[1] + vals[2]) / 2 - vals[0])
+
+
+def order_corners(gray: np.ndarray, corners: np.ndarray, board: Board) -> np.ndarray:
+    """Put detected corners in cellkit's board order.
+
+    Rows run along the board's x (``cols`` corners each), the grid has the board's own handedness as seen
+    from its printed side, and the square diagonally before corner 0 is black (the one beyond the last
+    corner is white on a board with one odd and one even dimension).
+
+    Parameters
+    ----------
+    gray : ndarray, shape (H, W), uint8
+    corners : ndarray, shape (n_points, 2)
+        Corners as a detector returned them (rows of ``cols`` corners, either end first).
+    board : Board
+
+    Returns
+    -------
+    ordered : ndarray, shape (rows, cols, 2), float64
+    """
+    grid = np.asarray(corners, dtype=np.float64).reshape(board.rows, board.cols, 2)
+    quad = np.array([grid[0, 0], grid[0, -1], grid[-1, -1], grid[-1, 0]])
+    signed_area = np.sum(quad[:, 0] * np.roll(quad[:, 1], -1) - np.roll(quad[:, 0], -1) * quad[:, 1])
+    if signed_area < 0:  # mirrored: the printed side is always seen with x right of y
+        grid = grid[:, ::-1]
+    H = _board_homography(grid, board)
+    if H is None:
+        return grid.copy()
+    first = _square_contrast(gray, H, (-0.5, -0.5), (1, 1))
+    last = _square_contrast(gray, H, (board.cols - 0.5, board.rows - 0.5), (-1, -1))
+    if first < last:  # the square before corner 0 is the brighter one: the detector started at the far end
+        grid = grid[::-1, ::-1]
+    return np.ascontiguousarray(grid)
+
+
+def detect_corners(gray: np.ndarray, board: Board, *, thorough: bool = False,
+                   passes: tuple[str, ...] | None = None) -> Detection:
+    """Find the board's inner corners in one image.
+
+    Parameters
+    ----------
+    gray : ndarray, shape (H, W), uint8
+        Grey image; not modified.
+    board : Board
+        Must be unambiguous (one odd and one even dimension).
+    thorough : bool
+        Also try the expensive passes (``THOROUGH_PASSES``) when the cheap ones fail.
+    passes : tuple of str, optional
+        Run exactly these passes in this order instead (names from ``CHEAP_PASSES + THOROUGH_PASSES``).
+
+    Returns
+    -------
+    Detection
+        Corners (n_points, 2) in board order, refined to sub-pixel, with their quality; or not found.
+
+    Raises
+    ------
+    BoardError
+        For an ambiguous board, whose corner order cannot be made consistent across cameras.
+    """
+    board.require_unambiguous()
+    gray = np.ascontiguousarray(gray)
+    if gray.ndim != 2 or gray.dtype != np.uint8:
+        raise ValueError(f"detect_corners needs a 2-D uint8 image, got {gray.dtype} {gray.shape}")
+    order = passes if passes is not None else CHEAP_PASSES + (THOROUGH_PASSES if thorough else ())
+    for name in order:
+        raw = _PASSES[name](gray, board)
+        if raw is None or not _plausible(gray, raw, board):
+            continue
+        grid = refine_corners(gray, order_corners(gray, raw, board))
+        quality = measure_quality(gray, grid, board.object_points()[:, :2])
+        return Detection(grid.reshape(-1, 2), quality, name, thorough)
+    return Detection(None, None, "", thorough)
+
+
+# Inner-corner sizes people commonly print, tried by `diagnose_board` (cols >= rows; OpenCV finds either way).
+COMMON_BOARDS = ((9, 6), (7, 4), (8, 6), (7, 5), (6, 4), (8, 5), (10, 7), (9, 7), (7, 6), (5, 4), (6, 5),
+                 (10, 6), (11, 8), (11, 7), (8, 4), (5, 3), (4, 3), (12, 9), (13, 9), (9, 5))
+
+
+def diagnose_board(gray: np.ndarray, board: Board) -> str | None:
+    """Explain why ``board`` is never found in an image by looking for other board sizes.
+
+    Parameters
+    ----------
+    gray : ndarray, shape (H, W), uint8
+        An image in which ``board`` was not found.
+    board : Board
+        The board the user specified.
+
+    Returns
+    -------
+    hint : str or None
+        E.g. ``"found a 9 x 6 board (inner corners) where 7 x 4 was given: is --board wrong?"``, or None when
+        no other common size is found either.
+    """
+    gray = np.ascontiguousarray(gray)
+    given = tuple(sorted((board.cols, board.rows), reverse=True))
+    # squares counted instead of inner corners is the usual mistake, so try one less/more first
+    first = [(board.cols - 1, board.rows - 1), (board.cols + 1, board.rows + 1)]
+    for cols, rows in first + [b for b in COMMON_BOARDS if b not in first]:
+        if min(cols, rows) < 2 or tuple(sorted((cols, rows), reverse=True)) == given:
+            continue
+        probe = Board(cols, rows, board.square_mm)
+        if _pass_roi(gray, probe) is not None or _find_sb(gray, probe) is not None:
+            return (f"found a {cols} x {rows} board (inner corners) where {board.cols} x {board.rows} was given: "
+                    "is --board wrong?")
+    return None
