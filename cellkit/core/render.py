@@ -1,9 +1,10 @@
 """Vectorised renderer of a planar checkerboard seen by a distorted pinhole camera.
 
 Every pixel's ray is undistorted once per camera (cached), intersected with the board plane, and the
-checker is shaded with an exact box filter over the pixel's footprint on the board (the 1-D box filter
-of a square wave is a difference of triangle waves), so square edges pass through the pixels whose
-centre ray hits them: the true projected corners are exactly where the rendered corners are.
+checker is shaded with a box filter over the board-aligned bounding box of the pixel's footprint (for
+this separable pattern the box filter is exact per axis: differences of triangle waves). The filter is
+symmetric about each pixel centre, so a square edge passes exactly through the pixels whose centre ray
+hits it: the true projected corners are where the rendered corners are (measured < 0.02 px).
 Only the pixels in the board's bounding box are shaded when that box is known to be safe.
 """
 
@@ -67,14 +68,18 @@ def _triangle(u: np.ndarray, period_half: float) -> np.ndarray:
     return period_half - np.abs(np.mod(u, 2.0 * period_half) - period_half)
 
 
-def _square_wave_box(u: np.ndarray, h: np.ndarray, s: float) -> np.ndarray:
-    """Mean of the square wave over [u - h, u + h]: exactly 0 on every edge u = k s, whatever h."""
-    return (_triangle(u + h, s) - _triangle(u - h, s)) / (2.0 * h)
+def _masked_wave_box(u: np.ndarray, h: np.ndarray, s: float, lo: float, hi: float) -> np.ndarray:
+    """Mean over [u - h, u + h] of the square wave restricted to [lo, hi] (zero outside).
+
+    Exactly 0 on every edge u = k s inside, whatever h (the triangle wave is even about each edge).
+    """
+    a, b = np.clip(u - h, lo, hi), np.clip(u + h, lo, hi)
+    return (_triangle(b, s) - _triangle(a, s)) / (2.0 * h)
 
 
 def _interval_box(u: np.ndarray, h: np.ndarray, lo: float, hi: float) -> np.ndarray:
     """Fraction of [u - h, u + h] inside [lo, hi]."""
-    return np.clip((np.minimum(u + h, hi) - np.maximum(u - h, lo)) / (2.0 * h), 0.0, 1.0)
+    return (np.clip(u + h, lo, hi) - np.clip(u - h, lo, hi)) / (2.0 * h)
 
 
 def _board_window(camera: CameraModel, board: Board, R: np.ndarray, t: np.ndarray, margin_mm: float):
@@ -136,9 +141,12 @@ def _shade(rx, ry, board, R, t, margin_mm, levels, background) -> np.ndarray:
     coverage[~valid] = 0.0
     camera_in_board = -R.T @ t
     if camera_in_board[2] < 0:  # the printed side faces the camera (board z points away from it)
-        checker = _interval_box(u, h_u, -s, board.cols * s) * _interval_box(v, h_v, -s, board.rows * s)
-        # Square (0, 0), diagonally before corner 0, has both waves at -1: product +1 = black.
-        black_fraction = checker * (0.5 + 0.5 * _square_wave_box(u, h_u, s) * _square_wave_box(v, h_v, s))
+        # Black = inside the checker where both square waves agree; square (0, 0), diagonally before
+        # corner 0, has both at -1. The box filter of this separable pattern is exact per axis.
+        lo, hi_u, hi_v = -s, board.cols * s, board.rows * s
+        checker = _interval_box(u, h_u, lo, hi_u) * _interval_box(v, h_v, lo, hi_v)
+        agree = _masked_wave_box(u, h_u, s, lo, hi_u) * _masked_wave_box(v, h_v, s, lo, hi_v)
+        black_fraction = 0.5 * (checker + agree)
         albedo = white - (white - black) * black_fraction
     else:
         albedo = np.float32(back)

@@ -199,13 +199,13 @@ def _trajectory(board: Board, cameras: tuple[CameraModel, ...], n_sets: int, see
             inward = -centers[near] * np.array([1.0, 1.0, 0.0])
             center = centers[near] + inward / np.linalg.norm(inward) * rng.uniform(600.0, 1300.0)
             center[2] = rng.uniform(50.0, 950.0)
-        if pick < 0.5:  # between two neighbouring cameras: both see it
+        if pick < 0.6:  # between two neighbouring cameras: both see it
             target = 0.5 * (centers[near] + centers[neighbour])
         elif pick < 0.9:
             target = centers[near]
         else:  # towards nobody in particular
             target = center + rng.normal(size=3) * 1000.0
-        facing = _tilted((target - center) / np.linalg.norm(target - center), np.radians(20.0), rng)
+        facing = _tilted((target - center) / np.linalg.norm(target - center), np.radians(15.0), rng)
         in_plane = rng.uniform(-0.6, 0.6) + (np.pi / 2 if rng.random() < 0.15 else 0.0)
         R = _board_axes(-facing, in_plane)
         t = center - R @ _board_center_local(board)
@@ -278,7 +278,7 @@ def view_truth(
     t_board_to_cam: np.ndarray,
     *,
     margin_px: float = 2.0,
-    max_angle_deg: float = 70.0,
+    max_angle_deg: float = 60.0,
     min_square_px: float = 4.0,
 ) -> ViewTruth:
     """True corners of one view and whether the whole board is visible in it.

@@ -68,7 +68,7 @@ def test_visible_views_have_every_corner_inside_the_image(cell):
             np.testing.assert_allclose(truth.corners, project_points(cell.board.object_points(), cam.K, cam.dist, R, t))
             if truth.visible:
                 w, h = cam.image_size
-                assert truth.facing and truth.view_angle_deg <= 70 and truth.square_px >= 4
+                assert truth.facing and truth.view_angle_deg <= 60 and truth.square_px >= 4
                 assert (truth.corners >= 2).all() and (truth.corners[:, 0] <= w - 3).all() and (truth.corners[:, 1] <= h - 3).all()
 
 
