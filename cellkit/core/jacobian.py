@@ -1,0 +1,317 @@
+"""Pinhole projection with OpenCV's 5-coefficient distortion and its analytic derivatives.
+
+The bundle adjustment projects board corners through two rigid transforms,
+``x_cam = R_cam (R_board X + t_board) + t_cam``, then the pinhole and distortion model.
+Everything here is vectorised over observations: one row per (camera, board pose, corner).
+Rotations are rotation vectors; their derivative uses the left Jacobian of SO(3),
+``d(R(r) v)/dr = -[R(r) v]_x J_l(r)``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse
+
+from cellkit.core.geometry import rotvec_to_matrix
+
+#: Order of the nine intrinsic parameters of one camera.
+INTRINSIC_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrices [v]_x, shape (..., 3, 3), of vectors (..., 3)."""
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    zero = np.zeros_like(x)
+    return np.stack([zero, -z, y, z, zero, -x, -y, x, zero], axis=-1).reshape(v.shape[:-1] + (3, 3))
+
+
+def left_jacobian(rotvec: np.ndarray) -> np.ndarray:
+    """Left Jacobian of SO(3), shape (..., 3, 3), for rotation vectors (..., 3) in radians."""
+    rotvec = np.asarray(rotvec, dtype=np.float64)
+    theta2 = np.sum(rotvec * rotvec, axis=-1)[..., None, None]
+    theta = np.sqrt(theta2)
+    small = theta2 < 1e-12
+    safe = np.where(small, 1.0, theta)
+    # Series expansions near zero avoid 0/0: (1 - cos)/t^2 -> 1/2, (t - sin)/t^3 -> 1/6.
+    a = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(safe)) / (safe * safe))
+    b = np.where(small, 1.0 / 6.0 - theta2 / 120.0, (safe - np.sin(safe)) / (safe * safe * safe))
+    S = skew(rotvec)
+    return np.eye(3) + a * S + b * (S @ S)
+
+
+def intrinsics_vector(K: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """Pack (C, 3, 3) camera matrices and (C, 5) distortions into (C, 9) in `INTRINSIC_NAMES` order."""
+    K = np.asarray(K, dtype=np.float64)
+    dist = np.asarray(dist, dtype=np.float64)
+    return np.stack([K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2], *dist[:, :5].T], axis=1)
+
+
+def intrinsics_matrices(intr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Inverse of `intrinsics_vector`: (C, 9) -> K (C, 3, 3), dist (C, 5) (zero skew)."""
+    K = np.zeros((len(intr), 3, 3))
+    K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2], K[:, 2, 2] = intr[:, 0], intr[:, 1], intr[:, 2], intr[:, 3], 1.0
+    return K, intr[:, 4:9].copy()
+
+
+def project_observations(
+    board_points: np.ndarray,
+    intr: np.ndarray,
+    cam_rotvec: np.ndarray,
+    cam_t: np.ndarray,
+    board_rotvec: np.ndarray,
+    board_t: np.ndarray,
+    index: tuple[np.ndarray, np.ndarray, np.ndarray],
+    with_jacobian: bool = False,
+):
+    """Project board corners through a board pose and a camera pose, optionally with derivatives.
+
+    Parameters
+    ----------
+    board_points : ndarray, shape (N, 3), mm
+        Corner coordinates on the board, one row per observation.
+    intr : ndarray, shape (C, 9)
+        fx, fy, cx, cy, k1, k2, p1, p2, k3 per camera.
+    cam_rotvec, cam_t : ndarray, shape (Q, 3)
+        World -> camera poses (rotation vector, radians; translation, mm).
+    board_rotvec, board_t : ndarray, shape (B, 3)
+        Board -> world poses.
+    index : (camera, camera pose, board pose), each an int ndarray of shape (N,)
+        Which intrinsics, camera pose and board pose each observation uses.
+    with_jacobian : bool
+        Also return the derivatives.
+
+    Returns
+    -------
+    uv : ndarray, shape (N, 2), pixels
+    d_intr : ndarray, shape (N, 2, 9)
+        Only with ``with_jacobian``: d(u, v)/d(intrinsics).
+    d_cam : ndarray, shape (N, 2, 6)
+        d(u, v)/d(camera rotvec, camera t).
+    d_board : ndarray, shape (N, 2, 6)
+        d(u, v)/d(board rotvec, board t).
+    """
+    cam_i, pose_i, board_i = index
+    # Rotations are computed once per pose and gathered: far cheaper than once per observation.
+    R_c = rotvec_to_matrix(cam_rotvec)[pose_i]
+    R_b = rotvec_to_matrix(board_rotvec)[board_i]
+    rotated_b = np.einsum("nij,nj->ni", R_b, board_points)
+    world = rotated_b + board_t[board_i]
+    rotated_c = np.einsum("nij,nj->ni", R_c, world)
+    cam = rotated_c + cam_t[pose_i]
+    inv_z = 1.0 / cam[:, 2]
+    x = cam[:, 0] * inv_z
+    y = cam[:, 1] * inv_z
+    fx, fy, cx, cy, k1, k2, p1, p2, k3 = intr[cam_i].T
+    r2 = x * x + y * y
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+    yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+    uv = np.stack([fx * xd + cx, fy * yd + cy], axis=1)
+    if not with_jacobian:
+        return uv
+
+    n = len(x)
+    d_intr = np.zeros((n, 2, 9))
+    d_intr[:, 0, 0] = xd
+    d_intr[:, 1, 1] = yd
+    d_intr[:, 0, 2] = 1.0
+    d_intr[:, 1, 3] = 1.0
+    r4 = r2 * r2
+    d_intr[:, 0, 4:9] = np.stack([x * r2, x * r4, 2.0 * x * y, r2 + 2.0 * x * x, x * r4 * r2], axis=1) * fx[:, None]
+    d_intr[:, 1, 4:9] = np.stack([y * r2, y * r4, r2 + 2.0 * y * y, 2.0 * x * y, y * r4 * r2], axis=1) * fy[:, None]
+
+    # d(xd, yd)/d(x, y), then d(u, v)/d(camera-frame point) with x = X/Z, y = Y/Z: shape (N, 2, 3).
+    d_radial = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
+    dxd_dy = 2.0 * x * y * d_radial + 2.0 * p1 * x + 2.0 * p2 * y
+    du_dx = fx * (radial + 2.0 * x * x * d_radial + 2.0 * p1 * y + 6.0 * p2 * x)
+    du_dy = fx * dxd_dy
+    dv_dx = fy * dxd_dy
+    dv_dy = fy * (radial + 2.0 * y * y * d_radial + 6.0 * p1 * y + 2.0 * p2 * x)
+    d_point = np.empty((n, 2, 3))
+    d_point[:, 0, 0] = du_dx * inv_z
+    d_point[:, 0, 1] = du_dy * inv_z
+    d_point[:, 0, 2] = -(du_dx * x + du_dy * y) * inv_z
+    d_point[:, 1, 0] = dv_dx * inv_z
+    d_point[:, 1, 1] = dv_dy * inv_z
+    d_point[:, 1, 2] = -(dv_dx * x + dv_dy * y) * inv_z
+
+    d_cam = np.empty((n, 2, 6))
+    J_c = left_jacobian(cam_rotvec)[pose_i]
+    d_cam[:, :, :3] = -d_point @ skew(rotated_c) @ J_c
+    d_cam[:, :, 3:] = d_point
+    d_world = d_point @ R_c
+    J_b = left_jacobian(board_rotvec)[board_i]
+    d_board = np.empty((n, 2, 6))
+    d_board[:, :, :3] = -d_world @ skew(rotated_b) @ J_b
+    d_board[:, :, 3:] = d_world
+    return uv, d_intr, d_cam, d_board
+
+
+class SparseProblem:
+    """Parameter layout, residuals and sparse Jacobian of one bundle-adjustment problem.
+
+    Parameters are laid out as [free intrinsics, free camera poses, board poses (6 each)]. Board poses
+    never share an observation's row with each other, so the normal equations have a block-diagonal
+    board part that `solve_levenberg_marquardt` eliminates by the Schur complement.
+
+    Parameters
+    ----------
+    points : ndarray, shape (N, 3)
+        Board coordinates of each observed corner, mm.
+    uv : ndarray, shape (N, 2)
+        Detected pixels.
+    index : (camera, camera pose, board pose) int arrays of shape (N,)
+    intr : ndarray, shape (C, 9)
+        Intrinsics (initial values, and the values of fixed entries).
+    cam_pose, board_pose : ndarray, shapes (Q, 6), (B, 6)
+        Rotation vector and translation of each camera pose and board pose.
+    intr_free, pose_free : bool ndarray, shapes (C, 9), (Q, 6)
+        Which intrinsics and camera-pose entries are optimised.
+    """
+
+    def __init__(self, points, uv, index, intr, cam_pose, board_pose, intr_free, pose_free):
+        self.points, self.uv, self.index = points, uv, index
+        self.intr, self.cam_pose, self.board_pose = intr, cam_pose, board_pose
+        self.intr_free, self.pose_free = intr_free, pose_free
+        n_i, n_c = int(intr_free.sum()), int(pose_free.sum())
+        self.n_global = n_i + n_c
+        intr_col = np.full(intr.shape, -1)
+        intr_col[intr_free] = np.arange(n_i)
+        pose_col = np.full(cam_pose.shape, -1)
+        pose_col[pose_free] = n_i + np.arange(n_c)
+        board_col = n_i + n_c + np.arange(board_pose.size).reshape(board_pose.shape)
+        self.n_params = n_i + n_c + board_pose.size
+        cam_i, pose_i, board_i = index
+        cols = np.concatenate([intr_col[cam_i], pose_col[pose_i], board_col[board_i]], axis=1)
+        keep = np.repeat((cols >= 0)[:, None, :], 2, axis=1)
+        # Block entries are laid out row by row, so the masked values are already in CSR order.
+        self._keep = keep
+        self._indices = np.broadcast_to(cols[:, None, :], keep.shape)[keep]
+        self._indptr = np.concatenate([[0], np.cumsum(keep.sum(axis=2).ravel())])
+
+    def pack(self) -> np.ndarray:
+        """The parameter vector of the current values."""
+        return np.concatenate([self.intr[self.intr_free], self.cam_pose[self.pose_free], self.board_pose.ravel()])
+
+    def unpack(self, x: np.ndarray):
+        """(intrinsics (C, 9), camera poses (Q, 6), board poses (B, 6)) from a parameter vector."""
+        n_i = int(self.intr_free.sum())
+        intr = self.intr.copy()
+        intr[self.intr_free] = x[:n_i]
+        cam_pose = self.cam_pose.copy()
+        cam_pose[self.pose_free] = x[n_i : self.n_global]
+        return intr, cam_pose, x[self.n_global :].reshape(self.board_pose.shape)
+
+    def project(self, x: np.ndarray, with_jacobian: bool = False):
+        intr, cam, board = self.unpack(x)
+        return project_observations(
+            self.points, intr, cam[:, :3], cam[:, 3:], board[:, :3], board[:, 3:], self.index, with_jacobian
+        )
+
+    def residuals(self, x: np.ndarray) -> np.ndarray:
+        """Projection minus detection, flattened (2N,)."""
+        return (self.project(x) - self.uv).ravel()
+
+    def jacobian(self, x: np.ndarray) -> scipy.sparse.csr_matrix:
+        """Analytic d(residuals)/d(parameters), sparse (2N, n_params)."""
+        _, d_intr, d_cam, d_board = self.project(x, with_jacobian=True)
+        data = np.concatenate([d_intr, d_cam, d_board], axis=2)[self._keep]
+        return scipy.sparse.csr_matrix((data, self._indices, self._indptr), shape=(2 * len(self.uv), self.n_params))
+
+    def subset(self, rows: np.ndarray, x: np.ndarray) -> "SparseProblem":
+        """The same problem restricted to observations ``rows``, starting from ``x``."""
+        intr, cam, board = self.unpack(x)
+        index = tuple(i[rows] for i in self.index)
+        return SparseProblem(self.points[rows], self.uv[rows], index, intr, cam, board, self.intr_free, self.pose_free)
+
+
+def _robust(loss: str, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """rho(s) and rho'(s) of scipy's losses, for s = (residual length / f_scale)^2."""
+    if loss == "linear":
+        return s, np.ones_like(s)
+    if loss == "soft_l1":
+        root = np.sqrt(1.0 + s)
+        return 2.0 * (root - 1.0), 1.0 / root
+    if loss == "huber":
+        big = s > 1.0
+        root = np.sqrt(np.where(big, s, 1.0))
+        return np.where(big, 2.0 * root - 1.0, s), np.where(big, 1.0 / root, 1.0)
+    if loss == "cauchy":
+        return np.log1p(s), 1.0 / (1.0 + s)
+    raise ValueError(f"unknown loss {loss!r}; use linear, soft_l1, huber or cauchy")
+
+
+def solve_levenberg_marquardt(problem: SparseProblem, x0, *, loss="linear", f_scale=1.0, max_iterations=100,
+                              ftol=1e-12, xtol=1e-10, callback=None):
+    """Minimise 0.5 f^2 sum rho(|e_i|^2 / f^2) over corner residuals e_i by Levenberg-Marquardt.
+
+    The robust loss acts on each corner's residual length (iteratively reweighted). Each step solves
+    the damped normal equations by eliminating the 6 x 6 board-pose blocks (Schur complement), so the
+    cost per iteration is one Jacobian and a dense solve of the small camera system.
+
+    Returns
+    -------
+    x : ndarray (n_params,)
+    cost : float
+    n_iterations : int
+    converged : bool
+    message : str
+    """
+    ng, n_board = problem.n_global, problem.board_pose.shape[0]
+
+    def evaluate(x):
+        e = problem.residuals(x).reshape(-1, 2)
+        rho, drho = _robust(loss, np.sum(e * e, axis=1) / f_scale**2)
+        return e, 0.5 * f_scale**2 * float(np.sum(rho)), drho
+
+    x = np.asarray(x0, dtype=np.float64).copy()
+    e, cost, w = evaluate(x)
+    lam, message, converged = 1e-4, "maximum number of iterations reached", False
+    for it in range(1, max_iterations + 1):
+        J = problem.jacobian(x)
+        Jw = scipy.sparse.diags(np.repeat(w, 2)) @ J
+        H = (J.T @ Jw).tocsr()
+        g = Jw.T @ e.ravel()
+        U = H[:ng, :ng].toarray()
+        W = H[:ng, ng:]
+        V = H[ng:, ng:].tocoo()
+        blocks = np.zeros((n_board, 6, 6))
+        blocks[V.row // 6, V.row % 6, V.col % 6] = V.data
+        while True:
+            Ud = U + lam * np.diag(np.diag(U))
+            Vd = blocks + lam * blocks * np.eye(6)
+            V_inv = np.linalg.inv(Vd)
+            V_inv_sp = _block_diag(V_inv)
+            WV = (W @ V_inv_sp).tocsr()
+            S = Ud - (WV @ W.T).toarray()
+            rhs = -g[:ng] + WV @ g[ng:]
+            try:
+                dg = np.linalg.solve(S, rhs) if ng else np.zeros(0)
+            except np.linalg.LinAlgError:
+                dg = np.linalg.lstsq(S, rhs, rcond=None)[0]
+            db = -(V_inv_sp @ (g[ng:] + W.T @ dg))
+            dx = np.concatenate([dg, db])
+            x_new = x + dx
+            e_new, cost_new, w_new = evaluate(x_new)
+            if np.isfinite(cost_new) and cost_new <= cost:
+                break
+            lam *= 10.0
+            if lam > 1e12:
+                return x, cost, it, converged, "no step decreases the cost"
+        small_step = np.linalg.norm(dx) <= xtol * (np.linalg.norm(x) + xtol)
+        small_gain = cost - cost_new <= ftol * cost
+        x, e, cost, w = x_new, e_new, cost_new, w_new
+        lam = max(lam / 3.0, 1e-12)
+        if callback is not None:
+            callback(it, cost)
+        if small_step or small_gain:
+            return x, cost, it, True, "converged: " + ("step below xtol" if small_step else "cost change below ftol")
+    return x, cost, max_iterations, converged, message
+
+
+def _block_diag(blocks: np.ndarray) -> scipy.sparse.csr_matrix:
+    """Block-diagonal sparse matrix of (B, 6, 6) blocks."""
+    n = len(blocks)
+    rows = (np.arange(n)[:, None, None] * 6 + np.arange(6)[None, :, None]).repeat(6, axis=2)
+    cols = (np.arange(n)[:, None, None] * 6 + np.arange(6)[None, None, :]).repeat(6, axis=1)
+    return scipy.sparse.csr_matrix((blocks.ravel(), (rows.ravel(), cols.ravel())), shape=(6 * n, 6 * n))
