@@ -82,19 +82,26 @@ def _interval_box(u: np.ndarray, h: np.ndarray, lo: float, hi: float) -> np.ndar
     return (np.clip(u + h, lo, hi) - np.clip(u - h, lo, hi)) / (2.0 * h)
 
 
+def board_outline(board: Board, pad_mm: float = 0.0, per_side: int = 9) -> np.ndarray:
+    """Points along the outline of the squares grown by ``pad_mm``.
+
+    Returns
+    -------
+    points : ndarray, shape (4 * per_side, 3), mm, board frame (z = 0)
+    """
+    s = board.square_mm
+    lo_u, hi_u = -s - pad_mm, board.cols * s + pad_mm
+    lo_v, hi_v = -s - pad_mm, board.rows * s + pad_mm
+    k = np.linspace(0.0, 1.0, per_side)
+    u = np.concatenate([lo_u + (hi_u - lo_u) * k, lo_u + (hi_u - lo_u) * k, np.full_like(k, lo_u), np.full_like(k, hi_u)])
+    v = np.concatenate([np.full_like(k, lo_v), np.full_like(k, hi_v), lo_v + (hi_v - lo_v) * k, lo_v + (hi_v - lo_v) * k])
+    return np.stack([u, v, np.zeros_like(u)], axis=1)
+
+
 def _board_window(camera: CameraModel, board: Board, R: np.ndarray, t: np.ndarray, margin_mm: float):
     """Pixel box (x0, x1, y0, y1) holding the board, None when it misses the image, 'full' when unsure."""
-    s = board.square_mm
-    lo_u, hi_u = -s - margin_mm, board.cols * s + margin_mm
-    lo_v, hi_v = -s - margin_mm, board.rows * s + margin_mm
-    k = np.linspace(0.0, 1.0, 33)
-    edges = np.concatenate([
-        np.stack([lo_u + (hi_u - lo_u) * k, np.full_like(k, lo_v)], 1),
-        np.stack([lo_u + (hi_u - lo_u) * k, np.full_like(k, hi_v)], 1),
-        np.stack([np.full_like(k, lo_u), lo_v + (hi_v - lo_v) * k], 1),
-        np.stack([np.full_like(k, hi_u), lo_v + (hi_v - lo_v) * k], 1),
-    ])
-    cam = edges @ R[:, :2].T + t
+    edges = board_outline(board, margin_mm, 33)
+    cam = edges @ R.T + t
     if (cam[:, 2] <= 1e-6).any():
         return "full"
     xy = cam[:, :2] / cam[:, 2:3]

@@ -18,6 +18,7 @@ from cellkit.core.board import Board
 from cellkit.core.calibration import CameraModel
 from cellkit.core.geometry import compose, project_points, rotvec_to_matrix
 from cellkit.core.observations import Observations
+from cellkit.core.render import board_outline
 
 TABLE_TOP_ABOVE_FLOOR_MM = 800.0
 SET_SPACING_MS = 500
@@ -303,27 +304,15 @@ def view_truth(
     """
     R, t = np.asarray(R_board_to_cam, float), np.asarray(t_board_to_cam, float)
     corners = project_points(board.object_points(), camera.K, camera.dist, R, t)
-    s = board.square_mm
-    k = np.linspace(0.0, 1.0, 9)
-    lo_u, hi_u, lo_v, hi_v = -s, board.cols * s, -s, board.rows * s
-    outline = np.concatenate([
-        np.stack([lo_u + (hi_u - lo_u) * k, np.full_like(k, lo_v)], 1),
-        np.stack([lo_u + (hi_u - lo_u) * k, np.full_like(k, hi_v)], 1),
-        np.stack([np.full_like(k, lo_u), lo_v + (hi_v - lo_v) * k], 1),
-        np.stack([np.full_like(k, hi_u), lo_v + (hi_v - lo_v) * k], 1),
-    ])
-    outline_cam = np.column_stack([outline, np.zeros(len(outline))]) @ R.T + t
+    outline = board_outline(board)
+    outline_cam = outline @ R.T + t
     w, h = camera.image_size
-    in_frame = False
-    if (outline_cam[:, 2] > 1.0).all():
-        xy = outline_cam[:, :2] / outline_cam[:, 2:3]
-        # Only trust the distortion polynomial near the image (it folds back far outside it).
-        if (np.abs(xy[:, 0]) < 1.6 * w / camera.K[0, 0]).all() and (np.abs(xy[:, 1]) < 1.6 * h / camera.K[1, 1]).all():
-            px = project_points(np.column_stack([outline, np.zeros(len(outline))]), camera.K, camera.dist, R, t)
-            in_frame = bool(
-                (px[:, 0] >= margin_px).all() and (px[:, 0] <= w - 1 - margin_px).all()
-                and (px[:, 1] >= margin_px).all() and (px[:, 1] <= h - 1 - margin_px).all()
-            )
+    z = np.maximum(outline_cam[:, 2], 1e-9)
+    # Only trust the distortion polynomial near the image (it folds back far outside it).
+    near_image = (outline_cam[:, 2] > 1.0).all() and (np.abs(outline_cam[:, 0] / z) < 1.6 * w / camera.K[0, 0]).all() \
+        and (np.abs(outline_cam[:, 1] / z) < 1.6 * h / camera.K[1, 1]).all()
+    px = project_points(outline, camera.K, camera.dist, R, t)
+    in_frame = bool(near_image and ((px >= margin_px) & (px <= np.array([w, h]) - 1 - margin_px)).all())
     facing = bool((-R.T @ t)[2] < 0)
     center = R @ _board_center_local(board) + t
     cos_angle = abs(R[:, 2] @ center) / np.linalg.norm(center)

@@ -143,8 +143,8 @@ def write_synth_session(
     tasks = []  # (camera index, R, t, rng key, path)
     closeups = {}
     for c, (cam, views) in enumerate(zip(cell.cameras, cell.closeups)):
-        folder = root / "intrinsics" / cam.name
-        folder.mkdir(parents=True)
+        if views:
+            (root / "intrinsics" / cam.name).mkdir(parents=True)
         entries = []
         for i, view in enumerate(views):
             name = f"intrinsics/{cam.name}/{i:03d}.png"

@@ -99,6 +99,12 @@ def test_refuses_a_folder_that_is_not_empty(tmp_path):
     assert (tmp_path / "notes.txt").read_text() == "keep me"
 
 
+def test_no_closeups_means_no_intrinsics_folder(tmp_path):
+    root = write_synth_session(tmp_path / "s", n_sets=1, n_closeups=0, n_cameras=2, jobs=1)
+    assert not (root / "intrinsics").exists()
+    assert read_session(root).closeups == {}
+
+
 def test_read_truth_rejects_other_files(tmp_path):
     (tmp_path / "truth.json").write_text(json.dumps({"format": "something/1"}))
     with pytest.raises(InputError, match="cellkit.synth_truth/1"):
