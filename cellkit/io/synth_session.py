@@ -282,3 +282,23 @@ def read_synth_truth(path: str | Path) -> SynthTruth:
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise InputError(f"{path}: malformed {TRUTH_FORMAT} file ({exc!r})") from None
+
+
+def compare_with_truth(calibration, path: str | Path) -> str:
+    """Per-camera errors of ``calibration`` against a synthetic session's truth, as a text table.
+
+    Parameters
+    ----------
+    calibration : cellkit.core.calibration.Calibration
+    path : str or Path
+        The session folder or its ``truth.json``.
+
+    Returns
+    -------
+    str
+        Rotation (deg), camera-centre (mm), focal (%) and principal-point (px) errors per camera, worst last.
+    """
+    from cellkit.core.accuracy import compare_to_truth, format_truth_table
+
+    truth = read_synth_truth(path)
+    return format_truth_table(compare_to_truth(calibration, list(truth.cameras)))

@@ -10,7 +10,7 @@ import pytest
 from cellkit.core.errors import InputError
 from cellkit.core.synth import synthesize_cell, view_truth
 from cellkit.io.session import read_session
-from cellkit.io.synth_session import TRUTH_FORMAT, read_synth_truth, write_synth_session
+from cellkit.io.synth_session import TRUTH_FORMAT, compare_with_truth, read_synth_truth, write_synth_session
 
 SIZE = dict(seed=4, n_sets=5, n_closeups=2, n_cameras=3)
 
@@ -114,3 +114,21 @@ def test_read_truth_rejects_other_files(tmp_path):
         read_synth_truth(tmp_path / "truth.json")
     with pytest.raises(InputError, match="no such truth file"):
         read_synth_truth(tmp_path / "missing.json")
+
+
+def test_compare_with_truth_reports_zero_error_for_the_truth(session):
+    from cellkit.core.calibration import Calibration
+    from cellkit.core.synth import truth_in_reference_frame
+
+    root, _ = session
+    truth = read_synth_truth(root)
+    exact = Calibration(truth.board, "cam1", truth_in_reference_frame(truth.cameras, 0))
+    table = compare_with_truth(exact, root)
+    worst = [float(v) for v in table.splitlines()[-1].split()[1:]]
+    assert worst == pytest.approx([0.0, 0.0, 0.0, 0.0], abs=1e-3)
+    K = truth.cameras[1].K.copy()
+    K[0, 0] *= 1.01
+    cams = list(exact.cameras)
+    cams[1] = type(cams[1])(cams[1].name, cams[1].image_size, K, cams[1].dist, cams[1].R, cams[1].t)
+    worst = [float(v) for v in compare_with_truth(Calibration(truth.board, "cam1", tuple(cams)), root).splitlines()[-1].split()[1:]]
+    assert worst[2] == pytest.approx(1.0, abs=1e-3)
