@@ -120,7 +120,6 @@ def calibrate_rig(
     """
     from cellkit.core.bundle import bundle_adjust
     from cellkit.core.pairs import initial_rig
-    from cellkit.core.pso import pso_refine
 
     report = progress or (lambda stage, fraction: None)
     if method not in METHODS:
@@ -153,12 +152,14 @@ def calibrate_rig(
         K, dist, R, t = result.K, result.dist, result.R, result.t
         board_R, board_t, residuals = result.board_R, result.board_t, result.residuals
     else:
+        from cellkit.core.pso import pso_refine
+
         result = pso_refine(corners, board, K0, dist0, rig.R, rig.t, rig.board_R, rig.board_t, reference=ref)
         K, dist, R, t = K0, dist0, result.R, result.t
         board_R, board_t, residuals = result.board_R, result.board_t, result.residuals
     report("metrics", 0.9)
     cams = _cameras(obs, K, dist, R, t, intrinsics, residuals)
-    pairs = _pair_results(corners, board, rig, cams, initial_cams)
+    pairs, initial_mse = _pair_results(corners, board, rig, cams, initial_cams)
     rms_cam = per_camera_rms(residuals)
     metrics = {
         "rms_px": float(np.sqrt(np.nanmean(np.sum(residuals**2, axis=-1)))),
@@ -167,6 +168,7 @@ def calibrate_rig(
         "tree": [list(edge) for edge in rig.tree_names],
         "n_sets": int(obs.n_sets),
         "intrinsics_rms_px": {n: float(r.rms_px) for n, r in zip(names, intrinsics)},
+        "pair_mse_initial_px2": initial_mse,
     }
     if factory:
         metrics["factory_comparison"] = {
@@ -188,14 +190,13 @@ def _cameras(obs, K, dist, R, t, intrinsics, residuals=None) -> list[CameraModel
     ]
 
 
-def _pair_results(corners, board, rig, cams, initial_cams) -> list[PairResult]:
-    out = []
+def _pair_results(corners, board, rig, cams, initial_cams) -> tuple[list[PairResult], dict[str, float]]:
+    """Pair results with the final cross-camera MSE, and the same MSE for the chained start (Table 5.1)."""
+    index = {c.name: i for i, c in enumerate(cams)}
+    out, initial = [], {}
     for pair in rig.pairs:
-        a, b = obs_index(cams, pair.a), obs_index(cams, pair.b)
+        a, b = index[pair.a], index[pair.b]
         final = cross_camera_mse(corners[a], corners[b], board, cams[a], cams[b])
+        initial[f"{pair.a}-{pair.b}"] = cross_camera_mse(corners[a], corners[b], board, initial_cams[a], initial_cams[b])
         out.append(PairResult(pair.a, pair.b, pair.n_shared, pair.rms_px, final, pair.enabled))
-    return out
-
-
-def obs_index(cams: list[CameraModel], name: str) -> int:
-    return next(i for i, c in enumerate(cams) if c.name == name)
+    return out, initial
