@@ -244,15 +244,17 @@ def synthesize_people(seed: int = 0, n_users: int = 13, frames_per_zone: int = 2
             a = np.radians(ZONE_ANGLE_DEG[zone] + rng.uniform(-25.0, 25.0))
             r = ZONE_DISTANCE_MM[zone] + rng.uniform(-150.0, 150.0)
             t = np.arange(frames_per_zone) / rate_hz
-            goal = np.array([r * np.cos(a), r * np.sin(a), FLOOR_Z_MM])
             # the operator walks in from the previous zone; the annotator labels the whole clip with
             # the zone of the gesture, so the first frames are ambiguous as in real annotations
             walk = np.clip(np.arange(frames_per_zone) / (walk_fraction * frames_per_zone), 0.0, 1.0)
             walk = walk * walk * (3 - 2 * walk)
-            start = goal if previous is None else previous
-            root = start + walk[:, None] * (goal - start) + np.stack(
+            # walk around the table on an arc (polar interpolation), never through it
+            a0, r0 = (a, r) if previous is None else previous
+            turn = (a - a0 + np.pi) % (2 * np.pi) - np.pi
+            ang, rad = a0 + walk * turn, r0 + walk * (r - r0)
+            root = np.stack([rad * np.cos(ang), rad * np.sin(ang), np.full_like(t, FLOOR_Z_MM)], 1) + np.stack(
                 [25.0 * np.sin(2.1 * t + u), 25.0 * np.cos(1.7 * t + u), np.zeros_like(t)], 1)
-            previous = goal
+            previous = (a, r)
             yaw = np.arctan2(-root[:, 1], -root[:, 0]) + rng.uniform(-0.35, 0.35) + 0.1 * np.sin(1.3 * t)
             target = np.array([rng.uniform(-500, 500), rng.uniform(-300, 300), 10.0])
             phase = np.clip(np.sin(np.pi * np.clip(speed * t / t[-1] * 1.2 - 0.1, 0, 1)) * 1.3, 0, 1)
