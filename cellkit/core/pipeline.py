@@ -148,7 +148,9 @@ def calibrate_rig(
             if n:
                 closeups[c] = (obs.closeups[name], intrinsics[c].board_R[:n], intrinsics[c].board_t[:n])
         result = bundle_adjust(corners, board, K0, dist0, rig.R, rig.t, rig.board_R, rig.board_t,
-                               closeups=closeups, reference=ref, fix_intrinsics=fix_intrinsics)
+                               closeups=closeups, reference=ref, fix_intrinsics=fix_intrinsics,
+                               # k3 stays free where the intrinsics step found data to support it
+                               fit_k3=bool(np.any(dist0[:, 4] != 0)))
         K, dist, R, t = result.K, result.dist, result.R, result.t
         board_R, board_t, residuals = result.board_R, result.board_t, result.residuals
     else:
