@@ -194,8 +194,8 @@ def _trajectory(board: Board, cameras: tuple[CameraModel, ...], n_sets: int, see
         reach = rng.uniform(0.2, 1.5)  # from over the table centre to beyond its edge, near the cameras
         center = np.array([900.0 * reach * np.cos(walk), 650.0 * reach * np.sin(walk), rng.uniform(50.0, 950.0)])
         pick = rng.random()
-        near = order[int(rng.integers(len(cameras)))]
-        neighbour = order[(int(np.flatnonzero(order == near)[0]) + 1) % len(cameras)]
+        k = int(rng.integers(len(cameras)))
+        near, neighbour = order[k], order[(k + 1) % len(cameras)]  # neighbours by azimuth
         if rng.random() < 0.4:  # the person steps up to camera `near` and shows it the board from close by
             inward = -centers[near] * np.array([1.0, 1.0, 0.0])
             center = centers[near] + inward / np.linalg.norm(inward) * rng.uniform(600.0, 1300.0)
