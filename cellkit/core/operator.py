@@ -8,8 +8,6 @@ follows it from frame to frame.
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 
 from cellkit.core.keypoints import Schema, bounding_box, normalise_missing, to_openpose18
@@ -29,17 +27,19 @@ def skeleton_size(people: np.ndarray, min_confidence: float = 0.1, schema: Schem
     hidden behind the table still measures full size; falls back to the box diagonal with no bone.
     """
     people = normalise_missing(people)
-    op = to_openpose18(people, schema) if people.shape[-2] != 18 or schema not in (None, "openpose18") else people
+    is_op18 = people.shape[-2] == 18 and getattr(schema, "name", schema) in (None, "openpose18")
+    op = people if is_op18 else to_openpose18(people, schema)
     ok = op[..., 2] > min_confidence
     estimates = []
     for a, b, share in _BONES:
         length = np.linalg.norm(op[..., a, :2] - op[..., b, :2], axis=-1) / share
         estimates.append(np.where(ok[..., a] & ok[..., b], length, np.nan))
-    est = np.stack(estimates, axis=-1)
-    have = np.isfinite(est).any(axis=-1)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # people without bones: NaN, replaced below
-        height = np.nanmedian(est, axis=-1)
+    est = np.sort(np.stack(estimates, axis=-1), axis=-1)      # NaN sort last
+    count = np.isfinite(est).sum(axis=-1)
+    have = count > 0
+    lo = np.take_along_axis(est, np.maximum((count - 1) // 2, 0)[..., None], -1)[..., 0]
+    hi = np.take_along_axis(est, np.maximum(count // 2, 0)[..., None], -1)[..., 0]
+    height = np.where(count % 2 == 1, lo, 0.5 * (lo + hi))   # the median of the finite estimates
     box = bounding_box(people, min_confidence)
     diag = np.hypot(box[..., 2] - box[..., 0], box[..., 3] - box[..., 1])
     size = np.where(have, height, diag)
@@ -147,7 +147,7 @@ def operator_keypoints(people: dict, cameras: list[str], frames: list[int], sche
     out = np.full((len(cameras), len(frames), 18, 3), np.nan)
     out[..., 2] = 0.0
     for c, cam in enumerate(cameras):
-        track = track_operator([people.get((cam, f), np.zeros((0, 0, 3))) for f in frames], rule, schema)
-        if track.shape[1]:
-            out[c] = to_openpose18(track, schema)
+        seen = [people.get((cam, f), np.zeros((0, 0, 3))) for f in frames]
+        seen = [to_openpose18(p, schema) if len(p) else np.zeros((0, 18, 3)) for p in seen]
+        out[c] = track_operator(seen, rule, "openpose18")
     return out

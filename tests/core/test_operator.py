@@ -30,17 +30,20 @@ def test_lowest_neck_picks_the_far_bystander_largest_picks_the_operator(cell):
 
 def test_tracking_keeps_the_operator(cell):
     people = {}
+    frames = list(range(250))
     for c, cam in enumerate(cell.names):
-        for f in cell.frames:
+        for f in frames:
             persons = [cell.bystander[c, f], cell.keypoints[c, f]]  # bystander listed first on purpose
             people[(cam, int(f))] = np.stack([p for p in persons if (p[:, 2] > 0).any()] or [persons[1]])
-    picked = operator_keypoints(people, cell.names, list(map(int, cell.frames)), "openpose18")
+    truth = cell.keypoints[:, frames]
+    picked = operator_keypoints(people, cell.names, frames, "openpose18")
     both = np.array([[(cell.bystander[c, f, :, 2] > 0).any() and (cell.keypoints[c, f, :, 2] > 0).any()
-                      for f in range(len(cell.frames))] for c in range(len(cell.cameras))])
-    same = np.all(np.isclose(picked, cell.keypoints, equal_nan=True), axis=(-1, -2))
+                      for f in frames] for c in range(len(cell.cameras))])
+    assert both.sum() > 200
+    same = np.all(np.isclose(picked, truth, equal_nan=True), axis=(-1, -2))
     assert same[both].mean() > 0.97
-    seed_rule = operator_keypoints(people, cell.names, list(map(int, cell.frames)), "openpose18", "lowest_neck")
-    assert np.all(np.isclose(seed_rule, cell.keypoints, equal_nan=True), axis=(-1, -2))[both].mean() < 0.35
+    seed_rule = operator_keypoints(people, cell.names, frames, "openpose18", "lowest_neck")
+    assert np.all(np.isclose(seed_rule, truth, equal_nan=True), axis=(-1, -2))[both].mean() < 0.35
 
 
 def test_nobody_and_empty_people():
