@@ -146,11 +146,15 @@ def pair_graph(
     edges = []
     for i in range(len(names)):
         for j in range(i + 1, len(names)):
-            if shared[i, j] >= min_shared:
+            if shared[i, j] < min_shared:
+                continue
+            try:
                 edges.append(estimate_pair(
                     observations.corners[i], observations.corners[j], board, intrinsics[i], intrinsics[j],
                     (names[i], names[j]), poses_a=poses[i], poses_b=poses[j], enabled=(names[i], names[j]) not in off,
                 ))
+            except CalibrationError:
+                continue  # too few sets with a pose in both cameras: no edge (the tree reports what it cannot reach)
     return PairGraph(tuple(names), shared, tuple(edges), off, min_shared)
 
 
