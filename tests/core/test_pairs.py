@@ -109,8 +109,12 @@ def test_chaining_reaches_a_camera_the_reference_never_shares_a_set_with(ring):
     assert shared[0, 3] == 0  # cam1 and cam4 face each other across the table
     init = initial_rig(rig.observations, BOARD, intrinsics, "cam1")
     np.testing.assert_array_equal(rig.observations.corners, corners_before)
+    names = rig.observations.cameras
+    expected = {(names[i], names[j]) for i in range(6) for j in range(i + 1, 6) if shared[i, j] >= 3}
+    assert {(p.a, p.b) for p in init.pairs} == expected
+    assert all(p.n_shared == shared[names.index(p.a), names.index(p.b)] for p in init.pairs)
     parents = dict((child, parent) for parent, child in init.tree)
-    assert parents["cam4"] not in ("cam1",) and len(init.tree) == 5
+    assert parents["cam4"] != "cam1" and len(init.tree) == 5  # reached through intermediate cameras
     np.testing.assert_allclose(init.R[0], np.eye(3), atol=1e-12)
     np.testing.assert_allclose(init.t[0], 0.0, atol=1e-12)
     rot, trans = pose_errors(rig, init, "cam1")
@@ -190,6 +194,13 @@ def test_blind_camera_and_unknown_names_are_clear_errors(ring):
         initial_rig(obs, BOARD, intrinsics, "cam9")
     with pytest.raises(CalibrationError, match="unknown camera 'camX'"):
         initial_rig(obs, BOARD, intrinsics, "cam1", disabled_pairs=frozenset({("cam1", "camX")}))
+
+
+def test_pair_without_enough_shared_sets_is_an_error(ring):
+    rig, _ = ring
+    cams, corners = rig.cameras, rig.observations.corners
+    with pytest.raises(CalibrationError, match="cam1 and cam4 share only 0 usable sets"):
+        estimate_pair(corners[0], corners[3], BOARD, exact(cams[0]), exact(cams[3]), ("cam1", "cam4"))
 
 
 def fake_edge(a, b, n, rms=0.4):
