@@ -149,7 +149,8 @@ def calibrate_intrinsics(
     image_size : (int, int)
         (width, height), px.
     K0, dist0 : ndarray, shapes (3, 3) and (5,), optional
-        Factory intrinsics: the initial guess, or the fixed values when ``fix_intrinsics``.
+        Factory intrinsics: the initial guess, or the fixed values when ``fix_intrinsics`` (a guessed
+        k3 is reset to 0 when k3 is held).
     fix_intrinsics : bool
         Keep ``K0``/``dist0`` and only estimate the board pose of each view.
     outlier_sigma : float

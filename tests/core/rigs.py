@@ -2,6 +2,7 @@
 
 Conventions as in cellkit: x_cam = R x_world + t, mm, pixels (x, y). The board's printed side faces
 its -z axis (a camera sees it when the board's z axis points away from the camera), its back is blank.
+Also the corners of OpenCV's stereo samples (sample_data/opencv_stereo) in one consistent order.
 """
 
 from __future__ import annotations
