@@ -11,7 +11,7 @@ from cellkit.core.view_selection import ViewSelector, pack_forests
 VIEW_MODEL_FORMAT = "cellkit.view_model/1"
 SAMPLE_MODELS = Path(__file__).resolve().parents[2] / "sample_data" / "models"
 MODEL_FILES = {"movenet": ("movenet_multipose_lightning_fp16.onnx",),
-               "blazepose": ("pose_detection.onnx", "pose_landmark_full.onnx")}
+               "blazepose": ("pose_detection_fp16.onnx", "pose_landmark_full_fp16.onnx")}
 
 
 def read_model_bytes(path: str | Path) -> bytes:
@@ -46,6 +46,26 @@ def model_paths(name: str, folder: str | Path | None = None) -> tuple[Path, ...]
         raise InputError(f"unknown pose model {name!r}; use one of {', '.join(MODEL_FILES)}")
     folder = SAMPLE_MODELS if folder is None else Path(folder)
     return tuple(folder / f for f in MODEL_FILES[name])
+
+
+def load_estimator(name: str, folder: str | Path | None = None, threads: int = 1, **options):
+    """A ready pose estimator: ``movenet`` (`MoveNet`) or ``blazepose`` (`BlazePose`) from ``folder``'s files.
+
+    Raises
+    ------
+    InputError
+        Unknown name, a missing file, or a file that is not an ONNX model (or not the expected one).
+    """
+    from cellkit.core.estimators import BlazePose, EstimatorError, MoveNet
+
+    paths = model_paths(name, folder)
+    blobs = [read_model_bytes(p) for p in paths]
+    try:
+        if name == "movenet":
+            return MoveNet(blobs[0], threads=threads, **options)
+        return BlazePose(blobs[0], blobs[1], threads=threads, **options)
+    except EstimatorError as exc:
+        raise InputError(f"{', '.join(map(str, paths))}: {exc}") from None
 
 
 def _versions() -> dict:
