@@ -45,8 +45,21 @@ def _at_least(minimum: int):
     return parse
 
 
+def _write_people(args: argparse.Namespace) -> None:
+    from cellkit.core.synth_people import synthesize_people
+    from cellkit.io.synth_people import write_people_dataset
+
+    data = synthesize_people(seed=args.seed, n_users=args.users, frames_per_zone=args.frames_per_zone,
+                             bystander=args.bystander)
+    with tqdm(total=len(data.cameras), unit="camera", desc="writing keypoints", disable=args.quiet) as bar:
+        root = write_people_dataset(args.out, data, progress=lambda done, total: bar.update(done - bar.n))
+    if not args.quiet:
+        print(f"wrote a synthetic people dataset ({len(data.frames)} frames, {len(data.cameras)} cameras) to {root}: "
+              "KP/, labels.csv, zones.json, calibration.json, truth_people.json")
+
+
 # One writer per --kind; a new kind adds its function here and its options in register().
-KIND_WRITERS = {"calibration": _write_calibration}
+KIND_WRITERS = {"calibration": _write_calibration, "people": _write_people}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -70,5 +83,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--closeups", type=_at_least(0), default=12, help="close-up captures per camera for intrinsics (default 12)")
     parser.add_argument("--cameras", type=_at_least(2), default=6, help="number of cameras (default 6)")
     parser.add_argument("--jobs", type=_at_least(1), default=None, help="rendering threads (default: all cores)")
+    parser.add_argument("--users", type=_at_least(1), default=13, help="people kind: users (default 13)")
+    parser.add_argument("--frames-per-zone", type=_at_least(2), default=25,
+                        help="people kind: frames per user and zone (default 25: 13 x 4 x 25 = 1300 frames)")
+    parser.add_argument("--bystander", action="store_true", help="people kind: add a far bystander")
     parser.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     parser.set_defaults(func=run)

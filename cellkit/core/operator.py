@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cellkit.core.keypoints import Schema, bounding_box, normalise_missing, to_openpose18
+from cellkit.core.keypoints import Schema, bounding_box, normalise_missing, schema_named, to_openpose18
 
 RULES = ("largest", "lowest_neck")
 
@@ -127,8 +127,8 @@ def track_operator(frames: list[np.ndarray], rule: str = "largest", schema: Sche
 
 
 def operator_keypoints(people: dict, cameras: list[str], frames: list[int], schema: Schema | str,
-                       rule: str = "largest") -> np.ndarray:
-    """The operator's OpenPose-18 skeleton per camera and frame from everyone detected.
+                       rule: str = "largest", openpose18: bool = True) -> np.ndarray:
+    """The operator's skeleton per camera and frame from everyone detected.
 
     Parameters
     ----------
@@ -139,15 +139,22 @@ def operator_keypoints(people: dict, cameras: list[str], frames: list[int], sche
     schema : Schema or str
         The joint order of the arrays.
     rule : {"largest", "lowest_neck"}
+    openpose18 : bool
+        Convert to OpenPose-18 (the view-selection schema); False keeps the input schema (for lifting).
 
     Returns
     -------
-    ndarray, shape (n_cameras, n_frames, 18, 3)
+    ndarray, shape (n_cameras, n_frames, 18 or the schema's n_joints, 3)
     """
-    out = np.full((len(cameras), len(frames), 18, 3), np.nan)
+    schema = schema_named(schema) if isinstance(schema, str) else schema
+    n_joints = 18 if openpose18 else schema.n_joints
+    out = np.full((len(cameras), len(frames), n_joints, 3), np.nan)
     out[..., 2] = 0.0
     for c, cam in enumerate(cameras):
         seen = [people.get((cam, f), np.zeros((0, 0, 3))) for f in frames]
-        seen = [to_openpose18(p, schema) if len(p) else np.zeros((0, 18, 3)) for p in seen]
-        out[c] = track_operator(seen, rule, "openpose18")
+        if openpose18:
+            seen = [to_openpose18(p, schema) if len(p) else np.zeros((0, 18, 3)) for p in seen]
+        track = track_operator(seen, rule, "openpose18" if openpose18 else schema)
+        if track.shape[1]:
+            out[c] = track
     return out

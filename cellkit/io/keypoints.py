@@ -294,3 +294,36 @@ def read_trc(path: str | Path) -> tuple[list[str], np.ndarray]:
         return names, np.asarray(data, dtype=np.float64).reshape(len(data), len(names), 3)
     except (OSError, IndexError, ValueError) as exc:
         raise InputError(f"{path}: not a readable TRC file ({exc})") from None
+
+
+SELECTION_FORMAT = "cellkit.view_selection/1"
+JOINTS_FORMAT = "cellkit.joints3d/1"
+
+
+def write_selection(path: str | Path, cameras: list[str], frames: list[int], proba: np.ndarray,
+                    selected: np.ndarray) -> None:
+    """Write per frame the probability (n_frames, n_cameras) and the selection of every camera as JSON."""
+    doc = {"format": SELECTION_FORMAT, "cameras": list(cameras), "frames": [
+        {"frame": int(f), "proba": {c: round(float(p), 4) for c, p in zip(cameras, row)},
+         "selected": [c for c, s in zip(cameras, sel) if s]} for f, row, sel in zip(frames, proba, selected)]}
+    Path(path).write_text(json.dumps(doc, indent=0))
+
+
+def read_selection(path: str | Path) -> tuple[list[str], dict[int, set[str]]]:
+    """Read a selection file: (cameras, frame -> selected cameras)."""
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text())
+        if doc.get("format") != SELECTION_FORMAT:
+            raise InputError(f"{path}: format {doc.get('format')!r}, expected {SELECTION_FORMAT!r}")
+        return list(doc["cameras"]), {int(f["frame"]): set(f["selected"]) for f in doc["frames"]}
+    except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise InputError(f"{path}: not a readable view selection file ({exc})") from None
+
+
+def write_joints_json(path: str | Path, joints: np.ndarray, names: list[str], frames: list[int], **extra) -> None:
+    """Write 3-D joints (n_frames, n_joints, 3) mm as JSON; NaN joints as null."""
+    doc = {"format": JOINTS_FORMAT, "units": "mm", "joints_order": list(names), **extra, "frames": [
+        {"frame": int(f), "joints": [None if not np.isfinite(j).all() else [round(float(v), 2) for v in j] for j in pose]}
+        for f, pose in zip(frames, np.asarray(joints, dtype=np.float64))]}
+    Path(path).write_text(json.dumps(doc))

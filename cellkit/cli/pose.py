@@ -1,0 +1,227 @@
+"""`cellkit pose | views | lift`: 2-D pose estimation, view selection and 3-D lifting over the data contract."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from cellkit.cli._progress import ProgressBar, add_executor_options, executor_for
+from cellkit.core.errors import InputError
+
+
+def run_pose(args) -> int:
+    from cellkit.io.pose_inference import estimate_poses
+
+    options = {"input_size": args.input_size} if args.model == "movenet" and args.input_size else {}
+    bar = ProgressBar(f"{args.model} poses")
+    try:
+        with executor_for(args.jobs, args.scheduler) as executor:
+            n = estimate_poses(args.input, args.out, args.model, args.model_dir, executor=executor,
+                               progress=bar, resume=args.resume, **options)
+    finally:
+        bar.close()
+    print(f"wrote {n} keypoint files to {args.out}")
+    return 0
+
+
+def _operator(args, cameras=None, openpose18=True):
+    """(folder, cameras, frames, keypoints (C, F, J, 3)) of the operator from a keypoint folder."""
+    from cellkit.core.operator import operator_keypoints
+    from cellkit.io.keypoints import read_keypoint_folder
+
+    folder = read_keypoint_folder(args.keypoints, schema=args.schema, cameras=cameras, strict=not args.lenient)
+    for problem in folder.problems:
+        print(f"warning: {problem}", file=sys.stderr)
+    kp = operator_keypoints(folder.people, list(folder.cameras), list(folder.frames), folder.schema,
+                            args.operator, openpose18=openpose18)
+    return folder, list(folder.cameras), list(folder.frames), kp
+
+
+def _labelled(args):
+    from cellkit.core.view_selection import view_features, zone_labels
+    from cellkit.io.keypoints import read_labels, read_zone_map
+
+    folder, cameras, frames, kp = _operator(args)
+    labels = read_labels(args.labels)
+    keep = [i for i, f in enumerate(frames) if f in labels]
+    unlabelled = len(frames) - len(keep)
+    if not keep:
+        raise InputError(f"{args.labels}: none of the {len(frames)} keypoint frames has a label")
+    if unlabelled:
+        print(f"warning: {unlabelled} keypoint frame(s) have no label and are left out", file=sys.stderr)
+    users = [labels[frames[i]][0] for i in keep]
+    zones = [labels[frames[i]][1] for i in keep]
+    targets = zone_labels(zones, read_zone_map(args.zone_map), cameras)
+    return cameras, view_features(kp[:, keep]), targets, users
+
+
+def run_views_evaluate(args) -> int:
+    from cellkit.core.view_selection import evaluate_views
+
+    cameras, X, Y, users = _labelled(args)
+    with executor_for(args.jobs, args.scheduler) as executor:
+        ev = evaluate_views(X, Y, users, cameras, args.folds, n_estimators=args.trees, seed=args.seed,
+                            top_k=args.top_k, executor=executor)
+    print(f"{'fold':<12}{'precision':>10}{'recall':>10}{'accuracy':>10}{'nDCG':>10}{'frames':>8}")
+    for r in ev.rows:
+        print(f"{r['fold']:<12}{r['precision']:>10.3f}{r['recall']:>10.3f}{r['accuracy']:>10.3f}{r['ndcg']:>10.3f}{r['n_frames']:>8}")
+    m = ev.mean
+    print(f"{'mean':<12}{m['precision']:>10.3f}{m['recall']:>10.3f}{m['accuracy']:>10.3f}{m['ndcg']:>10.3f}")
+    kinds = ev.importance_by_kind()
+    print("importance by feature kind: " + ", ".join(f"{k} {v:.3f}" for k, v in kinds.items()))
+    if args.out:
+        top = np.argsort(-ev.importances)[:20]
+        doc = {"folds": args.folds, "rows": [{**r, "fold": str(r["fold"])} for r in ev.rows], "mean": m,
+               "importance_by_kind": kinds,
+               "top_features": [{"name": ev.feature_names[i], "importance": float(ev.importances[i])} for i in top]}
+        Path(args.out).write_text(json.dumps(doc, indent=1))
+        print(f"wrote {args.out}")
+    return 0
+
+
+def run_views_train(args) -> int:
+    from cellkit.core.view_selection import train_view_selector
+    from cellkit.io.models import save_view_model
+
+    cameras, X, Y, _ = _labelled(args)
+    model = train_view_selector(X, Y, cameras, n_estimators=args.trees, seed=args.seed)
+    print(f"trained on {len(X)} frames of {len(cameras)} cameras; wrote {save_view_model(model, args.model_out)}")
+    return 0
+
+
+def run_views_predict(args) -> int:
+    from cellkit.core.view_selection import select_views, view_features
+    from cellkit.io.keypoints import read_keypoint_folder, write_selection
+    from cellkit.io.models import load_view_model
+
+    model = load_view_model(args.model)
+    available = read_keypoint_folder(args.keypoints, schema=args.schema, strict=False).cameras
+    missing = [c for c in model.cameras if c not in available]
+    if missing:
+        raise InputError(f"{args.keypoints}: the model was trained on {len(model.cameras)} cameras "
+                         f"({', '.join(model.cameras)}) but camera(s) {', '.join(missing)} have no keypoints")
+    _, cameras, frames, kp = _operator(args, cameras=list(model.cameras))
+    proba = model.predict_proba(view_features(kp))
+    selected = select_views(proba, args.threshold, args.top_k)
+    out = Path(args.out or "selection.json")
+    write_selection(out, cameras, frames, proba, selected)
+    print(f"{len(frames)} frames; cameras selected per frame: mean {selected.sum(1).mean():.2f}; wrote {out}")
+    return 0
+
+
+def _read_any_calibration(path: str):
+    from cellkit.io.calibration_file import read_calibration
+    from cellkit.io.importers import read_pose2sim_toml, read_qualisys_qca
+
+    p = Path(path)
+    if p.suffix == ".toml":
+        return read_pose2sim_toml(p)
+    if p.suffix in (".qca", ".txt", ".xml"):
+        return read_qualisys_qca(p)
+    return read_calibration(p)
+
+
+def _match_cameras(kp_cameras: list[str], calibration) -> list:
+    """Calibration camera per keypoint camera: same name, or same name without punctuation (cam01 ~ cam_01)."""
+    norm = lambda n: re.sub(r"[^a-z0-9]", "", n.lower())  # noqa: E731
+    by_norm = {norm(c.name): c for c in calibration.cameras}
+    out = []
+    for name in kp_cameras:
+        cam = next((c for c in calibration.cameras if c.name == name), None) or by_norm.get(norm(name))
+        if cam is None:
+            raise InputError(f"keypoint camera {name!r} is not in the calibration (cameras: {', '.join(calibration.names)})")
+        out.append(cam)
+    return out
+
+
+def run_lift(args) -> int:
+    from cellkit.core.lifting import lift_clip, reprojection_errors
+    from cellkit.io.keypoints import read_selection, write_joints_json, write_trc
+
+    folder, cameras, frames, kp = _operator(args, openpose18=False)
+    calibration = _read_any_calibration(args.calibration)
+    models = _match_cameras(cameras, calibration)
+    selection = None
+    if args.selection:
+        sel_cameras, chosen = read_selection(args.selection)
+        selection = np.array([[c in chosen.get(f, set(cameras)) for c in cameras] for f in frames])
+    lifted = lift_clip(models, kp, selection, optimise=not args.no_optimise, min_confidence=args.min_confidence,
+                       bones=folder.schema.bones)
+    err = reprojection_errors(models, lifted.joints, kp, args.min_confidence)
+    print(f"{len(frames)} frames, {kp.shape[2]} joints ({folder.schema.name}): reprojection {np.nanmean(err):.2f} px mean, "
+          f"{np.nanmedian(err):.2f} px median; {int(lifted.fell_back.sum())} joints fell back to every confident view; "
+          f"{int(np.isnan(lifted.joints).any(-1).sum())} joints not lifted")
+    out = Path(args.out)
+    if out.suffix == ".trc":
+        write_trc(out, lifted.joints, list(folder.schema.joints), frames, args.rate)
+    else:
+        write_joints_json(out, lifted.joints, list(folder.schema.joints), frames, schema=folder.schema.name,
+                          calibration=str(args.calibration))
+    print(f"wrote {out}")
+    return 0
+
+
+def _keypoint_options(p) -> None:
+    p.add_argument("--keypoints", required=True, metavar="KP", help="folder KP/<camera>/<frame>.json")
+    p.add_argument("--schema", default=None, help="joint order of the files (default: from the joint count)")
+    p.add_argument("--operator", choices=("largest", "lowest_neck"), default="largest",
+                   help="who the operator is: the largest skeleton, tracked (default), or the seed's lowest neck")
+    p.add_argument("--lenient", action="store_true", help="skip unreadable keypoint files (listed as warnings)")
+
+
+def _label_options(p) -> None:
+    p.add_argument("--labels", required=True, help="CSV with columns frame,user,zone")
+    p.add_argument("--zone-map", required=True, help='JSON {"zone": ["camera", ...]}')
+    p.add_argument("--trees", type=int, default=100, help="trees per camera forest (default 100)")
+    p.add_argument("--seed", type=int, default=0)
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``pose``, ``views`` and ``lift`` commands."""
+    p = subparsers.add_parser("pose", help="2-D poses of images or videos -> OpenPose JSON (KP/<camera>/<frame>.json)")
+    p.add_argument("input", help="a video or image, or a folder of videos / camera folders of images")
+    p.add_argument("--model", choices=("movenet", "blazepose"), default="movenet")
+    p.add_argument("--out", required=True, metavar="KP", help="output keypoint folder")
+    p.add_argument("--model-dir", default=None, help="folder with the ONNX files (default: sample_data/models)")
+    p.add_argument("--input-size", type=int, default=None, help="MoveNet input size (256 default; 512 for small people)")
+    p.add_argument("--resume", action="store_true", help="keep keypoint files that already exist")
+    add_executor_options(p)
+    p.set_defaults(func=run_pose)
+
+    views = subparsers.add_parser("views", help="pose-guided view selection (random forest per camera)")
+    vsub = views.add_subparsers(dest="views_command", required=True)
+    ev = vsub.add_parser("evaluate", help="cross-validate: per-user table of precision, recall, accuracy, nDCG")
+    _keypoint_options(ev)
+    _label_options(ev)
+    ev.add_argument("--folds", choices=("users", "split"), default="users", help="leave-one-user-out or 80/20")
+    ev.add_argument("--top-k", type=int, default=None, help="select at most K cameras per frame")
+    ev.add_argument("--out", default=None, help="write the table as JSON")
+    add_executor_options(ev)
+    ev.set_defaults(func=run_views_evaluate)
+    tr = vsub.add_parser("train", help="train on every labelled frame and save the model")
+    _keypoint_options(tr)
+    _label_options(tr)
+    tr.add_argument("--model-out", required=True, help="model file (.skops, or .joblib)")
+    tr.set_defaults(func=run_views_train)
+    pr = vsub.add_parser("predict", help="probability and selection per frame and camera")
+    _keypoint_options(pr)
+    pr.add_argument("--model", required=True, help="model file from `views train`")
+    pr.add_argument("--threshold", type=float, default=0.5)
+    pr.add_argument("--top-k", type=int, default=None)
+    pr.add_argument("--out", default=None, help="selection JSON (default selection.json)")
+    pr.set_defaults(func=run_views_predict)
+
+    lf = subparsers.add_parser("lift", help="3-D joints per frame from the keypoints of calibrated cameras")
+    _keypoint_options(lf)
+    lf.add_argument("--calibration", required=True, help="cellkit calibration JSON, Pose2Sim .toml or Qualisys .qca.txt")
+    lf.add_argument("--selection", default=None, help="selection JSON from `views predict` (default: every camera)")
+    lf.add_argument("--out", required=True, help="output .json or .trc")
+    lf.add_argument("--no-optimise", action="store_true", help="weighted DLT only, no clip optimisation")
+    lf.add_argument("--min-confidence", type=float, default=0.3)
+    lf.add_argument("--rate", type=float, default=30.0, help="frame rate for TRC times (default 30)")
+    lf.set_defaults(func=run_lift)
