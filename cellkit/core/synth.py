@@ -200,9 +200,9 @@ def _trajectory(board: Board, cameras: tuple[CameraModel, ...], n_sets: int, see
             inward = -centers[near] * np.array([1.0, 1.0, 0.0])
             center = centers[near] + inward / np.linalg.norm(inward) * rng.uniform(600.0, 1300.0)
             center[2] = rng.uniform(50.0, 950.0)
-        if pick < 0.6:  # between two neighbouring cameras: both see it
+        if pick < 0.75:  # between two neighbouring cameras: both see it
             target = 0.5 * (centers[near] + centers[neighbour])
-        elif pick < 0.9:
+        elif pick < 0.95:
             target = centers[near]
         else:  # towards nobody in particular
             target = center + rng.normal(size=3) * 1000.0
@@ -228,7 +228,7 @@ def _closeups(board: Board, camera: CameraModel, n: int, seed: int, index: int) 
         for attempt in range(80):  # redraw, sliding towards the image centre, until the whole checker fits
             depth = rng.uniform(420.0, 850.0)
             tilt_axis = rng.normal(size=2)
-            tilt = np.append(tilt_axis / np.linalg.norm(tilt_axis), 0.0) * np.radians(rng.uniform(12.0, 45.0))
+            tilt = np.append(tilt_axis / np.linalg.norm(tilt_axis), 0.0) * np.radians(rng.uniform(15.0, 50.0))
             spin = rng.uniform(-0.7, 0.7) + (np.pi / 2 if rng.random() < 0.25 else 0.0)
             R = rotvec_to_matrix(tilt) @ rotvec_to_matrix(np.array([0.0, 0.0, spin]))
             pull = 0.85 * 0.97**attempt

@@ -103,7 +103,9 @@ def test_noiseless_render_corners_match_the_true_corners():
     for s in range(len(cell.sets)):
         for c, cam in enumerate(cell.cameras):
             R, t = board_to_camera(cell, s, c)
-            if view_truth(cam, cell.board, R, t).visible and len(views) < 10:
+            truth = view_truth(cam, cell.board, R, t)
+            # Views OpenCV's refinement handles well: at 60 deg or 4 px squares its own error dominates.
+            if truth.visible and truth.square_px >= 7 and truth.view_angle_deg <= 45 and len(views) < 10:
                 views.append((cam, R, t))
     assert len(views) >= 8
     errors = []
