@@ -33,10 +33,13 @@ from cellkit.core.quality import ViewQuality, checker_contrast, corner_spacing, 
 __all__ = ["Detection", "ViewQuality", "detect_corners", "diagnose_board", "CHEAP_PASSES", "THOROUGH_PASSES"]
 
 CHEAP_PASSES = ("small", "roi")
-THOROUGH_PASSES = ("sb", "sb_exhaustive", "classic")
+THOROUGH_PASSES = ("roi_sb", "sb")
+EXTRA_PASSES = ("sb_exhaustive", "classic")  # by name only: they rarely add a board and cost ~1 s
 
 _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 40, 0.001)
 _TARGET_SPACING_PX = 14.0  # square size the ROI pass resamples a crop to
+# Corners closer than this are refused: below ~3 px the sub-pixel error grows to ~0.5 px and more.
+MIN_SPACING_PX = 3.0
 _SMALL_SIDE_PX = 200  # the reduced-resolution pass searches a pyramid level with a longer side of 200..400 px
 
 
@@ -151,7 +154,7 @@ def _plausible(gray: np.ndarray, corners: np.ndarray, board: Board) -> bool:
     grid = corners.reshape(board.rows, board.cols, 2)
     spacing = corner_spacing(grid)
     H = _board_homography(corners, board)
-    if spacing < 1.5 or H is None:
+    if spacing < MIN_SPACING_PX or H is None:
         return False
     ii, jj = np.meshgrid(np.arange(board.cols), np.arange(board.rows))
     plane = np.column_stack([ii.ravel(), jj.ravel()]).astype(np.float64)
@@ -199,15 +202,21 @@ def _pass_roi(gray: np.ndarray, board: Board) -> np.ndarray | None:
             full = _uncrop(corners.reshape(-1, 2).astype(np.float64), crop, window)
             if _plausible(gray, full, board):
                 found.append(full)
-    if not found and crops:  # SB rescues the most board-like candidate only
-        corners = _find_sb(*crops[0][:1], board)
-        if corners is not None:
-            full = _uncrop(corners, *crops[0])
-            if _plausible(gray, full, board):
-                found.append(full)
     if not found:
         return None
     return max(found, key=lambda c: corner_spacing(c.reshape(board.rows, board.cols, 2)))
+
+
+def _pass_roi_sb(gray: np.ndarray, board: Board) -> np.ndarray | None:
+    """SB on the two most board-like candidate crops (SB costs ~40-150 ms per crop, found or not)."""
+    for box in _candidate_boxes(gray, board.n_corners)[:2]:
+        crop, window = _crop_for(gray, box)
+        corners = _find_sb(crop, board)
+        if corners is not None:
+            full = _uncrop(corners, crop, window)
+            if _plausible(gray, full, board):
+                return full
+    return None
 
 
 def _pass_small(gray: np.ndarray, board: Board) -> np.ndarray | None:
@@ -233,10 +242,44 @@ def _pass_classic(gray: np.ndarray, board: Board) -> np.ndarray | None:
 _PASSES: dict[str, Callable[[np.ndarray, Board], np.ndarray | None]] = {
     "small": _pass_small,
     "roi": _pass_roi,
+    "roi_sb": _pass_roi_sb,
     "sb": lambda gray, board: _find_sb(gray, board),
     "sb_exhaustive": lambda gray, board: _find_sb(gray, board, cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY),
     "classic": _pass_classic,
 }
+
+
+def _repair_outliers(grid: np.ndarray) -> np.ndarray:
+    """Replace the few corners a detector misplaced on a tiny or blurred board by their place on the grid.
+
+    A least-squares homography is fitted and the worst corner dropped while it is off by more than 0.3 x
+    the median spacing (up to 10 % of the corners); the dropped corners restart from the fitted grid.
+    Boards bent by strong lens distortion have many such corners and are left alone.
+    """
+    rows, cols = grid.shape[:2]
+    pts = grid.reshape(-1, 2).copy()
+    spacing = float(np.median(np.concatenate([np.linalg.norm(np.diff(grid, axis=1), axis=-1).ravel(),
+                                              np.linalg.norm(np.diff(grid, axis=0), axis=-1).ravel()])))
+    ii, jj = np.meshgrid(np.arange(cols), np.arange(rows))
+    plane = np.column_stack([ii.ravel(), jj.ravel()]).astype(np.float64)
+    keep = np.ones(len(pts), bool)
+    max_dropped = max(1, len(pts) // 10)
+    while True:
+        H, _ = cv2.findHomography(plane[keep], pts[keep], 0)
+        if H is None:
+            return grid
+        dev = np.linalg.norm(cv2.perspectiveTransform(plane[None], H)[0] - pts, axis=1)
+        dev[~keep] = 0
+        worst = int(np.argmax(dev))
+        if dev[worst] <= 0.3 * spacing:
+            break
+        if (~keep).sum() >= max_dropped:
+            return grid  # many corners off a homography: lens distortion, not a few misplaced corners
+        keep[worst] = False
+    if keep.all():
+        return grid
+    pts[~keep] = cv2.perspectiveTransform(plane[None], H)[0][~keep]
+    return pts.reshape(grid.shape)
 
 
 def refine_corners(gray: np.ndarray, grid: np.ndarray) -> np.ndarray:
@@ -253,6 +296,7 @@ def refine_corners(gray: np.ndarray, grid: np.ndarray) -> np.ndarray:
     refined : ndarray, shape (rows, cols, 2), float64
         A new array; corners that moved by more than 0.4 x the spacing keep their initial position.
     """
+    grid = _repair_outliers(grid)
     spacing = corner_spacing(grid)
     half = int(np.clip(round(0.4 * spacing), 2, 11))
     start = grid.reshape(-1, 1, 2).astype(np.float32)
@@ -342,14 +386,15 @@ def detect_corners(gray: np.ndarray, board: Board, *, thorough: bool = False,
     if gray.ndim != 2 or gray.dtype != np.uint8:
         raise ValueError(f"detect_corners needs a 2-D uint8 image, got {gray.dtype} {gray.shape}")
     order = passes if passes is not None else CHEAP_PASSES + (THOROUGH_PASSES if thorough else ())
+    tried_thorough = any(name in THOROUGH_PASSES for name in order)
     for name in order:
         raw = _PASSES[name](gray, board)
         if raw is None or not _plausible(gray, raw, board):
             continue
         grid = refine_corners(gray, order_corners(gray, raw, board))
         quality = measure_quality(gray, grid, board.object_points()[:, :2])
-        return Detection(grid.reshape(-1, 2), quality, name, thorough)
-    return Detection(None, None, "", thorough)
+        return Detection(grid.reshape(-1, 2), quality, name, tried_thorough)
+    return Detection(None, None, "", tried_thorough)
 
 
 # Inner-corner sizes people commonly print, tried by `diagnose_board` (cols >= rows; OpenCV finds either way).
