@@ -121,26 +121,31 @@ def _board_window(camera: CameraModel, board: Board, R: np.ndarray, t: np.ndarra
     return x0, x1, y0, y1
 
 
-def _shade(rx, ry, board, R, t, margin_mm, levels, background) -> np.ndarray:
-    """Board radiance blended over ``background`` for the rays (rx, ry), float32."""
-    black, white, back = levels
-    s = board.square_mm
-    n = R[:, 2]
-    d = float(n @ t)
-    denom = n[0] * rx + n[1] * ry + n[2]
+def _board_coords(rx: np.ndarray, ry: np.ndarray, R: np.ndarray, t: np.ndarray):
+    """Board-plane coordinates (u, v) mm hit by the rays (rx, ry, 1), float32; ``valid`` = hit in front."""
+    n0, n1, n2 = (float(x) for x in R[:, 2])
+    denom = n0 * rx + n1 * ry + n2
     with np.errstate(divide="ignore", invalid="ignore"):
-        lam = np.float32(d) / denom
+        lam = np.float32(R[:, 2] @ t) / denom
     valid = np.isfinite(lam) & (lam > 0)
     lam = np.where(valid, lam, np.float32(1e9))
-    a, b = R[:, 0], R[:, 1]
-    u = lam * (a[0] * rx + a[1] * ry + a[2]) - np.float32(a @ t)
-    v = lam * (b[0] * rx + b[1] * ry + b[2]) - np.float32(b @ t)
+    a0, a1, a2 = (float(x) for x in R[:, 0])
+    b0, b1, b2 = (float(x) for x in R[:, 1])
+    u = lam * (a0 * rx + a1 * ry + a2) - np.float32(R[:, 0] @ t)
+    v = lam * (b0 * rx + b1 * ry + b2) - np.float32(R[:, 1] @ t)
+    return u, v, valid
+
+
+def _shade(u, v, valid, board, R, t, margin_mm, levels, background) -> np.ndarray:
+    """Board radiance at board coordinates (u, v) blended over ``background``, float32."""
+    black, white, back = (float(x) for x in levels)
+    s = board.square_mm
     if u.shape[0] > 1 and u.shape[1] > 1:
         du_y, du_x = np.gradient(u)
         dv_y, dv_x = np.gradient(v)
         # Half-size of the pixel footprint's bounding box on the board; symmetric, so edges stay put.
-        h_u = np.maximum(0.5 * (np.abs(du_x) + np.abs(du_y)), 1e-4)
-        h_v = np.maximum(0.5 * (np.abs(dv_x) + np.abs(dv_y)), 1e-4)
+        h_u = np.maximum(0.5 * (np.abs(du_x) + np.abs(du_y)), np.float32(1e-4))
+        h_v = np.maximum(0.5 * (np.abs(dv_x) + np.abs(dv_y)), np.float32(1e-4))
     else:
         h_u = h_v = np.full(u.shape, 1e-4, np.float32)
     coverage = _interval_box(u, h_u, -s - margin_mm, board.cols * s + margin_mm)
@@ -153,11 +158,22 @@ def _shade(rx, ry, board, R, t, margin_mm, levels, background) -> np.ndarray:
         lo, hi_u, hi_v = -s, board.cols * s, board.rows * s
         checker = _interval_box(u, h_u, lo, hi_u) * _interval_box(v, h_v, lo, hi_v)
         agree = _masked_wave_box(u, h_u, s, lo, hi_u) * _masked_wave_box(v, h_v, s, lo, hi_v)
-        black_fraction = 0.5 * (checker + agree)
-        albedo = white - (white - black) * black_fraction
+        albedo = white - (white - black) * 0.5 * (checker + agree)
     else:
         albedo = np.float32(back)
     return background + coverage * (albedo - background)
+
+
+def _hit_window(u, v, valid, board: Board, margin_mm: float):
+    """Pixel box around the rays that land on (or within a square of) the board; None if none do."""
+    s = board.square_mm
+    pad = margin_mm + 2.0 * s
+    near = valid & (u > -s - pad) & (u < board.cols * s + pad) & (v > -s - pad) & (v < board.rows * s + pad)
+    rows, cols = np.flatnonzero(near.any(axis=1)), np.flatnonzero(near.any(axis=0))
+    if rows.size == 0:
+        return None
+    h, w = u.shape
+    return max(cols[0] - 2, 0), min(cols[-1] + 3, w), max(rows[0] - 2, 0), min(rows[-1] + 3, h)
 
 
 def _motion_kernel(length_px: float, angle_deg: float) -> np.ndarray:
@@ -231,10 +247,18 @@ def render_view(
             raise ValueError(f"background must be {(h, w)}, got {background.shape}")
         image = background.astype(np.float32)  # a copy: the caller's array is left alone
     window = _board_window(camera, board, R, t, margin)
+    rx, ry = undistorted_rays(camera)
+    if window == "full":  # find the board from every pixel's ray instead (cheap), then shade only there
+        u, v, valid = _board_coords(rx, ry, R, t)
+        window = _hit_window(u, v, valid, board, margin)
+        if window is not None:
+            x0, x1, y0, y1 = window
+            u, v, valid = u[y0:y1, x0:x1], v[y0:y1, x0:x1], valid[y0:y1, x0:x1]
+    elif window is not None:
+        x0, x1, y0, y1 = window
+        u, v, valid = _board_coords(rx[y0:y1, x0:x1], ry[y0:y1, x0:x1], R, t)
     if window is not None:
-        x0, x1, y0, y1 = (0, w, 0, h) if window == "full" else window
-        rx, ry = undistorted_rays(camera)
-        image[y0:y1, x0:x1] = _shade(rx[y0:y1, x0:x1], ry[y0:y1, x0:x1], board, R, t, margin, levels, image[y0:y1, x0:x1])
+        image[y0:y1, x0:x1] = _shade(u, v, valid, board, R, t, margin, levels, image[y0:y1, x0:x1])
     if motion_blur_px > 0:
         image = cv2.filter2D(image, -1, _motion_kernel(motion_blur_px, motion_angle_deg), borderType=cv2.BORDER_REFLECT)
     if blur_sigma_px > 0:

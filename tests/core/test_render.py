@@ -48,7 +48,8 @@ def test_square_before_corner_zero_is_black():
 
 
 def _edge_offsets_px(image: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Signed distance (px) from each projected inner square edge to where the image crosses mid-grey."""
+    """Signed distance (px) from each projected inner square edge (inside the image) to where the image
+    crosses mid-grey."""
     s = BOARD.square_mm
     points, normals = [], []
     for k in range(BOARD.cols):  # edges u = k s, halfway along each square side
@@ -61,6 +62,8 @@ def _edge_offsets_px(image: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndar
             normals.append([0.0, 1.0, 0.0])
     points, normals = np.array(points), np.array(normals)
     at = project_points(points, CAMERA.K, CAMERA.dist, R, t)
+    inside = (at >= 4).all(axis=1) & (at < np.array(CAMERA.image_size) - 5).all(axis=1)
+    points, normals, at = points[inside], normals[inside], at[inside]
     ahead = project_points(points + 0.5 * normals, CAMERA.K, CAMERA.dist, R, t)
     direction = (ahead - at) / np.linalg.norm(ahead - at, axis=1, keepdims=True)
     value = _sample(image, at)
@@ -76,6 +79,15 @@ def test_checker_edges_lie_where_the_projection_says():
     # The same check sees a board moved by a quarter of a pixel.
     moved = t + np.array([0.25 * t[2] / CAMERA.K[0, 0], 0.0, 0.0])
     assert np.abs(_edge_offsets_px(image, TILTED, moved)).max() > 0.15
+
+
+def test_edges_stay_put_on_a_close_board_running_out_of_the_image():
+    R = rotvec_to_matrix(np.array([0.0, 0.5, 0.0]))
+    t = np.array([150.0, -50.0, 260.0])  # its far side lies well beyond the field of view
+    image = render_view(CAMERA, BOARD, R, t, noise_sigma=0.0, blur_sigma_px=2.0)
+    offsets = _edge_offsets_px(image, R, t)
+    assert 10 < offsets.size < 66  # some edges in view, some not
+    assert np.abs(offsets).max() < 0.02
 
 
 def _refined_corner_errors(image: np.ndarray, truth) -> np.ndarray:
