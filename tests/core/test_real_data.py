@@ -138,7 +138,8 @@ def test_stereo_intrinsics_rms_no_worse_than_opencv(stereo_intrinsics, camera, r
     ("left", 536.07),
     pytest.param("right", 542.34, marks=pytest.mark.xfail(strict=True, reason=(
         "measured 537.7 (-0.86 %): OpenCV's 542.34 rests on border corners its 11 px half-window pulls up to "
-        "6 px outwards; with a 7 px window all 13 views agree (RMS 0.19 px) and OpenCV itself gives 537.5"))),
+        "6 px outwards; refined with a 7 px half-window all 13 views agree (RMS 0.19 px, worst view 0.23 px) "
+        "and cv2.calibrateCamera on them gives 537.5"))),
 ])
 def test_stereo_focal_length_near_opencv(stereo_intrinsics, camera, fx_ref):
     result = stereo_intrinsics[("left", "right").index(camera)]
