@@ -127,11 +127,15 @@ def _skeleton(height, root, yaw, arm_phase, target, lean, pointing_side) -> np.n
         j[f"{side}_elbow"] = elbow
         j[f"{side}_wrist"] = elbow + 0.146 * H * fore / np.linalg.norm(fore, axis=1, keepdims=True)
     out = np.stack([j[name] for name in OPENPOSE18.joints], axis=1)
-    # lean the upper body toward the table about the hips
-    hip_z = root[:, 2] + 0.53 * H
-    above = np.clip(out[..., 2] - hip_z[:, None], 0.0, None)
-    out = out + (np.sin(lean)[:, None] * above)[..., None] * fwd[:, None, :]
-    return out
+    # lean the upper body toward the table: a rigid turn about the hips' lateral axis (bone lengths stay)
+    hip = root + 0.53 * H * up
+    d = out - hip[:, None, :]
+    a = (d * fwd[:, None, :]).sum(-1)
+    b = d[..., 2]
+    upper = np.array([not n.endswith(("hip", "knee", "ankle")) for n in OPENPOSE18.joints])[None, :]
+    c, s = np.cos(lean)[:, None], np.sin(lean)[:, None]
+    a2, b2 = np.where(upper, a * c + b * s, a), np.where(upper, -a * s + b * c, b)
+    return out + (a2 - a)[..., None] * fwd[:, None, :] + (b2 - b)[..., None] * up
 
 
 def _segment_hits_box(a: np.ndarray, b: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:

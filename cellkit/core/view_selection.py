@@ -184,6 +184,16 @@ def train_view_selector(features: np.ndarray, labels: np.ndarray, cameras: list[
     return ViewSelector(tuple(cameras), tuple(forests), pack_forests(forests), params)
 
 
+def confidence_scores(keypoints: np.ndarray) -> np.ndarray:
+    """Training-free view score (n_frames, n_cameras): mean joint confidence x share of visible joints.
+
+    The two quantities the seed found most important; ranks the cameras of any rig (e.g. Pose2Sim's four)
+    without a trained model. ``keypoints`` (n_cameras, n_frames, n_joints, 3), any schema.
+    """
+    conf = normalise_missing(keypoints)[..., 2]
+    return (conf.mean(-1) * (conf > VISIBLE_CONFIDENCE).mean(-1)).T
+
+
 def select_views(proba: np.ndarray, threshold: float = 0.5, top_k: int | None = None) -> np.ndarray:
     """Cameras to use per frame (n_frames, n_cameras) bool: above ``threshold``, at most the ``top_k`` best."""
     proba = np.asarray(proba, dtype=np.float64)

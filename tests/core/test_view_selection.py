@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from cellkit.core.synth_people import synthesize_people
-from cellkit.core.view_selection import (ViewModelError, evaluate_views, feature_names, ndcg, select_views,
+from cellkit.core.view_selection import (ViewModelError, confidence_scores, evaluate_views, feature_names, ndcg, select_views,
                                          selection_scores, train_view_selector, view_features, zone_labels)
 
 
@@ -78,3 +78,11 @@ def test_split_fold(cell):
     X, Y = view_features(cell.keypoints), cell.labels()
     ev = evaluate_views(X, Y, cell.users, cell.names, "split", n_estimators=10)
     assert len(ev.rows) == 1 and ev.rows[0]["n_frames"] == 64
+
+
+def test_confidence_ranking_without_training(cell):
+    scores = confidence_scores(cell.keypoints)
+    assert scores.shape == (len(cell.frames), 6)
+    # the zone map's cameras are ranked first more often than chance (2-3 of 6 cameras are relevant)
+    top = np.argmax(scores, axis=1)
+    assert cell.labels()[np.arange(len(top)), top].mean() > 0.7
