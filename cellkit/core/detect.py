@@ -1,21 +1,28 @@
 """Checkerboard corner detection: a cheap-first cascade, scaled sub-pixel refinement, one corner order.
 
-The passes, cheapest first (see ``benchmarks/detect.py`` for the measurements behind this order):
+Passes (names in `Detection.pass_name`), in cascade order; ``benchmarks/detect.py`` measures them:
 
-``roi``
-    Find clusters of saddle points (X-junctions) on a small image pyramid, crop each candidate region,
-    resample it so squares are about 14 px wide and run ``cv2.findChessboardCornersSB`` on the crop only.
-    Small distant boards survive this (a plain 0.5x downscale loses them) and the detector sees a few
-    thousand pixels instead of the whole frame.
-``sb``
-    ``findChessboardCornersSB`` on the whole frame at full resolution (default flags).
-``sb_exhaustive`` (thorough only)
-    Full-frame SB with ``CALIB_CB_EXHAUSTIVE | CALIB_CB_ACCURACY``.
-``classic`` (thorough only)
-    ``cv2.findChessboardCorners`` with adaptive threshold and normalisation.
+``small`` (cheap)
+    ``cv2.findChessboardCorners`` (adaptive threshold, fast check) on a pyramid level of 200..400 px:
+    a few ms, finds boards with big squares (close-ups, OpenCV's stereo samples).
+``roi`` (cheap)
+    Clusters of saddle points (X-junctions) on an image pyramid give candidate regions; each is cropped,
+    resampled so squares are ~14 px wide, and the classic detector runs on the crop (1-2 ms). Small
+    distant boards survive this, where a plain 0.5x downscale loses them.
+``roi_sb`` (thorough)
+    ``cv2.findChessboardCornersSB`` on the two most board-like crops.
+``sb`` (thorough)
+    SB on the whole frame at full resolution.
+``sb_exhaustive``, ``classic`` (by name only)
+    SB with ``CALIB_CB_EXHAUSTIVE | CALIB_CB_ACCURACY`` and full-frame classic: ~1 s per image and
+    they rarely add a board the passes above missed.
 
-Every pass ends with ``cv2.cornerSubPix`` at full resolution with a half-window of 0.4 x the smallest
-corner spacing (clamped to 2..11 px): a fixed window pulls corners toward their neighbours on small squares.
+SB is not used in the cheap passes because it spends ~100 ms failing on any image without a board, even a
+small one. Every found grid is checked (near-projective, alternating square colours), a few misplaced
+corners are put back on the grid, and ``cv2.cornerSubPix`` refines at full resolution with a half-window of
+0.4 x the smallest corner spacing (clamped to 2..11 px): a fixed window pulls corners toward their
+neighbours on small squares. That beats SB's own sub-pixel output (measured: mean 0.06 px vs 0.19 px raw
+SB, 0.11 px SB with ``CALIB_CB_ACCURACY``, on rendered 1280 x 720 views with 4-12 px squares).
 """
 
 from __future__ import annotations
@@ -28,7 +35,7 @@ import numpy as np
 
 from cellkit.core.board import Board
 from cellkit.core.errors import BoardError
-from cellkit.core.quality import ViewQuality, checker_contrast, corner_spacing, measure_quality
+from cellkit.core.quality import ViewQuality, checker_contrast, corner_spacing, measure_quality, pattern_continues
 
 __all__ = ["Detection", "ViewQuality", "detect_corners", "diagnose_board", "CHEAP_PASSES", "THOROUGH_PASSES"]
 
@@ -162,7 +169,9 @@ def _plausible(gray: np.ndarray, corners: np.ndarray, board: Board) -> bool:
     # lens distortion bends a large board a little; a false grid is far off a homography
     if np.sqrt(np.mean(np.sum((fitted - corners.reshape(-1, 2)) ** 2, axis=1))) > 0.25 * spacing:
         return False
-    return checker_contrast(gray, H, board.cols, board.rows) > 3.0
+    if checker_contrast(gray, H, board.cols, board.rows) <= 3.0:
+        return False
+    return not pattern_continues(gray, H, board.cols, board.rows)  # a part of a larger board
 
 
 def _find_sb(gray: np.ndarray, board: Board, flags: int = 0) -> np.ndarray | None:
@@ -356,6 +365,12 @@ def order_corners(gray: np.ndarray, corners: np.ndarray, board: Board) -> np.nda
     return np.ascontiguousarray(grid)
 
 
+def _accepted(gray: np.ndarray, board: Board, name: str) -> np.ndarray | None:
+    """Raw corners from pass ``name`` when they pass the plausibility checks, else None."""
+    raw = _PASSES[name](gray, board)
+    return raw if raw is not None and _plausible(gray, raw, board) else None
+
+
 def detect_corners(gray: np.ndarray, board: Board, *, thorough: bool = False,
                    passes: tuple[str, ...] | None = None) -> Detection:
     """Find the board's inner corners in one image.
@@ -388,8 +403,8 @@ def detect_corners(gray: np.ndarray, board: Board, *, thorough: bool = False,
     order = passes if passes is not None else CHEAP_PASSES + (THOROUGH_PASSES if thorough else ())
     tried_thorough = any(name in THOROUGH_PASSES for name in order)
     for name in order:
-        raw = _PASSES[name](gray, board)
-        if raw is None or not _plausible(gray, raw, board):
+        raw = _accepted(gray, board, name)
+        if raw is None:
             continue
         grid = refine_corners(gray, order_corners(gray, raw, board))
         quality = measure_quality(gray, grid, board.object_points()[:, :2])
@@ -420,13 +435,14 @@ def diagnose_board(gray: np.ndarray, board: Board) -> str | None:
     """
     gray = np.ascontiguousarray(gray)
     given = tuple(sorted((board.cols, board.rows), reverse=True))
-    # squares counted instead of inner corners is the usual mistake, so try one less/more first
-    first = [(board.cols - 1, board.rows - 1), (board.cols + 1, board.rows + 1)]
-    for cols, rows in first + [b for b in COMMON_BOARDS if b not in first]:
+    # squares counted instead of inner corners is the usual mistake: one less/more each way is tried too
+    near = [(board.cols - 1, board.rows - 1), (board.cols + 1, board.rows + 1)]
+    candidates = sorted(set(near + list(COMMON_BOARDS)), key=lambda b: (-b[0] * b[1], b))
+    for cols, rows in candidates:
         if min(cols, rows) < 2 or tuple(sorted((cols, rows), reverse=True)) == given:
             continue
         probe = Board(cols, rows, board.square_mm)
-        if _pass_roi(gray, probe) is not None or _find_sb(gray, probe) is not None:
+        if any(_accepted(gray, probe, name) is not None for name in ("small", "roi", "sb")):
             return (f"found a {cols} x {rows} board (inner corners) where {board.cols} x {board.rows} was given: "
                     "is --board wrong?")
     return None

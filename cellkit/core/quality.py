@@ -107,6 +107,20 @@ def measure_quality(gray: np.ndarray, grid: np.ndarray, board_points: np.ndarray
     return ViewQuality(sharpness, area / float(w * h), tilt, cell, corner_spacing(grid))
 
 
+def _sample(gray: np.ndarray, H: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    img = cv2.perspectiveTransform(pts[None].astype(np.float64), H)[0].astype(np.float32)
+    return cv2.remap(gray, img[:, 0].reshape(1, -1), img[:, 1].reshape(1, -1), cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_REPLICATE).astype(np.float64).ravel()
+
+
+def _separation(values: np.ndarray, parity: np.ndarray) -> float:
+    """Difference of the two parity classes' means over their pooled standard deviation (+1 grey level)."""
+    a, b = values[parity == 0], values[parity == 1]
+    if a.size == 0 or b.size == 0:
+        return 0.0
+    return float(abs(a.mean() - b.mean()) / (np.sqrt((a.var() + b.var()) / 2) + 1.0))
+
+
 def checker_contrast(gray: np.ndarray, H: np.ndarray, cols: int, rows: int) -> float:
     """How clearly the squares between the corners alternate dark/bright: a check against false detections.
 
@@ -129,11 +143,33 @@ def checker_contrast(gray: np.ndarray, H: np.ndarray, cols: int, rows: int) -> f
     parity = (np.floor(centres[:, 0]) + np.floor(centres[:, 1])).astype(int) % 2
     offsets = np.array([[0, 0], [0.2, 0], [-0.2, 0], [0, 0.2], [0, -0.2]])
     pts = (centres[:, None, :] + offsets[None]).reshape(-1, 2)
-    img = cv2.perspectiveTransform(pts[None].astype(np.float64), H)[0].astype(np.float32)
-    vals = cv2.remap(gray, img[:, 0].reshape(1, -1), img[:, 1].reshape(1, -1), cv2.INTER_LINEAR,
-                     borderMode=cv2.BORDER_REPLICATE).astype(np.float64).reshape(len(centres), -1).mean(axis=1)
-    a, b = vals[parity == 0], vals[parity == 1]
-    if a.size == 0 or b.size == 0:
-        return float("inf")  # a 2 x N board has a single row of squares of one parity pattern; nothing to test
-    pooled = np.sqrt((a.var() + b.var()) / 2) + 1.0
-    return float(abs(a.mean() - b.mean()) / pooled)
+    values = _sample(gray, H, pts).reshape(len(centres), -1).mean(axis=1)
+    return _separation(values, parity)
+
+
+def pattern_continues(gray: np.ndarray, H: np.ndarray, cols: int, rows: int) -> bool:
+    """True when the checker pattern goes on beyond the outer squares on some side of the grid.
+
+    Then the detector found a part of a larger board (e.g. 7 x 4 inside a 9 x 6): on a whole board the
+    outer squares border on plain paper or background. Samples lie 0.35 squares past the outer squares; the
+    pattern continues when their dark/bright difference has the checker's sign and at least half its size
+    (blur bleeding from the outer squares into the paper has the opposite sign).
+    """
+    ii, jj = np.meshgrid(np.arange(cols - 1) + 0.5, np.arange(rows - 1) + 0.5)
+    inner = np.column_stack([ii.ravel(), jj.ravel()])
+    reference = _signed_difference(_sample(gray, H, inner), _parity(inner))
+    if abs(reference) < 1e-6:
+        return False
+    across_x = np.arange(-1, rows) + 0.5  # centres of the square rows, outer ones included
+    across_y = np.arange(-1, cols) + 0.5
+    sides = [np.column_stack([np.full(across_x.size, u), across_x]) for u in (-1.35, cols + 0.35)]
+    sides += [np.column_stack([across_y, np.full(across_y.size, v)]) for v in (-1.35, rows + 0.35)]
+    return any(_signed_difference(_sample(gray, H, pts), _parity(pts)) / reference > 0.5 for pts in sides)
+
+
+def _parity(pts: np.ndarray) -> np.ndarray:
+    return (np.floor(pts[:, 0]) + np.floor(pts[:, 1])).astype(int) % 2
+
+
+def _signed_difference(values: np.ndarray, parity: np.ndarray) -> float:
+    return float(values[parity == 0].mean() - values[parity == 1].mean())
