@@ -45,7 +45,7 @@ def _print_warnings(session) -> None:
 
 
 def run_detect(args) -> int:
-    from cellkit.io.detection import summarize_detections, write_detections
+    from cellkit.io.detection_cache import summarize_detections, write_detections
     from cellkit.io.session import read_session
 
     session = read_session(args.session)

@@ -11,7 +11,7 @@ from cellkit.core.board import Board
 from cellkit.core.calibration import Calibration, CameraModel, PairResult
 from cellkit.core.errors import CalibrationError
 from cellkit.core.intrinsics import IntrinsicsResult, calibrate_intrinsics, compare_intrinsics
-from cellkit.core.metrics import cross_camera_mse, per_camera_rms
+from cellkit.core.metrics import cross_camera_mse, per_camera_rms, per_set_rms
 from cellkit.core.observations import Observations
 
 METHODS = ("ba", "pso")
@@ -147,13 +147,14 @@ def calibrate_rig(
             n = _closeup_count(obs, name)
             if n:
                 closeups[c] = (obs.closeups[name], intrinsics[c].board_R[:n], intrinsics[c].board_t[:n])
-        result = bundle_adjust(corners, board, K0, dist0, rig.R, rig.t, rig.board_R, rig.board_t,
-                               closeups=closeups, reference=ref, fix_intrinsics=fix_intrinsics,
-                               # k3 stays free where the intrinsics step found data to support it
-                               fit_k3=bool(np.any(dist0[:, 4] != 0)))
+        result, rejected = _bundle_with_view_rejection(
+            corners, board, K0, dist0, rig, closeups, ref, fix_intrinsics,
+            # k3 stays free where the intrinsics step found data to support it
+            fit_k3=bool(np.any(dist0[:, 4] != 0)))
         K, dist, R, t = result.K, result.dist, result.R, result.t
         board_R, board_t, residuals = result.board_R, result.board_t, result.residuals
     else:
+        rejected = []
         from cellkit.core.pso import pso_refine
 
         result = pso_refine(corners, board, K0, dist0, rig.R, rig.t, rig.board_R, rig.board_t, reference=ref)
@@ -171,6 +172,7 @@ def calibrate_rig(
         "n_sets": int(obs.n_sets),
         "intrinsics_rms_px": {n: float(r.rms_px) for n, r in zip(names, intrinsics)},
         "pair_mse_initial_px2": initial_mse,
+        "rejected_views": [{"camera": names[c], "set": int(k), "rms_px": float(v)} for c, k, v in rejected],
     }
     if factory:
         metrics["factory_comparison"] = {
@@ -180,6 +182,40 @@ def calibrate_rig(
     initial = Calibration(board, reference, tuple(initial_cams), tuple(pairs), {"method": "chained"})
     report("done", 1.0)
     return CalibrationRun(calibration, initial, residuals, board_R, board_t, tuple(rig.tree_names), rig.graph, intrinsics)
+
+
+def _bundle_with_view_rejection(corners, board, K0, dist0, rig, closeups, ref, fix_intrinsics, fit_k3,
+                                sigma: float = 5.0, rounds: int = 2):
+    """Bundle adjustment, then drop whole views whose RMS is an outlier among all views and refine again.
+
+    A view can be consistently off by a pixel (a small, oblique board that the detector places with a
+    bias) without any single corner looking like an outlier to the robust loss; left in, such views pull
+    the principal points and with them the camera orientations. At most a fifth of a camera's views go
+    per round, so no camera is starved.
+    """
+    from cellkit.core.bundle import bundle_adjust
+    from cellkit.core.intrinsics import robust_threshold
+
+    start = (K0, dist0, rig.R, rig.t, rig.board_R, rig.board_t)
+    rejected: list[tuple[int, int, float]] = []
+    for round_ in range(rounds + 1):
+        result = bundle_adjust(corners, board, *start, closeups=closeups, reference=ref,
+                               fix_intrinsics=fix_intrinsics, fit_k3=fit_k3)
+        if round_ == rounds:
+            break
+        view_rms = per_set_rms(result.residuals)
+        limit = robust_threshold(view_rms[np.isfinite(view_rms)], sigma)
+        drop = np.zeros(view_rms.shape, dtype=bool)
+        for c in range(view_rms.shape[0]):
+            over = np.flatnonzero(np.nan_to_num(view_rms[c], nan=0.0) > limit)
+            budget = int(np.isfinite(view_rms[c]).sum()) // 5
+            drop[c, over[np.argsort(-view_rms[c, over])][:budget]] = True
+        if not drop.any():
+            break
+        rejected += [(int(c), int(k), float(view_rms[c, k])) for c, k in np.argwhere(drop)]
+        corners = np.where(drop[..., None, None], np.nan, corners)
+        start = (result.K, result.dist, result.R, result.t, result.board_R, result.board_t)
+    return result, rejected
 
 
 def _cameras(obs, K, dist, R, t, intrinsics, residuals=None) -> list[CameraModel]:
