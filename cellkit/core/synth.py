@@ -226,9 +226,9 @@ def _closeups(board: Board, camera: CameraModel, n: int, seed: int, index: int) 
     for i in range(n):
         ax, ay = anchors[i % len(anchors)]
         for attempt in range(80):  # redraw, sliding towards the image centre, until the whole checker fits
-            depth = rng.uniform(420.0, 850.0)
+            depth = rng.uniform(260.0, 520.0)
             tilt_axis = rng.normal(size=2)
-            tilt = np.append(tilt_axis / np.linalg.norm(tilt_axis), 0.0) * np.radians(rng.uniform(15.0, 50.0))
+            tilt = np.append(tilt_axis / np.linalg.norm(tilt_axis), 0.0) * np.radians(rng.uniform(25.0, 50.0))
             spin = rng.uniform(-0.7, 0.7) + (np.pi / 2 if rng.random() < 0.25 else 0.0)
             R = rotvec_to_matrix(tilt) @ rotvec_to_matrix(np.array([0.0, 0.0, spin]))
             pull = 0.85 * 0.97**attempt
@@ -252,7 +252,7 @@ def synthesize_cell(seed: int = 0, n_sets: int = 60, n_closeups: int = 12, n_cam
     n_sets : int
         Synchronised sets, 500 ms apart (the first ``k`` sets do not depend on ``n_sets``).
     n_closeups : int
-        Close-up captures per camera (board 0.4-0.85 m away, tilted, reaching the image corners).
+        Close-up captures per camera (board 0.26-0.52 m away, tilted 25-50 deg, reaching the image corners).
     n_cameras : int
 
     Returns
