@@ -41,39 +41,6 @@ class Lifted:
     fell_back: np.ndarray
 
 
-def weighted_dlt(projections: np.ndarray, points: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """Plain confidence-weighted DLT (Pose2Sim's): rows w (u P3 - P1), w (v P3 - P2), not normalised.
-
-    Parameters
-    ----------
-    projections : ndarray (V, 3, 4)
-    points : ndarray (V, N, 2), undistorted px, NaN = unseen
-    weights : ndarray (V, N); 0 drops the observation
-
-    Returns
-    -------
-    ndarray (N, 3); NaN where fewer than two views have positive weight.
-
-    Notes
-    -----
-    `cellkit.core.triangulate.triangulate_weighted` normalises each row first; on Pose2Sim's balancing
-    trial that raises the reprojection error from 13.6 to 19.4 px, so lifting uses the plain rows.
-    """
-    P = np.asarray(projections, dtype=np.float64)
-    pts = np.asarray(points, dtype=np.float64)
-    w = np.asarray(weights, dtype=np.float64)
-    valid = np.isfinite(pts).all(-1) & np.isfinite(w) & (w > 0)
-    w = np.where(valid, w, 0.0)
-    uv = np.where(valid[..., None], pts, 0.0)
-    rows = (uv[..., :, None] * P[:, None, 2:3, :] - P[:, None, 0:2, :]) * w[..., None, None]
-    A = rows.transpose(1, 0, 2, 3).reshape(pts.shape[1], -1, 4)
-    X = np.linalg.svd(A)[2][:, -1, :]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        out = X[:, :3] / X[:, 3:4]
-    out[valid.sum(0) < 2] = np.nan
-    return out
-
-
 def _check(cameras, keypoints) -> np.ndarray:
     kp = normalise_missing(keypoints)
     if kp.ndim != 4 or kp.shape[0] != len(cameras) or kp.shape[-1] != 3:
@@ -82,7 +49,7 @@ def _check(cameras, keypoints) -> np.ndarray:
 
 
 def triangulate_clip(cameras, keypoints: np.ndarray, selection: np.ndarray | None = None,
-                     min_confidence: float = 0.3, fallback: bool = True, rows: str = "plain") -> Lifted:
+                     min_confidence: float = 0.3, fallback: bool = True) -> Lifted:
     """Confidence-weighted DLT of every joint in every frame.
 
     Parameters
@@ -97,11 +64,9 @@ def triangulate_clip(cameras, keypoints: np.ndarray, selection: np.ndarray | Non
     fallback : bool
         Where the selected cameras give fewer than two confident views of a joint, use every camera with
         a confident view instead of losing the joint.
-    rows : {"plain", "normalised"}
-        `weighted_dlt` (default) or `cellkit.core.triangulate.triangulate_weighted`.
     """
     kp = _check(cameras, keypoints)
-    dlt = weighted_dlt if rows == "plain" else triangulate_weighted
+    dlt = triangulate_weighted
     C, F, J = kp.shape[:3]
     sel = np.ones((F, C), dtype=bool) if selection is None else np.asarray(selection, dtype=bool)
     if sel.shape != (F, C):

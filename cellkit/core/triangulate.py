@@ -34,9 +34,10 @@ def undistort_pixels(points: np.ndarray, K: np.ndarray, dist: np.ndarray) -> np.
 def triangulate_weighted(projections: np.ndarray, points: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
     """Confidence-weighted linear (DLT) triangulation over any number of views.
 
-    Each view contributes the two rows u P3 - P1 and v P3 - P2 (seed eq. 4.9), scaled by its weight;
-    the point is the right singular vector of the stacked system. Rows are normalised first so the
-    weight, not the image position, sets a view's influence.
+    Each view contributes the two rows w (u P3 - P1) and w (v P3 - P2) (seed eq. 4.9, Pose2Sim's
+    weighting); the point is the right singular vector of the stacked system. The rows are not
+    normalised: on Pose2Sim's balancing trial normalised rows raise the reprojection error from
+    13.6 to 19.4 px (the row norm grows with depth, so plain rows favour the nearer, sharper views).
 
     Parameters
     ----------
@@ -60,9 +61,7 @@ def triangulate_weighted(projections: np.ndarray, points: np.ndarray, weights: n
     w = np.where(valid, w, 0.0)
     uv = np.where(valid[..., None], pts, 0.0)
     # rows (V, N, 2, 4): u * P[2] - P[0], v * P[2] - P[1]
-    rows = uv[..., :, None] * P[:, None, 2:3, :] - P[:, None, 0:2, :]
-    norms = np.linalg.norm(rows, axis=-1, keepdims=True)
-    rows = rows / np.where(norms > 0, norms, 1.0) * w[..., None, None]
+    rows = (uv[..., :, None] * P[:, None, 2:3, :] - P[:, None, 0:2, :]) * w[..., None, None]
     A = rows.transpose(1, 0, 2, 3).reshape(N, 2 * V, 4)
     _, _, vt = np.linalg.svd(A)
     X = vt[:, -1, :]

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from cellkit.core.lifting import (LiftingError, lift_clip, mpjpe, optimise_clip, pck3d, reprojection_errors,
-                                  triangulate_clip, weighted_dlt)
+                                  triangulate_clip)
 from cellkit.core.synth_people import synthesize_people
 from cellkit.core.triangulate import triangulate_weighted
 
@@ -23,10 +23,9 @@ def test_weighted_dlt_is_exact_without_noise(cell):
     pts = np.stack([(X @ c.R.T + c.t) @ c.K.T for c in cams])
     pts = pts[..., :2] / pts[..., 2:]
     w = np.random.default_rng(0).uniform(0.3, 1.0, pts.shape[:2])
-    np.testing.assert_allclose(weighted_dlt(P, pts, w), X, atol=1e-6)
     np.testing.assert_allclose(triangulate_weighted(P, pts, w), X, atol=1e-6)
     w[1:] = 0
-    assert np.isnan(weighted_dlt(P, pts, w)).all()   # one view is not enough
+    assert np.isnan(triangulate_weighted(P, pts, w)).all()   # one view is not enough
 
 
 def test_zone_selection_falls_back_to_confident_views(cell):
@@ -113,6 +112,3 @@ def test_pose2sim_balancing_trial_reprojection():
         err = reprojection_errors(cal.cameras, lifted.joints, kp, min_confidence=0.3)
         assert np.nanmean(err) == pytest.approx(mean_px, abs=0.15)
         assert np.nanmedian(err) == pytest.approx(median_px, abs=0.15)
-    # the per-row normalised DLT is worse on this data
-    normalised = triangulate_clip(cal.cameras, kp, min_confidence=0.3, rows="normalised")
-    assert np.nanmean(reprojection_errors(cal.cameras, normalised.joints, kp, 0.3)) > np.nanmean(err) + 2.0
