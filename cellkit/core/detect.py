@@ -442,7 +442,7 @@ def diagnose_board(gray: np.ndarray, board: Board) -> str | None:
         if min(cols, rows) < 2 or tuple(sorted((cols, rows), reverse=True)) == given:
             continue
         probe = Board(cols, rows, board.square_mm)
-        if any(_accepted(gray, probe, name) is not None for name in ("small", "roi", "sb")):
+        if any(_accepted(gray, probe, name) is not None for name in CHEAP_PASSES):
             return (f"found a {cols} x {rows} board (inner corners) where {board.cols} x {board.rows} was given: "
                     "is --board wrong?")
     return None

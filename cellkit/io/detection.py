@@ -108,7 +108,8 @@ def _run(items: list, board: Board, executor: Executor | None, progress: Progres
         return results
     own = executor is None
     if own:
-        executor = ProcessPoolExecutor(max_workers=os.cpu_count() or 1)
+        # spawn, not fork: a forked child of a process that already ran OpenCV's thread pool can hang in it
+        executor = ProcessPoolExecutor(max_workers=os.cpu_count() or 1, mp_context=multiprocessing.get_context("spawn"))
     workers = getattr(executor, "_max_workers", None) or os.cpu_count() or 1
     chunk = int(np.clip(math.ceil(len(items) / (4 * workers)), 1, 16))
     batches = [(start, items[start:start + chunk]) for start in range(0, len(items), chunk)]
