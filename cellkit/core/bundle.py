@@ -89,6 +89,16 @@ def _require_finite(name: str, value: np.ndarray, shape: tuple) -> np.ndarray:
     return value
 
 
+def to_reference_frame(R, t, board_R, board_t, reference: int):
+    """Re-express camera poses (C, 3, 3)/(C, 3) and board -> world poses (S, 3, 3)/(S, 3) in camera
+    ``reference``'s frame, so that its pose becomes exactly R = I, t = 0."""
+    R_ref, t_ref = R[reference], t[reference]
+    R_cam = R @ R_ref.T
+    t_cam = t - np.einsum("cij,j->ci", R_cam, t_ref)
+    R_cam[reference], t_cam[reference] = np.eye(3), 0.0
+    return R_cam, t_cam, R_ref @ board_R, board_t @ R_ref.T + t_ref
+
+
 def _pose_vector(R: np.ndarray, t: np.ndarray) -> np.ndarray:
     return np.concatenate([matrix_to_rotvec(R), t], axis=-1)
 
@@ -186,14 +196,9 @@ def bundle_adjust(
         missing = np.flatnonzero(set_used & ~pose_ok)
         raise CalibrationError(f"board_R0/board_t0 are NaN or inf for seen sets {missing[:10].tolist()}")
 
-    # Express everything in the reference camera's frame so that its pose can be held at identity.
-    R_ref, t_ref = R0[reference], t0[reference]
-    R_cam = R0 @ R_ref.T
-    t_cam = t0 - np.einsum("cij,j->ci", R_cam, t_ref)
-    R_cam[reference], t_cam[reference] = np.eye(3), 0.0
+    R_cam, t_cam, R_set, t_set = to_reference_frame(R0, t0, board_R0, board_t0, reference)
     used = np.flatnonzero(set_used)
-    R_set = R_ref @ board_R0[used]
-    t_set = board_t0[used] @ R_ref.T + t_ref
+    R_set, t_set = R_set[used], t_set[used]
 
     object_pts = board.object_points()
     set_slot = np.full(n_sets, -1)

@@ -188,6 +188,7 @@ class SparseProblem:
         self._keep = keep
         self._indices = np.broadcast_to(cols[:, None, :], keep.shape)[keep]
         self._indptr = np.concatenate([[0], np.cumsum(keep.sum(axis=2).ravel())])
+        self.blocks = _BlockLayout(cam_i, pose_i, board_i, intr_col, pose_col, self.n_global, len(board_pose))
 
     def pack(self) -> np.ndarray:
         """The parameter vector of the current values."""
@@ -218,6 +219,12 @@ class SparseProblem:
         data = np.concatenate([d_intr, d_cam, d_board], axis=2)[self._keep]
         return scipy.sparse.csr_matrix((data, self._indices, self._indptr), shape=(2 * len(self.uv), self.n_params))
 
+    def normal_equations(self, x: np.ndarray, weights: np.ndarray):
+        """Weighted Gauss-Newton system in blocks: see `_BlockLayout.assemble`."""
+        uv, d_intr, d_cam, d_board = self.project(x, with_jacobian=True)
+        e = uv - self.uv
+        return self.blocks.assemble(np.concatenate([d_intr, d_cam], axis=2), d_board, e, weights)
+
     def subset(self, rows: np.ndarray, x: np.ndarray) -> "SparseProblem":
         """The same problem restricted to observations ``rows``, starting from ``x``."""
         intr, cam, board = self.unpack(x)
@@ -241,8 +248,97 @@ def _robust(loss: str, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     raise ValueError(f"unknown loss {loss!r}; use linear, soft_l1, huber or cauchy")
 
 
+class _BlockLayout:
+    """Which global columns and board pose each observation touches, for blockwise normal equations.
+
+    Observations are grouped by (camera intrinsics, camera pose): a group's 15 global columns are the
+    same for all its observations (-1 = fixed, sent to a dump column ``n_global``). A view is a
+    (group, board pose) pair; the Schur complement couples the groups of views sharing a board.
+    Sums over observations, views and pairs are sparse 0/1 aggregation matrices (built once).
+    """
+
+    def __init__(self, cam_i, pose_i, board_i, intr_col, pose_col, n_global, n_board):
+        self.n_global, self.n_board = n_global, n_board
+        n = len(cam_i)
+        key = cam_i * len(pose_col) + pose_i
+        group_keys, group = np.unique(key, return_inverse=True)
+        n_groups = self.n_groups = len(group_keys)
+        cols = np.concatenate([intr_col[group_keys // len(pose_col)], pose_col[group_keys % len(pose_col)]], axis=1)
+        cols = np.where(cols >= 0, cols, n_global).ravel()
+        # Group space (n_groups * 15) -> global parameters (+ the dump column).
+        self.to_global = np.zeros((15 * n_groups, n_global + 1))
+        self.to_global[np.arange(15 * n_groups), cols] = 1.0
+        self.to_group = _aggregator(group, n_groups)
+        view_keys, view = np.unique(group * n_board + board_i, return_inverse=True)
+        self.view_group, self.view_board = view_keys // n_board, view_keys % n_board
+        self.to_view = _aggregator(view, len(view_keys))
+        self.to_board = _aggregator(board_i, n_board)
+        self.view_to_group = _aggregator(self.view_group, n_groups)
+        self.view_to_board = _aggregator(self.view_board, n_board)
+        # Every ordered pair of views on the same board (itself included): the Schur complement's terms.
+        order = np.argsort(self.view_board, kind="stable")
+        starts = np.searchsorted(self.view_board[order], np.arange(n_board + 1))
+        pairs = [np.array(np.meshgrid(order[a:b], order[a:b], indexing="ij")).reshape(2, -1)
+                 for a, b in zip(starts[:-1], starts[1:])]
+        self.pair_a, self.pair_b = np.concatenate(pairs, axis=1) if pairs else np.zeros((2, 0), int)
+        self.pair_to_groups = _aggregator(self.view_group[self.pair_a] * n_groups + self.view_group[self.pair_b],
+                                          n_groups * n_groups)
+
+    def assemble(self, A, B, e, w):
+        """Blocks of J^T W J and J^T W e.
+
+        A (N, 2, 15) global and B (N, 2, 6) board derivatives, e (N, 2) residuals, w (N,) weights.
+        Returns U (n_groups, 15, 15), g_group (n_groups, 15), V (n_board, 6, 6), g_board (n_board, 6),
+        W (n_views, 15, 6).
+        """
+        n = len(A)
+        AwT = (A * w[:, None, None]).transpose(0, 2, 1)
+        BwT = (B * w[:, None, None]).transpose(0, 2, 1)
+        U = (self.to_group @ (AwT @ A).reshape(n, 225)).reshape(-1, 15, 15)
+        g_group = self.to_group @ (AwT @ e[:, :, None]).reshape(n, 15)
+        V = (self.to_board @ (BwT @ B).reshape(n, 36)).reshape(-1, 6, 6)
+        g_board = self.to_board @ (BwT @ e[:, :, None]).reshape(n, 6)
+        W = (self.to_view @ (AwT @ B).reshape(n, 90)).reshape(-1, 15, 6)
+        return U, g_group, V, g_board, W
+
+    def solve(self, parts, lam):
+        """Damped step (global dx, board dx) for 0.5 |J dx + e|_W^2 + Marquardt damping ``lam``."""
+        U, g_group, V, g_board, W = parts
+        ng, k = self.n_global, self.n_groups
+        P = self.to_global
+        H_diag = (P.T @ np.einsum("gii->gi", U).ravel())[:ng]  # U is block-diagonal in group space
+        V_diag = np.einsum("bii->bi", V)
+        V_inv = np.linalg.inv(V + lam * V_diag[:, :, None] * np.eye(6))
+        Y = W @ V_inv[self.view_board]  # (n_views, 15, 6)
+        terms = (self.pair_to_groups @ (Y[self.pair_a] @ W[self.pair_b].transpose(0, 2, 1)).reshape(-1, 225))
+        G = -terms.reshape(k, k, 15, 15).transpose(0, 2, 1, 3).reshape(15 * k, 15 * k)
+        for g in range(k):
+            G[15 * g : 15 * g + 15, 15 * g : 15 * g + 15] += U[g]
+        S = (P.T @ G @ P)[:ng, :ng]
+        S[np.diag_indices(ng)] += lam * H_diag
+        rhs_group = -g_group + self.view_to_group @ np.einsum("vij,vj->vi", Y, g_board[self.view_board])
+        rhs = (P.T @ rhs_group.ravel())[:ng]
+        # Jacobi scaling: columns differ by orders of magnitude (px per mm vs px per radian).
+        scale = 1.0 / np.sqrt(np.maximum(np.diag(S), 1e-300))
+        S_scaled = S * scale[:, None] * scale[None, :]
+        try:
+            dg = scale * np.linalg.solve(S_scaled, rhs * scale)
+        except np.linalg.LinAlgError:
+            dg = scale * np.linalg.lstsq(S_scaled, rhs * scale, rcond=None)[0]
+        dg_group = (P @ np.concatenate([dg, [0.0]])).reshape(k, 15)
+        coupling = self.view_to_board @ np.einsum("vij,vi->vj", W, dg_group[self.view_group])
+        db = -np.einsum("bij,bj->bi", V_inv, g_board + coupling)
+        return np.concatenate([dg, db.ravel()])
+
+
+def _aggregator(target: np.ndarray, n_targets: int) -> scipy.sparse.csr_matrix:
+    """0/1 matrix (n_targets, len(target)) that sums rows into their ``target``."""
+    n = len(target)
+    return scipy.sparse.csr_matrix((np.ones(n), (target, np.arange(n))), shape=(n_targets, n))
+
+
 def solve_levenberg_marquardt(problem: SparseProblem, x0, *, loss="linear", f_scale=1.0, max_iterations=100,
-                              ftol=1e-12, xtol=1e-10, callback=None):
+                              ftol=1e-10, xtol=1e-10, callback=None):
     """Minimise 0.5 f^2 sum rho(|e_i|^2 / f^2) over corner residuals e_i by Levenberg-Marquardt.
 
     The robust loss acts on each corner's residual length (iteratively reweighted). Each step solves
@@ -257,61 +353,34 @@ def solve_levenberg_marquardt(problem: SparseProblem, x0, *, loss="linear", f_sc
     converged : bool
     message : str
     """
-    ng, n_board = problem.n_global, problem.board_pose.shape[0]
 
     def evaluate(x):
         e = problem.residuals(x).reshape(-1, 2)
         rho, drho = _robust(loss, np.sum(e * e, axis=1) / f_scale**2)
-        return e, 0.5 * f_scale**2 * float(np.sum(rho)), drho
+        return 0.5 * f_scale**2 * float(np.sum(rho)), drho
 
     x = np.asarray(x0, dtype=np.float64).copy()
-    e, cost, w = evaluate(x)
-    lam, message, converged = 1e-4, "maximum number of iterations reached", False
+    cost, w = evaluate(x)
+    lam = 1e-4
     for it in range(1, max_iterations + 1):
-        J = problem.jacobian(x)
-        Jw = scipy.sparse.diags(np.repeat(w, 2)) @ J
-        H = (J.T @ Jw).tocsr()
-        g = Jw.T @ e.ravel()
-        U = H[:ng, :ng].toarray()
-        W = H[:ng, ng:]
-        V = H[ng:, ng:].tocoo()
-        blocks = np.zeros((n_board, 6, 6))
-        blocks[V.row // 6, V.row % 6, V.col % 6] = V.data
+        parts = problem.normal_equations(x, w)
         while True:
-            Ud = U + lam * np.diag(np.diag(U))
-            Vd = blocks + lam * blocks * np.eye(6)
-            V_inv = np.linalg.inv(Vd)
-            V_inv_sp = _block_diag(V_inv)
-            WV = (W @ V_inv_sp).tocsr()
-            S = Ud - (WV @ W.T).toarray()
-            rhs = -g[:ng] + WV @ g[ng:]
-            try:
-                dg = np.linalg.solve(S, rhs) if ng else np.zeros(0)
-            except np.linalg.LinAlgError:
-                dg = np.linalg.lstsq(S, rhs, rcond=None)[0]
-            db = -(V_inv_sp @ (g[ng:] + W.T @ dg))
-            dx = np.concatenate([dg, db])
+            dx = problem.blocks.solve(parts, lam)
             x_new = x + dx
-            e_new, cost_new, w_new = evaluate(x_new)
+            cost_new, w_new = evaluate(x_new)
             if np.isfinite(cost_new) and cost_new <= cost:
                 break
             lam *= 10.0
-            if lam > 1e12:
-                return x, cost, it, converged, "no step decreases the cost"
+            if lam > 1e10:
+                return x, cost, it, True, "converged: no step decreases the cost any more"
         small_step = np.linalg.norm(dx) <= xtol * (np.linalg.norm(x) + xtol)
         small_gain = cost - cost_new <= ftol * cost
-        x, e, cost, w = x_new, e_new, cost_new, w_new
-        lam = max(lam / 3.0, 1e-12)
+        x, cost, w = x_new, cost_new, w_new
+        lam = max(lam / 10.0, 1e-9)
         if callback is not None:
             callback(it, cost)
         if small_step or small_gain:
             return x, cost, it, True, "converged: " + ("step below xtol" if small_step else "cost change below ftol")
-    return x, cost, max_iterations, converged, message
+    return x, cost, max_iterations, False, "maximum number of iterations reached"
 
 
-def _block_diag(blocks: np.ndarray) -> scipy.sparse.csr_matrix:
-    """Block-diagonal sparse matrix of (B, 6, 6) blocks."""
-    n = len(blocks)
-    rows = (np.arange(n)[:, None, None] * 6 + np.arange(6)[None, :, None]).repeat(6, axis=2)
-    cols = (np.arange(n)[:, None, None] * 6 + np.arange(6)[None, None, :]).repeat(6, axis=1)
-    return scipy.sparse.csr_matrix((blocks.ravel(), (rows.ravel(), cols.ravel())), shape=(6 * n, 6 * n))
