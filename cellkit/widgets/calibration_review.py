@@ -21,7 +21,6 @@ from cellkit.widgets.corner_inspector import CornerInspector
 from cellkit.widgets.frame_curator import FrameCurator
 from cellkit.widgets.pair_graph_editor import PairGraphEditor
 from cellkit.widgets.reprojection_overlay import ReprojectionOverlay
-from cellkit.widgets.rig_view import RigView3D
 
 EXPORT_FORMATS = ("cellkit", "opencv", "pose2sim", "ros", "kalibr")
 
@@ -50,7 +49,9 @@ class CalibrationReview(Viewer):
         self.inspector = CornerInspector(images=rv.image, camera=first, **common)
         self.overlay = ReprojectionOverlay(observations=rv.observations, images=rv.image, camera=first)
         self.graph = PairGraphEditor(**common)
-        self.rig = RigView3D(camera=first) if self.rig_3d else None
+        self.rig = None  # built when its tab is first opened: pyvista and VTK take seconds to import
+        self._rig_holder = pn.Column(pn.pane.Markdown("Calibrate, then open this tab to see the rig in 3-D."),
+                                     sizing_mode="stretch_width")
         self._widgets = [self.curator, self.inspector, self.graph]
         for w in self._widgets:
             w.param.watch(self._on_decisions, "decisions")
@@ -70,10 +71,12 @@ class CalibrationReview(Viewer):
                                 f"{rv.observations.n_sets} sets{flagged}", css_classes=["ck-title"])
         tabs = [("Curate", pn.Column(self.curator, self.inspector)), ("Reprojection", self.overlay),
                 ("Pair graph", self.graph)]
-        if self.rig is not None:
-            tabs.append(("Rig 3D", self.rig))
+        if self.rig_3d:
+            tabs.append(("Rig 3D", self._rig_holder))
         tabs.append(("Runs", self._runs))
+        self._tab_names = [name for name, _ in tabs]
         self._tabs = pn.Tabs(*tabs, dynamic=True)
+        self._tabs.param.watch(self._on_tab, "active")
         self._layout = pn.Column(
             head, pn.Row(self._method, self._calibrate, self._progress, self._stage, self._export_fmt, self._export),
             self._alert, self._tabs, sizing_mode="stretch_width",
@@ -111,52 +114,112 @@ class CalibrationReview(Viewer):
         self._spread(self.review.store.decisions())
         return True
 
+    def _tab_name(self) -> str:
+        return self._tab_names[self._tabs.active]
+
     def _follow(self, *events) -> None:
         s, cam = self.curator.set_index, self.curator.camera
+        tab = self._tab_name()
         with pn.io.hold():
             self.inspector.param.update(set_index=s, camera=cam)
-            self.overlay.param.update(set_index=s, camera=cam)
-            if self.rig is not None:
+            if tab == "Reprojection":  # hidden views catch up when their tab opens
+                self.overlay.param.update(set_index=s, camera=cam)
+            if self.rig is not None and tab == "Rig 3D":
                 self.rig.camera = cam
 
+    def _on_tab(self, event) -> None:
+        tab = self._tab_name()
+        if tab == "Reprojection":
+            self.overlay.param.update(set_index=self.curator.set_index, camera=self.curator.camera)
+        elif tab == "Rig 3D":
+            self._show_rig()
+
+    def _show_rig(self) -> None:
+        from cellkit.widgets.rig_view import RigView3D
+
+        run = self.run
+        if self.rig is None:
+            if run is None:
+                return
+            self._rig_holder.objects = [pn.pane.Markdown("Building the 3-D view…")]
+            self.rig = RigView3D(camera=self.curator.camera, calibration=run.calibration, board_R=run.board_R,
+                                 board_t=run.board_t)
+            self._rig_holder.objects = [self.rig]
+        else:
+            updates = dict(camera=self.curator.camera)
+            if run is not None and run.calibration is not self.rig.calibration:
+                updates.update(calibration=run.calibration, board_R=run.board_R, board_t=run.board_t)
+            self.rig.param.update(**updates)
+
     # ---- calibration ----
-    def calibrate(self) -> object:
-        """Calibrate with the current decisions (blocking); shows the result or the error plainly."""
-        self.param.update(busy=True)
+    def _start(self) -> None:
+        self.busy = True
         self._calibrate.disabled = True
         self._alert.visible = False
         self.graph.message = ""
         self._progress.param.update(value=0, visible=True)
 
-        def progress(stage: str, fraction: float) -> None:
-            self._progress.value = int(round(100 * fraction))
-            self._stage.object = f"calibrating: {stage}"
-
+    def _compute(self, progress) -> tuple[object, Exception | None]:
         try:
-            run = self.review.calibrate(self.decisions, method=self.method, progress=progress)
-        except DisconnectedGraphError as exc:
-            self._fail(str(exc))
-            self.graph.message = f"Calibration stopped: {exc}"
-            return None
-        except CellkitError as exc:
-            self._fail(str(exc))
-            return None
-        except Exception as exc:  # keep the app alive and say what broke
-            self._fail(f"calibration failed unexpectedly: {exc!r}")
-            traceback.print_exc()
-            return None
-        finally:
-            self.param.update(busy=False)
-            self._calibrate.disabled = False
-            self._progress.visible = False
-        self._show(run)
+            return self.review.calibrate(self.decisions, method=self.method, progress=progress), None
+        except Exception as exc:  # shown on the page by _finish; the app keeps working
+            if not isinstance(exc, CellkitError):
+                traceback.print_exc()
+            return None, exc
+
+    def _finish(self, run, error: Exception | None) -> object:
+        self.busy = False
+        self._calibrate.disabled = False
+        self._progress.visible = False
+        if isinstance(error, DisconnectedGraphError):
+            self._fail(str(error))
+            self.graph.message = f"Calibration stopped: {error}"
+        elif isinstance(error, CellkitError):
+            self._fail(str(error))
+        elif error is not None:
+            self._fail(f"calibration failed unexpectedly: {error!r}")
+        else:
+            self._show(run)
         return run
 
-    def calibrate_async(self) -> threading.Thread:
-        """Run `calibrate` in a thread so the page stays responsive."""
-        thread = threading.Thread(target=self.calibrate, daemon=True)
-        thread.start()
-        return thread
+    def _progress_callback(self, doc=None):
+        def progress(stage: str, fraction: float) -> None:
+            def apply():
+                self._progress.value = int(round(100 * fraction))
+                self._stage.object = f"calibrating: {stage}"
+            if doc is None:
+                apply()
+            else:
+                doc.add_next_tick_callback(apply)
+        return progress
+
+    def calibrate(self) -> object:
+        """Calibrate with the current decisions (blocking); returns the CalibrationRun or None on error,
+        which is then shown plainly on the page."""
+        self._start()
+        return self._finish(*self._compute(self._progress_callback()))
+
+    def calibrate_async(self) -> None:
+        """Calibrate off the server's event loop (the page stays responsive); the result is shown on the
+        loop. Outside a server (a notebook) this is `calibrate`."""
+        doc = pn.state.curdoc
+        if doc is None or doc.session_context is None:
+            self.calibrate()
+            return
+        from panel.io.state import set_curdoc
+
+        self._start()
+
+        def work() -> None:
+            result = self._compute(self._progress_callback(doc))
+
+            def finish() -> None:
+                with set_curdoc(doc):
+                    self._finish(*result)
+
+            doc.add_next_tick_callback(finish)
+
+        threading.Thread(target=work, daemon=True).start()
 
     def _fail(self, message: str) -> None:
         self._alert.param.update(object=message, alert_type="danger", visible=True)
@@ -169,8 +232,8 @@ class CalibrationReview(Viewer):
             self.inspector.residuals = run.residuals
             self.overlay.residuals = run.residuals
             self.graph.param.update(pairs=list(calib.pairs), tree=[list(e) for e in run.tree], message="")
-            if self.rig is not None:
-                self.rig.param.update(calibration=calib, board_R=run.board_R, board_t=run.board_t)
+            if self.rig is not None or self._tab_name() == "Rig 3D":
+                self._show_rig()
             per_cam = ", ".join(f"{n} {v:.2f}" for n, v in calib.metrics.get("per_camera_rms_px", {}).items())
             self._stage.object = (f"**{calib.metrics.get('method', self.method).upper()}: RMS "
                                   f"{calib.metrics.get('rms_px', np.nan):.3f} px** ({per_cam})")
@@ -210,10 +273,19 @@ class CalibrationReview(Viewer):
 _OPEN_LOCK = threading.Lock()
 
 
+def _warm_3d_imports() -> None:
+    import importlib
+
+    for name in ("vtk", "pyvista", "pyvista.plotting"):
+        importlib.import_module(name)
+
+
 def review_page(root, *, rig_3d: bool = True, poll_ms: int = 1000) -> pn.Column:
     """A page that opens session ``root`` (detection with a progress bar, cached per process and on disk)
     and then shows the `CalibrationReview`; errors opening the session are shown on the page."""
     from pathlib import Path
+
+    from panel.io.state import set_curdoc
 
     from cellkit.io.review import ReviewSession
 
@@ -226,21 +298,43 @@ def review_page(root, *, rig_3d: bool = True, poll_ms: int = 1000) -> pn.Column:
         bar.value = int(100 * done / max(total, 1))
         note.object = f"Opening **{Path(root).name}**: detecting corners… {done} / {total} images"
 
-    def load() -> None:
-        try:
-            with _OPEN_LOCK:  # two tabs opening at once detect once
-                review = pn.state.cache.get(key)
-                if review is None:
-                    review = ReviewSession.open(root, progress=progress)
-                    pn.state.cache[key] = review
-            app = CalibrationReview(review=review, rig_3d=rig_3d, poll_ms=poll_ms)
-            page.objects = [app]
-        except CellkitError as exc:
-            page.objects = [pn.pane.Alert(f"Cannot open the session: {exc}", alert_type="danger",
+    def opened():
+        with _OPEN_LOCK:  # two tabs opening at once detect once
+            review = pn.state.cache.get(key)
+            if review is None:
+                review = ReviewSession.open(root, progress=progress)
+                pn.state.cache[key] = review
+        return review
+
+    def show(review, error) -> None:
+        if error is None and rig_3d:
+            # pyvista and VTK take seconds to import: do it now, while the user curates
+            threading.Thread(target=_warm_3d_imports, daemon=True).start()
+        if error is None:
+            page.objects = [CalibrationReview(review=review, rig_3d=rig_3d, poll_ms=poll_ms)]
+        else:
+            page.objects = [pn.pane.Alert(f"Cannot open the session: {error}", alert_type="danger",
                                           css_classes=["ck-alert"])]
 
-    if pn.state.curdoc is not None and pn.state.curdoc.session_context is not None:
-        pn.state.onload(load, threaded=True)
-    else:
-        load()
+    def attempt():
+        try:
+            return opened(), None
+        except CellkitError as exc:
+            return None, exc
+
+    doc = pn.state.curdoc
+    if doc is None or doc.session_context is None:  # a notebook or a script: just do it
+        show(*attempt())
+        return page
+
+    def work() -> None:  # detection off the event loop, so the progress bar moves
+        result = attempt()
+
+        def finish() -> None:
+            with set_curdoc(doc):
+                show(*result)
+
+        doc.add_next_tick_callback(finish)
+
+    pn.state.onload(lambda: threading.Thread(target=work, daemon=True).start())
     return page

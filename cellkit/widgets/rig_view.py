@@ -43,7 +43,7 @@ class RigView3D(Viewer):
     board_R = param.Array(default=None, allow_None=True, doc="Board -> world rotations (S, 3, 3); NaN unused.")
     board_t = param.Array(default=None, allow_None=True, doc="Board -> world translations (S, 3), mm.")
     camera = param.String(default="", doc="The highlighted camera.")
-    frustum_mm = param.Number(default=0.0, bounds=(0, None), doc="Frustum depth, mm (0: a fifth of the rig size).")
+    frustum_mm = param.Number(default=0.0, bounds=(0, None), doc="Frustum depth, mm (0: a third of the rig size).")
     height = param.Integer(default=420, doc="Height of the 3-D view, px.")
 
     def __init__(self, **params):
@@ -76,7 +76,7 @@ class RigView3D(Viewer):
             return self.frustum_mm
         centers = np.array([c.center for c in self.calibration.cameras])
         span = float(np.ptp(centers, axis=0).max()) if len(centers) > 1 else 0.0
-        return max(span / 5.0, 20.0 * self.calibration.board.square_mm / 5.0, 1.0)
+        return max(span / 3.0, 4.0 * self.calibration.board.square_mm, 1.0)
 
     @param.depends("calibration", "board_R", "board_t", "frustum_mm", watch=True)
     def _build(self) -> None:
@@ -105,6 +105,8 @@ class RigView3D(Viewer):
                 quad = pv.PolyData(board_outline(calib.board, R, t), faces=np.array([4, 0, 1, 2, 3]))
                 self._plotter.add_mesh(quad, color=BOARD, opacity=0.35, show_edges=True, name=f"board:{s}")
                 n_boards += 1
+        # Look obliquely from above the rig (cameras use y down, so "up" is -y).
+        self._plotter.view_vector((0.8, -1.2, -1.0), viewup=(0.0, -1.0, 0.0))
         self._plotter.reset_camera()
         self._note.object = (f"{len(calib.cameras)} cameras, {n_boards} board poses · reference "
                              f"**{calib.reference}** · highlighted **{self.camera or '-'}**")

@@ -1,0 +1,57 @@
+"""A small session on disk for the browser tests: three cameras that all see the board in every set.
+
+640 x 480 grey PNGs rendered with `cellkit.core.render`, so detection is fast and calibration has
+enough views per camera; the full synthetic cell (`cellkit.io.synth_session`) is for the benchmarks.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from cellkit.core.board import Board
+from cellkit.core.calibration import CameraModel
+from cellkit.core.geometry import rotvec_to_matrix
+from cellkit.core.render import render_view
+
+SIZE = (640, 480)
+CENTERS = ([0.0, 0.0, -900.0], [600.0, 0.0, -750.0], [-600.0, 60.0, -750.0])
+
+
+def _look_at(center: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    z = -center / np.linalg.norm(center)
+    x = np.cross([0.0, -1.0, 0.0], z)
+    x /= np.linalg.norm(x)
+    R = np.stack([x, np.cross(z, x), z])
+    return R, -R @ center
+
+
+def write_rig_session(root: Path, n_sets: int = 12, seed: int = 0) -> Path:
+    """Write ``root/cellkit.toml`` and ``root/<cam>/<t_ms>.png``; returns ``root``."""
+    rng = np.random.default_rng(seed)
+    board = Board(7, 4, 40.0)
+    K = np.array([[700.0, 0, 319.5], [0, 700.0, 239.5], [0, 0, 1]])
+    dist = np.array([-0.05, 0.02, 0.0, 0.0, 0.0])
+    cams = []
+    for i, c in enumerate(CENTERS):
+        R, t = _look_at(np.array(c))
+        cams.append(CameraModel(f"cam{i + 1}", SIZE, K, dist, R, t))
+    middle = board.object_points().mean(axis=0)
+    root.mkdir(parents=True, exist_ok=True)
+    names = [c.name for c in cams]
+    (root / "cellkit.toml").write_text(
+        f"[board]\ncols = 7\nrows = 4\nsquare_mm = 40.0\n\n[rig]\ncameras = {names!r}\n"
+        'reference = "cam1"\nsync_tolerance_ms = 60\n'.replace("'", '"'))
+    for s in range(n_sets):
+        Rb = rotvec_to_matrix(rng.normal(0, 0.25, 3))  # the board faces the cameras (its front is -z)
+        tb = rng.normal(0, 60, 3) - Rb @ middle
+        for cam in cams:
+            R_bc, t_bc = cam.R @ Rb, cam.R @ tb + cam.t
+            image = render_view(cam, board, R_bc, t_bc, rng=rng, noise_sigma=2.0)
+            folder = root / cam.name
+            folder.mkdir(exist_ok=True)
+            time_ms = 1000 * (s + 1) + int(rng.integers(0, 20))
+            cv2.imwrite(str(folder / f"{time_ms}.png"), image)
+    return root
