@@ -41,13 +41,16 @@ __all__ = ["Detection", "ViewQuality", "detect_corners", "diagnose_board", "CHEA
 
 CHEAP_PASSES = ("small", "roi")
 THOROUGH_PASSES = ("roi_sb", "sb")
+CLOSEUP_PASSES = THOROUGH_PASSES + ("classic",)  # close-ups should show the board: worth ~1 s more
 EXTRA_PASSES = ("sb_exhaustive", "classic")  # by name only: they rarely add a board and cost ~1 s
 
+_PEAK_KERNEL = np.ones((5, 5), np.uint8)
 _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 40, 0.001)
 _TARGET_SPACING_PX = 14.0  # square size the ROI pass resamples a crop to
 # Corners closer than this are refused: below ~3 px the sub-pixel error grows to ~0.5 px and more.
 MIN_SPACING_PX = 3.0
-_SMALL_SIDE_PX = 200  # the reduced-resolution pass searches a pyramid level with a longer side of 200..400 px
+_SMALL_SIDE_PX = 400  # the reduced-resolution pass searches pyramid levels up to 400 and 800 px long
+_SMALL_FLAGS = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_FAST_CHECK
 
 
 @dataclass(frozen=True)
@@ -79,21 +82,21 @@ class Detection:
 
 def _saddle_points(gray: np.ndarray) -> np.ndarray:
     """Integer (x, y) of strong saddle points (negative Hessian determinant maxima), shape (n, 2)."""
-    g = cv2.GaussianBlur(gray, (0, 0), 1.2).astype(np.float32)
-    ixx = cv2.Sobel(g, cv2.CV_32F, 2, 0, ksize=3)
-    iyy = cv2.Sobel(g, cv2.CV_32F, 0, 2, ksize=3)
-    ixy = cv2.Sobel(g, cv2.CV_32F, 1, 1, ksize=3)
-    s = np.maximum(ixy * ixy - ixx * iyy, 0.0)
-    # a relative threshold: board X-junctions are the strongest saddles in most scenes
+    blurred = cv2.GaussianBlur(gray, (0, 0), 1.2)
+    ixx = cv2.Sobel(blurred, cv2.CV_16S, 2, 0, ksize=3)
+    iyy = cv2.Sobel(blurred, cv2.CV_16S, 0, 2, ksize=3)
+    ixy = cv2.Sobel(blurred, cv2.CV_16S, 1, 1, ksize=3)
+    s = cv2.subtract(cv2.multiply(ixy, ixy, dtype=cv2.CV_32F), cv2.multiply(ixx, iyy, dtype=cv2.CV_32F))
+    # a relative threshold: board X-junctions are among the strongest saddles in most scenes
     sample = s[::3, ::3].ravel()
     k = max(sample.size - max(sample.size // 5000, 1), 0)
     strong = float(np.partition(sample, k)[k]) if sample.size else 0.0
-    peak = (s == cv2.dilate(s, np.ones((5, 5), np.uint8))) & (s > max(0.05 * strong, 1e-6))
-    ys, xs = np.nonzero(peak)
-    return np.column_stack([xs, ys])
+    peak = cv2.compare(s, cv2.dilate(s, _PEAK_KERNEL), cv2.CMP_GE) & cv2.compare(s, max(0.05 * strong, 1e-6), cv2.CMP_GT)
+    pts = cv2.findNonZero(peak)
+    return np.zeros((0, 2), np.int64) if pts is None else pts.reshape(-1, 2).astype(np.int64)
 
 
-def _candidate_boxes(gray: np.ndarray, n_points: int, max_boxes: int = 4) -> list[tuple[float, ...]]:
+def _candidate_boxes(gray: np.ndarray, n_points: int, max_boxes: int = 5) -> list[tuple[float, ...]]:
     """Regions dense in regularly spaced saddle points, most board-like first.
 
     Returns (x0, y0, x1, y1, spacing_estimate) in full-resolution pixels. Each pyramid level contributes its
@@ -141,9 +144,11 @@ def _nearest_neighbour_spacing(pts: np.ndarray) -> tuple[float, float]:
 
 
 def _inside(a: tuple[float, ...], b: tuple[float, ...]) -> bool:
-    """Whether box a's centre lies in box b (a coarser level found the same board again)."""
+    """Whether box a is box b again (another level found the same cluster): centre inside, similar size."""
     cx, cy = (a[0] + a[2]) / 2, (a[1] + a[3]) / 2
-    return b[0] <= cx <= b[2] and b[1] <= cy <= b[3]
+    area_a = max((a[2] - a[0]) * (a[3] - a[1]), 1.0)
+    area_b = max((b[2] - b[0]) * (b[3] - b[1]), 1.0)
+    return b[0] <= cx <= b[2] and b[1] <= cy <= b[3] and 0.25 < area_a / area_b < 4.0
 
 
 def _board_homography(corners: np.ndarray, board: Board) -> np.ndarray | None:
@@ -229,17 +234,28 @@ def _pass_roi_sb(gray: np.ndarray, board: Board) -> np.ndarray | None:
 
 
 def _pass_small(gray: np.ndarray, board: Board) -> np.ndarray | None:
-    """Classic detector on a pyramid level of 200..400 px: ~3 ms, and enough for boards with big squares.
+    """Classic detector on the pyramid levels with a longer side of at most 400 and 800 px, coarsest first.
 
-    (SB is no cheaper on a small image: it spends ~100 ms failing on any image without a board.)
+    ~2-12 ms, and enough for boards with big squares (close-ups, OpenCV's and Pose2Sim's real samples).
+    SB is no cheaper on a small image: it spends ~100 ms failing on any image without a board.
     """
-    small, scale = gray, 1
-    while max(small.shape) > 2 * _SMALL_SIDE_PX:
-        small, scale = cv2.pyrDown(small), scale * 2
-    flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_FAST_CHECK
-    ok, corners = cv2.findChessboardCorners(small, board.pattern_size, flags=flags)
-    # pyrDown centres level pixel x on full-resolution pixel x * scale
-    return corners.reshape(-1, 2).astype(np.float64) * scale if ok else None
+    levels = [(gray, 1)]
+    while max(levels[-1][0].shape) > _SMALL_SIDE_PX:
+        levels.append((cv2.pyrDown(levels[-1][0]), levels[-1][1] * 2))
+    coarse = [lv for lv in levels if max(lv[0].shape) <= _SMALL_SIDE_PX]
+    medium = [lv for lv in levels if max(lv[0].shape) <= 2 * _SMALL_SIDE_PX]
+    tried = []
+    for small, scale in (coarse[0], medium[0]):
+        if scale in tried or scale == 1 and len(levels) > 1:
+            continue  # full resolution is the ROI pass's job
+        tried.append(scale)
+        ok, corners = cv2.findChessboardCorners(small, board.pattern_size, flags=_SMALL_FLAGS)
+        if ok:
+            # pyrDown centres level pixel x on full-resolution pixel x * scale
+            full = corners.reshape(-1, 2).astype(np.float64) * scale
+            if _plausible(gray, full, board):
+                return full
+    return None
 
 
 def _pass_classic(gray: np.ndarray, board: Board) -> np.ndarray | None:

@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 
 from cellkit.core.board import Board
-from cellkit.core.detect import THOROUGH_PASSES, Detection, detect_corners, diagnose_board
+from cellkit.core.detect import CLOSEUP_PASSES, THOROUGH_PASSES, Detection, detect_corners, diagnose_board
 from cellkit.core.errors import BoardError, InputError
 from cellkit.core.observations import Observations
 from cellkit.core.sync import set_times, synchronise
@@ -74,11 +74,12 @@ class SessionDetections:
 
 
 def _detect_batch(items: list, board: Board) -> list[tuple[Detection | None, tuple[int, int] | None, str | None]]:
-    """Worker: load and detect a batch of (frame, thorough) items; unreadable images become error strings."""
+    """Worker: load and detect a batch of (frame, passes) items (passes None = the cheap cascade); unreadable
+    images become error strings."""
     if multiprocessing.parent_process() is not None:
         cv2.setNumThreads(1)  # one process per core already; OpenCV's own threads would oversubscribe
     out = []
-    for frame, thorough in items:
+    for frame, passes in items:
         try:
             gray = load_gray(frame)
         except InputError as exc:
@@ -86,7 +87,6 @@ def _detect_batch(items: list, board: Board) -> list[tuple[Detection | None, tup
             continue
         size = (int(gray.shape[1]), int(gray.shape[0]))
         try:
-            passes = THOROUGH_PASSES if thorough else None
             out.append((detect_corners(gray, board, passes=passes), size, None))
         except cv2.error as exc:  # a decodable but pathological image must not stop the session
             out.append((None, size, f"{frame.path}: detection failed in OpenCV ({str(exc).strip()[:200]})"))
@@ -95,7 +95,7 @@ def _detect_batch(items: list, board: Board) -> list[tuple[Detection | None, tup
 
 def _run(items: list, board: Board, executor: Executor | None, progress: Progress | None,
          done: int, total: int) -> list:
-    """Detect ``items`` [(frame, thorough)] on ``executor``; results in item order."""
+    """Detect ``items`` [(frame, passes)] on ``executor``; results in item order."""
     if not items:
         return []
     if executor is None and len(items) < _INLINE_BELOW:
@@ -174,7 +174,7 @@ def detect_session(session, board: Board, *, executor: Executor | None = None, p
     total = len(todo)
     if progress:
         progress(0, total)
-    for v, res in zip(todo, _run([(v[3], False) for v in todo], board, executor, progress, 0, total)):
+    for v, res in zip(todo, _run([(v[3], None) for v in todo], board, executor, progress, 0, total)):
         results[(v[0], v[1], v[2])] = res
     done = total
 
@@ -197,7 +197,7 @@ def detect_session(session, board: Board, *, executor: Executor | None = None, p
                       if i >= 0 and not found[s, c] and missed("frames", cams[c], int(i))]
     if retry:
         frames_of = {"frames": session.frames, "closeups": session.closeups}
-        items = [(frames_of[k][c][i], True) for k, c, i in retry]
+        items = [(frames_of[k][c][i], CLOSEUP_PASSES if k == "closeups" else THOROUGH_PASSES) for k, c, i in retry]
         total += len(items)
         for r, res in zip(retry, _run(items, board, executor, progress, done, total)):
             results[r] = res
