@@ -1,0 +1,171 @@
+"""The calibration review app in headless Chromium: load, step, reject, reload, edit the graph, recalibrate."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+import urllib.request
+
+import pytest
+from ui_support import ConsoleLog, clear_store, free_port, screenshot, wait_for
+
+from cellkit.io.store import DecisionStore
+
+pytestmark = pytest.mark.ui
+
+
+@pytest.fixture
+def app_url(rig_session):
+    """The review app served in this process on a free loopback port, with an empty decision store."""
+    import panel as pn
+
+    from cellkit.widgets.calibration_review import review_page
+
+    clear_store(rig_session)
+    pn.extension("vtk")
+    port = free_port()
+    pn.serve({"/": lambda: review_page(rig_session, poll_ms=300)}, port=port, address="127.0.0.1", threaded=True,
+             show=False, websocket_origin=[f"127.0.0.1:{port}"])
+    url = f"http://127.0.0.1:{port}/"
+    wait_for(lambda: _answers(url), timeout=20, what="the server to listen")
+    return url
+
+
+def _answers(url: str) -> bool:
+    try:
+        with urllib.request.urlopen(url, timeout=2):
+            return True
+    except OSError:
+        return False
+
+
+def open_app(page, url: str) -> None:
+    page.goto(url)
+    page.locator(".ck-tile").first.wait_for(timeout=60_000)  # first open detects corners
+    wait_for(lambda: page.locator(".ck-tile").count() == 6, what="the 2 x 3 grid")
+
+
+def text_of(page, css: str) -> str:
+    """Visible text of a Panel pane (its content sits in a shadow root: read the paragraphs)."""
+    return "\n".join(page.locator(f"{css} p").all_inner_texts())
+
+
+def status(page) -> str:
+    return text_of(page, ".ck-status")
+
+
+def store(root) -> DecisionStore:
+    return DecisionStore.for_session(root)
+
+
+def test_served_by_the_cli_the_page_loads_without_console_errors(rig_session, page, tmp_path):
+    port = free_port()
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    out = tmp_path / "serve.log"
+    with out.open("wb") as log_file:
+        proc = subprocess.Popen([sys.executable, "-m", "cellkit", "serve", "calibrate", str(rig_session), "--port",
+                                 str(port), "--liveness"], env=env, stdout=log_file, stderr=subprocess.STDOUT)
+    try:
+        wait_for(lambda: _answers(f"http://127.0.0.1:{port}/liveness") or proc.poll() is not None, timeout=60,
+                 what="cellkit serve to answer /liveness")
+        assert proc.poll() is None, out.read_text()
+        log = ConsoleLog(page)
+        open_app(page, f"http://127.0.0.1:{port}/")
+        page.locator(".ck-title", has_text="3 cameras · 12 sets").wait_for()
+        time.sleep(0.5)  # late errors (deferred scripts) still count
+        screenshot(page, "app_loaded")
+        assert log.errors == []
+        assert "Traceback" not in out.read_text()
+    finally:
+        proc.terminate()
+        proc.wait(10)
+
+
+def test_stepping_frames_updates_the_view(app_url, page):
+    open_app(page, app_url)
+    first = page.locator(".ck-tile img").first.get_attribute("src")
+    assert "set 0 (1 of 12" in status(page)
+    page.get_by_role("button", name="Next set ▶").click()
+    wait_for(lambda: "set 1 (2 of 12" in status(page), what="the status to say set 1")
+    wait_for(lambda: page.locator(".ck-tile img").first.get_attribute("src") != first, what="new pixels")
+    assert page.locator(".ck-tile figcaption").first.inner_text().startswith("cam1 · set 1")
+    page.locator(".ck-inspector-info", has_text="cam1 · set 1").wait_for()
+    page.locator(".ck-grid").click(position={"x": 3, "y": 3})  # focus the grid for the keyboard
+    page.keyboard.press("ArrowDown")
+    wait_for(lambda: "set 2 (3 of 12" in status(page), what="the arrow key to step")
+    screenshot(page, "stepped")
+
+
+def test_a_rejected_set_survives_a_reload_shows_in_the_store_and_in_another_tab(app_url, page, context, rig_session):
+    open_app(page, app_url)
+    other = context.new_page()
+    open_app(other, app_url)
+    page.get_by_placeholder("reason (e.g. blurry)").fill("blurry")
+    page.get_by_placeholder("reason (e.g. blurry)").press("Enter")
+    page.get_by_role("button", name="Reject set").click()
+    wait_for(lambda: store(rig_session).decisions().rejected_sets == {0: "blurry"}, what="the store to hold it")
+    wait_for(lambda: "1 sets" in status(other), timeout=5, what="the other tab to see the decision")
+    page.reload()
+    open_app(page, app_url)
+    wait_for(lambda: page.locator(".ck-tile.ck-rejected").count() == 3, what="set 0 shown rejected after reload")
+    assert "rejected: blurry" in page.locator(".ck-tile figcaption").first.inner_text()
+    screenshot(page, "rejected_after_reload")
+
+
+def _run_count(root) -> int:
+    return len(store(root).runs())
+
+
+def test_disabling_an_edge_changes_the_next_calibrations_graph(app_url, page, rig_session):
+    open_app(page, app_url)
+    page.get_by_role("button", name="Calibrate", exact=True).click()
+    wait_for(lambda: _run_count(rig_session) == 1, timeout=60, what="the first calibration")
+    page.locator(".ck-stage", has_text="RMS").wait_for(timeout=10_000)
+    first = store(rig_session).runs()[-1]["metrics"]
+    a, b = first["tree"][0]
+    page.locator(".bk-tab", has_text="Pair graph").click()
+    page.get_by_role("button", name=f"{a}–{b}").click()
+    pair = tuple(sorted((a, b)))
+    wait_for(lambda: store(rig_session).decisions().disabled_edges == {pair}, what="the disabled edge in the store")
+    page.get_by_role("button", name="Calibrate", exact=True).click()
+    wait_for(lambda: _run_count(rig_session) == 2, timeout=60, what="the second calibration")
+    second = store(rig_session).runs()[-1]["metrics"]
+    assert second["disabled_pairs"] == [list(pair)]
+    tree = {tuple(sorted(e)) for e in second["tree"]}
+    assert pair not in tree and len(tree) == 2
+    assert tree != {tuple(sorted(e)) for e in first["tree"]}
+    page.locator(".ck-graph-legend", has_text="2 tree edges").wait_for()
+    screenshot(page, "graph_after_edit")
+
+
+def test_a_corrupt_image_is_flagged_and_the_app_keeps_working(app_url, page):
+    open_app(page, app_url)
+    page.locator(".ck-title", has_text="1 views could not be read").wait_for()
+    page.get_by_role("button", name="Next set ▶").click()
+    page.get_by_role("button", name="Next set ▶").click()
+    wait_for(lambda: "set 2 (3 of 12" in status(page), what="set 2")
+    flagged = page.locator(".ck-tile.ck-flagged")
+    wait_for(lambda: flagged.count() == 1, what="the corrupt view flagged")
+    assert flagged.inner_text().startswith("cam3 · set 2 · ⚠")
+    flagged.click()
+    page.locator(".ck-inspector-info", has_text="⚠").wait_for()
+    screenshot(page, "corrupt_flagged")
+    page.get_by_role("button", name="Next set ▶").click()
+    wait_for(lambda: "set 3 (4 of 12" in status(page), what="stepping on after the corrupt view")
+    page.get_by_role("button", name="Calibrate", exact=True).click()
+    page.locator(".ck-stage", has_text="RMS").wait_for(timeout=60_000)
+
+
+def test_a_disconnected_graph_shows_a_clear_message(app_url, page):
+    open_app(page, app_url)
+    page.locator(".bk-tab", has_text="Pair graph").click()
+    page.get_by_role("button", name="cam1–cam3").click()
+    page.get_by_role("button", name="cam2–cam3").click()
+    page.locator(".ck-graph-alert", has_text="disconnected").wait_for()
+    text = text_of(page, ".ck-graph-alert")
+    assert "{cam1, cam2} and {cam3}" in text and "Re-enable a pair" in text
+    page.get_by_role("button", name="Calibrate", exact=True).click()
+    page.locator(".ck-alert", has_text="disconnected").wait_for(timeout=60_000)
+    screenshot(page, "disconnected")
