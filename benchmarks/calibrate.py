@@ -14,6 +14,7 @@ sees the same data; the "BA + close-ups" row shows what the per-camera close-ups
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import time
 
 import cv2
@@ -70,6 +71,25 @@ def calibrate_multiview(corners, board, image_sizes, K, dist):
     return np.stack(Ks), np.stack([np.asarray(d).ravel()[:5] for d in dists]), R, t
 
 
+def _multiview_child(queue, *args):
+    queue.put(calibrate_multiview(*args))
+
+
+def calibrate_multiview_with_timeout(timeout_s: float, *args):
+    """`calibrate_multiview` in a child process (it can take tens of minutes); None on timeout."""
+    context = multiprocessing.get_context("fork")
+    queue = context.Queue()
+    child = context.Process(target=_multiview_child, args=(queue, *args))
+    child.start()
+    try:
+        return queue.get(timeout=timeout_s)
+    except Exception:  # queue.Empty on timeout
+        return None
+    finally:
+        child.kill()
+        child.join()
+
+
 def errors(K, R, t, truth) -> dict:
     """Worst/mean rotation (deg) and position (mm) error over cameras, worst focal error (%)."""
     rot = np.array([rotation_angle_deg(R[c], cam.R) for c, cam in enumerate(truth)])
@@ -86,7 +106,8 @@ def main() -> None:
     parser.add_argument("--noise", type=float, default=0.2, help="corner noise sigma, px (default 0.2)")
     parser.add_argument("--outliers", type=float, default=0.002, help="fraction of gross outlier corners")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--no-pso", action="store_true", help="skip the (slow) particle swarm")
+    parser.add_argument("--no-pso", action="store_true", help="skip the particle swarm")
+    parser.add_argument("--cv-timeout", type=float, default=600.0, help="give up on calibrateMultiview after this, s")
     args = parser.parse_args()
 
     rng = np.random.default_rng(args.seed)
@@ -130,16 +151,20 @@ def main() -> None:
         print(f"PSO: MSE {pso.initial_mse_px2:.3f} -> {pso.mse_px2:.3f} px^2")
 
     start = time.perf_counter()
-    cv_K, cv_dist, cv_R, cv_t = calibrate_multiview(corners, board, truth_obs.image_sizes, K0, dist0)
-    rows["cv2.calibrateMultiview"] = (errors(cv_K, cv_R, cv_t, truth), time.perf_counter() - start)
+    cv = calibrate_multiview_with_timeout(args.cv_timeout, corners, board, truth_obs.image_sizes, K0, dist0)
+    if cv is None:
+        print(f"cv2.calibrateMultiview did not finish within {args.cv_timeout:.0f} s; ratios are left out")
+    else:
+        rows["cv2.calibrateMultiview"] = (errors(cv[0], cv[2], cv[3], truth), time.perf_counter() - start)
 
-    ref = rows["cv2.calibrateMultiview"][0]
+    ref = rows.get("cv2.calibrateMultiview", (None,))[0]
     print(f"\n{'method':24s} {'rot max':>8s} {'rot mean':>8s} {'pos max':>8s} {'pos mean':>8s} {'f err':>7s} "
-          f"{'time':>7s}   ratio vs OpenCV (rot max, pos max)")
-    print(f"{'':24s} {'deg':>8s} {'deg':>8s} {'mm':>8s} {'mm':>8s} {'%':>7s} {'s':>7s}")
+          f"{'time':>7s}   lower than OpenCV by (rot max, pos max)")
+    print(f"{'':24s} {'deg':>8s} {'deg':>8s} {'mm':>8s} {'mm':>8s} {'max %':>7s} {'s':>7s}")
     for name, (e, seconds) in rows.items():
+        ratio = "" if ref is None else f"{ref['rot_max'] / e['rot_max']:6.1f}x {ref['pos_max'] / e['pos_max']:6.1f}x"
         print(f"{name:24s} {e['rot_max']:8.4f} {e['rot_mean']:8.4f} {e['pos_max']:8.2f} {e['pos_mean']:8.2f} "
-              f"{e['focal_max']:7.3f} {seconds:7.2f}   {ref['rot_max'] / e['rot_max']:6.1f}x {ref['pos_max'] / e['pos_max']:6.1f}x")
+              f"{e['focal_max']:7.3f} {seconds:7.2f}   {ratio}")
 
 
 if __name__ == "__main__":

@@ -60,16 +60,19 @@ class PSOResult:
 
 def _camera_cost(world, uv, K, dist, R, t):
     """Sum of squared errors of one camera for many candidate poses: R (N, 3, 3), t (N, 3) -> (N,)."""
-    n = len(R)
-    # One BLAS product for all particles: (points, 3) @ (3, N * 3).
-    cam = (world @ R.transpose(2, 0, 1).reshape(3, 3 * n)).reshape(len(world), n, 3) + t
-    xy = cam[..., :2] / cam[..., 2:3]
-    xd = distort_normalized(xy, dist)
-    du = K[0, 0] * xd[..., 0] + K[0, 2] - uv[:, None, 0]
-    dv = K[1, 1] * xd[..., 1] + K[1, 2] - uv[:, None, 1]
-    sq = du * du + dv * dv
-    # A point behind a candidate camera costs as much as a far miss instead of NaN.
-    return np.where(np.isfinite(sq) & (cam[..., 2] > 0), sq, 1e8).sum(axis=0)
+    # One BLAS product per camera axis for all particles: (points, 3) @ (3, N) -> (points, N).
+    X, Y, Z = (world @ R[:, i, :].T + t[:, i] for i in range(3))
+    front = Z > 0
+    inv_z = 1.0 / np.where(front, Z, 1.0)
+    x, y = X * inv_z, Y * inv_z
+    k1, k2, p1, p2, k3 = dist
+    r2 = x * x + y * y
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    two_xy = 2.0 * x * y
+    du = K[0, 0] * (x * radial + p1 * two_xy + p2 * (r2 + 2.0 * x * x)) + (K[0, 2] - uv[:, 0:1])
+    dv = K[1, 1] * (y * radial + p1 * (r2 + 2.0 * y * y) + p2 * two_xy) + (K[1, 2] - uv[:, 1:2])
+    # A point behind a candidate camera costs as much as a far miss.
+    return np.where(front, du * du + dv * dv, 1e8).sum(axis=0)
 
 
 def pso_refine(
