@@ -119,7 +119,6 @@ def bundle_adjust(
     loss: str = "soft_l1",
     f_scale_px: float = 1.0,
     outlier_sigma: float = 5.0,
-    solver: str = "lm",
     progress: Callable[[str, int, float], None] | None = None,
 ) -> BundleResult:
     """Refine intrinsics, camera poses and board poses jointly by sparse bundle adjustment.
@@ -153,10 +152,6 @@ def bundle_adjust(
     outlier_sigma : float
         Observations further than this many robust standard deviations (estimated from the first
         pass's residuals, at least 0.5 px) are dropped before the final plain least-squares pass.
-    solver : {"lm"}
-        Levenberg-Marquardt eliminating the board poses by Schur complement. (scipy's
-        ``least_squares`` with the same analytic sparse Jacobian was measured 20-50x slower: its lsmr
-        sub-problem solves are inexact and it creeps towards the optimum.)
     progress : callable(stage, iteration, cost), optional
         Called after each iteration with stage "robust" or "final".
 
@@ -238,12 +233,12 @@ def bundle_adjust(
         np.concatenate(points), np.concatenate(uv), index, intrinsics_vector(K0, dist0),
         cam_pose, np.concatenate(board_poses), intr_free, pose_free,
     )
-    first = _solve(problem, solver, loss, f_scale_px, progress, "robust")
+    first = _solve(problem, loss, f_scale_px, progress, "robust")
     err = np.linalg.norm(problem.residuals(first.x).reshape(-1, 2), axis=1)
     sigma = 1.4826 * np.median(err) / np.sqrt(2.0 * np.log(2.0))  # median length of a 2-D Gaussian
     inlier = err <= max(outlier_sigma * sigma, 0.5)
     final_problem = problem.subset(inlier, first.x)
-    final = _solve(final_problem, solver, "linear", 1.0, progress, "final")
+    final = _solve(final_problem, "linear", 1.0, progress, "final")
     intr, cam, board = final_problem.unpack(final.x)
     full = problem.residuals(np.concatenate([intr[intr_free], cam[pose_free], board.ravel()])).reshape(-1, 2)
     return _result(full, problem.index[0], inlier, intr, cam, board, first, final, corners.shape, seen, used,
@@ -259,17 +254,15 @@ class _Pass:
     message: str
 
 
-def _solve(problem: SparseProblem, solver: str, loss: str, f_scale: float, progress, stage: str) -> _Pass:
-    if solver == "lm":
-        # The robust pass only has to be close enough to tell outliers apart and to start the final
-        # pass; the final pass stops at a relative cost change of 1e-8 (parameters then move by far
-        # less than their noise: measured 2e-4 deg and 0.006 mm further to 1e-10).
-        x, cost, nit, ok, msg = solve_levenberg_marquardt(
-            problem, problem.pack(), loss=loss, f_scale=f_scale, ftol=1e-6 if stage == "robust" else 1e-8,
-            callback=None if progress is None else (lambda it, c: progress(stage, it, c)),
-        )
-        return _Pass(x, cost, nit, ok, msg)
-    raise CalibrationError(f"unknown solver {solver!r}; the only solver is 'lm'")
+def _solve(problem: SparseProblem, loss: str, f_scale: float, progress, stage: str) -> _Pass:
+    # The robust pass only has to be close enough to tell outliers apart and to start the final
+    # pass; the final pass stops at a relative cost change of 1e-8 (parameters then move by far less
+    # than their noise: measured 2e-4 deg and 0.006 mm further when going on to 1e-10).
+    x, cost, nit, ok, msg = solve_levenberg_marquardt(
+        problem, problem.pack(), loss=loss, f_scale=f_scale, ftol=1e-6 if stage == "robust" else 1e-8,
+        callback=None if progress is None else (lambda it, c: progress(stage, it, c)),
+    )
+    return _Pass(x, cost, nit, ok, msg)
 
 
 def _result(res, cam_i, inlier, intr, cam, board, first, final, shape, seen, used, closeup_slices) -> BundleResult:
