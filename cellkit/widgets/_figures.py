@@ -29,7 +29,7 @@ def show_image(fig, source, image: np.ndarray | None, size: tuple[int, int], max
     """Put ``image`` (full resolution, size (w, h)) into ``fig`` at most ``max_width`` px wide as a JPEG."""
     w, h = size
     if image is None:
-        tile = placeholder(min(w, 640), int(min(w, 640) * h / w), error or "no image")
+        tile = placeholder(min(w, 640), int(min(w, 640) * h / w), "cannot read this image" if error else "no image")
     else:
         tile, _ = fit_width(as_rgb(image), max_width)
     source.data = dict(url=[jpeg_data_url(tile, 85)], x=[-0.5], y=[-0.5], w=[w], h=[h])

@@ -13,7 +13,8 @@ class TileGrid(JSComponent):
     """Tiles in ``n_cols`` columns; ``on_event`` receives {'kind': 'click'|'key', ...} dicts."""
 
     tiles = param.List(default=[], doc="Dicts with src (data URL), label, status ('', 'rejected', "
-                       "'flagged', 'kept', 'none'), selected (bool), key ([set_index, camera]).")
+                       "'flagged', 'kept', 'none'), selected (bool), key ([set_index, camera]), "
+                       "title (tooltip).")
     n_cols = param.Integer(default=1, bounds=(1, None), doc="Columns of the grid.")
     tile_width = param.Integer(default=240, doc="Width of one tile, px.")
     header = param.List(default=[], doc="Column titles.")
@@ -41,6 +42,7 @@ class TileGrid(JSComponent):
           const fig = document.createElement('figure');
           fig.className = 'ck-tile' + (t.selected ? ' ck-selected' : '') + (t.status ? ' ck-' + t.status : '');
           fig.dataset.index = i;
+          fig.title = t.title || t.label;
           fig.style.cssText = 'margin:0;cursor:pointer;border:3px solid ' + (COLORS[t.status] || '#444') +
             ';box-shadow:' + (t.selected ? '0 0 0 3px #2878fa' : 'none');
           const img = document.createElement('img');

@@ -271,7 +271,7 @@ class FrameCurator(Viewer):
                 ci = obs.index(cam)
                 message = self.flags.get((cam, s)) or errors.get((cam, s))
                 if message:
-                    status, note = "flagged", "⚠ " + message[-60:]
+                    status, note = "flagged", "⚠ " + message.rsplit(": ", 1)[-1]
                 elif d.view_rejected(cam, s):
                     status = "rejected"
                     note = "rejected: " + (d.rejected_sets.get(s) or d.rejected_views.get((cam, s)) or "")
@@ -281,7 +281,7 @@ class FrameCurator(Viewer):
                     status = "kept" if (s in d.kept_sets or (cam, s) in d.kept_views) else ""
                     sharp = self._sharpness(cam, s)
                     note = f"sharp {sharp:.0f}" if np.isfinite(sharp) else "detected"
-                tiles.append(dict(src=url, label=f"{cam} · set {s} · {note}", status=status,
+                tiles.append(dict(src=url, label=f"{cam} · set {s} · {note}", status=status, title=message or "",
                                   selected=bool(s == self.set_index and cam == self.camera), key=[s, cam]))
         n_flagged = len(self.flags) + len(errors)
         pos = self.order.index(self.set_index) + 1 if self.set_index in self.order else 0

@@ -50,8 +50,8 @@ class PairGraphEditor(Viewer):
         fig.select_one(TapTool).renderers = [seg]
         self._edges.selected.on_change("indices", self._on_tap)
         self._fig = fig
-        self._toggles = pn.widgets.CheckButtonGroup(options=[], value=[], color="primary",
-                                                    orientation="vertical")
+        self._toggles = pn.widgets.CheckBoxGroup(options=[], value=[], inline=False,
+                                                 css_classes=["ck-edge-toggles"])
         self._reference = pn.widgets.Select(label="Reference camera", options=[], width=160)
         self._alert = pn.pane.Alert("", alert_type="danger", visible=False, css_classes=["ck-graph-alert"])
         self._legend = pn.pane.Markdown("", css_classes=["ck-graph-legend"])

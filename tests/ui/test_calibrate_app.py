@@ -126,7 +126,7 @@ def test_disabling_an_edge_changes_the_next_calibrations_graph(app_url, page, ri
     first = store(rig_session).runs()[-1]["metrics"]
     a, b = first["tree"][0]
     page.locator(".bk-tab", has_text="Pair graph").click()
-    page.get_by_role("button", name=f"{a}–{b}").click()
+    page.get_by_label(f"{a}–{b}").uncheck()
     pair = tuple(sorted((a, b)))
     wait_for(lambda: store(rig_session).decisions().disabled_edges == {pair}, what="the disabled edge in the store")
     page.get_by_role("button", name="Calibrate", exact=True).click()
@@ -161,8 +161,8 @@ def test_a_corrupt_image_is_flagged_and_the_app_keeps_working(app_url, page):
 def test_a_disconnected_graph_shows_a_clear_message(app_url, page):
     open_app(page, app_url)
     page.locator(".bk-tab", has_text="Pair graph").click()
-    page.get_by_role("button", name="cam1–cam3").click()
-    page.get_by_role("button", name="cam2–cam3").click()
+    page.get_by_label("cam1–cam3").uncheck()
+    page.get_by_label("cam2–cam3").uncheck()
     page.locator(".ck-graph-alert", has_text="disconnected").wait_for()
     text = text_of(page, ".ck-graph-alert")
     assert "{cam1, cam2} and {cam3}" in text and "Re-enable a pair" in text
