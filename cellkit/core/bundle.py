@@ -139,6 +139,7 @@ def bundle_adjust(
         Initial board -> world pose per set (same world as ``R0``, ``t0``); may be NaN for unseen sets.
     closeups : dict of int -> (views (V, P, 2), board_R (V, 3, 3), board_t (V, 3)), optional
         Close-up views per camera index with initial board -> camera poses; they refine intrinsics only.
+        Views with NaN poses or fewer than 4 corners are left out.
     reference : int
         Index of the camera whose frame is the world frame.
     fix_intrinsics : bool or array of bool, shape (C,)
@@ -184,6 +185,8 @@ def bundle_adjust(
     fixed = np.broadcast_to(np.asarray(fix_intrinsics, dtype=bool), (n_cam,))
 
     seen = np.isfinite(corners).all(axis=-1)  # (C, S, P)
+    # A view with fewer than 4 corners cannot hold a board pose; leave such views out.
+    seen &= seen.sum(axis=2, keepdims=True) >= 4
     set_used = seen.any(axis=(0, 2))
     pose_ok = np.isfinite(board_R0).all(axis=(1, 2)) & np.isfinite(board_t0).all(axis=1)
     if (set_used & ~pose_ok).any():
@@ -207,20 +210,28 @@ def bundle_adjust(
         views = np.asarray(views, dtype=np.float64)
         if not 0 <= cam < n_cam or views.ndim != 3 or views.shape[1:] != (n_pts, 2):
             raise CalibrationError(f"close-ups of camera {cam} must be (n_views, {n_pts}, 2), got {views.shape}")
-        views_R = _require_finite(f"close-up board_R of camera {cam}", views_R, (len(views), 3, 3))
-        views_t = _require_finite(f"close-up board_t of camera {cam}", views_t, (len(views), 3))
-        v_i, q_i = np.nonzero(np.isfinite(views).all(axis=-1))
+        views_R = np.asarray(views_R, dtype=np.float64)
+        views_t = np.asarray(views_t, dtype=np.float64)
+        if views_R.shape != (len(views), 3, 3) or views_t.shape != (len(views), 3):
+            raise CalibrationError(f"close-up poses of camera {cam} must be ({len(views)}, 3, 3) and ({len(views)}, 3)")
+        ok = np.isfinite(views).all(axis=-1)
+        # Views without a pose estimate or with fewer than 4 corners are left out.
+        usable = np.flatnonzero((ok.sum(axis=1) >= 4) & np.isfinite(views_R).all(axis=(1, 2))
+                                & np.isfinite(views_t).all(axis=1))
+        v_i, q_i = np.nonzero(ok[usable])
         start = sum(len(u) for u in uv)
         points.append(object_pts[q_i])
-        uv.append(views[v_i, q_i])
+        uv.append(views[usable[v_i], q_i])
         cam_idx.append(np.full(len(v_i), cam))
         pose_idx.append(np.full(len(v_i), n_cam))  # the identity pose: close-ups are in camera frame
         board_idx.append(n_board + v_i)
-        board_poses.append(_pose_vector(views_R, views_t))
-        closeup_slices[cam] = (start, v_i, q_i, len(views))
-        n_board += len(views)
-    if not len(c_i):
-        raise CalibrationError("no camera saw the board in any set: nothing to adjust")
+        board_poses.append(_pose_vector(views_R[usable], views_t[usable]).reshape(-1, 6))
+        closeup_slices[cam] = (start, usable[v_i], q_i, len(views))
+        n_board += len(usable)
+    observed = np.bincount(np.concatenate(cam_idx), minlength=n_cam)
+    if (observed == 0).any():
+        blind = np.flatnonzero(observed == 0).tolist()
+        raise CalibrationError(f"camera(s) {blind} saw no board with at least 4 corners: nothing constrains them")
 
     intr_free = np.zeros((n_cam, 9), dtype=bool)
     intr_free[:, :8] = ~fixed[:, None]

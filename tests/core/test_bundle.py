@@ -227,3 +227,20 @@ def test_initial_board_poses_are_exact_without_noise():
     np.testing.assert_allclose(board_R[seen], small["board_R"][seen], atol=1e-8)
     np.testing.assert_allclose(board_t[seen], small["board_t"][seen], atol=1e-5)
     assert np.isnan(board_R[~seen]).all()
+
+
+def test_unusable_views_are_left_out_and_blind_cameras_refused(rig):
+    start = perturbed_start(rig, 0.2)
+    views, R_v, t_v = start["closeups"][0]
+    R_v = R_v.copy()
+    R_v[0] = np.nan  # a close-up without a pose estimate
+    corners = start["corners"].copy()
+    s = int(np.flatnonzero(np.isfinite(corners[1, :, 0, 0]))[0])
+    corners[1, s, 3:] = np.nan  # a view with only 3 corners left
+    result = adjust({**start, "corners": corners, "closeups": {**start["closeups"], 0: (views, R_v, t_v)}})
+    assert np.isnan(result.closeup_residuals[0][0]).all() and np.isfinite(result.closeup_residuals[0][1]).all()
+    assert np.isnan(result.residuals[1, s]).all()
+    blind = corners.copy()
+    blind[2] = np.nan
+    with pytest.raises(CalibrationError, match=r"camera\(s\) \[2\] saw no board"):
+        adjust({**start, "corners": blind, "closeups": None})
