@@ -248,6 +248,10 @@ def bundle_adjust(
     err = np.linalg.norm(problem.residuals(first.x).reshape(-1, 2), axis=1)
     sigma = 1.4826 * np.median(err) / np.sqrt(2.0 * np.log(2.0))  # median length of a 2-D Gaussian
     inlier = err <= max(outlier_sigma * sigma, 0.5)
+    # A view left with fewer than 4 inlier corners cannot hold its board pose: drop it whole.
+    view = problem.index[0] * (len(problem.board_pose) + 1) + problem.index[2]
+    _, view_of = np.unique(view, return_inverse=True)
+    inlier &= np.bincount(view_of, weights=inlier)[view_of] >= 4
     final_problem = problem.subset(inlier, first.x)
     final = _solve(final_problem, "linear", 1.0, progress, "final")
     intr, cam, board = final_problem.unpack(final.x)

@@ -308,7 +308,8 @@ class _BlockLayout:
         P = self.to_global
         H_diag = (P.T @ np.einsum("gii->gi", U).ravel())[:ng]  # U is block-diagonal in group space
         V_diag = np.einsum("bii->bi", V)
-        V_inv = np.linalg.inv(V + lam * V_diag[:, :, None] * np.eye(6))
+        # The tiny ridge keeps a board pose whose observations were all dropped as outliers solvable.
+        V_inv = np.linalg.inv(V + (lam * V_diag[:, :, None] + 1e-12) * np.eye(6))
         Y = W @ V_inv[self.view_board]  # (n_views, 15, 6)
         terms = (self.pair_to_groups @ (Y[self.pair_a] @ W[self.pair_b].transpose(0, 2, 1)).reshape(-1, 225))
         G = -terms.reshape(k, k, 15, 15).transpose(0, 2, 1, 3).reshape(15 * k, 15 * k)
