@@ -148,7 +148,9 @@ def test_gross_outlier_corners_are_dropped(rig):
 def test_zero_noise_is_exact_and_reference_stays_identity(rig):
     small = make_rig(n_cam=3, n_sets=12, n_closeups=0, seed=3)
     start = {**perturbed_start(small, 0.0), "closeups": None}
-    result = adjust(start, reference=1)
+    calls = []
+    result = adjust(start, reference=1, progress=lambda stage, iteration, cost: calls.append((stage, iteration, cost)))
+    assert {stage for stage, _, _ in calls} == {"robust", "final"} and calls[-1][2] == pytest.approx(result.cost)
     np.testing.assert_array_equal(result.R[1], np.eye(3))
     np.testing.assert_array_equal(result.t[1], np.zeros(3))
     R_true, t_true = in_reference_frame(small, reference=1)
