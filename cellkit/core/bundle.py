@@ -312,7 +312,9 @@ def _result(res, cam_i, inlier, intr, cam, board, first, final, shape, seen, use
     )
 
 
-def initial_board_poses(corners, board, K, dist, R, t) -> tuple[np.ndarray, np.ndarray]:
+def initial_board_poses(
+    corners: np.ndarray, board: Board, K: np.ndarray, dist: np.ndarray, R: np.ndarray, t: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Board -> world pose per set from the camera that sees the board largest.
 
     Parameters
