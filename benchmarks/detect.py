@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import sys
 import tempfile
 import time
@@ -38,6 +39,12 @@ from cellkit.io.synth_session import read_synth_truth, write_synth_session  # no
 SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 0.01)
 
 
+def _cpu_seconds() -> float:
+    """CPU time of this process and of its finished children (the pool's workers), seconds."""
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def plain_opencv(paths: list[Path], pattern: tuple[int, int]) -> tuple[list, float]:
     """The loop people write: findChessboardCorners + cornerSubPix (11 x 11) per image."""
     out = []
@@ -51,7 +58,13 @@ def plain_opencv(paths: list[Path], pattern: tuple[int, int]) -> tuple[list, flo
     return out, time.perf_counter() - t0
 
 
-def score(found: list, truth: list, visible: list, *, order_free: bool) -> dict:
+def _orderings(corners: np.ndarray, rows: int, cols: int) -> list[np.ndarray]:
+    """The four orders a detector may report a rows x cols grid in (either end of either axis first)."""
+    grid = corners.reshape(rows, cols, 2)
+    return [g.reshape(-1, 2) for g in (grid, grid[::-1, ::-1], grid[:, ::-1], grid[::-1, :])]
+
+
+def score(found: list, truth: list, visible: list, shape: tuple[int, int], *, order_free: bool) -> dict:
     """Recall on truly visible boards and corner errors (px) against the truth."""
     errors, hits, wrong_order, extra = [], 0, 0, 0
     for corners, true, vis in zip(found, truth, visible):
@@ -60,12 +73,15 @@ def score(found: list, truth: list, visible: list, *, order_free: bool) -> dict:
         if not vis or true is None:
             extra += 1
             continue
-        err = np.linalg.norm(corners - true, axis=1)
-        if order_free:  # plain OpenCV may start at either end; give it the better of both
-            err = min(err, np.linalg.norm(corners[::-1] - true, axis=1), key=np.mean)
-        if err.mean() > 3.0:
+        exact = np.linalg.norm(corners - true, axis=1)
+        best = min((np.linalg.norm(c - true, axis=1) for c in _orderings(corners, *shape)), key=np.mean)
+        if order_free:  # plain OpenCV's order is not fixed: give it the best of the four
+            err = best
+        elif exact.mean() > 3.0 and best.mean() < 3.0:  # cellkit promises one order
             wrong_order += 1
             continue
+        else:
+            err = exact
         hits += 1
         errors.append(err)
     e = np.concatenate(errors) if errors else np.array([np.nan])
@@ -104,25 +120,32 @@ def main() -> int:
         print(f"{len(paths)} images, {sum(visible)} with the board truly visible "
               f"(corner spacing {np.min(spacing):.1f}..{np.max(spacing):.1f} px, median {np.median(spacing):.1f})")
 
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), _cpu_seconds()
         with ProcessPoolExecutor(args.jobs, mp_context=get_context("spawn")) as pool:
             dets = detect_session(session, board, executor=pool, cache=False)
-        t_cellkit = time.perf_counter() - t0
+        t_cellkit, cpu_cellkit = time.perf_counter() - t0, _cpu_seconds() - c0  # pool start-up included
         ours = [dets.detections[cam][i] for cam, i, _ in frames]
         ours_corners = [d.corners if d is not None and d.found else None for d in ours]
         passes = Counter(d.pass_name for d in ours if d is not None and d.found)
 
+        c0 = _cpu_seconds()
         plain, t_plain = plain_opencv(paths, board.pattern_size)
+        cpu_plain = _cpu_seconds() - c0
 
     n = len(paths)
-    a = score(ours_corners, true, visible, order_free=False)
-    b = score(plain, true, visible, order_free=True)
+    shape = (board.rows, board.cols)
+    a = score(ours_corners, true, visible, shape, order_free=False)
+    b = score(plain, true, visible, shape, order_free=True)
     print(f"\n{'':24s}{'ms/image':>10s}{'found':>12s}{'recall':>8s}{'mean px':>9s}{'rms px':>8s}{'>1px':>7s}"
           f"{'wrong order':>12s}{'extra':>7s}")
     for name, t, r in ((f"cellkit ({args.jobs} procs)", t_cellkit, a), ("plain OpenCV (1 proc)", t_plain, b)):
         print(f"{name:24s}{1000 * t / n:10.1f}{r['found']:>7d}/{r['visible']:<4d}{r['found'] / r['visible']:8.1%}"
               f"{r['mean']:9.3f}{r['rms']:8.3f}{r['over_1px']:7.1%}{r['wrong_order']:12d}{r['not_visible_found']:7d}")
-    print(f"\nspeed ratio: {t_plain / t_cellkit:.1f}x (target >= 10x); cellkit passes: {dict(passes)}")
+    print(f"\nspeed ratio (wall clock, {args.jobs} processes vs 1): {t_plain / t_cellkit:.1f}x (target >= 10x)")
+    print(f"CPU time per image: cellkit {1000 * cpu_cellkit / n:.1f} ms, plain {1000 * cpu_plain / n:.1f} ms "
+          f"({cpu_plain / cpu_cellkit:.1f}x less work; x {args.jobs} cores = {args.jobs * cpu_plain / cpu_cellkit:.1f}x "
+          "on an idle machine)")
+    print(f"load average during the run: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores; cellkit passes: {dict(passes)}")
     print("'extra': boards found in views the truth calls not visible (too small, cut by the image edge, "
           "or too oblique); they are not scored.")
     return 0

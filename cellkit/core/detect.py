@@ -3,26 +3,27 @@
 Passes (names in `Detection.pass_name`), in cascade order; ``benchmarks/detect.py`` measures them:
 
 ``small`` (cheap)
-    ``cv2.findChessboardCorners`` (adaptive threshold, fast check) on a pyramid level of 200..400 px:
-    a few ms, finds boards with big squares (close-ups, OpenCV's stereo samples).
+    ``cv2.findChessboardCorners`` (adaptive threshold, normalise, fast check) on the pyramid levels with a
+    longer side of at most 400 and 800 px, then refinement at full resolution: 2-12 ms, finds boards with
+    big squares (close-ups, OpenCV's and Pose2Sim's real samples).
 ``roi`` (cheap)
-    Clusters of saddle points (X-junctions) on an image pyramid give candidate regions; each is cropped,
-    resampled so squares are ~14 px wide, and the classic detector runs on the crop (1-2 ms). Small
-    distant boards survive this, where a plain 0.5x downscale loses them.
+    Clusters of saddle points on an image pyramid give candidate regions (`cellkit.core.board_search`);
+    each is cropped and resampled so squares are ~14 px wide, and the classic detector runs on the crop
+    (1-2 ms each). Small distant boards survive this, where a plain 0.5x downscale loses them.
 ``roi_sb`` (thorough)
     ``cv2.findChessboardCornersSB`` on the two most board-like crops.
-``sb`` (thorough)
-    SB on the whole frame at full resolution.
-``sb_exhaustive``, ``classic`` (by name only)
-    SB with ``CALIB_CB_EXHAUSTIVE | CALIB_CB_ACCURACY`` and full-frame classic: ~1 s per image and
-    they rarely add a board the passes above missed.
+``sb``, ``classic``, ``sb_exhaustive`` (close-ups, or by name)
+    Full-frame SB, full-frame classic (adaptive threshold), SB with ``CALIB_CB_EXHAUSTIVE |
+    CALIB_CB_ACCURACY``: 0.2-1 s per image, and on the synthetic cells they found no board the passes
+    above missed; close-ups, which should show the board, try them (`CLOSEUP_PASSES`).
 
-SB is not used in the cheap passes because it spends ~100 ms failing on any image without a board, even a
-small one. Every found grid is checked (near-projective, alternating square colours), a few misplaced
-corners are put back on the grid, and ``cv2.cornerSubPix`` refines at full resolution with a half-window of
-0.4 x the smallest corner spacing (clamped to 2..11 px): a fixed window pulls corners toward their
-neighbours on small squares. That beats SB's own sub-pixel output (measured: mean 0.06 px vs 0.19 px raw
-SB, 0.11 px SB with ``CALIB_CB_ACCURACY``, on rendered 1280 x 720 views with 4-12 px squares).
+SB is kept out of the cheap passes because it spends ~100 ms failing on any image without a board, even a
+small one. Every grid is checked (near-projective, alternating square colours, not part of a larger board),
+a few misplaced corners are put back on the grid, and ``cv2.cornerSubPix`` refines at full resolution with
+a half-window of 0.4 x the smallest corner spacing (clamped to 2..11 px): a fixed window pulls corners
+toward their neighbours on small squares. That beats SB's own sub-pixel output (measured on rendered
+1280 x 720 views with 4-12 px squares: mean error 0.06 px, against 0.19 px for raw SB and 0.11 px for SB
+with ``CALIB_CB_ACCURACY``).
 """
 
 from __future__ import annotations
@@ -34,19 +35,19 @@ import cv2
 import numpy as np
 
 from cellkit.core.board import Board
+from cellkit.core.board_search import candidate_boxes, crop_for, uncrop
 from cellkit.core.errors import BoardError
 from cellkit.core.quality import ViewQuality, checker_contrast, corner_spacing, measure_quality, pattern_continues
 
 __all__ = ["Detection", "ViewQuality", "detect_corners", "diagnose_board", "CHEAP_PASSES", "THOROUGH_PASSES"]
 
 CHEAP_PASSES = ("small", "roi")
-THOROUGH_PASSES = ("roi_sb", "sb")
-CLOSEUP_PASSES = THOROUGH_PASSES + ("classic",)  # close-ups should show the board: worth ~1 s more
-EXTRA_PASSES = ("sb_exhaustive", "classic")  # by name only: they rarely add a board and cost ~1 s
+THOROUGH_PASSES = ("roi_sb",)
+# close-ups are meant to show the board, so up to ~1.5 s more per miss is worth it there
+CLOSEUP_PASSES = ("roi_sb", "sb", "classic")
+EXTRA_PASSES = ("sb", "sb_exhaustive", "classic")  # full-frame passes: rarely add a board, cost 0.2-1 s
 
-_PEAK_KERNEL = np.ones((5, 5), np.uint8)
 _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 40, 0.001)
-_TARGET_SPACING_PX = 14.0  # square size the ROI pass resamples a crop to
 # Corners closer than this are refused: below ~3 px the sub-pixel error grows to ~0.5 px and more.
 MIN_SPACING_PX = 3.0
 _SMALL_SIDE_PX = 400  # the reduced-resolution pass searches pyramid levels up to 400 and 800 px long
@@ -78,77 +79,6 @@ class Detection:
     @property
     def found(self) -> bool:
         return self.corners is not None
-
-
-def _saddle_points(gray: np.ndarray) -> np.ndarray:
-    """Integer (x, y) of strong saddle points (negative Hessian determinant maxima), shape (n, 2)."""
-    blurred = cv2.GaussianBlur(gray, (0, 0), 1.2)
-    ixx = cv2.Sobel(blurred, cv2.CV_16S, 2, 0, ksize=3)
-    iyy = cv2.Sobel(blurred, cv2.CV_16S, 0, 2, ksize=3)
-    ixy = cv2.Sobel(blurred, cv2.CV_16S, 1, 1, ksize=3)
-    s = cv2.subtract(cv2.multiply(ixy, ixy, dtype=cv2.CV_32F), cv2.multiply(ixx, iyy, dtype=cv2.CV_32F))
-    # a relative threshold: board X-junctions are among the strongest saddles in most scenes
-    sample = s[::3, ::3].ravel()
-    k = max(sample.size - max(sample.size // 5000, 1), 0)
-    strong = float(np.partition(sample, k)[k]) if sample.size else 0.0
-    peak = cv2.compare(s, cv2.dilate(s, _PEAK_KERNEL), cv2.CMP_GE) & cv2.compare(s, max(0.05 * strong, 1e-6), cv2.CMP_GT)
-    pts = cv2.findNonZero(peak)
-    return np.zeros((0, 2), np.int64) if pts is None else pts.reshape(-1, 2).astype(np.int64)
-
-
-def _candidate_boxes(gray: np.ndarray, n_points: int, max_boxes: int = 5) -> list[tuple[float, ...]]:
-    """Regions dense in regularly spaced saddle points, most board-like first.
-
-    Returns (x0, y0, x1, y1, spacing_estimate) in full-resolution pixels. Each pyramid level contributes its
-    densest clusters; they are ranked by how even the nearest-neighbour distances are (a grid is even,
-    text and texture are not).
-    """
-    scored = []
-    level_img, scale, cell = gray, 1.0, 32
-    while min(level_img.shape) >= 3 * cell:
-        pts = _saddle_points(level_img)
-        if len(pts) >= n_points // 2:
-            h, w = level_img.shape
-            counts = np.zeros((h // cell + 1, w // cell + 1), np.float32)
-            np.add.at(counts, (pts[:, 1] // cell, pts[:, 0] // cell), 1)
-            density = cv2.boxFilter(counts, -1, (3, 3), normalize=False, borderType=cv2.BORDER_CONSTANT)
-            for _ in range(3):
-                r, c = np.unravel_index(np.argmax(density), density.shape)
-                if density[r, c] < 0.5 * n_points:
-                    break
-                density[max(r - 3, 0):r + 4, max(c - 3, 0):c + 4] = 0
-                near = (np.abs(pts[:, 0] // cell - c) <= 2) & (np.abs(pts[:, 1] // cell - r) <= 2)
-                if near.sum() > 6 * n_points:  # far too many saddles for one board: texture
-                    continue
-                (x0, y0), (x1, y1) = pts[near].min(axis=0), pts[near].max(axis=0)
-                spacing, unevenness = _nearest_neighbour_spacing(pts[near])
-                # pyrDown centres level pixel x on full-resolution pixel x * scale
-                box = (x0 * scale, y0 * scale, x1 * scale, y1 * scale, max(spacing * scale, 2.0))
-                scored.append((unevenness, box))
-        level_img, scale = cv2.pyrDown(level_img), scale * 2
-    boxes: list[tuple[float, ...]] = []
-    for _, box in sorted(scored, key=lambda item: item[0]):
-        if not any(_inside(box, b) for b in boxes):
-            boxes.append(box)
-    return boxes[:max_boxes]
-
-
-def _nearest_neighbour_spacing(pts: np.ndarray) -> tuple[float, float]:
-    """Median nearest-neighbour distance (the board's smaller corner spacing) and its relative spread."""
-    d = np.linalg.norm(pts[:, None, :] - pts[None, :, :], axis=-1).astype(np.float64)
-    np.fill_diagonal(d, np.inf)
-    nn = d.min(axis=1)
-    median = float(np.median(nn))
-    q25, q75 = np.percentile(nn, [25, 75])
-    return median, float((q75 - q25) / max(median, 1e-9))
-
-
-def _inside(a: tuple[float, ...], b: tuple[float, ...]) -> bool:
-    """Whether box a is box b again (another level found the same cluster): centre inside, similar size."""
-    cx, cy = (a[0] + a[2]) / 2, (a[1] + a[3]) / 2
-    area_a = max((a[2] - a[0]) * (a[3] - a[1]), 1.0)
-    area_b = max((b[2] - b[0]) * (b[3] - b[1]), 1.0)
-    return b[0] <= cx <= b[2] and b[1] <= cy <= b[3] and 0.25 < area_a / area_b < 4.0
 
 
 def _board_homography(corners: np.ndarray, board: Board) -> np.ndarray | None:
@@ -184,36 +114,16 @@ def _find_sb(gray: np.ndarray, board: Board, flags: int = 0) -> np.ndarray | Non
     return corners.reshape(-1, 2).astype(np.float64) if ok else None
 
 
-def _crop_for(gray: np.ndarray, box: tuple[float, ...]) -> tuple[np.ndarray, tuple[int, int, int, int]]:
-    """The box plus a margin for the outer squares, resampled so squares are about 14 px wide."""
-    h, w = gray.shape
-    x0, y0, x1, y1, spacing = box
-    margin = 2.5 * spacing + 8
-    cx0, cy0 = int(max(x0 - margin, 0)), int(max(y0 - margin, 0))
-    cx1, cy1 = int(min(x1 + margin + 1, w)), int(min(y1 + margin + 1, h))
-    crop = gray[cy0:cy1, cx0:cx1]
-    s = float(np.clip(_TARGET_SPACING_PX / spacing, 0.25, 3.0))
-    if abs(s - 1.0) > 0.15:
-        crop = cv2.resize(crop, None, fx=s, fy=s, interpolation=cv2.INTER_CUBIC if s > 1 else cv2.INTER_AREA)
-    return crop, (cx0, cy0, cx1, cy1)
-
-
-def _uncrop(found: np.ndarray, crop: np.ndarray, window: tuple[int, int, int, int]) -> np.ndarray:
-    cx0, cy0, cx1, cy1 = window
-    sx, sy = crop.shape[1] / (cx1 - cx0), crop.shape[0] / (cy1 - cy0)
-    return np.column_stack([(found[:, 0] + 0.5) / sx - 0.5 + cx0, (found[:, 1] + 0.5) / sy - 0.5 + cy0])
-
-
 def _pass_roi(gray: np.ndarray, board: Board) -> np.ndarray | None:
-    boxes = _candidate_boxes(gray, board.n_corners)
-    crops = [_crop_for(gray, box) for box in boxes]
+    boxes = candidate_boxes(gray, board.n_corners)
+    crops = [crop_for(gray, box) for box in boxes]
     found = []
     # classic on a small crop takes ~1-2 ms against ~40 ms for SB: try it on every candidate, because a scene
     # may hold a second, smaller board (a monitor showing the camera feed); the nearest (largest) one wins
     for crop, window in crops:
         ok, corners = cv2.findChessboardCorners(crop, board.pattern_size, flags=0)
         if ok:
-            full = _uncrop(corners.reshape(-1, 2).astype(np.float64), crop, window)
+            full = uncrop(corners.reshape(-1, 2).astype(np.float64), crop, window)
             if _plausible(gray, full, board):
                 found.append(full)
     if not found:
@@ -223,11 +133,11 @@ def _pass_roi(gray: np.ndarray, board: Board) -> np.ndarray | None:
 
 def _pass_roi_sb(gray: np.ndarray, board: Board) -> np.ndarray | None:
     """SB on the two most board-like candidate crops (SB costs ~40-150 ms per crop, found or not)."""
-    for box in _candidate_boxes(gray, board.n_corners)[:2]:
-        crop, window = _crop_for(gray, box)
+    for box in candidate_boxes(gray, board.n_corners)[:2]:
+        crop, window = crop_for(gray, box)
         corners = _find_sb(crop, board)
         if corners is not None:
-            full = _uncrop(corners, crop, window)
+            full = uncrop(corners, crop, window)
             if _plausible(gray, full, board):
                 return full
     return None
