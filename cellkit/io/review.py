@@ -150,6 +150,7 @@ class ReviewSession:
         from cellkit.io.exporters import export_calibration
 
         out = self.root / ".cellkit" / EXPORTS_DIR
+        out.mkdir(parents=True, exist_ok=True)  # the exporters name the file inside an existing folder
         if fmt == "cellkit":
             return [write_calibration(calibration, out / "calibration.json")]
         target = out / fmt if fmt == "ros" else out

@@ -56,7 +56,9 @@ def test_calibrate_feeds_the_views_records_the_run_and_exports(review):
     assert "| ba |" in app._runs.object
     path = app.export("cellkit")[0]
     assert path.is_relative_to(review.root) and read_calibration(path).names == ["cam1", "cam2", "cam3"]
-    assert all(p.is_relative_to(review.root) and p.exists() for p in app.export("opencv"))
+    opencv = app.export("opencv")
+    assert [p.name for p in opencv] == ["calibration.yaml"] and opencv[0].parent == review.root / ".cellkit" / "exports"
+    assert len(app.export("ros")) == 3 and "Exported ros" in app._alert.object
 
 
 def test_a_disconnected_graph_is_reported_not_raised(review):
