@@ -1,10 +1,11 @@
-"""Pinhole projection with OpenCV's 5-coefficient distortion and its analytic derivatives.
+"""Bundle-adjustment numerics: projection with analytic derivatives and a Schur-complement LM solver.
 
 The bundle adjustment projects board corners through two rigid transforms,
 ``x_cam = R_cam (R_board X + t_board) + t_cam``, then the pinhole and distortion model.
 Everything here is vectorised over observations: one row per (camera, board pose, corner).
 Rotations are rotation vectors; their derivative uses the left Jacobian of SO(3),
-``d(R(r) v)/dr = -[R(r) v]_x J_l(r)``.
+``d(R(r) v)/dr = -[R(r) v]_x J_l(r)``. `SparseProblem` lays the parameters out and assembles the
+normal equations block by block; `solve_levenberg_marquardt` eliminates the board poses.
 """
 
 from __future__ import annotations
