@@ -11,7 +11,7 @@ Passes (names in `Detection.pass_name`), in cascade order; ``benchmarks/detect.p
     each is cropped and resampled so squares are ~14 px wide, and the classic detector runs on the crop
     (1-2 ms each). Small distant boards survive this, where a plain 0.5x downscale loses them.
 ``roi_sb`` (thorough)
-    ``cv2.findChessboardCornersSB`` on the two most board-like crops.
+    ``cv2.findChessboardCornersSB`` on the most board-like crop (a second crop found no more boards).
 ``sb``, ``classic``, ``sb_exhaustive`` (close-ups, or by name)
     Full-frame SB, full-frame classic (adaptive threshold), SB with ``CALIB_CB_EXHAUSTIVE |
     CALIB_CB_ACCURACY``: 0.2-1 s per image, and on the synthetic cells they found no board the passes
@@ -114,8 +114,7 @@ def _find_sb(gray: np.ndarray, board: Board, flags: int = 0) -> np.ndarray | Non
     return corners.reshape(-1, 2).astype(np.float64) if ok else None
 
 
-def _pass_roi(gray: np.ndarray, board: Board) -> np.ndarray | None:
-    boxes = candidate_boxes(gray, board.n_corners)
+def _pass_roi(gray: np.ndarray, board: Board, boxes: list) -> np.ndarray | None:
     crops = [crop_for(gray, box) for box in boxes]
     found = []
     # classic on a small crop takes ~1-2 ms against ~40 ms for SB: try it on every candidate, because a scene
@@ -131,9 +130,9 @@ def _pass_roi(gray: np.ndarray, board: Board) -> np.ndarray | None:
     return max(found, key=lambda c: corner_spacing(c.reshape(board.rows, board.cols, 2)))
 
 
-def _pass_roi_sb(gray: np.ndarray, board: Board) -> np.ndarray | None:
-    """SB on the two most board-like candidate crops (SB costs ~40-150 ms per crop, found or not)."""
-    for box in candidate_boxes(gray, board.n_corners)[:2]:
+def _pass_roi_sb(gray: np.ndarray, board: Board, boxes: list, n_crops: int = 1) -> np.ndarray | None:
+    """SB on the most board-like candidate crops (SB costs ~40-150 ms per crop, found or not)."""
+    for box in boxes[:n_crops]:
         crop, window = crop_for(gray, box)
         corners = _find_sb(crop, board)
         if corners is not None:
@@ -174,10 +173,12 @@ def _pass_classic(gray: np.ndarray, board: Board) -> np.ndarray | None:
     return corners.reshape(-1, 2).astype(np.float64) if ok else None
 
 
-_PASSES: dict[str, Callable[[np.ndarray, Board], np.ndarray | None]] = {
-    "small": _pass_small,
+_ROI_PASSES: dict[str, Callable[[np.ndarray, Board, list], np.ndarray | None]] = {
     "roi": _pass_roi,
     "roi_sb": _pass_roi_sb,
+}
+_PASSES: dict[str, Callable[[np.ndarray, Board], np.ndarray | None]] = {
+    "small": _pass_small,
     "sb": lambda gray, board: _find_sb(gray, board),
     "sb_exhaustive": lambda gray, board: _find_sb(gray, board, cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY),
     "classic": _pass_classic,
@@ -291,14 +292,14 @@ def order_corners(gray: np.ndarray, corners: np.ndarray, board: Board) -> np.nda
     return np.ascontiguousarray(grid)
 
 
-def _accepted(gray: np.ndarray, board: Board, name: str) -> np.ndarray | None:
+def _accepted(gray: np.ndarray, board: Board, name: str, regions: Callable[[], list]) -> np.ndarray | None:
     """Raw corners from pass ``name`` when they pass the plausibility checks, else None."""
-    raw = _PASSES[name](gray, board)
+    raw = _ROI_PASSES[name](gray, board, regions()) if name in _ROI_PASSES else _PASSES[name](gray, board)
     return raw if raw is not None and _plausible(gray, raw, board) else None
 
 
 def detect_corners(gray: np.ndarray, board: Board, *, thorough: bool = False,
-                   passes: tuple[str, ...] | None = None) -> Detection:
+                   passes: tuple[str, ...] | None = None, boxes: list | None = None) -> Detection:
     """Find the board's inner corners in one image.
 
     Parameters
@@ -310,7 +311,10 @@ def detect_corners(gray: np.ndarray, board: Board, *, thorough: bool = False,
     thorough : bool
         Also try the expensive passes (``THOROUGH_PASSES``) when the cheap ones fail.
     passes : tuple of str, optional
-        Run exactly these passes in this order instead (names from ``CHEAP_PASSES + THOROUGH_PASSES``).
+        Run exactly these passes in this order instead (names from the module docstring).
+    boxes : list, optional
+        Candidate regions from `cellkit.core.board_search.candidate_boxes` when the caller already has
+        them (the ROI passes otherwise compute them once per call).
 
     Returns
     -------
@@ -328,8 +332,16 @@ def detect_corners(gray: np.ndarray, board: Board, *, thorough: bool = False,
         raise ValueError(f"detect_corners needs a 2-D uint8 image, got {gray.dtype} {gray.shape}")
     order = passes if passes is not None else CHEAP_PASSES + (THOROUGH_PASSES if thorough else ())
     tried_thorough = any(name in THOROUGH_PASSES for name in order)
+    found_boxes = boxes
+
+    def regions() -> list:
+        nonlocal found_boxes
+        if found_boxes is None:
+            found_boxes = candidate_boxes(gray, board.n_corners)
+        return found_boxes
+
     for name in order:
-        raw = _accepted(gray, board, name)
+        raw = _accepted(gray, board, name, regions)
         if raw is None:
             continue
         grid = refine_corners(gray, order_corners(gray, raw, board))
@@ -368,7 +380,8 @@ def diagnose_board(gray: np.ndarray, board: Board) -> str | None:
         if min(cols, rows) < 2 or tuple(sorted((cols, rows), reverse=True)) == given:
             continue
         probe = Board(cols, rows, board.square_mm)
-        if any(_accepted(gray, probe, name) is not None for name in CHEAP_PASSES):
+        boxes = candidate_boxes(gray, probe.n_corners)
+        if any(_accepted(gray, probe, name, lambda: boxes) is not None for name in CHEAP_PASSES):
             return (f"found a {cols} x {rows} board (inner corners) where {board.cols} x {board.rows} was given: "
                     "is --board wrong?")
     return None

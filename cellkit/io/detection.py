@@ -17,7 +17,9 @@ import cv2
 import numpy as np
 
 from cellkit.core.board import Board
-from cellkit.core.detect import CLOSEUP_PASSES, THOROUGH_PASSES, Detection, detect_corners, diagnose_board
+from cellkit.core.board_search import candidate_boxes
+from cellkit.core.detect import (CHEAP_PASSES, CLOSEUP_PASSES, THOROUGH_PASSES, Detection, detect_corners,
+                                 diagnose_board)
 from cellkit.core.errors import BoardError, InputError
 from cellkit.core.observations import Observations
 from cellkit.core.sync import set_times, synchronise
@@ -73,23 +75,39 @@ class SessionDetections:
         return count(self.detections[camera]), count(self.closeups.get(camera, ()))
 
 
-def _detect_batch(items: list, board: Board) -> list[tuple[Detection | None, tuple[int, int] | None, str | None]]:
-    """Worker: load and detect a batch of (frame, passes) items (passes None = the cheap cascade); unreadable
-    images become error strings."""
+def _cheap(gray: np.ndarray, board: Board) -> tuple[Detection, list | None]:
+    """The cheap cascade, also returning the ROI candidates it computed (None when it did not need them)."""
+    det = detect_corners(gray, board, passes=CHEAP_PASSES[:1])  # the pyramid pass needs no candidates
+    if det.found:
+        return det, None
+    boxes = candidate_boxes(gray, board.n_corners)
+    return detect_corners(gray, board, passes=CHEAP_PASSES[1:], boxes=boxes), boxes
+
+
+def _detect_batch(items: list, board: Board) -> list[tuple]:
+    """Worker: load and detect a batch of (frame, passes, boxes) items (passes None = the cheap cascade).
+
+    Returns (Detection or None, (w, h) or None, error or None, candidate boxes or None) per item;
+    unreadable images become error strings.
+    """
     if multiprocessing.parent_process() is not None:
         cv2.setNumThreads(1)  # one process per core already; OpenCV's own threads would oversubscribe
     out = []
-    for frame, passes in items:
+    for frame, passes, boxes in items:
         try:
             gray = load_gray(frame)
         except InputError as exc:
-            out.append((None, None, str(exc)))
+            out.append((None, None, str(exc), None))
             continue
         size = (int(gray.shape[1]), int(gray.shape[0]))
         try:
-            out.append((detect_corners(gray, board, passes=passes), size, None))
+            if passes is None:
+                det, candidates = _cheap(gray, board)
+                out.append((det, size, None, candidates))
+            else:
+                out.append((detect_corners(gray, board, passes=passes, boxes=boxes), size, None, None))
         except cv2.error as exc:  # a decodable but pathological image must not stop the session
-            out.append((None, size, f"{frame.path}: detection failed in OpenCV ({str(exc).strip()[:200]})"))
+            out.append((None, size, f"{frame.path}: detection failed in OpenCV ({str(exc).strip()[:200]})", None))
     return out
 
 
@@ -174,8 +192,10 @@ def detect_session(session, board: Board, *, executor: Executor | None = None, p
     total = len(todo)
     if progress:
         progress(0, total)
-    for v, res in zip(todo, _run([(v[3], None) for v in todo], board, executor, progress, 0, total)):
-        results[(v[0], v[1], v[2])] = res
+    candidates = {}  # ROI candidates of this run's cheap pass: the thorough pass reuses them
+    for v, res in zip(todo, _run([(v[3], None, None) for v in todo], board, executor, progress, 0, total)):
+        results[(v[0], v[1], v[2])] = res[:3]
+        candidates[(v[0], v[1], v[2])] = res[3]
     done = total
 
     times = [np.array([f.time_ms for f in session.frames[c]], dtype=np.float64) for c in cams]
@@ -195,12 +215,18 @@ def detect_session(session, board: Board, *, executor: Executor | None = None, p
         if found[s].any():
             retry += [("frames", cams[c], int(i)) for c, i in enumerate(row)
                       if i >= 0 and not found[s, c] and missed("frames", cams[c], int(i))]
+    # the thorough pass for synchronised captures works on the ROI candidates: none, nothing to try
+    for r in [r for r in retry if r[0] == "frames" and candidates.get(r) == []]:
+        _, size, _ = results[r]
+        results[r] = (Detection(None, None, "", True), size, None)
+        retry.remove(r)
     if retry:
         frames_of = {"frames": session.frames, "closeups": session.closeups}
-        items = [(frames_of[k][c][i], CLOSEUP_PASSES if k == "closeups" else THOROUGH_PASSES) for k, c, i in retry]
+        items = [(frames_of[k][c][i], CLOSEUP_PASSES if k == "closeups" else THOROUGH_PASSES, candidates.get((k, c, i)))
+                 for k, c, i in retry]
         total += len(items)
         for r, res in zip(retry, _run(items, board, executor, progress, done, total)):
-            results[r] = res
+            results[r] = res[:3]
     if progress:
         progress(total, total)
 
