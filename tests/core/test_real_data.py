@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 from cellkit.core.board import Board
-from cellkit.core.detect import detect_corners
+from cellkit.core.detect import CHEAP_PASSES, CLOSEUP_PASSES, detect_corners
 from cellkit.core.intrinsics import calibrate_intrinsics
 from cellkit.core.observations import Observations
 from cellkit.core.pairs import initial_rig
@@ -175,7 +175,8 @@ def pose2sim():
         for path in paths:
             gray = _gray(path)
             assert gray.shape[::-1] == POSE2SIM_SIZE, path
-            detection = detect_corners(gray, POSE2SIM_BOARD, thorough=True)
+            # intrinsics photos go through the close-up cascade, as in a session's intrinsics/ folder
+            detection = detect_corners(gray, POSE2SIM_BOARD, passes=CHEAP_PASSES + CLOSEUP_PASSES)
             views.append(detection.corners if detection.found else np.full((POSE2SIM_BOARD.n_corners, 2), np.nan))
         out[camera] = ([p.name for p in paths], np.stack(views))
     return out
