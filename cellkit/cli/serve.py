@@ -47,9 +47,10 @@ def run_serve_calibrate(args) -> int:
         raise InputError(f"{root}: the session folder does not exist")
     import panel as pn
 
-    from cellkit.widgets.calibration_review import review_page
+    from cellkit.widgets.calibration_review import review_page, warm_review
 
     pn.extension("vtk")
+    warm_review(root)  # detection (or its cache) starts now, not when the first browser connects
     print(f"serving {root} at http://{args.address}:{args.port}/ (Ctrl+C to stop)", flush=True)
     pn.serve(lambda: review_page(root, rig_3d=not args.no_3d), **serve_options(args), threaded=False)
     return 0

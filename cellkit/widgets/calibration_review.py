@@ -47,12 +47,17 @@ class CalibrationReview(Viewer):
         self.curator = FrameCurator(images=rv.image, quality=rv.quality, flags=dict(rv.flags), camera=first,
                                     **common)
         self.inspector = CornerInspector(images=rv.image, camera=first, **common)
-        self.overlay = ReprojectionOverlay(observations=rv.observations, images=rv.image, camera=first)
-        self.graph = PairGraphEditor(**common)
-        self.rig = None  # built when its tab is first opened: pyvista and VTK take seconds to import
+        # The other views are built when their tab first opens: bokeh models take a while to make,
+        # and pyvista / VTK seconds to import, so the page shows sooner.
+        self._overlay: ReprojectionOverlay | None = None
+        self._graph: PairGraphEditor | None = None
+        self._graph_message = ""
+        self.rig = None
+        self._overlay_holder = pn.Column(sizing_mode="stretch_width")
+        self._graph_holder = pn.Column(sizing_mode="stretch_width")
         self._rig_holder = pn.Column(pn.pane.Markdown("Calibrate, then open this tab to see the rig in 3-D."),
                                      sizing_mode="stretch_width")
-        self._widgets = [self.curator, self.inspector, self.graph]
+        self._widgets = [self.curator, self.inspector]
         for w in self._widgets:
             w.param.watch(self._on_decisions, "decisions")
         self.curator.param.watch(self._follow, ["set_index", "camera"])
@@ -69,8 +74,8 @@ class CalibrationReview(Viewer):
         flagged = (f" · ⚠ {len(rv.flags)} views could not be read (flagged in the grid)" if rv.flags else "")
         head = pn.pane.Markdown(f"### {rv.root.name} · {len(rv.observations.cameras)} cameras · "
                                 f"{rv.observations.n_sets} sets{flagged}", css_classes=["ck-title"])
-        tabs = [("Curate", pn.Column(self.curator, self.inspector)), ("Reprojection", self.overlay),
-                ("Pair graph", self.graph)]
+        tabs = [("Curate", pn.Column(self.curator, self.inspector)), ("Reprojection", self._overlay_holder),
+                ("Pair graph", self._graph_holder)]
         if self.rig_3d:
             tabs.append(("Rig 3D", self._rig_holder))
         tabs.append(("Runs", self._runs))
@@ -86,6 +91,35 @@ class CalibrationReview(Viewer):
 
     def __panel__(self):
         return self._layout
+
+    @property
+    def overlay(self) -> ReprojectionOverlay:
+        """The ReprojectionOverlay (built on first use)."""
+        if self._overlay is None:
+            rv, run = self.review, self.run
+            self._overlay = ReprojectionOverlay(observations=rv.observations, images=rv.image,
+                                                camera=self.curator.camera, set_index=self.curator.set_index,
+                                                residuals=None if run is None else run.residuals)
+            self._overlay_holder.objects = [self._overlay]
+        return self._overlay
+
+    @property
+    def graph(self) -> PairGraphEditor:
+        """The PairGraphEditor (built on first use)."""
+        if self._graph is None:
+            run = self.run
+            extra = {} if run is None else dict(pairs=list(run.calibration.pairs), tree=[list(e) for e in run.tree])
+            self._graph = PairGraphEditor(observations=self.review.observations, decisions=self.decisions,
+                                          message=self._graph_message, **extra)
+            self._graph.param.watch(self._on_decisions, "decisions")
+            self._widgets.append(self._graph)
+            self._graph_holder.objects = [self._graph]
+        return self._graph
+
+    def _set_graph_message(self, message: str) -> None:
+        self._graph_message = message
+        if self._graph is not None:
+            self._graph.message = message
 
     # ---- decisions: one place that saves and spreads them ----
     def _on_decisions(self, event) -> None:
@@ -122,8 +156,8 @@ class CalibrationReview(Viewer):
         tab = self._tab_name()
         with pn.io.hold():
             self.inspector.param.update(set_index=s, camera=cam)
-            if tab == "Reprojection":  # hidden views catch up when their tab opens
-                self.overlay.param.update(set_index=s, camera=cam)
+            if tab == "Reprojection" and self._overlay is not None:  # hidden views catch up on opening
+                self._overlay.param.update(set_index=s, camera=cam)
             if self.rig is not None and tab == "Rig 3D":
                 self.rig.camera = cam
 
@@ -131,6 +165,8 @@ class CalibrationReview(Viewer):
         tab = self._tab_name()
         if tab == "Reprojection":
             self.overlay.param.update(set_index=self.curator.set_index, camera=self.curator.camera)
+        elif tab == "Pair graph":
+            self.graph  # noqa: B018 (built on first opening)
         elif tab == "Rig 3D":
             self._show_rig()
 
@@ -156,7 +192,7 @@ class CalibrationReview(Viewer):
         self.busy = True
         self._calibrate.disabled = True
         self._alert.visible = False
-        self.graph.message = ""
+        self._set_graph_message("")
         self._progress.param.update(value=0, visible=True)
 
     def _compute(self, progress) -> tuple[object, Exception | None]:
@@ -173,7 +209,7 @@ class CalibrationReview(Viewer):
         self._progress.visible = False
         if isinstance(error, DisconnectedGraphError):
             self._fail(str(error))
-            self.graph.message = f"Calibration stopped: {error}"
+            self._set_graph_message(f"Calibration stopped: {error}")
         elif isinstance(error, CellkitError):
             self._fail(str(error))
         elif error is not None:
@@ -230,8 +266,10 @@ class CalibrationReview(Viewer):
         with pn.io.hold():
             self.run = run
             self.inspector.residuals = run.residuals
-            self.overlay.residuals = run.residuals
-            self.graph.param.update(pairs=list(calib.pairs), tree=[list(e) for e in run.tree], message="")
+            if self._overlay is not None:
+                self._overlay.residuals = run.residuals
+            if self._graph is not None:
+                self._graph.param.update(pairs=list(calib.pairs), tree=[list(e) for e in run.tree], message="")
             if self.rig is not None or self._tab_name() == "Rig 3D":
                 self._show_rig()
             per_cam = ", ".join(f"{n} {v:.2f}" for n, v in calib.metrics.get("per_camera_rms_px", {}).items())
@@ -280,6 +318,35 @@ def _warm_3d_imports() -> None:
         importlib.import_module(name)
 
 
+def open_review(root, progress=None):
+    """The `ReviewSession` of folder ``root``, opened once per process (two tabs, or a tab and
+    `warm_review`, opening at once detect once) and kept in ``pn.state.cache``."""
+    from pathlib import Path
+
+    from cellkit.io.review import ReviewSession
+
+    key = ("cellkit-review", str(Path(root).resolve()))
+    with _OPEN_LOCK:
+        review = pn.state.cache.get(key)
+        if review is None:
+            review = ReviewSession.open(root, progress=progress)
+            pn.state.cache[key] = review
+    return review
+
+
+def warm_review(root) -> threading.Thread:
+    """Open ``root`` in a background thread (imports, detection or its cache) before anyone asks;
+    an error is left for the page to show."""
+    def work() -> None:
+        try:
+            open_review(root)
+        except CellkitError:
+            pass
+    thread = threading.Thread(target=work, daemon=True, name="cellkit-warm")
+    thread.start()
+    return thread
+
+
 def review_page(root, *, rig_3d: bool = True, poll_ms: int = 1000) -> pn.Column:
     """A page that opens session ``root`` (detection with a progress bar, cached per process and on disk)
     and then shows the `CalibrationReview`; errors opening the session are shown on the page."""
@@ -287,9 +354,6 @@ def review_page(root, *, rig_3d: bool = True, poll_ms: int = 1000) -> pn.Column:
 
     from panel.io.state import set_curdoc
 
-    from cellkit.io.review import ReviewSession
-
-    key = ("cellkit-review", str(Path(root).resolve()))
     bar = pn.indicators.Progress(value=0, max=100, width=400, css_classes=["ck-detect-progress"])
     note = pn.pane.Markdown(f"Opening **{Path(root).name}**: detecting corners…", css_classes=["ck-loading"])
     page = pn.Column(note, bar, sizing_mode="stretch_width")
@@ -297,14 +361,6 @@ def review_page(root, *, rig_3d: bool = True, poll_ms: int = 1000) -> pn.Column:
     def progress(done: int, total: int) -> None:
         bar.value = int(100 * done / max(total, 1))
         note.object = f"Opening **{Path(root).name}**: detecting corners… {done} / {total} images"
-
-    def opened():
-        with _OPEN_LOCK:  # two tabs opening at once detect once
-            review = pn.state.cache.get(key)
-            if review is None:
-                review = ReviewSession.open(root, progress=progress)
-                pn.state.cache[key] = review
-        return review
 
     def show(review, error) -> None:
         if error is None and rig_3d:
@@ -318,12 +374,13 @@ def review_page(root, *, rig_3d: bool = True, poll_ms: int = 1000) -> pn.Column:
 
     def attempt():
         try:
-            return opened(), None
+            return open_review(root, progress), None
         except CellkitError as exc:
             return None, exc
 
     doc = pn.state.curdoc
-    if doc is None or doc.session_context is None:  # a notebook or a script: just do it
+    cached = pn.state.cache.get(("cellkit-review", str(Path(root).resolve())))
+    if doc is None or doc.session_context is None or cached is not None:  # nothing slow left to wait for
         show(*attempt())
         return page
 

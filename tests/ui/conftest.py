@@ -5,7 +5,10 @@ Never ``playwright install`` (it downloads a browser); scripts/test.sh installs 
 
 from __future__ import annotations
 
+import gc
 import os
+import time
+import warnings
 from pathlib import Path
 
 import pytest
@@ -33,6 +36,13 @@ def _stop_servers():
     import panel as pn
 
     pn.state.kill_all_servers()
+    # A server stopped with a websocket message in flight leaves an un-awaited send coroutine behind;
+    # collect it here, where that is expected, rather than in whichever test runs the next GC.
+    time.sleep(0.2)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="coroutine 'WSHandler.send_message' was never awaited",
+                                category=RuntimeWarning)
+        gc.collect()
 
 
 @pytest.fixture(scope="session")
