@@ -7,6 +7,7 @@ import subprocess
 import sys
 import time
 import urllib.request
+from pathlib import Path
 
 import pytest
 from ui_support import ConsoleLog, clear_store, free_port, screenshot, wait_for
@@ -60,22 +61,32 @@ def store(root) -> DecisionStore:
     return DecisionStore.for_session(root)
 
 
-def test_served_by_the_cli_the_page_loads_without_console_errors(rig_session, page, tmp_path):
+APP = Path(__file__).parents[2] / "apps" / "calibrate.py"
+
+
+@pytest.mark.parametrize("how", ["cellkit serve", "panel serve"])
+def test_served_the_page_loads_without_console_errors(rig_session, page, tmp_path, how):
     port = free_port()
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     out = tmp_path / "serve.log"
+    served = ["--port", str(port), "--liveness"]
+    if how == "cellkit serve":
+        command, path = [sys.executable, "-m", "cellkit", "serve", "calibrate", str(rig_session), *served], "/"
+    else:  # everything after --args goes to the app
+        command = [sys.executable, "-m", "panel", "serve", str(APP), "--address", "127.0.0.1", *served,
+                   "--args", str(rig_session)]
+        path = "/calibrate"
     with out.open("wb") as log_file:
-        proc = subprocess.Popen([sys.executable, "-m", "cellkit", "serve", "calibrate", str(rig_session), "--port",
-                                 str(port), "--liveness"], env=env, stdout=log_file, stderr=subprocess.STDOUT)
+        proc = subprocess.Popen(command, env=env, stdout=log_file, stderr=subprocess.STDOUT)
     try:
         wait_for(lambda: _answers(f"http://127.0.0.1:{port}/liveness") or proc.poll() is not None, timeout=60,
                  what="cellkit serve to answer /liveness")
         assert proc.poll() is None, out.read_text()
         log = ConsoleLog(page)
-        open_app(page, f"http://127.0.0.1:{port}/")
+        open_app(page, f"http://127.0.0.1:{port}{path}")
         page.locator(".ck-title", has_text="3 cameras · 12 sets").wait_for()
         time.sleep(0.5)  # late errors (deferred scripts) still count
-        screenshot(page, "app_loaded")
+        screenshot(page, f"app_loaded_{how.split()[0]}")
         assert log.errors == []
         assert "Traceback" not in out.read_text()
     finally:
