@@ -4,7 +4,7 @@ import sys
 
 import panel as pn
 
-from cellkit.widgets.calibration_review import review_page
+from cellkit.widgets.review_page import review_page
 
 pn.extension("vtk")
 review_page(sys.argv[1] if len(sys.argv) > 1 else ".").servable(title="cellkit · calibration review")

@@ -47,7 +47,7 @@ def run_serve_calibrate(args) -> int:
         raise InputError(f"{root}: the session folder does not exist")
     import panel as pn
 
-    from cellkit.widgets.calibration_review import review_page, warm_review
+    from cellkit.widgets.review_page import review_page, warm_review
 
     pn.extension("vtk")
     warm_review(root)  # detection (or its cache) starts now, not when the first browser connects

@@ -8,6 +8,7 @@ tab or process arrive through a short poll of the store's revision counter.
 from __future__ import annotations
 
 import threading
+import time
 import traceback
 
 import numpy as np
@@ -283,10 +284,8 @@ class CalibrationReview(Viewer):
         if not runs:
             return "No calibration runs yet."
         lines = ["| run | when (UTC) | method | RMS px | disabled pairs |", "|---|---|---|---|---|"]
-        import time as _time
-
         for r in runs[::-1]:
-            when = _time.strftime("%Y-%m-%d %H:%M:%S", _time.gmtime(r["time"]))
+            when = time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime(r["time"]))
             off = ", ".join("-".join(p) for p in r["metrics"].get("disabled_pairs", [])) or "-"
             rms = "-" if r["rms_px"] is None else f"{r['rms_px']:.3f}"
             lines.append(f"| {r['id']} | {when} | {r['method']} | {rms} | {off} |")
@@ -306,92 +305,3 @@ class CalibrationReview(Viewer):
         where = ", ".join(str(p.relative_to(self.review.root)) for p in paths)
         self._alert.param.update(object=f"Exported {fmt}: {where}", alert_type="success", visible=True)
         return paths
-
-
-_OPEN_LOCK = threading.Lock()
-
-
-def _warm_3d_imports() -> None:
-    import importlib
-
-    for name in ("vtk", "pyvista", "pyvista.plotting"):
-        importlib.import_module(name)
-
-
-def open_review(root, progress=None):
-    """The `ReviewSession` of folder ``root``, opened once per process (two tabs, or a tab and
-    `warm_review`, opening at once detect once) and kept in ``pn.state.cache``."""
-    from pathlib import Path
-
-    from cellkit.io.review import ReviewSession
-
-    key = ("cellkit-review", str(Path(root).resolve()))
-    with _OPEN_LOCK:
-        review = pn.state.cache.get(key)
-        if review is None:
-            review = ReviewSession.open(root, progress=progress)
-            pn.state.cache[key] = review
-    return review
-
-
-def warm_review(root) -> threading.Thread:
-    """Open ``root`` in a background thread (imports, detection or its cache) before anyone asks;
-    an error is left for the page to show."""
-    def work() -> None:
-        try:
-            open_review(root)
-        except CellkitError:
-            pass
-    thread = threading.Thread(target=work, daemon=True, name="cellkit-warm")
-    thread.start()
-    return thread
-
-
-def review_page(root, *, rig_3d: bool = True, poll_ms: int = 1000) -> pn.Column:
-    """A page that opens session ``root`` (detection with a progress bar, cached per process and on disk)
-    and then shows the `CalibrationReview`; errors opening the session are shown on the page."""
-    from pathlib import Path
-
-    from panel.io.state import set_curdoc
-
-    bar = pn.indicators.Progress(value=0, max=100, width=400, css_classes=["ck-detect-progress"])
-    note = pn.pane.Markdown(f"Opening **{Path(root).name}**: detecting corners…", css_classes=["ck-loading"])
-    page = pn.Column(note, bar, sizing_mode="stretch_width")
-
-    def progress(done: int, total: int) -> None:
-        bar.value = int(100 * done / max(total, 1))
-        note.object = f"Opening **{Path(root).name}**: detecting corners… {done} / {total} images"
-
-    def show(review, error) -> None:
-        if error is None and rig_3d:
-            # pyvista and VTK take seconds to import: do it now, while the user curates
-            threading.Thread(target=_warm_3d_imports, daemon=True).start()
-        if error is None:
-            page.objects = [CalibrationReview(review=review, rig_3d=rig_3d, poll_ms=poll_ms)]
-        else:
-            page.objects = [pn.pane.Alert(f"Cannot open the session: {error}", alert_type="danger",
-                                          css_classes=["ck-alert"])]
-
-    def attempt():
-        try:
-            return open_review(root, progress), None
-        except CellkitError as exc:
-            return None, exc
-
-    doc = pn.state.curdoc
-    cached = pn.state.cache.get(("cellkit-review", str(Path(root).resolve())))
-    if doc is None or doc.session_context is None or cached is not None:  # nothing slow left to wait for
-        show(*attempt())
-        return page
-
-    def work() -> None:  # detection off the event loop, so the progress bar moves
-        result = attempt()
-
-        def finish() -> None:
-            with set_curdoc(doc):
-                show(*result)
-
-        doc.add_next_tick_callback(finish)
-
-    pn.state.onload(lambda: threading.Thread(target=work, daemon=True).start())
-    return page

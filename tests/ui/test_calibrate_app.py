@@ -22,7 +22,7 @@ def app_url(rig_session):
     """The review app served in this process on a free loopback port, with an empty decision store."""
     import panel as pn
 
-    from cellkit.widgets.calibration_review import review_page
+    from cellkit.widgets.review_page import review_page
 
     clear_store(rig_session)
     pn.extension("vtk")
