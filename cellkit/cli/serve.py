@@ -22,7 +22,7 @@ def register(subparsers) -> None:
     cal.add_argument("--show", action="store_true", help="open a browser tab")
     cal.add_argument("--allow-websocket-origin", action="append", default=None, metavar="HOST[:PORT]",
                      help="extra origins allowed to connect (default: the address and port served)")
-    cal.add_argument("--no-3d", action="store_true", help="leave out the 3-D rig view")
+    cal.add_argument("--no-3d", action="store_true", help="leave out the 3-D rig view (pages load faster without vtk.js)")
     cal.add_argument("--liveness", action="store_true", help="answer GET /liveness (for health checks)")
     for name in AUTH_OPTIONS:
         cal.add_argument("--" + name.replace("_", "-"), dest=name, default=None, help=argparse.SUPPRESS
@@ -49,7 +49,7 @@ def run_serve_calibrate(args) -> int:
 
     from cellkit.widgets.review_page import review_page, warm_review
 
-    pn.extension("vtk")
+    pn.extension(*(() if args.no_3d else ("vtk",)))  # vtk.js is a large download for every page
     warm_review(root)  # detection (or its cache) starts now, not when the first browser connects
     print(f"serving {root} at http://{args.address}:{args.port}/ (Ctrl+C to stop)", flush=True)
     pn.serve(lambda: review_page(root, rig_3d=not args.no_3d), **serve_options(args), threaded=False)

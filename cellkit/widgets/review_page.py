@@ -36,13 +36,16 @@ def open_review(root, progress=None):
 
 
 def warm_review(root) -> threading.Thread:
-    """Open ``root`` in a background thread (imports, detection or its cache) before anyone asks;
-    an error is left for the page to show."""
+    """Open ``root`` in a background thread (imports, detection or its cache, the first build of the
+    views) before anyone asks; an error is left for the page to show."""
     def work() -> None:
         try:
-            open_review(root)
+            review = open_review(root)
         except CellkitError:
-            pass
+            return
+        # Building the views once, off any page, pays the first-use costs of bokeh and panel models
+        # before the first browser asks for them.
+        CalibrationReview(review=review, poll_ms=0, rig_3d=False).__panel__().get_root()
     thread = threading.Thread(target=work, daemon=True, name="cellkit-warm")
     thread.start()
     return thread
