@@ -11,7 +11,7 @@ from cellkit.core.board import Board
 from cellkit.core.calibration import Calibration, CameraModel, PairResult
 from cellkit.core.errors import CalibrationError
 from cellkit.core.intrinsics import IntrinsicsResult, calibrate_intrinsics, compare_intrinsics
-from cellkit.core.metrics import cross_camera_mse, per_camera_rms, per_set_rms
+from cellkit.core.metrics import cross_camera_mse, per_camera_rms, per_set_rms, rms
 from cellkit.core.observations import Observations
 
 METHODS = ("ba", "pso")
@@ -29,7 +29,10 @@ class CalibrationRun:
     initial : Calibration
         The rig chained along the spanning tree, before global refinement.
     residuals : ndarray, shape (C, S, P, 2), px
-        Reprojected minus detected corners in the final solution (NaN where unseen).
+        Reprojected minus detected corners in the final solution (NaN where unseen), outliers included.
+    outliers : ndarray, shape (C, S, P), bool
+        Corners the refinement left out (gross detection errors, views rejected whole); the metrics
+        are computed without them.
     board_R : ndarray, shape (S, 3, 3)
         Board -> world rotation of each set (NaN for sets no camera used).
     board_t : ndarray, shape (S, 3), mm
@@ -44,6 +47,7 @@ class CalibrationRun:
     calibration: Calibration
     initial: Calibration
     residuals: np.ndarray
+    outliers: np.ndarray
     board_R: np.ndarray
     board_t: np.ndarray
     tree: tuple[tuple[str, str], ...]
@@ -153,6 +157,9 @@ def calibrate_rig(
             fit_k3=bool(np.any(dist0[:, 4] != 0)))
         K, dist, R, t = result.K, result.dist, result.R, result.t
         board_R, board_t, residuals = result.board_R, result.board_t, result.residuals
+        outliers = result.outliers.copy()
+        for c, k, _ in rejected:
+            outliers[c, k] = True
     else:
         rejected = []
         from cellkit.core.pso import pso_refine
@@ -160,12 +167,15 @@ def calibrate_rig(
         result = pso_refine(corners, board, K0, dist0, rig.R, rig.t, rig.board_R, rig.board_t, reference=ref)
         K, dist, R, t = K0, dist0, result.R, result.t
         board_R, board_t, residuals = result.board_R, result.board_t, result.residuals
+        outliers = np.zeros(residuals.shape[:3], dtype=bool)
     report("metrics", 0.9)
-    cams = _cameras(obs, K, dist, R, t, intrinsics, residuals)
+    inliers = np.where(outliers[..., None], np.nan, residuals)
+    cams = _cameras(obs, K, dist, R, t, intrinsics, inliers)
     pairs, initial_mse = _pair_results(corners, board, rig, cams, initial_cams)
-    rms_cam = per_camera_rms(residuals)
+    rms_cam = per_camera_rms(inliers)
     metrics = {
-        "rms_px": float(np.sqrt(np.nanmean(np.sum(residuals**2, axis=-1)))),
+        "rms_px": float(rms(inliers)),
+        "n_outlier_corners": int(outliers.sum()),
         "per_camera_rms_px": {n: float(v) for n, v in zip(names, rms_cam)},
         "method": method,
         "tree": [list(edge) for edge in rig.tree_names],
@@ -181,7 +191,7 @@ def calibrate_rig(
     calibration = Calibration(board, reference, tuple(cams), tuple(pairs), metrics)
     initial = Calibration(board, reference, tuple(initial_cams), tuple(pairs), {"method": "chained"})
     report("done", 1.0)
-    return CalibrationRun(calibration, initial, residuals, board_R, board_t, tuple(rig.tree_names), rig.graph, intrinsics)
+    return CalibrationRun(calibration, initial, residuals, outliers, board_R, board_t, tuple(rig.tree_names), rig.graph, intrinsics)
 
 
 def _bundle_with_view_rejection(corners, board, K0, dist0, rig, closeups, ref, fix_intrinsics, fit_k3,

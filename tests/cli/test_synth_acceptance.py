@@ -29,10 +29,10 @@ def calibrated(tmp_path_factory):
     return root, session, detections, run
 
 
-def _detection_errors(root, detections, skip=frozenset()):
-    """Detected minus true corners of the synchronised views found (px), from truth.json's corners.
+def _detection_errors(root, detections, dropped=None):
+    """Detected minus true corners of the synchronised views found, (n, 2) px, from truth.json.
 
-    ``skip`` holds (camera, set index) of views the calibration rejected.
+    ``dropped`` (C, S, P) bool marks corners the calibration left out (outliers, rejected views).
     """
     truth = read_synth_truth(root).data
     true_by_file = {}
@@ -40,15 +40,15 @@ def _detection_errors(root, detections, skip=frozenset()):
         for view in s["views"].values():
             if view.get("corners") is not None:
                 true_by_file[view["file"]] = np.asarray(view["corners"])
-    errors = []
+    corners = build_observations(detections).corners
+    true = np.full_like(corners, np.nan)
     for c, cam in enumerate(detections.cameras):
         for k, index in enumerate(detections.sets[:, c]):
-            det = detections.detections[cam][index] if index >= 0 else None
-            if det is None or not det.found or (cam, k) in skip:
-                continue
-            key = detections.frames[cam][index].path.relative_to(root).as_posix()
-            errors.append(det.corners - true_by_file[key])
-    return np.concatenate(errors)
+            if index >= 0 and np.isfinite(corners[c, k]).all():
+                true[c, k] = true_by_file[detections.frames[cam][index].path.relative_to(root).as_posix()]
+    error = corners - true
+    keep = np.isfinite(error).all(axis=-1) & (True if dropped is None else ~dropped)
+    return error[keep]
 
 
 def test_every_camera_recovered_within_tolerance(calibrated):
@@ -62,8 +62,7 @@ def test_every_camera_recovered_within_tolerance(calibrated):
 
 def test_rms_sits_at_the_detection_noise_floor(calibrated):
     root, _, detections, run = calibrated
-    rejected = {(v["camera"], v["set"]) for v in run.calibration.metrics["rejected_views"]}
-    error = _detection_errors(root, detections, rejected)
+    error = _detection_errors(root, detections, run.outliers)
     floor = np.sqrt(np.mean(np.sum(error**2, axis=1)))
     # residuals of a correct model are the detection error less what the fitted board poses absorb
     assert run.calibration.metrics["rms_px"] == pytest.approx(floor, rel=0.10)
@@ -73,6 +72,6 @@ def test_rejected_views_are_the_badly_detected_ones(calibrated):
     root, _, detections, run = calibrated
     rejected = run.calibration.metrics["rejected_views"]
     assert len(rejected) < 0.15 * run.calibration.metrics["n_sets"] * len(detections.cameras)
-    kept = _detection_errors(root, detections, {(v["camera"], v["set"]) for v in rejected})
+    kept = _detection_errors(root, detections, run.outliers)
     everything = _detection_errors(root, detections)
     assert np.sqrt(np.mean(np.sum(kept**2, 1))) < np.sqrt(np.mean(np.sum(everything**2, 1)))
