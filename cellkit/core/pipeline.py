@@ -55,10 +55,17 @@ class CalibrationRun:
     intrinsics: tuple[IntrinsicsResult, ...]
 
 
-def _complete_views(corners: np.ndarray) -> np.ndarray:
-    """Treat a view with any non-finite corner as unseen (NaN/inf never reach the solvers)."""
-    seen = np.isfinite(corners).all(axis=(-1, -2))
-    return np.where(seen[..., None, None], corners, np.nan)
+MIN_VIEW_CORNERS = 6
+
+
+def _clean_corners(corners: np.ndarray) -> np.ndarray:
+    """NaN/inf never reach the solvers: a corner with a non-finite coordinate becomes unseen, and a view
+    left with fewer than `MIN_VIEW_CORNERS` corners becomes unseen as a whole. Views with a few dropped
+    corners (e.g. removed by hand in the review app) keep the rest."""
+    finite = np.isfinite(corners).all(axis=-1, keepdims=True)
+    cleaned = np.where(finite, corners, np.nan)
+    enough = finite[..., 0].sum(axis=-1) >= MIN_VIEW_CORNERS
+    return np.where(enough[..., None, None], cleaned, np.nan)
 
 
 def calibrate_cameras(observations: Observations, board: Board, factory: dict | None = None,
@@ -67,12 +74,12 @@ def calibrate_cameras(observations: Observations, board: Board, factory: dict | 
 
     A camera that never sees the board, or sees it too rarely, is a `CalibrationError` naming it.
     """
-    corners = _complete_views(observations.corners)
+    corners = _clean_corners(observations.corners)
     results = []
     for c, name in enumerate(observations.cameras):
         closeups = observations.closeups.get(name)
         views = corners[c] if closeups is None or len(closeups) == 0 else np.concatenate([closeups, corners[c]])
-        n_seen = int(np.isfinite(views).all(axis=(-1, -2)).sum())
+        n_seen = int(np.isfinite(views).all(axis=-1).any(axis=-1).sum())
         if n_seen == 0:
             raise CalibrationError(f"camera '{name}' never sees the whole board in any capture")
         K0, dist0 = (factory or {}).get(name, (None, None))
@@ -134,7 +141,7 @@ def calibrate_rig(
         raise CalibrationError(f"only one camera ({', '.join(names) or 'none'}): a rig calibration needs at least two")
     reference = reference or names[0]
     ref = observations.index(reference)
-    corners = _complete_views(observations.corners)
+    corners = _clean_corners(observations.corners)
     obs = Observations(names, observations.image_sizes, corners, observations.set_times_ms, observations.closeups)
 
     report("intrinsics", 0.0)

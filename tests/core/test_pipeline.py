@@ -67,15 +67,18 @@ def test_reference_camera_is_the_world_frame(rig):
     assert max(e.translation_mm for e in errors) < 6.0
 
 
-def test_nan_and_inf_in_a_view_drop_the_view_not_the_run(rig):
+def test_nan_and_inf_corners_drop_only_those_corners(rig):
     obs = rig[1]
     corners = obs.corners.copy()
     seen = np.argwhere(np.isfinite(corners).all(axis=(-1, -2)))
-    c, s = seen[3]
-    corners[c, s, 5] = [np.inf, np.nan]
+    (c, s), (c2, s2) = seen[3], seen[8]
+    corners[c, s, 5] = [np.inf, np.nan]     # one bad corner: the other 27 still count
+    corners[c2, s2, 3:] = np.nan            # too few corners left: the view goes
     bad = Observations(obs.cameras, obs.image_sizes, corners, obs.set_times_ms, obs.closeups)
     run = calibrate_rig(bad, BOARD)
-    assert np.isnan(run.residuals[c, s]).all()
+    assert np.isnan(run.residuals[c, s, 5]).all()
+    assert np.isfinite(np.delete(run.residuals[c, s], 5, axis=0)).all()
+    assert np.isnan(run.residuals[c2, s2]).all()
 
 
 def test_one_camera_only_is_refused(rig):
