@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 
 TARGET_SPACING_PX = 14.0  # square size a crop is resampled to
+CORE_BOX_MAX_SCALE = 1
 _PEAK_KERNEL = np.ones((5, 5), np.uint8)
 
 
@@ -54,14 +55,23 @@ def candidate_boxes(gray: np.ndarray, n_points: int, max_boxes: int = 5) -> list
                 near = (np.abs(pts[:, 0] // cell - c) <= 2) & (np.abs(pts[:, 1] // cell - r) <= 2)
                 if near.sum() > 6 * n_points:  # far too many saddles for one board: texture
                     continue
+                if scale <= CORE_BOX_MAX_SCALE:
+                    # at full resolution the box is the 3 x 3 cells that peaked: texture around a small board
+                    # would otherwise triple the crop, and the detector's time on it (big boards are boxed
+                    # whole on the coarser levels)
+                    near = (np.abs(pts[:, 0] // cell - c) <= 1) & (np.abs(pts[:, 1] // cell - r) <= 1)
                 (x0, y0), (x1, y1) = pts[near].min(axis=0), pts[near].max(axis=0)
                 spacing, unevenness = _nearest_neighbour_spacing(pts[near])
                 # pyrDown centres level pixel x on full-resolution pixel x * scale
                 box = (x0 * scale, y0 * scale, x1 * scale, y1 * scale, max(spacing * scale, 2.0))
-                scored.append((unevenness, box))
+                scored.append((unevenness, scale, box))
         level_img, scale = cv2.pyrDown(level_img), scale * 2
+    # each level's most even cluster first: a big board shows only on the coarse levels, where small texture
+    # clusters of the finer levels can be more even than it
+    scored.sort(key=lambda item: item[0])
+    level_best = [item for k, item in enumerate(scored) if all(other[1] != item[1] for other in scored[:k])]
     boxes: list[tuple[float, ...]] = []
-    for _, box in sorted(scored, key=lambda item: item[0]):
+    for _, _, box in level_best + [item for item in scored if item not in level_best]:
         if not any(_inside(box, b) for b in boxes):
             boxes.append(box)
     return boxes[:max_boxes]
@@ -82,7 +92,7 @@ def _inside(a: tuple[float, ...], b: tuple[float, ...]) -> bool:
     cx, cy = (a[0] + a[2]) / 2, (a[1] + a[3]) / 2
     area_a = max((a[2] - a[0]) * (a[3] - a[1]), 1.0)
     area_b = max((b[2] - b[0]) * (b[3] - b[1]), 1.0)
-    return b[0] <= cx <= b[2] and b[1] <= cy <= b[3] and 0.25 < area_a / area_b < 4.0
+    return b[0] <= cx <= b[2] and b[1] <= cy <= b[3] and 0.4 < area_a / area_b < 2.5
 
 
 def crop_for(gray: np.ndarray, box: tuple[float, ...],
