@@ -11,7 +11,7 @@ distant, tilted, blurred boards; many views without the board), then in this one
 and compares both against the true corners of ``truth.json``. Targets: >= 10x faster, >= 95 % of truly
 visible boards found, mean corner error <= 0.1 px.
 
-    python benchmarks/detect.py [--sets 24] [--cameras 5] [--seed 101] [--jobs N]
+    python benchmarks/detect.py [--sets 60] [--cameras 6] [--seed 101] [--jobs N]
 """
 
 from __future__ import annotations
@@ -91,8 +91,8 @@ def score(found: list, truth: list, visible: list, shape: tuple[int, int], *, or
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--sets", type=int, default=24)
-    parser.add_argument("--cameras", type=int, default=5)
+    parser.add_argument("--sets", type=int, default=60)
+    parser.add_argument("--cameras", type=int, default=6)
     parser.add_argument("--seed", type=int, default=101)
     parser.add_argument("--jobs", type=int, default=os.cpu_count())
     args = parser.parse_args()

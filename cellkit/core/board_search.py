@@ -1,7 +1,7 @@
 """Where a board may be: clusters of saddle points (X-junctions) on an image pyramid, and crops around them.
 
 The ROI passes of `cellkit.core.detect` run the classic or SB detector on these crops instead of the
-whole frame, resampled so squares are about 14 px wide: small distant boards survive (a plain downscale
+whole frame, resampled so squares are about 11 px wide: small distant boards survive (a plain downscale
 loses them) and the detectors see a few thousand pixels instead of a megapixel.
 """
 
@@ -10,7 +10,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-TARGET_SPACING_PX = 14.0  # square size a crop is resampled to
+TARGET_SPACING_PX = 11.0  # square size a crop is resampled to
 CORE_BOX_MAX_SCALE = 1
 _PEAK_KERNEL = np.ones((5, 5), np.uint8)
 

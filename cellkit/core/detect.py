@@ -8,7 +8,7 @@ Passes (names in `Detection.pass_name`), in cascade order; ``benchmarks/detect.p
     big squares (close-ups, OpenCV's and Pose2Sim's real samples).
 ``roi`` (cheap)
     Clusters of saddle points on an image pyramid give candidate regions (`cellkit.core.board_search`);
-    each is cropped and resampled so squares are ~14 px wide, and the classic detector runs on the crop
+    each is cropped and resampled so squares are ~11 px wide, and the classic detector runs on the crop
     (1-2 ms each). Small distant boards survive this, where a plain 0.5x downscale loses them.
 ``roi_sb`` (thorough)
     ``cv2.findChessboardCornersSB`` on the most board-like crop (a second crop found no more boards).
@@ -114,12 +114,21 @@ def _find_sb(gray: np.ndarray, board: Board, flags: int = 0) -> np.ndarray | Non
     return corners.reshape(-1, 2).astype(np.float64) if ok else None
 
 
+def _covers(corners: np.ndarray, box: tuple[float, ...]) -> bool:
+    """Whether a candidate box's centre lies on a board already found (n_points, 2)."""
+    cx, cy = (box[0] + box[2]) / 2, (box[1] + box[3]) / 2
+    (x0, y0), (x1, y1) = corners.min(axis=0), corners.max(axis=0)
+    return bool(x0 <= cx <= x1 and y0 <= cy <= y1)
+
+
 def _pass_roi(gray: np.ndarray, board: Board, boxes: list) -> np.ndarray | None:
-    crops = [crop_for(gray, box) for box in boxes]
-    found = []
+    found: list[np.ndarray] = []
     # classic on a small crop takes ~1-2 ms against ~40 ms for SB: try it on every candidate, because a scene
     # may hold a second, smaller board (a monitor showing the camera feed); the nearest (largest) one wins
-    for crop, window in crops:
+    for box in boxes:
+        if any(_covers(f, box) for f in found):
+            continue  # another level's box around a board already found
+        crop, window = crop_for(gray, box)
         ok, corners = cv2.findChessboardCorners(crop, board.pattern_size, flags=0)
         if ok:
             full = uncrop(corners.reshape(-1, 2).astype(np.float64), crop, window)
