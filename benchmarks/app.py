@@ -110,10 +110,10 @@ def serve_grid(root: Path, prefetch: bool) -> str:
     return url
 
 
-def start_cli(root: Path, port: int, log: Path) -> subprocess.Popen:
+def start_cli(root: Path, port: int, log: Path, extra: tuple[str, ...] = ()) -> subprocess.Popen:
     with log.open("ab") as out:
         proc = subprocess.Popen([sys.executable, "-m", "cellkit", "serve", "calibrate", str(root), "--port", str(port),
-                                 "--liveness"], stdout=out, stderr=subprocess.STDOUT, cwd=REPO)
+                                 "--liveness", *extra], stdout=out, stderr=subprocess.STDOUT, cwd=REPO)
     wait_http(f"http://127.0.0.1:{port}/liveness")
     return proc
 
@@ -138,6 +138,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=15)
     parser.add_argument("--sets", type=int, default=10, help="synchronised sets of the synthetic cell")
+    parser.add_argument("--loads-only", action="store_true", help="skip the frame steps; time page loads only")
     args = parser.parse_args()
     import panel as pn
     from playwright.sync_api import sync_playwright
@@ -152,44 +153,67 @@ def main() -> None:
         pn.extension("vtk")
         with sync_playwright() as p:
             browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-            t0 = time.perf_counter()
-            warm_url = serve_grid(cell, prefetch=True)
-            print(f"detection of the cell (one-off, then cached): {time.perf_counter() - t0:.1f} s")
-            warm = measure_steps(browser, warm_url, args.steps, pause_s=0.4)
-            pn.state.kill_all_servers()
-            cold = measure_steps(browser, serve_grid(cell, prefetch=False), args.steps, pause_s=0.4)
-            pn.state.kill_all_servers()
-            print("\nframe step, 2 rows x 6 cameras, click -> new pixels painted")
-            print(summary("prefetched (person's pace)", warm))
-            print(summary("cold (prefetch off, peer)", cold))
-            print(f"cold / prefetched median: {statistics.median(cold) / statistics.median(warm):.1f}x")
-
-            sample = work / "stereo"
-            shutil.copytree(REPO / "sample_data" / "opencv_stereo", sample,
-                            ignore=shutil.ignore_patterns(".cellkit", "__pycache__"))
-            log = work / "serve.log"
-            port = free_port()
-            proc = start_cli(sample, port, log)
-            url = f"http://127.0.0.1:{port}/"
-            try:
-                first = timed_load(browser, url, 4)
-                reload = timed_load(browser, url, 4)
-            finally:
-                proc.terminate()
-                proc.wait(10)
-            proc = start_cli(sample, port, log)
-            try:
-                reopen = timed_load(browser, url, 4)
-            finally:
-                proc.terminate()
-                proc.wait(10)
+            if not args.loads_only:
+                frame_steps(browser, cell, args.steps)
+            report_loads(browser, work)
             browser.close()
-        print("\nserved app (cellkit serve calibrate) on sample_data/opencv_stereo, goto -> grid shown")
-        print(f"first load (detection included) {first:6.2f} s   (target < 5 s)")
-        print(f"reload, same server             {reload:6.2f} s")
-        print(f"reopen after restart (cache)    {reopen:6.2f} s   (target < 2 s)")
     finally:
         shutil.rmtree(work, ignore_errors=True)
+
+
+def frame_steps(browser, cell: Path, n_steps: int) -> None:
+    import panel as pn
+
+    t0 = time.perf_counter()
+    warm_url = serve_grid(cell, prefetch=True)
+    print(f"detection of the cell (one-off, then cached): {time.perf_counter() - t0:.1f} s")
+    warm = measure_steps(browser, warm_url, n_steps, pause_s=0.4)
+    pn.state.kill_all_servers()
+    cold = measure_steps(browser, serve_grid(cell, prefetch=False), n_steps, pause_s=0.4)
+    pn.state.kill_all_servers()
+    print("\nframe step, 2 rows x 6 cameras, click -> new pixels painted")
+    print(summary("prefetched (person's pace)", warm))
+    print(summary("cold (prefetch off, peer)", cold))
+    print(f"cold / prefetched median: {statistics.median(cold) / statistics.median(warm):.1f}x")
+
+
+def load_times(browser, work: Path, extra: tuple[str, ...] = ()) -> tuple[float, float, float]:
+    """First load (detection included), reload, and reopen after a server restart, in s."""
+    sample = work / ("stereo" + "".join(extra).replace("-", "_"))
+    shutil.copytree(REPO / "sample_data" / "opencv_stereo", sample,
+                    ignore=shutil.ignore_patterns(".cellkit", "__pycache__"))
+    log = work / "serve.log"
+    port = free_port()
+    url = f"http://127.0.0.1:{port}/"
+    proc = start_cli(sample, port, log, extra)
+    try:
+        first = timed_load(browser, url, 4)
+        reload = timed_load(browser, url, 4)
+    finally:
+        proc.terminate()
+        proc.wait(10)
+    proc = start_cli(sample, port, log, extra)
+    try:
+        reopen = timed_load(browser, url, 4)
+    finally:
+        proc.terminate()
+        proc.wait(10)
+    return first, reload, reopen
+
+
+def report_loads(browser, work: Path) -> None:
+    import os
+
+    print(f"\nload average before: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
+    default = load_times(browser, work)
+    peer = load_times(browser, work, ("--no-3d",))
+    print("served app (cellkit serve calibrate) on sample_data/opencv_stereo, goto -> grid shown")
+    print(f"{'':34}{'default':>9}{'--no-3d (peer)':>16}")
+    for name, a, b in zip(("first load (detection included)", "reload, same server", "reopen after restart (cache)"),
+                          default, peer):
+        print(f"{name:<34}{a:8.2f}s{b:15.2f}s")
+    print("targets: first load < 5 s, reopen < 2 s")
+    print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 
 if __name__ == "__main__":

@@ -23,6 +23,38 @@ from cellkit.io.session import Frame, Session, read_session
 from cellkit.io.store import DecisionStore, Decisions
 
 EXPORTS_DIR = "exports"
+RUNS_DIR = "runs"
+RUN_ARRAYS = ("residuals", "outliers", "board_R", "board_t", "tree")
+
+
+@dataclass(frozen=True)
+class StoredRun:
+    """What the review shows of a calibration read back from the session folder (the fields of
+    `cellkit.core.pipeline.CalibrationRun` the widgets use).
+
+    Parameters
+    ----------
+    calibration : Calibration
+    residuals : ndarray, shape (C, S, P, 2), px, or None
+        None when only the calibration itself is known (``calibration.json`` of ``cellkit calibrate``).
+    outliers : ndarray, shape (C, S, P), bool, or None
+    board_R : ndarray, shape (S, 3, 3), or None
+    board_t : ndarray, shape (S, 3), mm, or None
+    tree : tuple of (str, str)
+    run_id : int or None
+        The store's run id; None for the session's ``calibration.json``.
+    source : Path
+        The calibration file it came from.
+    """
+
+    calibration: object
+    residuals: np.ndarray | None
+    outliers: np.ndarray | None
+    board_R: np.ndarray | None
+    board_t: np.ndarray | None
+    tree: tuple
+    run_id: int | None
+    source: Path
 
 
 @dataclass
@@ -141,8 +173,52 @@ class ReviewSession:
         metrics["n_rejected_sets"] = len(decisions.rejected_sets)
         metrics["n_rejected_views"] = len(decisions.rejected_views)
         run_id = self.store.record_run(method, metrics)
-        write_calibration(run.calibration, self.root / ".cellkit" / "runs" / f"{run_id:04d}.json")
+        json_path = self._run_path(run_id)
+        write_run_arrays(run, json_path.with_suffix(".npz"))  # before the JSON: a run with a JSON is whole
+        write_calibration(run.calibration, json_path)
         return run
+
+    def _run_path(self, run_id: int) -> Path:
+        return self.root / ".cellkit" / RUNS_DIR / f"{run_id:04d}.json"
+
+    def latest_run(self) -> tuple[StoredRun | None, str]:
+        """The newest stored calibration run, or else the session's ``calibration.json``.
+
+        Returns
+        -------
+        run : StoredRun or None
+            None when there is nothing to show, or it cannot be read.
+        note : str
+            "" when all is well; otherwise what is missing or unreadable, in words for the page.
+        """
+        from cellkit.io.calibration_file import read_calibration
+
+        runs = self.store.runs()
+        if runs:
+            run_id = int(runs[-1]["id"])
+            path = self._run_path(run_id)
+            try:
+                calibration = read_calibration(path)
+            except (InputError, OSError, ValueError) as exc:
+                return None, f"The last calibration (run {run_id}) cannot be read ({exc}); calibrate again."
+            try:
+                arrays = read_run_arrays(path.with_suffix(".npz"), self.observations.corners.shape)
+            except (InputError, OSError, ValueError) as exc:
+                return (_stored(calibration, {}, run_id, path),
+                        f"Run {run_id}: its residuals cannot be read ({exc}); calibrate again to see them.")
+            return _stored(calibration, arrays, run_id, path), ""
+        path = self.root / "calibration.json"
+        if not path.is_file():
+            return None, ""
+        try:
+            calibration = read_calibration(path)
+        except (InputError, OSError, ValueError) as exc:
+            return None, f"calibration.json cannot be read ({exc}); calibrate to make a new one."
+        if sorted(calibration.names) != sorted(self.observations.cameras):
+            return None, (f"calibration.json names cameras {', '.join(calibration.names)}, not this session's "
+                          f"{', '.join(self.observations.cameras)}; calibrate to make a new one.")
+        return (_stored(calibration, {}, None, path),
+                "Showing calibration.json (from cellkit calibrate): calibrate here to see its residuals.")
 
     def export(self, calibration, fmt: str) -> list[Path]:
         """Write ``calibration`` as ``fmt`` ("cellkit" or an exporter format) under ``SESSION/.cellkit/exports``."""
@@ -155,6 +231,61 @@ class ReviewSession:
             return [write_calibration(calibration, out / "calibration.json")]
         target = out / fmt if fmt == "ros" else out
         return [Path(p) for p in export_calibration(calibration, fmt, target)]
+
+
+def write_run_arrays(run, path: str | Path) -> Path:
+    """Write what the review needs of a `CalibrationRun` beyond its calibration, atomically, as ``.npz``.
+
+    Parameters
+    ----------
+    run : CalibrationRun
+        Its residuals (C, S, P, 2) px, outliers (C, S, P) bool, board_R (S, 3, 3), board_t (S, 3) mm
+        and tree ((parent, child), ...) are written.
+    path : path-like
+        Destination ending in ``.npz``; replaced only once the new file is complete.
+    """
+    from cellkit.io.calibration_file import replacing
+
+    path = Path(path)
+    tree = np.array([[str(a), str(b)] for a, b in run.tree], dtype=str).reshape(-1, 2)
+    with replacing(path) as tmp, open(tmp, "wb") as f:
+        np.savez_compressed(f, residuals=np.asarray(run.residuals, float), outliers=np.asarray(run.outliers, bool),
+                            board_R=np.asarray(run.board_R, float), board_t=np.asarray(run.board_t, float), tree=tree)
+    return path
+
+
+def read_run_arrays(path: str | Path, corners_shape: tuple[int, ...]) -> dict:
+    """Read `write_run_arrays` output and check it fits observations of shape ``corners_shape`` (C, S, P, 2).
+
+    Raises
+    ------
+    InputError
+        The file is missing, not an ``.npz``, lacks an array or has the wrong shapes.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: missing")
+    C, S, P, _ = corners_shape
+    expected = dict(residuals=(C, S, P, 2), outliers=(C, S, P), board_R=(S, 3, 3), board_t=(S, 3))
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {k: data[k] for k in RUN_ARRAYS}
+    except (KeyError, ValueError, OSError, EOFError) as exc:
+        raise InputError(f"{path}: not a readable run file ({exc})") from None
+    for key, shape in expected.items():
+        if arrays[key].shape != shape:
+            raise InputError(f"{path}: {key} has shape {arrays[key].shape}, this session needs {shape}")
+    if arrays["tree"].ndim != 2 or arrays["tree"].shape[1:] != (2,):
+        raise InputError(f"{path}: tree has shape {arrays['tree'].shape}, needs (n, 2)")
+    return arrays
+
+
+def _stored(calibration, arrays: dict, run_id: int | None, source: Path) -> StoredRun:
+    tree = arrays.get("tree")
+    if tree is None:  # a calibration file alone: the metrics may still name the tree
+        tree = calibration.metrics.get("tree") or ()
+    return StoredRun(calibration, arrays.get("residuals"), arrays.get("outliers"), arrays.get("board_R"),
+                     arrays.get("board_t"), tuple(tuple(str(x) for x in e) for e in tree), run_id, source)
 
 
 def view_tables(session: Session, detections) -> tuple[dict, dict]:

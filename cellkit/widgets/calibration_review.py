@@ -36,6 +36,7 @@ class CalibrationReview(Viewer):
     busy = param.Boolean(default=False, doc="A calibration is running.")
     poll_ms = param.Integer(default=1000, bounds=(0, None), doc="How often to look for other tabs' decisions (0: never).")
     rig_3d = param.Boolean(default=True, doc="Show the 3-D rig view (needs VTK off-screen rendering).")
+    rig_link = param.String(default="", doc="Where the 3-D rig page is served (a link in the header; '': none).")
 
     def __init__(self, **params):
         super().__init__(**params)
@@ -51,6 +52,7 @@ class CalibrationReview(Viewer):
         # The other views are built when their tab first opens: bokeh models take a while to make,
         # and pyvista / VTK seconds to import, so the page shows sooner.
         self._overlay: ReprojectionOverlay | None = None
+        self._curated_view = (first, 0)  # the curator's view when the overlay last opened
         self._graph: PairGraphEditor | None = None
         self._graph_message = ""
         self.rig = None
@@ -73,8 +75,9 @@ class CalibrationReview(Viewer):
         self._export.on_click(lambda e: self.export(self._export_fmt.value))
         self._runs = pn.pane.Markdown(self._runs_text(), css_classes=["ck-runs"])
         flagged = (f" · ⚠ {len(rv.flags)} views could not be read (flagged in the grid)" if rv.flags else "")
+        rig = f" · [rig in 3-D ↗]({self.rig_link})" if self.rig_link else ""
         head = pn.pane.Markdown(f"### {rv.root.name} · {len(rv.observations.cameras)} cameras · "
-                                f"{rv.observations.n_sets} sets{flagged}", css_classes=["ck-title"])
+                                f"{rv.observations.n_sets} sets{flagged}{rig}", css_classes=["ck-title"])
         tabs = [("Curate", pn.Column(self.curator, self.inspector)), ("Reprojection", self._overlay_holder),
                 ("Pair graph", self._graph_holder)]
         if self.rig_3d:
@@ -87,8 +90,18 @@ class CalibrationReview(Viewer):
             head, pn.Row(self._method, self._calibrate, self._progress, self._stage, self._export_fmt, self._export),
             self._alert, self._tabs, sizing_mode="stretch_width",
         )
+        self._restore()
         if self.poll_ms:
             pn.state.add_periodic_callback(self.poll, period=self.poll_ms)
+
+    def _restore(self) -> None:
+        """Show the newest stored run (or the session's calibration.json); say plainly what could not be read."""
+        stored, note = self.review.latest_run()
+        if stored is not None:
+            self._show(stored)
+        if note:
+            self._alert.param.update(object=note, alert_type="danger" if stored is None else "warning",
+                                     visible=True)
 
     def __panel__(self):
         return self._layout
@@ -162,10 +175,20 @@ class CalibrationReview(Viewer):
             if self.rig is not None and tab == "Rig 3D":
                 self.rig.camera = cam
 
+    def _open_overlay(self) -> None:
+        """The overlay opens on the worst view of the last calibration; later it follows the curator to a
+        view the user moved to there, when that view has residuals, and otherwise stays where it was."""
+        view = (self.curator.camera, self.curator.set_index)
+        first = self._overlay is None
+        overlay = self.overlay
+        if not first and view != self._curated_view and overlay.has_residuals(*view):
+            overlay.param.update(camera=view[0], set_index=view[1])
+        self._curated_view = view
+
     def _on_tab(self, event) -> None:
         tab = self._tab_name()
         if tab == "Reprojection":
-            self.overlay.param.update(set_index=self.curator.set_index, camera=self.curator.camera)
+            self._open_overlay()
         elif tab == "Pair graph":
             self.graph  # noqa: B018 (built on first opening)
         elif tab == "Rig 3D":
@@ -274,8 +297,11 @@ class CalibrationReview(Viewer):
             if self.rig is not None or self._tab_name() == "Rig 3D":
                 self._show_rig()
             per_cam = ", ".join(f"{n} {v:.2f}" for n, v in calib.metrics.get("per_camera_rms_px", {}).items())
-            self._stage.object = (f"**{calib.metrics.get('method', self.method).upper()}: RMS "
-                                  f"{calib.metrics.get('rms_px', np.nan):.3f} px** ({per_cam})")
+            run_id = getattr(run, "run_id", 0)
+            restored = ("" if run_id == 0 else "calibration.json · " if run_id is None
+                        else f"run {run_id} (restored) · ")
+            self._stage.object = (f"{restored}**{str(calib.metrics.get('method', self.method)).upper()}: RMS "
+                                  f"{float(calib.metrics.get('rms_px') or np.nan):.3f} px** ({per_cam})")
             self._export.disabled = False
             self._runs.object = self._runs_text()
 

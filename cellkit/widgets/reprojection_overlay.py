@@ -59,8 +59,20 @@ class ReprojectionOverlay(Viewer):
                             color_mapper=self._cov_mapper)
         self._summary = pn.pane.Markdown("", css_classes=["ck-overlay-summary"])
         self._scale = pn.widgets.FloatSlider.from_param(self.param.scale, start=1, end=100, width=250)
+        cameras = list(self.observations.cameras) if self.observations is not None else []
+        self._camera = pn.widgets.Select(options=cameras, value=self.camera or None, width=110)
+        self._camera.param.watch(lambda e: self.show_camera(e.new), "value")
+        buttons = []
+        for label, action in (("◀ Prev view", lambda: self.step_view(-1)), ("Next view ▶", lambda: self.step_view(1)),
+                              ("Worst view", lambda: self.show_worst(0)), ("Next worse ▶", self.step_worse)):
+            button = pn.widgets.Button(label=label, width=110)
+            button.on_click(lambda e, action=action: action())
+            buttons.append(button)
+        self._rank = 0
+        if self.residuals is not None:
+            self.show_worst(0)
         self._layout = pn.Column(
-            pn.Row(self._scale, self._summary), pn.pane.Bokeh(self._fig),
+            pn.Row(self._camera, *buttons), pn.Row(self._scale, self._summary), pn.pane.Bokeh(self._fig),
             pn.Row(pn.pane.Bokeh(self._rms_fig), pn.pane.Bokeh(self._hist_fig), pn.pane.Bokeh(self._cov_fig)),
         )
         self._draw_image()
@@ -158,6 +170,74 @@ class ReprojectionOverlay(Viewer):
         self._cov.data = dict(image=[counts], x=[-0.5], y=[-0.5], dw=[w], dh=[h])
         self._cov_mapper.high = float(max(counts.max(), 1))
         self._cov_fig.title.text = f"where {self.camera} saw corners ({int(counts.sum())})"
+
+    # ---- which view: the worst ones first, stepping within a camera ----
+    def view_rms(self) -> np.ndarray:
+        """RMS residual (C, S), px, of every view; NaN where a view has no residuals."""
+        if self.residuals is None or self.observations is None:
+            return np.full(self.observations.corners.shape[:2] if self.observations is not None else (0, 0), np.nan)
+        norms = residual_norms(np.asarray(self.residuals))  # (C, S, P)
+        seen = np.isfinite(norms)
+        total = np.where(seen, norms ** 2, 0.0).sum(axis=-1)
+        count = seen.sum(axis=-1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.where(count > 0, np.sqrt(total / np.maximum(count, 1)), np.nan)
+
+    def worst_views(self) -> list[tuple[str, int]]:
+        """(camera, set) of every view with residuals, largest RMS first."""
+        rms = self.view_rms()
+        c, s = np.nonzero(np.isfinite(rms))
+        order = np.argsort(-rms[c, s], kind="stable")
+        return [(self.observations.cameras[c[i]], int(s[i])) for i in order]
+
+    def has_residuals(self, camera: str, set_index: int) -> bool:
+        """True when the view has at least one residual to show."""
+        if self.residuals is None or camera not in self.observations.cameras:
+            return False
+        return bool(np.isfinite(self.view_rms()[self.observations.index(camera), set_index]))
+
+    def show_worst(self, rank: int = 0) -> None:
+        """Show the view with the ``rank``-th largest RMS (0: the worst); nothing happens without residuals."""
+        views = self.worst_views()
+        if views:
+            self._rank = rank % len(views)
+            camera, set_index = views[self._rank]
+            self.param.update(camera=camera, set_index=set_index)
+
+    def step_worse(self) -> None:
+        """Show the next view down the ranking by RMS (wraps round)."""
+        self.show_worst(self._rank + 1)
+
+    def step_view(self, step: int) -> None:
+        """Show this camera's next (``step`` > 0) or previous view with residuals (wraps round)."""
+        if self.residuals is None:
+            return
+        sets = np.flatnonzero(np.isfinite(self.view_rms()[self.observations.index(self.camera)]))
+        if sets.size:
+            later = sets[sets > self.set_index] if step > 0 else sets[sets < self.set_index][::-1]
+            self.set_index = int(later[0] if later.size else (sets[0] if step > 0 else sets[-1]))
+
+    def show_camera(self, camera: str) -> None:
+        """Show ``camera``: the same set when it has residuals there, otherwise its worst view."""
+        if not camera or camera == self.camera and self.has_residuals(camera, self.set_index):
+            return
+        if self.has_residuals(camera, self.set_index) or self.residuals is None:
+            self.camera = camera
+            return
+        rms = self.view_rms()[self.observations.index(camera)]
+        if np.isfinite(rms).any():
+            self.param.update(camera=camera, set_index=int(np.nanargmax(rms)))
+        else:
+            self.camera = camera
+
+    @param.depends("residuals", watch=True)
+    def _open_worst(self) -> None:  # a new calibration: start where it is worst
+        self.show_worst(0)
+
+    @param.depends("camera", watch=True)
+    def _sync_camera(self) -> None:
+        if self._camera.value != self.camera:
+            self._camera.value = self.camera
 
     def _on_bar(self, attr, old, new) -> None:
         if new:
