@@ -68,3 +68,71 @@ def test_a_disconnected_graph_is_reported_not_raised(review):
     assert app.calibrate() is None
     assert app._alert.visible and "disconnected" in app._alert.object
     assert "Calibration stopped" in app.graph._alert.object
+
+
+def _forget_decisions(review) -> None:
+    from cellkit.io.store import Decisions
+
+    review.store.save(Decisions(), review.store.decisions())
+
+
+def test_a_reopened_app_restores_the_last_run(review):
+    _forget_decisions(review)
+    app = CalibrationReview(review=review, poll_ms=0, rig_3d=False)
+    run = app.calibrate()
+    assert run is not None, app._alert.object
+    npz = review.root / ".cellkit" / "runs" / f"{review.store.runs()[-1]['id']:04d}.npz"
+    assert npz.is_file()
+    again = CalibrationReview(review=review, poll_ms=0, rig_3d=False)  # a reload, or a restarted server
+    assert again.run is not None and not again._export.disabled and not again._alert.visible
+    np.testing.assert_array_equal(again.run.residuals, run.residuals)
+    np.testing.assert_array_equal(again.run.board_t, run.board_t)
+    assert again.run.tree == tuple(run.tree)
+    assert again.run.calibration.names == run.calibration.names
+    np.testing.assert_allclose(again.run.calibration.cameras[1].t, run.calibration.cameras[1].t)
+    np.testing.assert_array_equal(again.overlay.residuals, run.residuals)
+    assert again.graph.tree == [list(e) for e in run.tree]
+    assert "restored" in again._stage.object
+    # the overlay opens on the view with the largest error, not on camera 1 / set 0
+    rms = again.overlay.view_rms()
+    c, s = np.unravel_index(np.nanargmax(rms), rms.shape)
+    assert (again.overlay.camera, again.overlay.set_index) == (review.observations.cameras[c], s)
+    assert again.export("cellkit")[0].is_file()
+
+
+def test_an_unreadable_run_is_said_plainly_and_the_app_keeps_working(review):
+    _forget_decisions(review)
+    app = CalibrationReview(review=review, poll_ms=0, rig_3d=False)
+    assert app.calibrate() is not None
+    run_id = review.store.runs()[-1]["id"]
+    npz = review.root / ".cellkit" / "runs" / f"{run_id:04d}.npz"
+    npz.write_bytes(b"not a zip")
+    again = CalibrationReview(review=review, poll_ms=0, rig_3d=False)
+    assert again._alert.visible and f"Run {run_id}" in again._alert.object and "cannot be read" in again._alert.object
+    assert again.run is not None and again.run.residuals is None  # the calibration itself still shows
+    npz.with_suffix(".json").write_text("{")
+    third = CalibrationReview(review=review, poll_ms=0, rig_3d=False)
+    assert third.run is None and "cannot be read" in third._alert.object and third._export.disabled
+    assert third.calibrate() is not None  # and calibrating again works
+    assert CalibrationReview(review=review, poll_ms=0, rig_3d=False).run.residuals is not None
+
+
+def test_a_calibration_json_from_the_cli_is_shown_when_the_store_has_no_run(tmp_path):
+    from cellkit.io.calibration_file import write_calibration
+
+    root = rig_session.write_rig_session(tmp_path / "cell", n_sets=10)
+    first = ReviewSession.open(root)
+    run = first.calibrate()
+    write_calibration(run.calibration, root / "calibration.json")  # what `cellkit calibrate` writes
+    import shutil
+
+    shutil.rmtree(root / ".cellkit" / "runs")
+    (root / ".cellkit" / "cellkit.db").unlink()
+    review = ReviewSession.open(root)
+    assert review.store.runs() == []
+    app = CalibrationReview(review=review, poll_ms=0, rig_3d=False)
+    assert app.run is not None and app.run.run_id is None and app.run.residuals is None
+    assert "calibration.json" in app._alert.object and "calibrate here" in app._alert.object
+    assert "calibration.json" in app._stage.object and "RMS" in app._stage.object
+    assert not app._export.disabled
+    assert app.graph.pairs  # the pair graph shows the file's pair errors

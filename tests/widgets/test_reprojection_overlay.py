@@ -51,3 +51,32 @@ def test_before_a_calibration_only_detections_show(rig, gray_images):
     ov = ReprojectionOverlay(observations=rig.observations, images=gray_images, camera="C1")
     assert len(ov._det.data["x"]) == 28 and ov._proj.data["x"] == []
     assert ov._bars.data["rms"] == pytest.approx([0, 0, 0])
+
+
+def test_opens_on_the_worst_view_and_steps_by_camera_and_by_worst(rig):
+    res = rig.residuals.copy()
+    res[:, 0] = np.nan  # set 0 has no residuals (the board was not used there)
+    ov = ReprojectionOverlay(observations=rig.observations, residuals=res, camera="C1", set_index=0)
+    assert (ov.camera, ov.set_index) == ("C1", 3)  # the 10 px corner makes C1 / set 3 the worst view
+    assert "no residuals" not in ov._summary.object
+    rms = ov.view_rms()
+    ranking = ov.worst_views()
+    assert len(ranking) == int(np.isfinite(rms).sum())
+    values = [rms[rig.observations.index(c), s] for c, s in ranking]
+    assert values == sorted(values, reverse=True)
+    ov.step_worse()
+    assert (ov.camera, ov.set_index) == ranking[1]
+    ov.param.update(camera="C1", set_index=1)
+    ov.show_camera("C2")  # C2 has residuals in set 1: the same set
+    assert (ov.camera, ov.set_index) == ("C2", 1)
+    ov.show_camera("C3")  # C3 has none in set 1: its worst view
+    c3 = rms[2]
+    assert ov.camera == "C3" and ov.set_index == int(np.nanargmax(c3)) and ov._camera.value == "C3"
+    ov.set_index = 2
+    ov.step_view(1)
+    assert ov.set_index == 3
+    ov.set_index = 2
+    ov.step_view(-1)
+    assert ov.set_index == 4  # wraps past set 0 and set 1, which C3 has no residuals for
+    ov.residuals = rig.residuals  # a new calibration opens on its worst view again
+    assert (ov.camera, ov.set_index) == ("C1", 3)
