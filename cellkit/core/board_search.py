@@ -12,6 +12,9 @@ import numpy as np
 
 TARGET_SPACING_PX = 11.0  # square size a crop is resampled to
 CORE_BOX_MAX_SCALE = 1
+# SB (~15-40 ms a crop) is tried only on clusters at least this even: on rendered cells every board SB found
+# (and only classic missed) scored <= 0.36, while half of all best clusters, texture, score more
+SB_MAX_UNEVENNESS = 0.4
 _PEAK_KERNEL = np.ones((5, 5), np.uint8)
 
 
@@ -34,7 +37,8 @@ def saddle_points(gray: np.ndarray) -> np.ndarray:
 def candidate_boxes(gray: np.ndarray, n_points: int, max_boxes: int = 5) -> list[tuple[float, ...]]:
     """Regions dense in regularly spaced saddle points, most board-like first.
 
-    Returns (x0, y0, x1, y1, spacing_estimate) in full-resolution pixels. Each pyramid level contributes its
+    Returns (x0, y0, x1, y1, spacing_estimate, unevenness): pixels at full resolution, and the relative
+    spread of the nearest-neighbour distances (0 = a perfect grid). Each pyramid level contributes its
     densest clusters; they are ranked by how even the nearest-neighbour distances are (a grid is even,
     text and texture are not).
     """
@@ -63,7 +67,7 @@ def candidate_boxes(gray: np.ndarray, n_points: int, max_boxes: int = 5) -> list
                 (x0, y0), (x1, y1) = pts[near].min(axis=0), pts[near].max(axis=0)
                 spacing, unevenness = _nearest_neighbour_spacing(pts[near])
                 # pyrDown centres level pixel x on full-resolution pixel x * scale
-                box = (x0 * scale, y0 * scale, x1 * scale, y1 * scale, max(spacing * scale, 2.0))
+                box = (x0 * scale, y0 * scale, x1 * scale, y1 * scale, max(spacing * scale, 2.0), unevenness)
                 scored.append((unevenness, scale, box))
         level_img, scale = cv2.pyrDown(level_img), scale * 2
     # each level's most even cluster first: a big board shows only on the coarse levels, where small texture
@@ -75,6 +79,11 @@ def candidate_boxes(gray: np.ndarray, n_points: int, max_boxes: int = 5) -> list
         if not any(_inside(box, b) for b in boxes):
             boxes.append(box)
     return boxes[:max_boxes]
+
+
+def looks_like_board(box: tuple[float, ...]) -> bool:
+    """Whether a candidate box's saddles are even enough to be worth SB's time (see `SB_MAX_UNEVENNESS`)."""
+    return box[5] <= SB_MAX_UNEVENNESS
 
 
 def _nearest_neighbour_spacing(pts: np.ndarray) -> tuple[float, float]:
@@ -99,7 +108,7 @@ def crop_for(gray: np.ndarray, box: tuple[float, ...],
               target: float = TARGET_SPACING_PX) -> tuple[np.ndarray, tuple[int, int, int, int]]:
     """The box plus a margin for the outer squares, resampled so squares are about ``target`` px wide."""
     h, w = gray.shape
-    x0, y0, x1, y1, spacing = box
+    x0, y0, x1, y1, spacing = box[:5]
     margin = 2.5 * spacing + 8
     cx0, cy0 = int(max(x0 - margin, 0)), int(max(y0 - margin, 0))
     cx1, cy1 = int(min(x1 + margin + 1, w)), int(min(y1 + margin + 1, h))

@@ -35,7 +35,7 @@ import cv2
 import numpy as np
 
 from cellkit.core.board import Board
-from cellkit.core.board_search import candidate_boxes, crop_for, uncrop
+from cellkit.core.board_search import candidate_boxes, crop_for, looks_like_board, uncrop
 from cellkit.core.errors import BoardError
 from cellkit.core.quality import ViewQuality, checker_contrast, corner_spacing, measure_quality, pattern_continues
 
@@ -140,8 +140,8 @@ def _pass_roi(gray: np.ndarray, board: Board, boxes: list) -> np.ndarray | None:
 
 
 def _pass_roi_sb(gray: np.ndarray, board: Board, boxes: list, n_crops: int = 1) -> np.ndarray | None:
-    """SB on the most board-like candidate crops (SB costs ~40-150 ms per crop, found or not)."""
-    for box in boxes[:n_crops]:
+    """SB on the most board-like candidate crops (SB costs ~15-40 ms per crop, found or not)."""
+    for box in [b for b in boxes if looks_like_board(b)][:n_crops]:
         crop, window = crop_for(gray, box)
         corners = _find_sb(crop, board)
         if corners is not None:

@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 
 from cellkit.core.board import Board
-from cellkit.core.board_search import candidate_boxes
+from cellkit.core.board_search import candidate_boxes, looks_like_board
 from cellkit.core.detect import (CHEAP_PASSES, CLOSEUP_PASSES, THOROUGH_PASSES, Detection, detect_corners,
                                  diagnose_board)
 from cellkit.core.errors import BoardError, InputError
@@ -215,8 +215,9 @@ def detect_session(session, board: Board, *, executor: Executor | None = None, p
         if found[s].any():
             retry += [("frames", cams[c], int(i)) for c, i in enumerate(row)
                       if i >= 0 and not found[s, c] and missed("frames", cams[c], int(i))]
-    # the thorough pass for synchronised captures works on the ROI candidates: none, nothing to try
-    for r in [r for r in retry if r[0] == "frames" and candidates.get(r) == []]:
+    # the thorough pass for synchronised captures works on the ROI candidates: none board-like, nothing to try
+    for r in [r for r in retry if r[0] == "frames" and candidates.get(r) is not None
+              and not any(looks_like_board(box) for box in candidates[r])]:
         _, size, _ = results[r]
         results[r] = (Detection(None, None, "", True), size, None)
         retry.remove(r)
