@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import multiprocessing
 import os
 import sys
 from concurrent.futures import Executor, ProcessPoolExecutor
@@ -54,7 +55,9 @@ def executor_for(jobs: int | None, scheduler: str | None):
             yield client.get_executor()
         return
     workers = jobs or os.cpu_count() or 1
-    pool: Executor = ProcessPoolExecutor(max_workers=workers)
+    # forkserver, not fork: a child forked after this process used OpenCV's thread pool (any calibration
+    # in a notebook, the review app or a test) deadlocks in cv2.setNumThreads
+    pool: Executor = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("forkserver"))
     try:
         yield pool
     finally:

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from pathlib import Path
+
+import numpy as np
 
 from cellkit.cli._progress import ProgressBar, StageBar, add_executor_options, executor_for
 from cellkit.core.board import Board
@@ -28,9 +31,72 @@ def _board(args, session) -> Board:
     return session.board
 
 
+@contextlib.contextmanager
+def _writing(path):
+    """Turn an OS refusal to write ``path`` (a folder in the way, no permission...) into an InputError."""
+    try:
+        yield
+    except OSError as exc:
+        raise InputError(f"{path}: cannot write here ({exc.strerror or exc})") from None
+
+
+def _require_jobs(args) -> None:
+    if getattr(args, "jobs", None) is not None and args.jobs < 0:
+        raise InputError(f"--jobs must be a number of worker processes >= 1 (0 = all cores), got {args.jobs}")
+
+
+def _require_cameras(args, session) -> frozenset:
+    """Check --reference and --disable against the session's cameras before any work; the disabled pairs."""
+    names = session.cameras
+    if args.reference is not None and args.reference not in names:
+        raise InputError(f"--reference {args.reference}: no such camera in {session.root} "
+                         f"(cameras: {', '.join(names)})")
+    disabled = set()
+    for spec in args.disable or []:
+        pair = tuple(spec.split("-", 1))
+        if len(pair) != 2 or not all(pair):
+            raise InputError(f"--disable {spec}: expected a camera pair A-B, e.g. {'-'.join(names[:2])}")
+        unknown = [n for n in pair if n not in names]
+        if unknown:
+            raise InputError(f"--disable {spec}: no camera {', '.join(unknown)} in {session.root} "
+                             f"(cameras: {', '.join(names)})")
+        disabled.add(pair)
+    return frozenset(disabled)
+
+
+def _print_unreadable(detections) -> None:
+    """The views that were flagged and left out, so a calibration that goes on says what it skipped."""
+    for message in list(detections.errors.values()) + list(detections.closeup_errors.values()):
+        print(f"warning: {message}; this view is left out", file=sys.stderr)
+
+
+def _require_synchronised(session, detections) -> None:
+    """Refuse a camera whose captures mostly match no other camera's: its clock is off, and the few
+    coincidental matches would pair different board poses."""
+    if len(session.cameras) < 2:
+        return  # the pipeline says why one camera is not a rig
+    present = np.asarray(detections.sets) >= 0
+    shared = present & (present.sum(axis=1, keepdims=True) >= 2)
+    problems = []
+    for c, cam in enumerate(session.cameras):
+        n = len(session.frames[cam])
+        matched = int(shared[:, c].sum())
+        if n >= 2 and matched < 0.5 * n:
+            own = [f.time_ms for f in session.frames[cam]]
+            others = [f.time_ms for o in session.cameras if o != cam for f in session.frames[o]]
+            problems.append(
+                f"camera {cam}: its timestamps do not match the other cameras' (only {matched} of its {n} "
+                f"captures are within {session.sync_tolerance_ms:g} ms of another camera's; its times "
+                f"{min(own):.0f}..{max(own):.0f} ms, the others' {min(others):.0f}..{max(others):.0f} ms)")
+    if problems:
+        raise CalibrationError("; ".join(problems) + ". Check the camera clocks (file stems are capture "
+                               "times in ms) or raise sync_tolerance_ms in cellkit.toml")
+
+
 def _detect(args, session, board):
     from cellkit.io.detection import detect_session
 
+    _require_jobs(args)
     bar = ProgressBar("detecting corners")
     try:
         with executor_for(args.jobs, args.scheduler) as executor:
@@ -54,7 +120,8 @@ def run_detect(args) -> int:
     detections = _detect(args, session, board)
     print(summarize_detections(detections))
     if args.out:
-        print(f"wrote {write_detections(detections, args.out)}")
+        with _writing(args.out):
+            print(f"wrote {write_detections(detections, args.out)}")
     return 0
 
 
@@ -64,13 +131,14 @@ def calibrate_session(args, session, board):
     from cellkit.core.sync import require_overlap
     from cellkit.io.detection import build_observations, require_board_seen
 
+    disabled = _require_cameras(args, session)
     detections = _detect(args, session, board)
+    _print_unreadable(detections)
     require_board_seen(detections, board)
-    times = [[f.time_ms for f in session.frames[c]] for c in session.cameras]
-    require_overlap(detections.sets, session.cameras, [__import__("numpy").asarray(t) for t in times],
-                    session.sync_tolerance_ms)
+    times = [np.asarray([f.time_ms for f in session.frames[c]]) for c in session.cameras]
+    require_overlap(detections.sets, session.cameras, times, session.sync_tolerance_ms)
+    _require_synchronised(session, detections)
     observations = build_observations(detections)
-    disabled = frozenset(tuple(p.split("-", 1)) for p in (args.disable or []))
     bar = StageBar(f"calibrating ({args.method})")
     try:
         return calibrate_rig(observations, board, method=args.method,
@@ -90,7 +158,8 @@ def run_calibrate(args) -> int:
     board = _board(args, session)
     run = calibrate_session(args, session, board)
     out = Path(args.out) if args.out else session.root / "calibration.json"
-    write_calibration(run.calibration, out)
+    with _writing(out):
+        write_calibration(run.calibration, out)
     print(format_report(run.calibration))
     print(f"\nwrote {out}")
     return 0
@@ -113,7 +182,9 @@ def run_export(args) -> int:
     from cellkit.io.exporters import export_calibration
 
     calibration = read_calibration(args.calibration)
-    for path in export_calibration(calibration, args.format, args.out):
+    with _writing(args.out):
+        paths = export_calibration(calibration, args.format, args.out)
+    for path in paths:
         print(f"wrote {path}")
     return 0
 

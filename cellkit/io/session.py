@@ -216,6 +216,10 @@ def read_session(root: str | Path) -> Session:
                 raise InputError(f"{folder}: camera folder '{name}' holds no images")
             raise InputError(f"{config_path}: camera '{name}' is listed but {folder} does not exist")
         frames[name] = _video_frames(name, source) if source.is_file() else _image_frames(name, source, warnings)
+    for path in sorted(root.iterdir()):
+        if (path.is_dir() and path.name not in discovered and path.name not in names
+                and not path.name.startswith(".") and path.name not in RESERVED_DIRS):
+            warnings.append(f"{path}: ignored (the folder holds no images, so it is not used as a camera)")
     closeups = {}
     for name in names:
         folder = root / "intrinsics" / name
