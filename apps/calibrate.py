@@ -1,10 +1,8 @@
-"""Calibration review app: ``panel serve apps/calibrate.py --args SESSION`` (or ``cellkit serve calibrate SESSION``)."""
+"""Calibration review app: ``panel serve apps/calibrate.py --args SESSION`` (or ``cellkit serve calibrate SESSION``);
+``?view=rig`` shows the rig in 3-D."""
 
 import sys
 
-import panel as pn
+from cellkit.widgets.review_page import calibrate_app
 
-from cellkit.widgets.review_page import review_page
-
-pn.extension("vtk")
-review_page(sys.argv[1] if len(sys.argv) > 1 else ".").servable(title="cellkit · calibration review")
+calibrate_app(sys.argv[1] if len(sys.argv) > 1 else ".").servable(title="cellkit · calibration review")

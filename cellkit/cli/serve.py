@@ -47,10 +47,12 @@ def run_serve_calibrate(args) -> int:
         raise InputError(f"{root}: the session folder does not exist")
     import panel as pn
 
-    from cellkit.widgets.review_page import review_page, warm_review
+    from cellkit.widgets.review_page import calibrate_app, warm_review
 
-    pn.extension(*(() if args.no_3d else ("vtk",)))  # vtk.js is a large download for every page
+    # vtk.js is registered for the whole process, but each page names its own extensions: only the
+    # rig page (?view=rig) loads it, so the review page stays light.
+    pn.extension(*(() if args.no_3d else ("vtk",)))
     warm_review(root)  # detection (or its cache) starts now, not when the first browser connects
     print(f"serving {root} at http://{args.address}:{args.port}/ (Ctrl+C to stop)", flush=True)
-    pn.serve(lambda: review_page(root, rig_3d=not args.no_3d), **serve_options(args), threaded=False)
+    pn.serve(lambda: calibrate_app(root, rig_3d=not args.no_3d), **serve_options(args), threaded=False)
     return 0

@@ -51,9 +51,70 @@ def warm_review(root) -> threading.Thread:
     return thread
 
 
-def review_page(root, *, rig_3d: bool = True, poll_ms: int = 1000) -> pn.Column:
+RIG_LINK = "?view=rig"
+
+
+def calibrate_app(root, *, rig_3d: bool = True, poll_ms: int = 1000):
+    """The served app of session ``root``: the review page, or with ``?view=rig`` the 3-D rig page.
+
+    The review page leaves vtk.js out (the largest script of the page, a second or more to fetch and
+    run); with ``rig_3d`` it links to the rig page, which alone loads it.
+    """
+    doc = pn.state.curdoc
+    served = doc is not None and doc.session_context is not None
+    view = pn.state.session_args.get("view", [b""])[0] if served else b""
+    if rig_3d and view == b"rig":
+        return rig_page(root, poll_ms=poll_ms)
+    if served:
+        pn.extension()  # this page's own (empty) extension list: no vtk.js even when loaded elsewhere
+    return review_page(root, rig_3d=False, rig_link=RIG_LINK if rig_3d else "", poll_ms=poll_ms)
+
+
+def rig_page(root, *, poll_ms: int = 1000) -> pn.Column:
+    """The 3-D rig of the newest calibration of session ``root`` (it follows new runs), with a camera to
+    highlight; the only page that loads vtk.js."""
+    from cellkit.widgets.rig_view import RigView3D
+
+    pn.extension("vtk")
+    try:
+        review = open_review(root)
+    except CellkitError as exc:
+        return pn.Column(pn.pane.Alert(f"Cannot open the session: {exc}", alert_type="danger",
+                                       css_classes=["ck-alert"]))
+    stored, note = review.latest_run()
+    title = pn.pane.Markdown(f"### {review.root.name} · rig in 3-D · [back to the review](./)",
+                             css_classes=["ck-title"])
+    alert = pn.pane.Alert(note, alert_type="warning", visible=bool(note), css_classes=["ck-alert"])
+    if stored is None:
+        return pn.Column(title, alert, pn.pane.Markdown("No calibration yet: calibrate on the review page, "
+                                                        "then reload this page.", css_classes=["ck-rig-note"]))
+    cameras = list(stored.calibration.names)
+    rig = RigView3D(camera=cameras[0], calibration=stored.calibration, board_R=stored.board_R,
+                    board_t=stored.board_t)
+    pick = pn.widgets.Select(label="highlight", options=cameras, value=cameras[0], width=140)
+    pick.param.watch(lambda e: setattr(rig, "camera", e.new), "value")
+    shown = {"run": stored.run_id, "revision": review.store.revision}
+
+    def follow() -> None:  # a new calibration on the review page (any tab) appears here
+        revision = review.store.revision
+        if revision == shown["revision"]:
+            return
+        shown["revision"] = revision
+        latest, text = review.latest_run()
+        alert.param.update(object=text, visible=bool(text))
+        if latest is not None and latest.run_id != shown["run"]:
+            shown["run"] = latest.run_id
+            rig.param.update(calibration=latest.calibration, board_R=latest.board_R, board_t=latest.board_t)
+
+    if poll_ms and pn.state.curdoc is not None and pn.state.curdoc.session_context is not None:
+        pn.state.add_periodic_callback(follow, period=poll_ms)
+    return pn.Column(title, alert, pick, rig, sizing_mode="stretch_width")
+
+
+def review_page(root, *, rig_3d: bool = True, rig_link: str = "", poll_ms: int = 1000) -> pn.Column:
     """A page that opens session ``root`` (detection with a progress bar, cached per process and on disk)
-    and then shows the `CalibrationReview`; errors opening the session are shown on the page."""
+    and then shows the `CalibrationReview` (with a Rig 3D tab when ``rig_3d``, else a link to
+    ``rig_link`` if given); errors opening the session are shown on the page."""
     from panel.io.state import set_curdoc
 
     bar = pn.indicators.Progress(value=0, max=100, width=400, css_classes=["ck-detect-progress"])
@@ -65,11 +126,11 @@ def review_page(root, *, rig_3d: bool = True, poll_ms: int = 1000) -> pn.Column:
         note.object = f"Opening **{Path(root).name}**: detecting corners… {done} / {total} images"
 
     def show(review, error) -> None:
-        if error is None and rig_3d:
+        if error is None and (rig_3d or rig_link):
             # pyvista and VTK take seconds to import: do it now, while the user curates
             threading.Thread(target=_warm_3d_imports, daemon=True).start()
         if error is None:
-            page.objects = [CalibrationReview(review=review, rig_3d=rig_3d, poll_ms=poll_ms)]
+            page.objects = [CalibrationReview(review=review, rig_3d=rig_3d, rig_link=rig_link, poll_ms=poll_ms)]
         else:
             page.objects = [pn.pane.Alert(f"Cannot open the session: {error}", alert_type="danger",
                                           css_classes=["ck-alert"])]

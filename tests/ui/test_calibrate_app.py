@@ -22,12 +22,12 @@ def app_url(rig_session):
     """The review app served in this process on a free loopback port, with an empty decision store."""
     import panel as pn
 
-    from cellkit.widgets.review_page import review_page
+    from cellkit.widgets.review_page import calibrate_app
 
     clear_store(rig_session)
-    pn.extension("vtk")
+    pn.extension("vtk")  # as `cellkit serve` does: only the rig page may load it
     port = free_port()
-    pn.serve({"/": lambda: review_page(rig_session, poll_ms=300)}, port=port, address="127.0.0.1", threaded=True,
+    pn.serve({"/": lambda: calibrate_app(rig_session, poll_ms=300)}, port=port, address="127.0.0.1", threaded=True,
              show=False, websocket_origin=[f"127.0.0.1:{port}"])
     url = f"http://127.0.0.1:{port}/"
     wait_for(lambda: _answers(url), timeout=20, what="the server to listen")
@@ -118,9 +118,18 @@ def test_a_rejected_set_survives_a_reload_shows_in_the_store_and_in_another_tab(
     page.get_by_role("button", name="Reject set").click()
     wait_for(lambda: store(rig_session).decisions().rejected_sets == {0: "blurry"}, what="the store to hold it")
     wait_for(lambda: "1 sets" in status(other), timeout=5, what="the other tab to see the decision")
-    page.reload()
-    open_app(page, app_url)
-    wait_for(lambda: page.locator(".ck-tile.ck-rejected").count() == 3, what="set 0 shown rejected after reload")
+    other.get_by_role("button", name="Next set ▶").click()  # the other tab decides too
+    wait_for(lambda: "set 1 (2 of 12" in status(other), what="the other tab on set 1")
+    other.get_by_placeholder("reason (e.g. blurry)").fill("dark")
+    other.get_by_placeholder("reason (e.g. blurry)").press("Enter")
+    other.get_by_role("button", name="Reject set").click()
+    wait_for(lambda: store(rig_session).decisions().rejected_sets == {0: "blurry", 1: "dark"},
+             what="both tabs' decisions in the store")
+    for tab in (page, other):  # after a reload each tab shows both decisions
+        tab.reload()
+        open_app(tab, app_url)
+        wait_for(lambda: "2 sets" in status(tab), what="both rejected sets after reload")
+    wait_for(lambda: page.locator(".ck-tile.ck-rejected").count() == 6, what="sets 0 and 1 shown rejected")
     assert "rejected: blurry" in page.locator(".ck-tile figcaption").first.inner_text()
     screenshot(page, "rejected_after_reload")
 
@@ -180,3 +189,39 @@ def test_a_disconnected_graph_shows_a_clear_message(app_url, page):
     page.get_by_role("button", name="Calibrate", exact=True).click()
     page.locator(".ck-alert", has_text="disconnected").wait_for(timeout=60_000)
     screenshot(page, "disconnected")
+
+
+def test_a_reload_restores_the_last_calibration_on_its_worst_view(app_url, page, rig_session):
+    import numpy as np
+
+    log = ConsoleLog(page)
+    open_app(page, app_url)
+    page.get_by_role("button", name="Calibrate", exact=True).click()
+    wait_for(lambda: _run_count(rig_session) == 1, timeout=60, what="the calibration")
+    page.locator(".ck-stage", has_text="RMS").wait_for(timeout=10_000)
+    page.reload()
+    open_app(page, app_url)
+    page.locator(".ck-stage", has_text="run 1 (restored)").wait_for()
+    assert page.get_by_role("button", name="Export").is_enabled()
+    page.locator(".bk-tab", has_text="Reprojection").click()
+    summary = page.locator(".ck-overlay-summary p")
+    summary.filter(has_text="view RMS").wait_for()
+    residuals = np.load(rig_session / ".cellkit" / "runs" / "0001.npz")["residuals"]
+    norms = np.linalg.norm(residuals, axis=-1)
+    seen = np.isfinite(norms).sum(axis=-1)
+    rms = np.where(seen > 0, np.sqrt(np.nansum(norms ** 2, axis=-1) / np.maximum(seen, 1)), np.nan)
+    c, s = np.unravel_index(np.nanargmax(rms), rms.shape)
+    assert summary.inner_text().startswith(f"cam{c + 1} · set {s}:"), summary.inner_text()
+    first = summary.inner_text()
+    page.get_by_role("button", name="Next worse ▶").click()
+    wait_for(lambda: summary.inner_text() != first and "view RMS" in summary.inner_text(), what="the next worse view")
+    screenshot(page, "reprojection_restored")
+    page.get_by_role("button", name="Export").click()
+    page.locator(".ck-alert", has_text="Exported cellkit").wait_for()
+    assert (rig_session / ".cellkit" / "exports" / "calibration.json").is_file()
+    page.goto(app_url + "?view=rig")  # the 3-D rig has its own page (the only one that loads vtk.js)
+    page.locator(".ck-rig-note", has_text="3 cameras").wait_for(timeout=60_000)
+    page.locator("canvas").first.wait_for()
+    time.sleep(0.5)
+    screenshot(page, "rig_page")
+    assert log.errors == []
