@@ -85,6 +85,11 @@ def test_served_the_page_loads_without_console_errors(rig_session, page, tmp_pat
         log = ConsoleLog(page)
         open_app(page, f"http://127.0.0.1:{port}{path}")
         page.locator(".ck-title", has_text="3 cameras · 12 sets").wait_for()
+        url = f"http://127.0.0.1:{port}{path}"
+        with urllib.request.urlopen(url, timeout=30) as answer:  # vtk.js only on the rig page
+            assert "vtk.js" not in answer.read().decode()
+        with urllib.request.urlopen(url + "?view=rig", timeout=60) as answer:
+            assert "vtk.js" in answer.read().decode()
         time.sleep(0.5)  # late errors (deferred scripts) still count
         screenshot(page, f"app_loaded_{how.split()[0]}")
         assert log.errors == []

@@ -136,3 +136,21 @@ def test_a_calibration_json_from_the_cli_is_shown_when_the_store_has_no_run(tmp_
     assert "calibration.json" in app._stage.object and "RMS" in app._stage.object
     assert not app._export.disabled
     assert app.graph.pairs  # the pair graph shows the file's pair errors
+
+
+def test_exports_write_inside_the_sessions_exports_folder_only(review):
+    _forget_decisions(review)
+    app = CalibrationReview(review=review, poll_ms=0, rig_3d=False)
+    assert app.run is not None or app.calibrate() is not None
+    around = review.root.parent  # the session folder and its neighbours
+
+    def files():
+        return {p: p.stat().st_mtime_ns for p in around.rglob("*") if p.is_file()}
+
+    before = files()
+    written = [p for fmt in ("cellkit", "opencv", "pose2sim", "ros", "kalibr") for p in app.export(fmt)]
+    assert written and "Exported kalibr" in app._alert.object
+    changed = {p for p, t in files().items() if before.get(p) != t}
+    exports = review.root / ".cellkit" / "exports"
+    assert changed and all(p.is_relative_to(exports) for p in changed), sorted(changed)
+    assert {Path(p).resolve() for p in written} <= {p.resolve() for p in changed}
