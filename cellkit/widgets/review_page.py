@@ -126,8 +126,9 @@ def review_page(root, *, rig_3d: bool = True, rig_link: str = "", poll_ms: int =
         note.object = f"Opening **{Path(root).name}**: detecting corners… {done} / {total} images"
 
     def show(review, error) -> None:
-        if error is None and (rig_3d or rig_link):
-            # pyvista and VTK take seconds to import: do it now, while the user curates
+        if error is None and rig_3d:
+            # pyvista and VTK take seconds to import: do it now, while the user curates. (Not for the
+            # separate rig page: the import holds the GIL and would slow this page's first seconds.)
             threading.Thread(target=_warm_3d_imports, daemon=True).start()
         if error is None:
             page.objects = [CalibrationReview(review=review, rig_3d=rig_3d, rig_link=rig_link, poll_ms=poll_ms)]
