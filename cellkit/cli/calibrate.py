@@ -16,6 +16,7 @@ from cellkit.core.errors import CalibrationError, InputError
 
 EXPORT_FORMATS = ("opencv", "pose2sim", "ros", "kalibr")
 SAMPLE_ROOT = Path(__file__).resolve().parents[2] / "sample_data"
+DEMO_SETS, DEMO_CLOSEUPS = 60, 16  # the rendered sample: ~460 images, ~2 minutes on two cores
 
 
 def _board(args, session) -> Board:
@@ -198,9 +199,23 @@ def ensure_synth_sample(root: Path) -> Path:
     print(f"rendering the synthetic sample cell into {root} (first use only)", file=sys.stderr)
     bar = ProgressBar("rendering")
     try:
-        write_synth_session(root, seed=0, n_sets=40, n_closeups=10, progress=bar)
+        write_synth_session(root, seed=0, n_sets=DEMO_SETS, n_closeups=DEMO_CLOSEUPS, progress=bar)
     finally:
         bar.close()
+    return root
+
+
+def _demo_root(args) -> Path:
+    """The sample session to run on: the synthetic cell (rendered on first use) or a copy of the
+    shipped OpenCV stereo pairs when ``--root`` names another folder."""
+    if args.sample == "synth":
+        return ensure_synth_sample(Path(args.root) if args.root else SAMPLE_ROOT / "synth_cell")
+    shipped = SAMPLE_ROOT / "opencv_stereo"
+    root = Path(args.root) if args.root else shipped
+    if not root.exists():
+        import shutil
+
+        shutil.copytree(shipped, root)
     return root
 
 
@@ -209,7 +224,7 @@ def run_demo(args) -> int:
     from cellkit.io.calibration_file import write_calibration
     from cellkit.io.session import read_session
 
-    root = ensure_synth_sample(Path(args.root)) if args.sample == "synth" else SAMPLE_ROOT / "opencv_stereo"
+    root = _demo_root(args)
     session = read_session(root)
     args.board, args.square, args.reference, args.disable, args.fix_intrinsics = None, None, None, None, False
     run = calibrate_session(args, session, session.board)
@@ -219,8 +234,13 @@ def run_demo(args) -> int:
         from cellkit.io.synth_session import compare_with_truth
 
         print("\n" + compare_with_truth(run.calibration, root))
-    print(f"\nwrote {out}")
-    return 0
+    print(f"\nwrote {out}", flush=True)
+    if args.no_serve:
+        return 0
+    from cellkit.cli import build_parser
+
+    serve_args = build_parser("serve").parse_args(["serve", "calibrate", str(root), "--port", str(args.port)])
+    return serve_args.func(serve_args)
 
 
 def _calibration_options(p: argparse.ArgumentParser) -> None:
@@ -258,8 +278,11 @@ def register(subparsers) -> None:
     p.add_argument("--out", required=True, help="output file (a folder for ros)")
     p.set_defaults(func=run_export)
 
-    p = subparsers.add_parser("demo", help="calibrate a shipped sample session and print the report")
+    p = subparsers.add_parser("demo", help="calibrate a shipped sample session, print the report, serve the review app")
     p.add_argument("--sample", choices=("synth", "opencv"), default="synth")
-    p.add_argument("--root", default=str(SAMPLE_ROOT / "synth_cell"), help="where the synthetic sample lives")
+    p.add_argument("--root", default=None,
+                   help="session folder to use (default: sample_data/synth_cell, or the shipped opencv_stereo)")
+    p.add_argument("--port", type=int, default=5006, help="port of the review app (on 127.0.0.1)")
+    p.add_argument("--no-serve", action="store_true", help="stop after the report instead of serving the app")
     add_executor_options(p)
     p.set_defaults(func=run_demo, method="ba")
