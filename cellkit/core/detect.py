@@ -11,7 +11,8 @@ Passes (names in `Detection.pass_name`), in cascade order; ``benchmarks/detect.p
     each is cropped and resampled so squares are ~11 px wide, and the classic detector runs on the crop
     (1-2 ms each). Small distant boards survive this, where a plain 0.5x downscale loses them.
 ``roi_sb`` (thorough)
-    ``cv2.findChessboardCornersSB`` on the most board-like crop (a second crop found no more boards).
+    ``cv2.findChessboardCornersSB`` on the most board-like crop (a second crop found no more boards), and
+    only when its saddles are even enough (`cellkit.core.board_search.looks_like_board`): texture is not.
 ``sb``, ``classic``, ``sb_exhaustive`` (close-ups, or by name)
     Full-frame SB, full-frame classic (adaptive threshold), SB with ``CALIB_CB_EXHAUSTIVE |
     CALIB_CB_ACCURACY``: 0.2-1 s per image, and on the synthetic cells they found no board the passes
