@@ -204,14 +204,15 @@ def test_a_reload_restores_the_last_calibration_on_its_worst_view(app_url, page,
     page.get_by_role("button", name="Calibrate", exact=True).click()
     wait_for(lambda: _run_count(rig_session) == 1, timeout=60, what="the calibration")
     page.locator(".ck-stage", has_text="RMS").wait_for(timeout=10_000)
+    run_id = store(rig_session).runs()[-1]["id"]
     page.reload()
     open_app(page, app_url)
-    page.locator(".ck-stage", has_text="run 1 (restored)").wait_for()
+    page.locator(".ck-stage", has_text=f"run {run_id} (restored)").wait_for()
     assert page.get_by_role("button", name="Export").is_enabled()
     page.locator(".bk-tab", has_text="Reprojection").click()
     summary = page.locator(".ck-overlay-summary p")
     summary.filter(has_text="view RMS").wait_for()
-    residuals = np.load(rig_session / ".cellkit" / "runs" / "0001.npz")["residuals"]
+    residuals = np.load(rig_session / ".cellkit" / "runs" / f"{run_id:04d}.npz")["residuals"]
     norms = np.linalg.norm(residuals, axis=-1)
     seen = np.isfinite(norms).sum(axis=-1)
     rms = np.where(seen > 0, np.sqrt(np.nansum(norms ** 2, axis=-1) / np.maximum(seen, 1)), np.nan)
