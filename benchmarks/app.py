@@ -9,7 +9,8 @@
    "cold" turns prefetching off, so every step loads, resizes and encodes six images: the peer.
 2. First page load of the served app (`cellkit serve calibrate`) on a fresh copy of the sample session
    (detection included), a reload in the same server, and a reopen after a server restart (detection
-   cache on disk): goto -> every tile of the grid shown.
+   cache on disk), right away and after 5 s: goto -> every tile of the grid shown. Each load is a new
+   browser context (nothing cached). The peer is `--no-3d` (no rig page at all), measured in the same run.
 Targets (issue #3): step < 150 ms, first load < 5 s, reopen < 2 s.
 """
 
@@ -177,8 +178,9 @@ def frame_steps(browser, cell: Path, n_steps: int) -> None:
     print(f"cold / prefetched median: {statistics.median(cold) / statistics.median(warm):.1f}x")
 
 
-def load_times(browser, work: Path, extra: tuple[str, ...] = ()) -> tuple[float, float, float]:
-    """First load (detection included), reload, and reopen after a server restart, in s."""
+def load_times(browser, work: Path, extra: tuple[str, ...] = ()) -> tuple[float, float, float, float]:
+    """First load (detection included), reload, reopen right after a server restart, and reopen once the
+    restarted server has warmed up, in s."""
     sample = work / ("stereo" + "".join(extra).replace("-", "_"))
     shutil.copytree(REPO / "sample_data" / "opencv_stereo", sample,
                     ignore=shutil.ignore_patterns(".cellkit", "__pycache__"))
@@ -198,7 +200,14 @@ def load_times(browser, work: Path, extra: tuple[str, ...] = ()) -> tuple[float,
     finally:
         proc.terminate()
         proc.wait(10)
-    return first, reload, reopen
+    proc = start_cli(sample, port, log, extra)
+    try:
+        time.sleep(5.0)  # the server's own warm-up (imports, cache, first build) done before anyone asks
+        settled = timed_load(browser, url, 4)
+    finally:
+        proc.terminate()
+        proc.wait(10)
+    return first, reload, reopen, settled
 
 
 def report_loads(browser, work: Path) -> None:
@@ -209,8 +218,9 @@ def report_loads(browser, work: Path) -> None:
     peer = load_times(browser, work, ("--no-3d",))
     print("served app (cellkit serve calibrate) on sample_data/opencv_stereo, goto -> grid shown")
     print(f"{'':34}{'default':>9}{'--no-3d (peer)':>16}")
-    for name, a, b in zip(("first load (detection included)", "reload, same server", "reopen after restart (cache)"),
-                          default, peer):
+    names = ("first load (detection included)", "reload, same server", "reopen after restart (cache)",
+             "reopen, restarted server idle 5 s")
+    for name, a, b in zip(names, default, peer):
         print(f"{name:<34}{a:8.2f}s{b:15.2f}s")
     print("targets: first load < 5 s, reopen < 2 s")
     print(f"load average after: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")

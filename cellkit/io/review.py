@@ -181,6 +181,10 @@ class ReviewSession:
     def _run_path(self, run_id: int) -> Path:
         return self.root / ".cellkit" / RUNS_DIR / f"{run_id:04d}.json"
 
+    def run_complete(self, run_id: int | None) -> bool:
+        """True when run ``run_id``'s files are written (its JSON is written last)."""
+        return run_id is not None and self._run_path(run_id).is_file()
+
     def latest_run(self) -> tuple[StoredRun | None, str]:
         """The newest stored calibration run, or else the session's ``calibration.json``.
 

@@ -96,6 +96,7 @@ class CalibrationReview(Viewer):
 
     def _restore(self) -> None:
         """Show the newest stored run (or the session's calibration.json); say plainly what could not be read."""
+        self._run_id = self._newest_run_id()
         stored, note = self.review.latest_run()
         if stored is not None:
             self._show(stored)
@@ -160,7 +161,14 @@ class CalibrationReview(Viewer):
             return False
         self._revision = revision
         self._spread(self.review.store.decisions())
+        newest = self._newest_run_id()
+        if not self.busy and newest != self._run_id and self.review.run_complete(newest):
+            self._restore()  # another tab calibrated: show its run here too
         return True
+
+    def _newest_run_id(self) -> int | None:
+        runs = self.review.store.runs()
+        return int(runs[-1]["id"]) if runs else None
 
     def _tab_name(self) -> str:
         return self._tab_names[self._tabs.active]
@@ -239,6 +247,7 @@ class CalibrationReview(Viewer):
         elif error is not None:
             self._fail(f"calibration failed unexpectedly: {error!r}")
         else:
+            self._run_id = self._newest_run_id()
             self._show(run)
         return run
 

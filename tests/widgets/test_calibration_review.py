@@ -154,3 +154,16 @@ def test_exports_write_inside_the_sessions_exports_folder_only(review):
     exports = review.root / ".cellkit" / "exports"
     assert changed and all(p.is_relative_to(exports) for p in changed), sorted(changed)
     assert {Path(p).resolve() for p in written} <= {p.resolve() for p in changed}
+
+
+def test_a_run_made_in_another_tab_shows_here_on_the_next_poll(review):
+    _forget_decisions(review)
+    here = CalibrationReview(review=review, poll_ms=0, rig_3d=False)
+    there = CalibrationReview(review=review, poll_ms=0, rig_3d=False)
+    before = here.run
+    run = there.calibrate()
+    assert run is not None, there._alert.object
+    assert not there.poll() or there.run is run  # its own run is not reloaded over itself
+    assert here.poll()
+    assert here.run is not before and here.run.run_id == review.store.runs()[-1]["id"]
+    np.testing.assert_array_equal(here.overlay.residuals, run.residuals)
