@@ -13,7 +13,7 @@ from cellkit.core.board import Board
 from cellkit.core.detect import Detection, ViewQuality
 
 # Bump when detection results change, so stale caches are rebuilt instead of trusted.
-CACHE_FORMAT = "cellkit.detection_cache/2"
+CACHE_FORMAT = "cellkit.detection_cache/3"  # 3: gated SB retry, smaller crops (detect.py of 2026-12-14)
 CACHE_NAME = "detections.json"
 EXPORT_FORMAT = "cellkit.detections/1"
 
