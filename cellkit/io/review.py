@@ -7,6 +7,7 @@ exporters, and keeps every file it touches inside the session folder.
 from __future__ import annotations
 
 import threading
+import zipfile
 from collections import OrderedDict
 from collections.abc import Callable
 from concurrent.futures import Executor
@@ -272,9 +273,12 @@ def read_run_arrays(path: str | Path, corners_shape: tuple[int, ...]) -> dict:
     C, S, P, _ = corners_shape
     expected = dict(residuals=(C, S, P, 2), outliers=(C, S, P), board_R=(S, 3, 3), board_t=(S, 3))
     try:
-        with np.load(path, allow_pickle=False) as data:
+        with open(path, "rb") as f:  # our handle: np.load leaks its own when the zip is broken
+            data = np.load(f, allow_pickle=False)
+            if not hasattr(data, "files"):
+                raise ValueError("a single array, not an .npz archive")
             arrays = {k: data[k] for k in RUN_ARRAYS}
-    except (KeyError, ValueError, OSError, EOFError) as exc:
+    except (KeyError, ValueError, OSError, EOFError, zipfile.BadZipFile) as exc:
         raise InputError(f"{path}: not a readable run file ({exc})") from None
     for key, shape in expected.items():
         if arrays[key].shape != shape:

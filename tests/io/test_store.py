@@ -159,3 +159,36 @@ def test_two_threads_and_a_reader_see_each_others_decisions(tmp_path):
     assert len(b.decisions().rejected_views) == 80
     assert len(a.decisions().kept_sets) == 20
     assert max(seen_revisions) == a.revision == 100
+
+
+def test_run_arrays_round_trip_atomically_and_bad_files_name_the_problem(tmp_path):
+    from types import SimpleNamespace
+
+    from cellkit.io.review import read_run_arrays, write_run_arrays
+
+    rng = np.random.default_rng(1)
+    C, S, P = 3, 4, 6
+    residuals = rng.normal(size=(C, S, P, 2))
+    residuals[1, 2] = np.nan
+    run = SimpleNamespace(residuals=residuals, outliers=rng.random((C, S, P)) > 0.8,
+                          board_R=np.tile(np.eye(3), (S, 1, 1)), board_t=rng.normal(size=(S, 3)),
+                          tree=(("cam1", "cam2"), ("cam1", "cam3")))
+    path = write_run_arrays(run, tmp_path / "runs" / "0001.npz")
+    assert sorted(p.name for p in path.parent.iterdir()) == ["0001.npz"]  # no temporary left behind
+    back = read_run_arrays(path, (C, S, P, 2))
+    np.testing.assert_array_equal(back["residuals"], residuals)
+    np.testing.assert_array_equal(back["outliers"], run.outliers)
+    np.testing.assert_array_equal(back["board_t"], run.board_t)
+    assert [tuple(e) for e in back["tree"]] == list(run.tree)
+    with pytest.raises(InputError, match="residuals has shape"):
+        read_run_arrays(path, (C, S + 1, P, 2))
+    bad = SimpleNamespace(**{**vars(run), "board_t": object()})  # fails while writing
+    with pytest.raises(TypeError):
+        write_run_arrays(bad, path)
+    np.testing.assert_array_equal(read_run_arrays(path, (C, S, P, 2))["residuals"], residuals)  # old file kept
+    assert sorted(p.name for p in path.parent.iterdir()) == ["0001.npz"]
+    path.write_bytes(b"PK\x03\x04 truncated")
+    with pytest.raises(InputError, match="0001.npz"):
+        read_run_arrays(path, (C, S, P, 2))
+    with pytest.raises(InputError, match="missing"):
+        read_run_arrays(tmp_path / "nope.npz", (C, S, P, 2))
