@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,7 +37,7 @@ class SynthSession:
 def synth_session(tmp_path_factory) -> SynthSession:
     base = tmp_path_factory.mktemp("cli_session")
     work = base / "session"
-    with ProcessPoolExecutor(2) as pool:
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool:
         write_synth_session(work, seed=SEED, n_sets=N_SETS, n_closeups=N_CLOSEUPS, n_cameras=N_CAMERAS,
                             executor=pool)
     calibration = base / "reference_calibration.json"

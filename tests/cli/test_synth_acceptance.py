@@ -4,6 +4,7 @@ Issue 2's bar: every camera recovered; focal error < 0.2 %, rotation < 0.1 deg, 
 reprojection RMS within 10 % of the noise floor (the detector's own corner error against the truth).
 """
 
+import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
@@ -21,7 +22,7 @@ pytestmark = pytest.mark.slow
 @pytest.fixture(scope="module")
 def calibrated(tmp_path_factory):
     root = tmp_path_factory.mktemp("cell") / "session"
-    with ProcessPoolExecutor(2) as pool:
+    with ProcessPoolExecutor(2, mp_context=multiprocessing.get_context("spawn")) as pool:
         write_synth_session(root, seed=3, n_sets=100, n_closeups=20, executor=pool)
         session = read_session(root)
         detections = detect_session(session, session.board, executor=pool)
