@@ -252,12 +252,34 @@ def bundle_adjust(
     view = problem.index[0] * (len(problem.board_pose) + 1) + problem.index[2]
     _, view_of = np.unique(view, return_inverse=True)
     inlier &= np.bincount(view_of, weights=inlier)[view_of] >= 4
+    problem.obs_weight = _noise_weights(err, problem.index[0], n_set_obs=int(seen.sum()), inlier=inlier)
     final_problem = problem.subset(inlier, first.x)
     final = _solve(final_problem, "linear", 1.0, progress, "final")
     intr, cam, board = final_problem.unpack(final.x)
     full = problem.residuals(np.concatenate([intr[intr_free], cam[pose_free], board.ravel()])).reshape(-1, 2)
     return _result(full, problem.index[0], inlier, intr, cam, board, first, final, corners.shape, seen, used,
                    closeup_slices)
+
+
+def _noise_weights(err: np.ndarray, cam_i: np.ndarray, n_set_obs: int, inlier: np.ndarray) -> np.ndarray:
+    """Per-observation weights 1 / sigma_g^2 for the final pass, one noise level per group g.
+
+    Groups are (camera, synchronised view or close-up): close-ups (big, sharp boards) are often several
+    times more precise than the small, distant boards of the synchronised sets, and weighting both alike
+    lets the noisier views pull the intrinsics (measured on the synthetic cell: worst camera 3.4 mm with
+    equal weights, 1.4 mm with intrinsics from the close-ups alone). Weights are normalised to a mean of
+    1 and clipped to a factor 30 either way.
+    """
+    closeup = np.arange(len(err)) >= n_set_obs
+    group = cam_i * 2 + closeup
+    sigma2 = np.ones(group.max() + 1)
+    for g in np.unique(group):
+        e = err[(group == g) & inlier]
+        if e.size >= 20:  # too few corners give no trustworthy noise level
+            sigma2[g] = (1.4826 * np.median(e) / np.sqrt(2.0 * np.log(2.0))) ** 2
+    weight = 1.0 / np.maximum(sigma2, 1e-12)
+    weight /= np.exp(np.mean(np.log(weight[np.unique(group)])))
+    return np.clip(weight, 1.0 / 30.0, 30.0)[group]
 
 
 @dataclass(frozen=True)

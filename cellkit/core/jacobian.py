@@ -168,10 +168,13 @@ class SparseProblem:
         Rotation vector and translation of each camera pose and board pose.
     intr_free, pose_free : bool ndarray, shapes (C, 9), (Q, 6)
         Which intrinsics and camera-pose entries are optimised.
+    obs_weight : ndarray, shape (N,), optional
+        Prior weight of each observation (1 / its noise variance, up to a common scale); default 1.
     """
 
-    def __init__(self, points, uv, index, intr, cam_pose, board_pose, intr_free, pose_free):
+    def __init__(self, points, uv, index, intr, cam_pose, board_pose, intr_free, pose_free, obs_weight=None):
         self.points, self.uv, self.index = points, uv, index
+        self.obs_weight = np.ones(len(uv)) if obs_weight is None else np.asarray(obs_weight, dtype=np.float64)
         self.intr, self.cam_pose, self.board_pose = intr, cam_pose, board_pose
         self.intr_free, self.pose_free = intr_free, pose_free
         n_i, n_c = int(intr_free.sum()), int(pose_free.sum())
@@ -230,7 +233,8 @@ class SparseProblem:
         """The same problem restricted to observations ``rows``, starting from ``x``."""
         intr, cam, board = self.unpack(x)
         index = tuple(i[rows] for i in self.index)
-        return SparseProblem(self.points[rows], self.uv[rows], index, intr, cam, board, self.intr_free, self.pose_free)
+        return SparseProblem(self.points[rows], self.uv[rows], index, intr, cam, board, self.intr_free, self.pose_free,
+                             self.obs_weight[rows])
 
 
 def _robust(loss: str, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -357,9 +361,10 @@ def solve_levenberg_marquardt(problem: SparseProblem, x0, *, loss="linear", f_sc
     """
 
     def evaluate(x):
+        # the loss acts on whitened residuals (scaled by sqrt of the prior weight)
         e = problem.residuals(x).reshape(-1, 2)
-        rho, drho = _robust(loss, np.sum(e * e, axis=1) / f_scale**2)
-        return 0.5 * f_scale**2 * float(np.sum(rho)), drho
+        rho, drho = _robust(loss, problem.obs_weight * np.sum(e * e, axis=1) / f_scale**2)
+        return 0.5 * f_scale**2 * float(np.sum(rho)), drho * problem.obs_weight
 
     x = np.asarray(x0, dtype=np.float64).copy()
     cost, w = evaluate(x)
