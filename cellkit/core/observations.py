@@ -48,6 +48,10 @@ class Observations:
     def n_sets(self) -> int:
         return self.corners.shape[1]
 
+    def image_size_of(self, name: str, default: tuple[int, int] = (640, 480)) -> tuple[int, int]:
+        """(width, height) of camera ``name``, or ``default`` for a camera not in the rig."""
+        return tuple(self.image_sizes[self.cameras.index(name)]) if name in self.cameras else default
+
     def index(self, name: str) -> int:
         """Position of camera ``name`` on the first axis."""
         try:

@@ -84,10 +84,7 @@ class ReprojectionOverlay(Viewer):
         return self._layout
 
     def _size(self) -> tuple[int, int]:
-        obs = self.observations
-        if obs is None or self.camera not in obs.cameras:
-            return (640, 480)
-        return tuple(obs.image_sizes[obs.index(self.camera)])
+        return (640, 480) if self.observations is None else self.observations.image_size_of(self.camera)
 
     def _ready(self) -> bool:
         return self.observations is not None and self.camera in self.observations.cameras
