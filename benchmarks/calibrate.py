@@ -4,7 +4,7 @@
 
 All methods get the same noisy detections (Gaussian noise plus a few gross outlier corners), the same
 factory-like intrinsic guesses (focal lengths and principal points within 1 %, zero distortion) and,
-for BA and PSO, the same chained initial rig (`cellkit.core.pairs.initial_rig`). OpenCV's
+for BA and PSO, the same chained initial rig (`cellkit.core.calib.pairs.initial_rig`). OpenCV's
 ``cv2.calibrateMultiview`` gets the pattern in metres, centred on the board, and -1 for unseen views.
 Errors are against the synthetic truth expressed in the reference camera's frame: rotation angle
 (deg), camera-centre position (mm) and focal length (%). Close-ups are left out so that every method
@@ -20,13 +20,13 @@ import time
 import cv2
 import numpy as np
 
-from cellkit.core.bundle import bundle_adjust
+from cellkit.core.calib.bundle import bundle_adjust
 from cellkit.core.geometry import camera_center, rotation_angle_deg
-from cellkit.core.intrinsics import IntrinsicsResult, estimate_board_poses
-from cellkit.core.observations import Observations
-from cellkit.core.pairs import initial_rig
-from cellkit.core.pso import pso_refine
-from cellkit.core.synth import synthesize_cell, true_observations, truth_in_reference_frame
+from cellkit.core.calib.intrinsics import IntrinsicsResult, estimate_board_poses
+from cellkit.core.calib.observations import Observations
+from cellkit.core.calib.pairs import initial_rig
+from cellkit.core.calib.pso import pso_refine
+from cellkit.core.synth.cell import synthesize_cell, true_observations, truth_in_reference_frame
 
 
 def add_noise(corners: np.ndarray, sigma: float, outlier_fraction: float, rng) -> np.ndarray:

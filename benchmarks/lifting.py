@@ -22,8 +22,8 @@ import time
 
 import numpy as np
 
-from cellkit.core.lifting import lift_clip, mpjpe, pck3d, triangulate_clip
-from cellkit.core.synth_people import synthesize_people
+from cellkit.core.people.lifting import lift_clip, mpjpe, pck3d, triangulate_clip
+from cellkit.core.synth.people import synthesize_people
 
 SUBSETS = {2: ("cam1", "cam4"), 3: ("cam1", "cam2", "cam4"), 4: ("cam1", "cam2", "cam4", "cam6"),
            6: ("cam1", "cam2", "cam3", "cam4", "cam5", "cam6")}

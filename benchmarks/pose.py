@@ -22,12 +22,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from cellkit.core.estimators import BlazePose, MoveNet
-from cellkit.core.keypoints import COCO17, to_coco17, to_openpose18
-from cellkit.core.operator import select_operator
-from cellkit.core.pck import head_length, pckh
-from cellkit.core.synth_people import synthesize_people
-from cellkit.core.view_selection import confidence_scores, evaluate_views, train_view_selector, view_features
+from cellkit.core.people.estimators import BlazePose, MoveNet
+from cellkit.core.people.keypoints import COCO17, to_coco17, to_openpose18
+from cellkit.core.people.operator import select_operator
+from cellkit.core.people.pck import head_length, pckh
+from cellkit.core.synth.people import synthesize_people
+from cellkit.core.people.view_selection import confidence_scores, evaluate_views, train_view_selector, view_features
 from cellkit.io.keypoints import read_openpose_json
 
 SAMPLE = Path(__file__).resolve().parents[1] / "sample_data"

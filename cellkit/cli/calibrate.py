@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from cellkit.cli._progress import ProgressBar, StageBar, add_executor_options, executor_for
-from cellkit.core.board import Board
+from cellkit.core.calib.board import Board
 from cellkit.core.errors import CalibrationError, InputError
 
 EXPORT_FORMATS = ("opencv", "pose2sim", "ros", "kalibr")
@@ -128,8 +128,8 @@ def run_detect(args) -> int:
 
 def calibrate_session(args, session, board):
     """Detection, then the pipeline; the detection cache keeps the work if calibration fails."""
-    from cellkit.core.pipeline import calibrate_rig
-    from cellkit.core.sync import require_overlap
+    from cellkit.core.calib.pipeline import calibrate_rig
+    from cellkit.core.calib.sync import require_overlap
     from cellkit.io.detection import build_observations, require_board_seen
 
     disabled = _require_cameras(args, session)
@@ -150,7 +150,7 @@ def calibrate_session(args, session, board):
 
 
 def run_calibrate(args) -> int:
-    from cellkit.core.report import format_report
+    from cellkit.core.calib.report import format_report
     from cellkit.io.calibration_file import write_calibration
     from cellkit.io.session import read_session
 
@@ -167,7 +167,7 @@ def run_calibrate(args) -> int:
 
 
 def run_report(args) -> int:
-    from cellkit.core.report import format_report
+    from cellkit.core.calib.report import format_report
     from cellkit.io.calibration_file import read_calibration
 
     calibration = read_calibration(args.calibration)
@@ -220,7 +220,7 @@ def _demo_root(args) -> Path:
 
 
 def run_demo(args) -> int:
-    from cellkit.core.report import format_report
+    from cellkit.core.calib.report import format_report
     from cellkit.io.calibration_file import write_calibration
     from cellkit.io.session import read_session
 

@@ -31,7 +31,7 @@ def run_pose(args) -> int:
 
 def _operator(args, cameras=None, openpose18=True):
     """(folder, cameras, frames, keypoints (C, F, J, 3)) of the operator from a keypoint folder."""
-    from cellkit.core.operator import operator_keypoints
+    from cellkit.core.people.operator import operator_keypoints
     from cellkit.io.keypoints import read_keypoint_folder
 
     folder = read_keypoint_folder(args.keypoints, schema=args.schema, cameras=cameras, strict=not args.lenient)
@@ -43,7 +43,7 @@ def _operator(args, cameras=None, openpose18=True):
 
 
 def _labelled(args):
-    from cellkit.core.view_selection import view_features, zone_labels
+    from cellkit.core.people.view_selection import view_features, zone_labels
     from cellkit.io.keypoints import read_labels, read_zone_map
 
     folder, cameras, frames, kp = _operator(args)
@@ -61,7 +61,7 @@ def _labelled(args):
 
 
 def run_views_evaluate(args) -> int:
-    from cellkit.core.view_selection import evaluate_views
+    from cellkit.core.people.view_selection import evaluate_views
 
     cameras, X, Y, users = _labelled(args)
     with executor_for(args.jobs, args.scheduler) as executor:
@@ -85,7 +85,7 @@ def run_views_evaluate(args) -> int:
 
 
 def run_views_train(args) -> int:
-    from cellkit.core.view_selection import train_view_selector
+    from cellkit.core.people.view_selection import train_view_selector
     from cellkit.io.models import save_view_model
 
     cameras, X, Y, _ = _labelled(args)
@@ -95,7 +95,7 @@ def run_views_train(args) -> int:
 
 
 def run_views_predict(args) -> int:
-    from cellkit.core.view_selection import select_views, view_features
+    from cellkit.core.people.view_selection import select_views, view_features
     from cellkit.io.keypoints import read_keypoint_folder, write_selection
     from cellkit.io.models import load_view_model
 
@@ -140,7 +140,7 @@ def _match_cameras(kp_cameras: list[str], calibration) -> list:
 
 
 def run_lift(args) -> int:
-    from cellkit.core.lifting import lift_clip, reprojection_errors
+    from cellkit.core.people.lifting import lift_clip, reprojection_errors
     from cellkit.io.keypoints import read_selection, write_joints_json, write_trc
 
     folder, cameras, frames, kp = _operator(args, openpose18=False)

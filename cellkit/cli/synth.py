@@ -46,7 +46,7 @@ def _at_least(minimum: int):
 
 
 def _write_people(args: argparse.Namespace) -> None:
-    from cellkit.core.synth_people import synthesize_people
+    from cellkit.core.synth.people import synthesize_people
     from cellkit.io.synth_people import write_people_dataset
 
     data = synthesize_people(seed=args.seed, n_users=args.users, frames_per_zone=args.frames_per_zone,

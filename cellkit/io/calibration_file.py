@@ -25,8 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cellkit.core.board import Board
-from cellkit.core.calibration import Calibration, CameraModel, PairResult
+from cellkit.core.calib.board import Board
+from cellkit.core.calib.calibration import Calibration, CameraModel, PairResult
 from cellkit.core.errors import BoardError, CalibrationError, InputError
 
 FORMAT = "cellkit.calibration/1"

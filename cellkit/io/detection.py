@@ -16,13 +16,13 @@ from typing import Callable
 import cv2
 import numpy as np
 
-from cellkit.core.board import Board
-from cellkit.core.board_search import candidate_boxes, looks_like_board
-from cellkit.core.detect import (CHEAP_PASSES, CLOSEUP_PASSES, THOROUGH_PASSES, Detection, detect_corners,
+from cellkit.core.calib.board import Board
+from cellkit.core.calib.board_search import candidate_boxes, looks_like_board
+from cellkit.core.calib.detect import (CHEAP_PASSES, CLOSEUP_PASSES, THOROUGH_PASSES, Detection, detect_corners,
                                  diagnose_board)
 from cellkit.core.errors import BoardError, InputError
-from cellkit.core.observations import Observations
-from cellkit.core.sync import set_times, synchronise
+from cellkit.core.calib.observations import Observations
+from cellkit.core.calib.sync import set_times, synchronise
 from cellkit.io.detection_cache import DetectionCache, frame_key, summarize_detections, write_detections
 from cellkit.io.images import load_gray
 

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from cellkit.core.board import Board
-from cellkit.core.detect import Detection, ViewQuality
+from cellkit.core.calib.board import Board
+from cellkit.core.calib.detect import Detection, ViewQuality
 
 # Bump when detection results change, so stale caches are rebuilt instead of trusted.
 CACHE_FORMAT = "cellkit.detection_cache/3"  # 3: gated SB retry, smaller crops (detect.py of 2026-12-14)

@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 import tomli_w
 
-from cellkit.core.calibration import Calibration, CameraModel
+from cellkit.core.calib.calibration import Calibration, CameraModel
 from cellkit.core.errors import CalibrationError, CellkitError, InputError
 from cellkit.core.geometry import matrix_to_rotvec
 from cellkit.io.calibration_file import calibration_from_dict, calibration_to_dict, replacing

@@ -16,8 +16,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from cellkit.core.board import Board
-from cellkit.core.calibration import Calibration, CameraModel
+from cellkit.core.calib.board import Board
+from cellkit.core.calib.calibration import Calibration, CameraModel
 from cellkit.core.errors import BoardError, InputError
 from cellkit.core.geometry import rotvec_to_matrix
 from cellkit.io.calibration_file import camera_intrinsics, finite_array, rotation_matrix

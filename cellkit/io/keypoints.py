@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from cellkit.core.errors import InputError
-from cellkit.core.keypoints import Schema, detect_schema, normalise_missing, schema_named
+from cellkit.core.people.keypoints import Schema, detect_schema, normalise_missing, schema_named
 
 _FRAME_RE = re.compile(r"(\d+)$")
 

@@ -6,7 +6,7 @@ import hashlib
 from pathlib import Path
 
 from cellkit.core.errors import InputError
-from cellkit.core.view_selection import ViewSelector, pack_forests
+from cellkit.core.people.view_selection import ViewSelector, pack_forests
 
 VIEW_MODEL_FORMAT = "cellkit.view_model/1"
 SAMPLE_MODELS = Path(__file__).resolve().parents[2] / "sample_data" / "models"
@@ -56,7 +56,7 @@ def load_estimator(name: str, folder: str | Path | None = None, threads: int = 1
     InputError
         Unknown name, a missing file, or a file that is not an ONNX model (or not the expected one).
     """
-    from cellkit.core.estimators import BlazePose, EstimatorError, MoveNet
+    from cellkit.core.people.estimators import BlazePose, EstimatorError, MoveNet
 
     paths = model_paths(name, folder)
     blobs = [read_model_bytes(p) for p in paths]

@@ -1,6 +1,6 @@
 """A review session: the session folder, its cached detections, the decision store, calibration runs.
 
-Thin: it delegates to `cellkit.io.session`, `cellkit.io.detection`, `cellkit.core.pipeline` and the
+Thin: it delegates to `cellkit.io.session`, `cellkit.io.detection`, `cellkit.core.calib.pipeline` and the
 exporters, and keeps every file it touches inside the session folder.
 """
 
@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from cellkit.core.board import Board
+from cellkit.core.calib.board import Board
 from cellkit.core.errors import InputError
-from cellkit.core.observations import Observations
+from cellkit.core.calib.observations import Observations
 from cellkit.io.images import load_color
 from cellkit.io.session import Frame, Session, read_session
 from cellkit.io.store import DecisionStore, Decisions
@@ -31,7 +31,7 @@ RUN_ARRAYS = ("residuals", "outliers", "board_R", "board_t", "tree")
 @dataclass(frozen=True)
 class StoredRun:
     """What the review shows of a calibration read back from the session folder (the fields of
-    `cellkit.core.pipeline.CalibrationRun` the widgets use).
+    `cellkit.core.calib.pipeline.CalibrationRun` the widgets use).
 
     Parameters
     ----------
@@ -158,9 +158,9 @@ class ReviewSession:
 
         Returns
         -------
-        cellkit.core.pipeline.CalibrationRun
+        cellkit.core.calib.pipeline.CalibrationRun
         """
-        from cellkit.core.pipeline import calibrate_rig
+        from cellkit.core.calib.pipeline import calibrate_rig
         from cellkit.io.calibration_file import write_calibration
 
         decisions = self.store.decisions() if decisions is None else decisions

@@ -11,7 +11,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from cellkit.core.board import Board
+from cellkit.core.calib.board import Board
 from cellkit.core.errors import InputError
 from cellkit.io.images import IMAGE_SUFFIXES, VIDEO_SUFFIXES
 

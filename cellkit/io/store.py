@@ -18,7 +18,7 @@ from typing import Iterator
 import numpy as np
 
 from cellkit.core.errors import InputError
-from cellkit.core.observations import Observations
+from cellkit.core.calib.observations import Observations
 
 DB_NAME = "cellkit.db"
 SCHEMA_VERSION = 1

@@ -16,10 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
-from cellkit.core.calibration import Calibration
+from cellkit.core.calib.calibration import Calibration
 from cellkit.core.errors import InputError
-from cellkit.core.keypoints import OPENPOSE18
-from cellkit.core.synth_people import PeopleDataset
+from cellkit.core.people.keypoints import OPENPOSE18
+from cellkit.core.synth.people import PeopleDataset
 from cellkit.io.calibration_file import write_calibration
 from cellkit.io.keypoints import write_labels, write_openpose_json, write_zone_map
 

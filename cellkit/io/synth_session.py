@@ -14,11 +14,11 @@ import cv2
 import numpy as np
 import tomli_w
 
-from cellkit.core.board import Board
-from cellkit.core.calibration import CameraModel
+from cellkit.core.calib.board import Board
+from cellkit.core.calib.calibration import CameraModel
 from cellkit.core.errors import InputError
-from cellkit.core.render import DEFAULT_LEVELS, render_background, render_view
-from cellkit.core.synth import (
+from cellkit.core.synth.render import DEFAULT_LEVELS, render_background, render_view
+from cellkit.core.synth.cell import (
     JITTER_MS,
     SET_SPACING_MS,
     SynthCell,
@@ -289,7 +289,7 @@ def compare_with_truth(calibration, path: str | Path) -> str:
 
     Parameters
     ----------
-    calibration : cellkit.core.calibration.Calibration
+    calibration : cellkit.core.calib.calibration.Calibration
     path : str or Path
         The session folder or its ``truth.json``.
 
@@ -298,7 +298,7 @@ def compare_with_truth(calibration, path: str | Path) -> str:
     str
         Rotation (deg), camera-centre (mm), focal (%) and principal-point (px) errors per camera, worst last.
     """
-    from cellkit.core.accuracy import compare_to_truth, format_truth_table
+    from cellkit.core.calib.accuracy import compare_to_truth, format_truth_table
 
     truth = read_synth_truth(path)
     return format_truth_table(compare_to_truth(calibration, list(truth.cameras)))

@@ -9,7 +9,7 @@ from bokeh.models import ColorBar, ColumnDataSource, LabelSet, LinearColorMapper
 from bokeh.palettes import Viridis256
 from panel.viewable import Viewer
 
-from cellkit.core.observations import Observations
+from cellkit.core.calib.observations import Observations
 from cellkit.io.store import Decisions
 from cellkit.widgets._figures import image_figure, show_image
 

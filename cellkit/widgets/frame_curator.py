@@ -11,7 +11,7 @@ import panel as pn
 import param
 from panel.viewable import Viewer
 
-from cellkit.core.observations import Observations
+from cellkit.core.calib.observations import Observations
 from cellkit.io.store import Decisions
 from cellkit.widgets._images import as_rgb, draw_corners, fit_width, jpeg_data_url, placeholder
 from cellkit.widgets._tile_grid import TileGrid

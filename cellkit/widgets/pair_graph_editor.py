@@ -9,9 +9,9 @@ from bokeh.models import ColumnDataSource, LabelSet, TapTool
 from bokeh.plotting import figure
 from panel.viewable import Viewer
 
-from cellkit.core.calibration import PairResult
-from cellkit.core.observations import Observations
-from cellkit.core.pairs import shared_views
+from cellkit.core.calib.calibration import PairResult
+from cellkit.core.calib.observations import Observations
+from cellkit.core.calib.pairs import shared_views
 from cellkit.io.store import Decisions, edge
 
 

@@ -10,8 +10,8 @@ from bokeh.palettes import Inferno256
 from bokeh.plotting import figure
 from panel.viewable import Viewer
 
-from cellkit.core.metrics import per_camera_rms, residual_norms
-from cellkit.core.observations import Observations
+from cellkit.core.calib.metrics import per_camera_rms, residual_norms
+from cellkit.core.calib.observations import Observations
 from cellkit.widgets._figures import image_figure, show_image
 
 

@@ -9,7 +9,7 @@ import panel as pn
 import param
 from panel.viewable import Viewer
 
-from cellkit.core.calibration import Calibration
+from cellkit.core.calib.calibration import Calibration
 
 # Headless machines have no X server: VTK renders off screen through EGL (Mesa llvmpipe).
 os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 import yaml
 
-from cellkit.core.accuracy import compare_to_truth
+from cellkit.core.calib.accuracy import compare_to_truth
 from cellkit.core.geometry import compose, invert
 from cellkit.io.calibration_file import read_calibration
 from cellkit.io.importers import read_opencv_yaml, read_pose2sim_toml
@@ -130,7 +130,7 @@ def test_reference_cam2_puts_cam2_at_the_origin(cli, cell, tmp_path, reference_c
     assert not (cell / "calibration.json").exists()  # --out was honoured
 
 
-@pytest.mark.skipif(importlib.util.find_spec("cellkit.core.pso") is None,
+@pytest.mark.skipif(importlib.util.find_spec("cellkit.core.calib.pso") is None,
                     reason="cellkit/core/pso.py (the PSO baseline) is not in the tree yet")
 def test_method_pso(cli, cell, tmp_path):
     out = tmp_path / "pso.json"

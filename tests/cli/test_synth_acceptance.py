@@ -10,8 +10,8 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 import pytest
 
-from cellkit.core.accuracy import compare_to_truth
-from cellkit.core.pipeline import calibrate_rig
+from cellkit.core.calib.accuracy import compare_to_truth
+from cellkit.core.calib.pipeline import calibrate_rig
 from cellkit.io.detection import build_observations, detect_session
 from cellkit.io.session import read_session
 from cellkit.io.synth_session import read_synth_truth, write_synth_session

@@ -1,6 +1,6 @@
 import numpy as np
 
-from cellkit.core.calibration import CameraModel
+from cellkit.core.calib.calibration import CameraModel
 from cellkit.core.geometry import rotvec_to_matrix
 from cellkit.core.triangulate import distance_error, triangulate_cameras, triangulate_weighted, undistort_pixels
 

@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from cellkit.core.board import Board
-from cellkit.core.calibration import Calibration, CameraModel, PairResult
+from cellkit.core.calib.board import Board
+from cellkit.core.calib.calibration import Calibration, CameraModel, PairResult
 from cellkit.core.errors import CalibrationError, InputError
 from cellkit.core.geometry import rotvec_to_matrix
 from cellkit.io.calibration_file import read_calibration, write_calibration

@@ -11,11 +11,11 @@ import cv2
 import numpy as np
 import pytest
 
-from cellkit.core.board import Board
-from cellkit.core.calibration import CameraModel
+from cellkit.core.calib.board import Board
+from cellkit.core.calib.calibration import CameraModel
 from cellkit.core.errors import BoardError, InputError
 from cellkit.core.geometry import project_points, rotvec_to_matrix
-from cellkit.core.render import render_view
+from cellkit.core.synth.render import render_view
 from cellkit.io.detection import (build_observations, detect_session, require_board_seen, summarize_detections,
                                   write_detections)
 from cellkit.io.session import read_session

@@ -10,7 +10,7 @@ import pytest
 import yaml
 from test_calibration_file import assert_same_geometry, rig_calibration
 
-from cellkit.core.calibration import Calibration, CameraModel
+from cellkit.core.calib.calibration import Calibration, CameraModel
 from cellkit.core.errors import CalibrationError, CellkitError
 from cellkit.core.geometry import rotvec_to_matrix
 from cellkit.io.exporters import export_calibration

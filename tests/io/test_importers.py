@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from test_calibration_file import assert_same_geometry, rig_calibration
 
-from cellkit.core.board import Board
-from cellkit.core.calibration import Calibration
+from cellkit.core.calib.board import Board
+from cellkit.core.calib.calibration import Calibration
 from cellkit.core.errors import InputError
 from cellkit.core.geometry import rotvec_to_matrix
 from cellkit.io.calibration_file import read_calibration, write_calibration

@@ -100,8 +100,8 @@ def test_trc_round_trip(tmp_path):
 
 
 def test_synthetic_people_dataset_in_the_data_contract(tmp_path):
-    from cellkit.core.operator import operator_keypoints
-    from cellkit.core.synth_people import synthesize_people
+    from cellkit.core.people.operator import operator_keypoints
+    from cellkit.core.synth.people import synthesize_people
     from cellkit.io.calibration_file import read_calibration
     from cellkit.io.synth_people import read_people_truth, write_people_dataset
 

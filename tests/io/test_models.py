@@ -2,9 +2,9 @@ import numpy as np
 import pytest
 
 from cellkit.core.errors import InputError
-from cellkit.core.estimators import MoveNet
-from cellkit.core.synth_people import synthesize_people
-from cellkit.core.view_selection import train_view_selector, view_features
+from cellkit.core.people.estimators import MoveNet
+from cellkit.core.synth.people import synthesize_people
+from cellkit.core.people.view_selection import train_view_selector, view_features
 from cellkit.io.models import VIEW_MODEL_FORMAT, load_estimator, load_view_model, read_model_bytes, save_view_model
 
 

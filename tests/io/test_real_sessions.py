@@ -13,11 +13,11 @@ import cv2
 import numpy as np
 import pytest
 
-from cellkit.core.board import Board
-from cellkit.core.detect import detect_corners
-from cellkit.core.observations import Observations
-from cellkit.core.pipeline import calibrate_rig
-from cellkit.core.sync import set_times, synchronise
+from cellkit.core.calib.board import Board
+from cellkit.core.calib.detect import detect_corners
+from cellkit.core.calib.observations import Observations
+from cellkit.core.calib.pipeline import calibrate_rig
+from cellkit.core.calib.sync import set_times, synchronise
 from cellkit.io.images import load_gray
 from cellkit.io.session import read_session
 

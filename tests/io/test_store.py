@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from cellkit.core.errors import InputError
-from cellkit.core.observations import Observations
+from cellkit.core.calib.observations import Observations
 from cellkit.io.store import DecisionStore, Decisions, edge
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from cellkit.core.errors import InputError
-from cellkit.core.synth import synthesize_cell, view_truth
+from cellkit.core.synth.cell import synthesize_cell, view_truth
 from cellkit.io.session import read_session
 from cellkit.io.synth_session import TRUTH_FORMAT, compare_with_truth, read_synth_truth, write_synth_session
 
@@ -117,8 +117,8 @@ def test_read_truth_rejects_other_files(tmp_path):
 
 
 def test_compare_with_truth_reports_zero_error_for_the_truth(session):
-    from cellkit.core.calibration import Calibration
-    from cellkit.core.synth import truth_in_reference_frame
+    from cellkit.core.calib.calibration import Calibration
+    from cellkit.core.synth.cell import truth_in_reference_frame
 
     root, _ = session
     truth = read_synth_truth(root)

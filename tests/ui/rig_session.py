@@ -1,6 +1,6 @@
 """A small session on disk for the browser tests: three cameras that all see the board in every set.
 
-640 x 480 grey PNGs rendered with `cellkit.core.render`, so detection is fast and calibration has
+640 x 480 grey PNGs rendered with `cellkit.core.synth.render`, so detection is fast and calibration has
 enough views per camera; the full synthetic cell (`cellkit.io.synth_session`) is for the benchmarks.
 """
 
@@ -11,10 +11,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from cellkit.core.board import Board
-from cellkit.core.calibration import CameraModel
+from cellkit.core.calib.board import Board
+from cellkit.core.calib.calibration import CameraModel
 from cellkit.core.geometry import rotvec_to_matrix
-from cellkit.core.render import render_view
+from cellkit.core.synth.render import render_view
 
 SIZE = (640, 480)
 CENTERS = ([0.0, 0.0, -900.0], [600.0, 0.0, -750.0], [-600.0, 60.0, -750.0])

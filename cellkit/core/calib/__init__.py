@@ -1,0 +1,1 @@
+"""Multi-camera calibration: boards, detection, intrinsics, the pair graph, bundle adjustment, metrics."""

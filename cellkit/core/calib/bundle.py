@@ -1,0 +1,376 @@
+"""Joint sparse bundle adjustment of a camera rig: intrinsics, camera poses and one board pose per set.
+
+The model of one observation (camera c, set s, corner p) is
+``pixel = project(K_c, dist_c, R_c (R_s X_p + t_s) + t_c)``, with the reference camera fixed at
+identity (it defines the world frame) and the board size fixing the scale. Close-up views of a single
+camera add residuals ``project(K_c, dist_c, R_v X_p + t_v)`` with a free board -> camera pose each, so
+they constrain only that camera's intrinsics.
+
+The solver is Levenberg-Marquardt with the analytic Jacobian of `cellkit.core.calib.jacobian`, eliminating
+the 6 x 6 board-pose blocks by Schur complement (scipy's ``least_squares`` with the same sparse
+Jacobian converged to the same optimum but 20-50x slower). Two passes: a robust one (``soft_l1`` by
+default, applied to each corner's residual length), then, after dropping
+observations further than ``outlier_sigma`` robust standard deviations from their prediction, a plain
+least-squares pass on the inliers, which is the maximum-likelihood estimate under Gaussian noise.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import scipy.sparse
+
+from cellkit.core.calib.board import Board
+from cellkit.core.errors import CalibrationError
+from cellkit.core.geometry import matrix_to_rotvec, rotvec_to_matrix
+from cellkit.core.calib.jacobian import SparseProblem, intrinsics_matrices, intrinsics_vector, solve_levenberg_marquardt
+
+
+
+@dataclass(frozen=True)
+class BundleResult:
+    """Refined rig from `bundle_adjust`.
+
+    Attributes
+    ----------
+    K : ndarray, shape (C, 3, 3)
+    dist : ndarray, shape (C, 5)
+        k1, k2, p1, p2, k3.
+    R, t : ndarray, shapes (C, 3, 3) and (C, 3), mm
+        World -> camera; the world is the reference camera's frame (R = I, t = 0 there).
+    board_R, board_t : ndarray, shapes (S, 3, 3) and (S, 3), mm
+        Board -> world pose per set; NaN for sets no camera saw.
+    residuals : ndarray, shape (C, S, P, 2), pixels
+        Projection minus detection for every observation (outliers included); NaN where unseen.
+    outliers : ndarray of bool, shape (C, S, P)
+        Observations left out of the final least-squares pass.
+    closeup_residuals : dict of int -> ndarray (V, P, 2)
+        The same for the close-up views of each camera.
+    rms_px : ndarray, shape (C,)
+        Per-camera RMS of the residual length over its inlier observations (sets and close-ups).
+    overall_rms_px : float
+        The same over every inlier observation.
+    n_iterations : int
+        Trust-region iterations over both passes.
+    cost : float
+        Final least-squares cost, 0.5 * sum of squared inlier residuals, px^2.
+    success : bool
+    message : str
+    """
+
+    K: np.ndarray
+    dist: np.ndarray
+    R: np.ndarray
+    t: np.ndarray
+    board_R: np.ndarray
+    board_t: np.ndarray
+    residuals: np.ndarray
+    outliers: np.ndarray
+    closeup_residuals: dict
+    rms_px: np.ndarray
+    overall_rms_px: float
+    n_iterations: int
+    cost: float
+    success: bool
+    message: str
+
+
+def _require_finite(name: str, value: np.ndarray, shape: tuple) -> np.ndarray:
+    value = np.asarray(value, dtype=np.float64)
+    if value.shape != shape:
+        raise CalibrationError(f"{name} must have shape {shape}, got {value.shape}")
+    bad = ~np.isfinite(value.reshape(shape[0], -1)).all(axis=1) if value.size else np.zeros(0, bool)
+    if bad.any():
+        raise CalibrationError(f"{name} contains NaN or inf (entries {np.flatnonzero(bad).tolist()})")
+    return value
+
+
+def to_reference_frame(R, t, board_R, board_t, reference: int):
+    """Re-express camera poses (C, 3, 3)/(C, 3) and board -> world poses (S, 3, 3)/(S, 3) in camera
+    ``reference``'s frame, so that its pose becomes exactly R = I, t = 0."""
+    R_ref, t_ref = R[reference], t[reference]
+    R_cam = R @ R_ref.T
+    t_cam = t - np.einsum("cij,j->ci", R_cam, t_ref)
+    R_cam[reference], t_cam[reference] = np.eye(3), 0.0
+    return R_cam, t_cam, R_ref @ board_R, board_t @ R_ref.T + t_ref
+
+
+def _pose_vector(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    return np.concatenate([matrix_to_rotvec(R), t], axis=-1)
+
+
+def bundle_adjust(
+    corners: np.ndarray,
+    board: Board,
+    K0: np.ndarray,
+    dist0: np.ndarray,
+    R0: np.ndarray,
+    t0: np.ndarray,
+    board_R0: np.ndarray,
+    board_t0: np.ndarray,
+    *,
+    closeups: dict | None = None,
+    reference: int = 0,
+    fix_intrinsics: bool | np.ndarray = False,
+    fit_k3: bool = False,
+    loss: str = "soft_l1",
+    f_scale_px: float = 1.0,
+    outlier_sigma: float = 5.0,
+    progress: Callable[[str, int, float], None] | None = None,
+) -> BundleResult:
+    """Refine intrinsics, camera poses and board poses jointly by sparse bundle adjustment.
+
+    Parameters
+    ----------
+    corners : ndarray, shape (C, S, P, 2), pixels
+        Detections; NaN = not seen (whole views or single corners).
+    board : Board
+    K0 : ndarray, shape (C, 3, 3)
+        Initial camera matrices (skew is ignored and returned as 0).
+    dist0 : ndarray, shape (C, 5)
+        Initial k1, k2, p1, p2, k3. k3 stays at its initial value unless ``fit_k3``.
+    R0, t0 : ndarray, shapes (C, 3, 3) and (C, 3), mm
+        Initial world -> camera poses. Any world frame will do: the result is expressed in the frame
+        of camera ``reference``, which is held at identity.
+    board_R0, board_t0 : ndarray, shapes (S, 3, 3) and (S, 3), mm
+        Initial board -> world pose per set (same world as ``R0``, ``t0``); may be NaN for unseen sets.
+    closeups : dict of int -> (views (V, P, 2), board_R (V, 3, 3), board_t (V, 3)), optional
+        Close-up views per camera index with initial board -> camera poses; they refine intrinsics only.
+        Views with NaN poses or fewer than 4 corners are left out.
+    reference : int
+        Index of the camera whose frame is the world frame.
+    fix_intrinsics : bool or array of bool, shape (C,)
+        Hold the intrinsics of all (True) or of the flagged cameras at their initial values.
+    fit_k3 : bool
+        Also refine k3 (off by default: it is poorly determined by boards that stay near the centre).
+    loss : str
+        Robust loss of the first pass: "soft_l1", "huber", "cauchy" or "linear" (scipy's definitions).
+    f_scale_px : float
+        Residual length (px) where the robust loss starts to down-weight.
+    outlier_sigma : float
+        Observations further than this many robust standard deviations (estimated from the first
+        pass's residuals, at least 0.5 px) are dropped before the final plain least-squares pass.
+    progress : callable(stage, iteration, cost), optional
+        Called after each iteration with stage "robust" or "final".
+
+    Returns
+    -------
+    BundleResult
+
+    Raises
+    ------
+    CalibrationError
+        On inputs of the wrong shape, NaN/inf in initial values, or a seen set without a board pose.
+    """
+    corners = np.asarray(corners, dtype=np.float64)
+    if corners.ndim != 4 or corners.shape[-1] != 2 or corners.shape[2] != board.n_corners:
+        raise CalibrationError(
+            f"corners must be (n_cameras, n_sets, {board.n_corners}, 2) for a {board.cols} x {board.rows} board, "
+            f"got {corners.shape}"
+        )
+    n_cam, n_sets, n_pts, _ = corners.shape
+    if not 0 <= reference < n_cam:
+        raise CalibrationError(f"reference camera index {reference} is out of range for {n_cam} cameras")
+    K0 = _require_finite("K0", K0, (n_cam, 3, 3))
+    dist0 = _require_finite("dist0", dist0, (n_cam, 5))
+    R0 = _require_finite("R0", R0, (n_cam, 3, 3))
+    t0 = _require_finite("t0", t0, (n_cam, 3))
+    board_R0 = np.asarray(board_R0, dtype=np.float64)
+    board_t0 = np.asarray(board_t0, dtype=np.float64)
+    if board_R0.shape != (n_sets, 3, 3) or board_t0.shape != (n_sets, 3):
+        raise CalibrationError(f"board_R0/board_t0 must be ({n_sets}, 3, 3)/({n_sets}, 3), got {board_R0.shape}/{board_t0.shape}")
+    fixed = np.broadcast_to(np.asarray(fix_intrinsics, dtype=bool), (n_cam,))
+
+    seen = np.isfinite(corners).all(axis=-1)  # (C, S, P)
+    # A view with fewer than 4 corners cannot hold a board pose; leave such views out.
+    seen &= seen.sum(axis=2, keepdims=True) >= 4
+    set_used = seen.any(axis=(0, 2))
+    pose_ok = np.isfinite(board_R0).all(axis=(1, 2)) & np.isfinite(board_t0).all(axis=1)
+    if (set_used & ~pose_ok).any():
+        missing = np.flatnonzero(set_used & ~pose_ok)
+        raise CalibrationError(f"board_R0/board_t0 are NaN or inf for seen sets {missing[:10].tolist()}")
+
+    R_cam, t_cam, R_set, t_set = to_reference_frame(R0, t0, board_R0, board_t0, reference)
+    used = np.flatnonzero(set_used)
+    R_set, t_set = R_set[used], t_set[used]
+
+    object_pts = board.object_points()
+    set_slot = np.full(n_sets, -1)
+    set_slot[used] = np.arange(len(used))
+    c_i, s_i, p_i = np.nonzero(seen)
+    points, uv = [object_pts[p_i]], [corners[c_i, s_i, p_i]]
+    cam_idx, pose_idx, board_idx = [c_i], [c_i], [set_slot[s_i]]
+    board_poses = [_pose_vector(R_set, t_set)]
+    closeup_slices = {}
+    n_board = len(used)
+    for cam, (views, views_R, views_t) in sorted((closeups or {}).items()):
+        views = np.asarray(views, dtype=np.float64)
+        if not 0 <= cam < n_cam or views.ndim != 3 or views.shape[1:] != (n_pts, 2):
+            raise CalibrationError(f"close-ups of camera {cam} must be (n_views, {n_pts}, 2), got {views.shape}")
+        views_R = np.asarray(views_R, dtype=np.float64)
+        views_t = np.asarray(views_t, dtype=np.float64)
+        if views_R.shape != (len(views), 3, 3) or views_t.shape != (len(views), 3):
+            raise CalibrationError(f"close-up poses of camera {cam} must be ({len(views)}, 3, 3) and ({len(views)}, 3)")
+        ok = np.isfinite(views).all(axis=-1)
+        # Views without a pose estimate or with fewer than 4 corners are left out.
+        usable = np.flatnonzero((ok.sum(axis=1) >= 4) & np.isfinite(views_R).all(axis=(1, 2))
+                                & np.isfinite(views_t).all(axis=1))
+        v_i, q_i = np.nonzero(ok[usable])
+        start = sum(len(u) for u in uv)
+        points.append(object_pts[q_i])
+        uv.append(views[usable[v_i], q_i])
+        cam_idx.append(np.full(len(v_i), cam))
+        pose_idx.append(np.full(len(v_i), n_cam))  # the identity pose: close-ups are in camera frame
+        board_idx.append(n_board + v_i)
+        board_poses.append(_pose_vector(views_R[usable], views_t[usable]).reshape(-1, 6))
+        closeup_slices[cam] = (start, usable[v_i], q_i, len(views))
+        n_board += len(usable)
+    observed = np.bincount(np.concatenate(cam_idx), minlength=n_cam)
+    if (observed == 0).any():
+        blind = np.flatnonzero(observed == 0).tolist()
+        raise CalibrationError(f"camera(s) {blind} saw no board with at least 4 corners: nothing constrains them")
+
+    intr_free = np.zeros((n_cam, 9), dtype=bool)
+    intr_free[:, :8] = ~fixed[:, None]
+    intr_free[:, 8] = ~fixed & fit_k3
+    pose_free = np.ones((n_cam + 1, 6), dtype=bool)
+    pose_free[[reference, n_cam]] = False
+    cam_pose = np.concatenate([_pose_vector(R_cam, t_cam), np.zeros((1, 6))])
+    index = tuple(np.concatenate(i) for i in (cam_idx, pose_idx, board_idx))
+    problem = SparseProblem(
+        np.concatenate(points), np.concatenate(uv), index, intrinsics_vector(K0, dist0),
+        cam_pose, np.concatenate(board_poses), intr_free, pose_free,
+    )
+    first = _solve(problem, loss, f_scale_px, progress, "robust")
+    err = np.linalg.norm(problem.residuals(first.x).reshape(-1, 2), axis=1)
+    sigma = 1.4826 * np.median(err) / np.sqrt(2.0 * np.log(2.0))  # median length of a 2-D Gaussian
+    inlier = err <= max(outlier_sigma * sigma, 0.5)
+    # A view left with fewer than 4 inlier corners cannot hold its board pose: drop it whole.
+    view = problem.index[0] * (len(problem.board_pose) + 1) + problem.index[2]
+    _, view_of = np.unique(view, return_inverse=True)
+    inlier &= np.bincount(view_of, weights=inlier)[view_of] >= 4
+    problem.obs_weight = _noise_weights(err, problem.index[0], n_set_obs=int(seen.sum()), inlier=inlier)
+    final_problem = problem.subset(inlier, first.x)
+    final = _solve(final_problem, "linear", 1.0, progress, "final")
+    intr, cam, board = final_problem.unpack(final.x)
+    full = problem.residuals(np.concatenate([intr[intr_free], cam[pose_free], board.ravel()])).reshape(-1, 2)
+    return _result(full, problem.index[0], inlier, intr, cam, board, first, final, corners.shape, seen, used,
+                   closeup_slices)
+
+
+def _noise_weights(err: np.ndarray, cam_i: np.ndarray, n_set_obs: int, inlier: np.ndarray) -> np.ndarray:
+    """Per-observation weights 1 / sigma_g^2 for the final pass, one noise level per group g.
+
+    Groups are (camera, synchronised view or close-up): close-ups (big, sharp boards) are often several
+    times more precise than the small, distant boards of the synchronised sets, and weighting both alike
+    lets the noisier views pull the intrinsics (measured on the synthetic cell: worst camera 3.4 mm with
+    equal weights, 1.4 mm with intrinsics from the close-ups alone). Weights are normalised to a mean of
+    1 and clipped to a factor 30 either way.
+    """
+    closeup = np.arange(len(err)) >= n_set_obs
+    group = cam_i * 2 + closeup
+    sigma2 = np.ones(group.max() + 1)
+    for g in np.unique(group):
+        e = err[(group == g) & inlier]
+        if e.size >= 20:  # too few corners give no trustworthy noise level
+            sigma2[g] = (1.4826 * np.median(e) / np.sqrt(2.0 * np.log(2.0))) ** 2
+    weight = 1.0 / np.maximum(sigma2, 1e-12)
+    weight /= np.exp(np.mean(np.log(weight[np.unique(group)])))
+    return np.clip(weight, 1.0 / 30.0, 30.0)[group]
+
+
+@dataclass(frozen=True)
+class _Pass:
+    x: np.ndarray
+    cost: float
+    n_iterations: int
+    success: bool
+    message: str
+
+
+def _solve(problem: SparseProblem, loss: str, f_scale: float, progress, stage: str) -> _Pass:
+    # The robust pass only has to be close enough to tell outliers apart and to start the final
+    # pass; the final pass stops at a relative cost change of 1e-8 (parameters then move by far less
+    # than their noise: measured 2e-4 deg and 0.006 mm further when going on to 1e-10).
+    x, cost, nit, ok, msg = solve_levenberg_marquardt(
+        problem, problem.pack(), loss=loss, f_scale=f_scale, ftol=1e-6 if stage == "robust" else 1e-8,
+        callback=None if progress is None else (lambda it, c: progress(stage, it, c)),
+    )
+    return _Pass(x, cost, nit, ok, msg)
+
+
+def _result(res, cam_i, inlier, intr, cam, board, first, final, shape, seen, used, closeup_slices) -> BundleResult:
+    n_cam, n_sets, n_pts, _ = shape
+    n_set_obs = int(seen.sum())
+    residuals = np.full(shape, np.nan)
+    residuals[seen] = res[:n_set_obs]
+    outliers = np.zeros(shape[:3], dtype=bool)
+    outliers[seen] = ~inlier[:n_set_obs]
+    closeup_residuals = {}
+    for c, (start, v_i, q_i, n_views) in closeup_slices.items():
+        block = np.full((n_views, n_pts, 2), np.nan)
+        block[v_i, q_i] = res[start : start + len(v_i)]
+        closeup_residuals[c] = block
+    sq = np.sum(res**2, axis=1)
+    counts = np.bincount(cam_i[inlier], minlength=n_cam)
+    sums = np.bincount(cam_i[inlier], weights=sq[inlier], minlength=n_cam)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rms = np.sqrt(sums / counts)
+    K, dist = intrinsics_matrices(intr)
+    board_R = np.full((n_sets, 3, 3), np.nan)
+    board_t = np.full((n_sets, 3), np.nan)
+    board_R[used] = rotvec_to_matrix(board[: len(used), :3])
+    board_t[used] = board[: len(used), 3:]
+    return BundleResult(
+        K=K, dist=dist, R=rotvec_to_matrix(cam[:n_cam, :3]), t=cam[:n_cam, 3:].copy(),
+        board_R=board_R, board_t=board_t, residuals=residuals, outliers=outliers,
+        closeup_residuals=closeup_residuals, rms_px=rms, overall_rms_px=float(np.sqrt(np.mean(sq[inlier]))),
+        n_iterations=first.n_iterations + final.n_iterations, cost=final.cost,
+        success=first.success and final.success,
+        message=f"robust pass: {first.message}; final pass: {final.message}",
+    )
+
+
+def initial_board_poses(
+    corners: np.ndarray, board: Board, K: np.ndarray, dist: np.ndarray, R: np.ndarray, t: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Board -> world pose per set from the camera that sees the board largest.
+
+    Parameters
+    ----------
+    corners : ndarray, shape (C, S, P, 2), pixels, NaN = unseen
+    board : Board
+    K, dist : ndarray, shapes (C, 3, 3), (C, 5)
+    R, t : ndarray, shapes (C, 3, 3), (C, 3), mm
+        World -> camera poses.
+
+    Returns
+    -------
+    board_R, board_t : ndarray, shapes (S, 3, 3), (S, 3), mm
+        NaN for sets where no camera saw at least 4 corners.
+    """
+    corners = np.asarray(corners, dtype=np.float64)
+    n_cam, n_sets = corners.shape[:2]
+    obj = board.object_points()
+    seen = np.isfinite(corners).all(axis=-1)
+    # Board size in the image: the spread of its seen corners (robust to partial views).
+    lo = np.where(seen[..., None], corners, np.inf).min(axis=2)
+    hi = np.where(seen[..., None], corners, -np.inf).max(axis=2)
+    spread = np.where(seen.sum(axis=2) >= 4, np.sum(hi - lo, axis=-1), -1.0)
+    board_R = np.full((n_sets, 3, 3), np.nan)
+    board_t = np.full((n_sets, 3), np.nan)
+    for s in np.flatnonzero(spread.max(axis=0) > 0):
+        c = int(np.argmax(spread[:, s]))
+        m = seen[c, s]
+        ok, rvec, tvec = cv2.solvePnP(obj[m], corners[c, s, m], K[c], dist[c], flags=cv2.SOLVEPNP_IPPE if m.sum() >= 4 else 0)
+        if not ok:
+            continue
+        rvec, tvec = cv2.solvePnPRefineLM(obj[m], corners[c, s, m], K[c], dist[c], rvec, tvec)
+        R_bc = cv2.Rodrigues(rvec)[0]
+        # board -> world = (world -> camera)^-1 o (board -> camera)
+        board_R[s] = R[c].T @ R_bc
+        board_t[s] = R[c].T @ (tvec.ravel() - t[c])
+    return board_R, board_t

@@ -1,0 +1,257 @@
+"""The calibration pipeline: intrinsics -> pair graph -> chained poses -> global refinement -> metrics."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from cellkit.core.calib.board import Board
+from cellkit.core.calib.calibration import Calibration, CameraModel, PairResult
+from cellkit.core.errors import CalibrationError
+from cellkit.core.calib.intrinsics import IntrinsicsResult, calibrate_intrinsics, compare_intrinsics
+from cellkit.core.calib.metrics import cross_camera_mse, per_camera_rms, per_set_rms, rms
+from cellkit.core.calib.observations import Observations
+
+METHODS = ("ba", "pso")
+Progress = Callable[[str, float], None]
+
+
+@dataclass(frozen=True)
+class CalibrationRun:
+    """Everything one calibration produced, for reports and the review widgets.
+
+    Parameters
+    ----------
+    calibration : Calibration
+        The refined rig (what gets written to ``calibration.json``).
+    initial : Calibration
+        The rig chained along the spanning tree, before global refinement.
+    residuals : ndarray, shape (C, S, P, 2), px
+        Reprojected minus detected corners in the final solution (NaN where unseen), outliers included.
+    outliers : ndarray, shape (C, S, P), bool
+        Corners the refinement left out (gross detection errors, views rejected whole); the metrics
+        are computed without them.
+    board_R : ndarray, shape (S, 3, 3)
+        Board -> world rotation of each set (NaN for sets no camera used).
+    board_t : ndarray, shape (S, 3), mm
+    tree : tuple of (str, str)
+        The spanning-tree edges (parent, child) the initial poses were chained along.
+    graph : object
+        The `cellkit.core.calib.pairs.PairGraph` (co-visibility, stereo results, disabled edges).
+    intrinsics : tuple of IntrinsicsResult
+        Per-camera intrinsics before refinement, in camera order.
+    """
+
+    calibration: Calibration
+    initial: Calibration
+    residuals: np.ndarray
+    outliers: np.ndarray
+    board_R: np.ndarray
+    board_t: np.ndarray
+    tree: tuple[tuple[str, str], ...]
+    graph: object
+    intrinsics: tuple[IntrinsicsResult, ...]
+
+
+MIN_VIEW_CORNERS = 6
+
+
+def _clean_corners(corners: np.ndarray) -> np.ndarray:
+    """NaN/inf never reach the solvers: a corner with a non-finite coordinate becomes unseen, and a view
+    left with fewer than `MIN_VIEW_CORNERS` corners becomes unseen as a whole. Views with a few dropped
+    corners (e.g. removed by hand in the review app) keep the rest."""
+    finite = np.isfinite(corners).all(axis=-1, keepdims=True)
+    cleaned = np.where(finite, corners, np.nan)
+    enough = finite[..., 0].sum(axis=-1) >= MIN_VIEW_CORNERS
+    return np.where(enough[..., None, None], cleaned, np.nan)
+
+
+def calibrate_cameras(observations: Observations, board: Board, factory: dict | None = None,
+                      fix_intrinsics: bool = False) -> tuple[IntrinsicsResult, ...]:
+    """Intrinsics of every camera from its close-ups plus its synchronised views.
+
+    A camera that never sees the board, or sees it too rarely, is a `CalibrationError` naming it.
+    """
+    corners = _clean_corners(observations.corners)
+    results = []
+    for c, name in enumerate(observations.cameras):
+        closeups = observations.closeups.get(name)
+        views = corners[c] if closeups is None or len(closeups) == 0 else np.concatenate([closeups, corners[c]])
+        n_seen = int(np.isfinite(views).all(axis=-1).any(axis=-1).sum())
+        if n_seen == 0:
+            raise CalibrationError(f"camera '{name}' never sees the whole board in any capture")
+        K0, dist0 = (factory or {}).get(name, (None, None))
+        try:
+            results.append(calibrate_intrinsics(views, board, observations.image_sizes[c], K0=K0, dist0=dist0,
+                                                fix_intrinsics=fix_intrinsics and K0 is not None))
+        except CalibrationError as exc:
+            raise CalibrationError(f"camera '{name}': {exc}") from None
+    return tuple(results)
+
+
+def _closeup_count(observations: Observations, name: str) -> int:
+    closeups = observations.closeups.get(name)
+    return 0 if closeups is None else len(closeups)
+
+
+def calibrate_rig(
+    observations: Observations,
+    board: Board,
+    *,
+    method: str = "ba",
+    reference: str | None = None,
+    disabled_pairs: frozenset = frozenset(),
+    factory: dict | None = None,
+    fix_intrinsics: bool = False,
+    progress: Progress | None = None,
+) -> CalibrationRun:
+    """Calibrate a rig from corner observations.
+
+    Parameters
+    ----------
+    observations : Observations
+        Corners (C, S, P, 2) of the synchronised sets plus optional close-ups per camera.
+    board : Board
+        Must be unambiguous (one odd and one even inner dimension).
+    method : {"ba", "pso"}
+        Global refinement: joint bundle adjustment (default) or the seed's particle swarm.
+    reference : str, optional
+        Camera whose frame is the world frame; the first camera by default.
+    disabled_pairs : frozenset of (str, str)
+        Pair-graph edges the user switched off.
+    factory : dict of str -> (K (3, 3), dist (5,)), optional
+        Factory intrinsics, used as the initial guess (or held fixed with ``fix_intrinsics``).
+    progress : callable(stage: str, fraction: float), optional
+
+    Returns
+    -------
+    CalibrationRun
+    """
+    from cellkit.core.calib.bundle import bundle_adjust
+    from cellkit.core.calib.pairs import initial_rig
+
+    report = progress or (lambda stage, fraction: None)
+    if method not in METHODS:
+        raise CalibrationError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    board.require_unambiguous()
+    names = observations.cameras
+    if len(names) < 2:
+        raise CalibrationError(f"only one camera ({', '.join(names) or 'none'}): a rig calibration needs at least two")
+    reference = reference or names[0]
+    ref = observations.index(reference)
+    corners = _clean_corners(observations.corners)
+    obs = Observations(names, observations.image_sizes, corners, observations.set_times_ms, observations.closeups)
+
+    report("intrinsics", 0.0)
+    intrinsics = calibrate_cameras(obs, board, factory, fix_intrinsics)
+    report("pair graph", 0.3)
+    rig = initial_rig(obs, board, list(intrinsics), reference, frozenset(disabled_pairs))
+    K0 = np.stack([r.K for r in intrinsics])
+    dist0 = np.stack([r.dist for r in intrinsics])
+    initial_cams = _cameras(obs, K0, dist0, rig.R, rig.t, intrinsics)
+    report(f"refinement ({method})", 0.5)
+    if method == "ba":
+        closeups = {}
+        for c, name in enumerate(names):
+            n = _closeup_count(obs, name)
+            if n:
+                closeups[c] = (obs.closeups[name], intrinsics[c].board_R[:n], intrinsics[c].board_t[:n])
+        result, rejected = _bundle_with_view_rejection(
+            corners, board, K0, dist0, rig, closeups, ref, fix_intrinsics,
+            # k3 stays free where the intrinsics step found data to support it
+            fit_k3=bool(np.any(dist0[:, 4] != 0)))
+        K, dist, R, t = result.K, result.dist, result.R, result.t
+        board_R, board_t, residuals = result.board_R, result.board_t, result.residuals
+        outliers = result.outliers.copy()
+        for c, k, _ in rejected:
+            outliers[c, k] = True
+    else:
+        rejected = []
+        from cellkit.core.calib.pso import pso_refine
+
+        result = pso_refine(corners, board, K0, dist0, rig.R, rig.t, rig.board_R, rig.board_t, reference=ref)
+        K, dist, R, t = K0, dist0, result.R, result.t
+        board_R, board_t, residuals = result.board_R, result.board_t, result.residuals
+        outliers = np.zeros(residuals.shape[:3], dtype=bool)
+    report("metrics", 0.9)
+    inliers = np.where(outliers[..., None], np.nan, residuals)
+    cams = _cameras(obs, K, dist, R, t, intrinsics, inliers)
+    pairs, initial_mse = _pair_results(corners, board, rig, cams, initial_cams)
+    rms_cam = per_camera_rms(inliers)
+    metrics = {
+        "rms_px": float(rms(inliers)),
+        "n_outlier_corners": int(outliers.sum()),
+        "per_camera_rms_px": {n: float(v) for n, v in zip(names, rms_cam)},
+        "method": method,
+        "tree": [list(edge) for edge in rig.tree_names],
+        "n_sets": int(obs.n_sets),
+        "intrinsics_rms_px": {n: float(r.rms_px) for n, r in zip(names, intrinsics)},
+        "pair_mse_initial_px2": initial_mse,
+        "rejected_views": [{"camera": names[c], "set": int(k), "rms_px": float(v)} for c, k, v in rejected],
+    }
+    if factory:
+        metrics["factory_comparison"] = {
+            n: compare_intrinsics(r, *factory[n]) for n, r in zip(names, intrinsics) if n in factory
+        }
+    calibration = Calibration(board, reference, tuple(cams), tuple(pairs), metrics)
+    initial = Calibration(board, reference, tuple(initial_cams), tuple(pairs), {"method": "chained"})
+    report("done", 1.0)
+    return CalibrationRun(calibration, initial, residuals, outliers, board_R, board_t, tuple(rig.tree_names), rig.graph, intrinsics)
+
+
+def _bundle_with_view_rejection(corners, board, K0, dist0, rig, closeups, ref, fix_intrinsics, fit_k3,
+                                sigma: float = 5.0, rounds: int = 2):
+    """Bundle adjustment, then drop whole views whose RMS is an outlier among all views and refine again.
+
+    A view can be consistently off by a pixel (a small, oblique board that the detector places with a
+    bias) without any single corner looking like an outlier to the robust loss; left in, such views pull
+    the principal points and with them the camera orientations. At most a fifth of a camera's views go
+    per round, so no camera is starved.
+    """
+    from cellkit.core.calib.bundle import bundle_adjust
+    from cellkit.core.calib.intrinsics import robust_threshold
+
+    start = (K0, dist0, rig.R, rig.t, rig.board_R, rig.board_t)
+    rejected: list[tuple[int, int, float]] = []
+    for round_ in range(rounds + 1):
+        result = bundle_adjust(corners, board, *start, closeups=closeups, reference=ref,
+                               fix_intrinsics=fix_intrinsics, fit_k3=fit_k3)
+        if round_ == rounds:
+            break
+        view_rms = per_set_rms(result.residuals)
+        limit = robust_threshold(view_rms[np.isfinite(view_rms)], sigma)
+        drop = np.zeros(view_rms.shape, dtype=bool)
+        for c in range(view_rms.shape[0]):
+            over = np.flatnonzero(np.nan_to_num(view_rms[c], nan=0.0) > limit)
+            budget = int(np.isfinite(view_rms[c]).sum()) // 5
+            drop[c, over[np.argsort(-view_rms[c, over])][:budget]] = True
+        if not drop.any():
+            break
+        rejected += [(int(c), int(k), float(view_rms[c, k])) for c, k in np.argwhere(drop)]
+        corners = np.where(drop[..., None, None], np.nan, corners)
+        start = (result.K, result.dist, result.R, result.t, result.board_R, result.board_t)
+    return result, rejected
+
+
+def _cameras(obs, K, dist, R, t, intrinsics, residuals=None) -> list[CameraModel]:
+    rms_cam = per_camera_rms(residuals) if residuals is not None else [r.rms_px for r in intrinsics]
+    seen = obs.seen.sum(axis=1)
+    return [
+        CameraModel(name, tuple(obs.image_sizes[c]), np.asarray(K[c]), np.asarray(dist[c]), np.asarray(R[c]),
+                    np.asarray(t[c]), float(rms_cam[c]), int(seen[c]) + _closeup_count(obs, name))
+        for c, name in enumerate(obs.cameras)
+    ]
+
+
+def _pair_results(corners, board, rig, cams, initial_cams) -> tuple[list[PairResult], dict[str, float]]:
+    """Pair results with the final cross-camera MSE, and the same MSE for the chained start (Table 5.1)."""
+    index = {c.name: i for i, c in enumerate(cams)}
+    out, initial = [], {}
+    for pair in rig.pairs:
+        a, b = index[pair.a], index[pair.b]
+        final = cross_camera_mse(corners[a], corners[b], board, cams[a], cams[b])
+        initial[f"{pair.a}-{pair.b}"] = cross_camera_mse(corners[a], corners[b], board, initial_cams[a], initial_cams[b])
+        out.append(PairResult(pair.a, pair.b, pair.n_shared, pair.rms_px, final, pair.enabled))
+    return out, initial

@@ -1,0 +1,68 @@
+"""Plain-text calibration report (the tables a user reads after `cellkit calibrate`)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cellkit.core.calib.calibration import Calibration
+
+
+def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+    widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(header)]
+    line = lambda cells: "  ".join(c.rjust(w) for c, w in zip(cells, widths))  # noqa: E731
+    return [line(header), line(["-" * w for w in widths]), *(line(r) for r in rows)]
+
+
+def format_report(calibration: Calibration) -> str:
+    """Human-readable summary: cameras, pair table (seed Table 5.1 layout), factory comparison.
+
+    Parameters
+    ----------
+    calibration : Calibration
+
+    Returns
+    -------
+    str
+    """
+    m = calibration.metrics
+    b = calibration.board
+    board = f"board {b.cols} x {b.rows} inner corners, {b.square_mm:g} mm squares" if b else "no board"
+    out = [
+        f"cellkit calibration: {len(calibration.cameras)} cameras, {board}, "
+        f"method {m.get('method', '?')}, reference {calibration.reference}",
+        f"overall reprojection RMS {finite_or_nan(m.get('rms_px')):.3f} px",
+        "",
+        "cameras (camera centre in the world frame, mm)",
+    ]
+    rows = []
+    for cam in calibration.cameras:
+        x, y, z = cam.center
+        rows.append([cam.name, f"{cam.K[0, 0]:.2f}", f"{cam.K[1, 1]:.2f}", f"{cam.K[0, 2]:.2f}", f"{cam.K[1, 2]:.2f}",
+                     f"{cam.dist[0]:+.4f}", f"{finite_or_nan(cam.rms_px):.3f}", str(cam.n_views), f"{x:.1f}", f"{y:.1f}", f"{z:.1f}"])
+    out += _table(["camera", "fx", "fy", "cx", "cy", "k1", "rms px", "views", "X", "Y", "Z"], rows)
+    if calibration.pairs:
+        out += ["", "camera pairs (cross-camera MSE, px^2: board pose from the first camera, corners into the second)"]
+        initial = m.get("pair_mse_initial_px2", {})
+        rows = [[f"{p.a}-{p.b}", str(p.n_shared), f"{finite_or_nan(p.rms_px):.3f}",
+                 f"{finite_or_nan(initial.get(f'{p.a}-{p.b}')):.3f}", f"{finite_or_nan(p.mse_px2):.3f}", "yes" if p.enabled else "disabled"] for p in calibration.pairs]
+        out += _table(["pair", "shared", "stereo rms", "initial MSE", "final MSE", "enabled"], rows)
+    if m.get("tree"):
+        out += ["", "spanning tree: " + ", ".join(f"{a}->{b}" for a, b in m["tree"])]
+    comparison = m.get("factory_comparison")
+    if comparison:
+        out += ["", "intrinsics vs factory values (before refinement)"]
+        rows = []
+        for name, c in comparison.items():
+            rows.append([name] + [f"{c[k]['diff_pct']:+.2f}%" if isinstance(c.get(k), dict) and "diff_pct" in c[k]
+                                  else "?" for k in ("fx", "fy", "cx", "cy")])
+        out += _table(["camera", "fx", "fy", "cx", "cy"], rows)
+    return "\n".join(out)
+
+
+def finite_or_nan(value) -> float:
+    """Float of a metric that may be missing."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        return float("nan")
+    return v if np.isfinite(v) else float("nan")

@@ -1,0 +1,112 @@
+"""End-to-end calibration on synthetic rigs with known truth (projected corners, no images)."""
+
+import numpy as np
+import pytest
+
+from cellkit.core.calib.accuracy import compare_to_truth
+from cellkit.core.calib.calibration import CameraModel
+from cellkit.core.errors import BoardError, CalibrationError, DisconnectedGraphError
+from cellkit.core.calib.observations import Observations
+from cellkit.core.calib.pipeline import calibrate_rig
+from rigs import BOARD, board_poses_facing, closeup_views, ring_cameras, synthetic_rig
+
+NOISE = 0.2
+
+
+def _truth_models(rig):
+    return [CameraModel(c.name, c.image_size, c.K, c.dist, c.R, c.t) for c in rig.cameras]
+
+
+@pytest.fixture(scope="module")
+def rig():
+    rng = np.random.default_rng(7)
+    cams = ring_cameras(5)
+    R, t = board_poses_facing(BOARD, 150, rng)
+    rig = synthetic_rig(BOARD, cams, R, t, NOISE, rng)
+    closeups = {c.name: closeup_views(BOARD, c.K, c.dist, 25, NOISE, rng)[0] for c in cams}
+    obs = rig.observations
+    return rig, Observations(obs.cameras, obs.image_sizes, obs.corners, obs.set_times_ms, closeups)
+
+
+@pytest.fixture(scope="module")
+def ba_run(rig):
+    return calibrate_rig(rig[1], BOARD, method="ba")
+
+
+def test_bundle_adjustment_recovers_the_rig(rig, ba_run):
+    # 0.2 px noise, 175 x 75 mm board at ~1 m: a principal-point error of ~1 px (0.09 deg) is what the
+    # data supports, so these bounds are about twice what a correct solver reaches here.
+    errors = compare_to_truth(ba_run.calibration, _truth_models(rig[0]))
+    initial = compare_to_truth(ba_run.initial, _truth_models(rig[0]))
+    assert max(e.rotation_deg for e in errors) < 0.2
+    assert max(e.translation_mm for e in errors) < 6.0
+    assert max(e.focal_pct for e in errors) < 0.3
+    assert sum(e.translation_mm for e in errors) < sum(e.translation_mm for e in initial)
+    # residual RMS of a correct model sits at the noise floor: sigma * sqrt(2) per corner, less the fitted dof
+    assert ba_run.calibration.metrics["rms_px"] == pytest.approx(NOISE * np.sqrt(2), rel=0.1)
+
+
+def test_run_carries_metrics_pairs_and_tree(ba_run):
+    cal = ba_run.calibration
+    assert cal.reference == "cam1"
+    np.testing.assert_allclose(cal.camera("cam1").R, np.eye(3), atol=1e-12)
+    assert set(cal.metrics["per_camera_rms_px"]) == set(cal.names)
+    assert len(ba_run.tree) == len(cal.names) - 1
+    enabled = [p for p in cal.pairs if p.enabled]
+    # the seed's cross-camera MSE (single-view PnP pose carried into the other camera) drops with refinement
+    initial = cal.metrics["pair_mse_initial_px2"]
+    assert enabled and all(np.isfinite(p.mse_px2) for p in enabled)
+    assert np.mean([p.mse_px2 for p in enabled]) < np.mean([initial[f"{p.a}-{p.b}"] for p in enabled])
+    assert ba_run.residuals.shape == (5, 150, BOARD.n_corners, 2)
+
+
+def test_reference_camera_is_the_world_frame(rig):
+    run = calibrate_rig(rig[1], BOARD, reference="cam3")
+    np.testing.assert_allclose(run.calibration.camera("cam3").t, 0, atol=1e-9)
+    errors = compare_to_truth(run.calibration, _truth_models(rig[0]))
+    assert max(e.translation_mm for e in errors) < 6.0
+
+
+def test_nan_and_inf_corners_drop_only_those_corners(rig):
+    obs = rig[1]
+    corners = obs.corners.copy()
+    seen = np.argwhere(np.isfinite(corners).all(axis=(-1, -2)))
+    (c, s), (c2, s2) = seen[3], seen[8]
+    corners[c, s, 5] = [np.inf, np.nan]     # one bad corner: the other 27 still count
+    corners[c2, s2, 3:] = np.nan            # too few corners left: the view goes
+    bad = Observations(obs.cameras, obs.image_sizes, corners, obs.set_times_ms, obs.closeups)
+    run = calibrate_rig(bad, BOARD)
+    assert np.isnan(run.residuals[c, s, 5]).all()
+    assert np.isfinite(np.delete(run.residuals[c, s], 5, axis=0)).all()
+    assert np.isnan(run.residuals[c2, s2]).all()
+
+
+def test_one_camera_only_is_refused(rig):
+    obs = rig[1]
+    one = Observations(obs.cameras[:1], obs.image_sizes[:1], obs.corners[:1], obs.set_times_ms)
+    with pytest.raises(CalibrationError, match="only one camera"):
+        calibrate_rig(one, BOARD)
+
+
+def test_camera_that_never_sees_the_board_is_named(rig):
+    obs = rig[1]
+    corners = obs.corners.copy()
+    corners[2] = np.nan
+    blind = Observations(obs.cameras, obs.image_sizes, corners, obs.set_times_ms)
+    with pytest.raises(CalibrationError, match="camera 'cam3' never sees the whole board"):
+        calibrate_rig(blind, BOARD)
+
+
+def test_disconnected_graph_names_components(rig):
+    obs = rig[1]
+    cut = frozenset((a, b) for a in ("cam1", "cam2") for b in ("cam3", "cam4", "cam5"))
+    with pytest.raises(DisconnectedGraphError) as info:
+        calibrate_rig(obs, BOARD, disabled_pairs=cut | {("cam1", "cam2")} - {("cam1", "cam2")})
+    assert sorted(map(sorted, info.value.components)) == [["cam1", "cam2"], ["cam3", "cam4", "cam5"]]
+
+
+def test_ambiguous_board_refused(rig):
+    from cellkit.core.calib.board import Board
+
+    with pytest.raises(BoardError, match="half turn"):
+        calibrate_rig(rig[1], Board(6, 4, 25.0))
