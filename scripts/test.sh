@@ -1,10 +1,50 @@
 #!/usr/bin/env bash
-# Install cellkit with its test dependencies (and Debian's Chromium for the browser tests), then run
-# the whole test suite. Extra arguments go to pytest.
+# Run the whole test suite in a virtual environment built from the lock file.
+#
+#   bash scripts/test.sh [PYTEST ARGS]          .venv/ from requirements/lock.txt (created when missing)
+#   bash scripts/test.sh --fresh [PYTEST ARGS]  the same, .venv/ rebuilt from scratch first (what CI does)
+#   bash scripts/test.sh --latest [--relock] [PYTEST ARGS]
+#                                               .venv-latest/ rebuilt with the newest releases of every
+#                                               dependency, to see breakage before users do; with
+#                                               --relock a passing run rewrites requirements/lock.txt
+#
+# Debian's Chromium is installed for the browser tests when /usr/bin/chromium is missing.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-python3 -m pip install --quiet --disable-pip-version-check -e '.[test]'
+LOCK=requirements/lock.txt
+venv=${CELLKIT_VENV:-.venv}
+mode=lock fresh=0 relock=0
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --fresh) fresh=1 ;;
+    --latest) mode=latest fresh=1 venv=${CELLKIT_VENV:-.venv-latest} ;;
+    --relock) relock=1 ;;
+    *) break ;;
+  esac
+  shift
+done
+if [ "$relock" = 1 ] && [ "$mode" != latest ]; then
+  echo "--relock refreshes the lock from a passing --latest run: use --latest --relock" >&2; exit 2
+fi
+
+if [ "$fresh" = 1 ]; then rm -rf "$venv"; fi
+if [ ! -x "$venv/bin/python" ]; then
+  echo "building the test environment in $venv ($mode)"
+  python3 -m venv "$venv"
+fi
+py="$venv/bin/python"
+pip_quiet=(--quiet --disable-pip-version-check)
+if [ "$mode" = lock ]; then
+  "$py" -m pip install "${pip_quiet[@]}" "$(grep -E '^pip==' "$LOCK")"
+  "$py" -m pip install "${pip_quiet[@]}" -c "$LOCK" -e '.[test]'
+else
+  "$py" -m pip install "${pip_quiet[@]}" --upgrade pip
+  "$py" -m pip install "${pip_quiet[@]}" --upgrade --upgrade-strategy eager -e '.[test]'
+  "$py" -m pip list --format=freeze | grep -iE '^(pytest|pytest-playwright|playwright|panel|bokeh|numpy|opencv-python-headless)=' \
+    | tr '\n' ' ' && echo
+fi
+
 if [ ! -x /usr/bin/chromium ]; then
   echo "installing Debian's chromium for the browser tests"
   if [ "$(id -u)" = 0 ]; then SUDO=""; else SUDO="sudo"; fi
@@ -14,4 +54,16 @@ fi
 tmp=$(mktemp -d)
 export XDG_CACHE_HOME="$tmp/cache" MPLCONFIGDIR="$tmp/mpl" PYVISTA_OFF_SCREEN=true \
        VTK_DEFAULT_OPENGL_WINDOW=vtkEGLRenderWindow OMP_NUM_THREADS=1
-python3 -m pytest "$@"
+"$py" -m pytest "$@"
+
+if [ "$relock" = 1 ]; then
+  {
+    echo "# Exact versions the whole suite passed with (Linux x86_64, $("$py" -c 'import platform; print("Python", platform.python_version())'))."
+    echo "# Used as pip constraints by scripts/test.sh, .ci/run and the README's quick start."
+    echo "# Refresh on purpose: bash scripts/test.sh --latest --relock (rewrites this file after a passing run)."
+    "$py" -m pip --disable-pip-version-check list --format=freeze | grep -iE '^pip=='
+    "$py" -m pip --disable-pip-version-check freeze --exclude-editable | grep -viE '^(pip|cellkit)=='
+  } > "$LOCK.new"
+  mv "$LOCK.new" "$LOCK"
+  echo "wrote $LOCK"
+fi

@@ -10,7 +10,7 @@ import urllib.request
 from pathlib import Path
 
 import pytest
-from ui_support import ConsoleLog, clear_store, free_port, screenshot, wait_for
+from ui_support import ConsoleLog, clear_store, free_port, listens, screenshot, wait_for
 
 from cellkit.io.store import DecisionStore
 
@@ -29,9 +29,9 @@ def app_url(rig_session):
     port = free_port()
     pn.serve({"/": lambda: calibrate_app(rig_session, poll_ms=300)}, port=port, address="127.0.0.1", threaded=True,
              show=False, websocket_origin=[f"127.0.0.1:{port}"])
-    url = f"http://127.0.0.1:{port}/"
-    wait_for(lambda: _answers(url), timeout=20, what="the server to listen")
-    return url
+    # a TCP connect, not a GET of "/": a GET builds a whole page, which takes seconds on a loaded machine
+    wait_for(lambda: listens(port), timeout=20, what="the server to listen")
+    return f"http://127.0.0.1:{port}/"
 
 
 def _answers(url: str) -> bool:
