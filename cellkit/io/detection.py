@@ -23,8 +23,9 @@ from cellkit.core.calib.detect import (CHEAP_PASSES, CLOSEUP_PASSES, THOROUGH_PA
 from cellkit.core.errors import BoardError, InputError
 from cellkit.core.calib.observations import Observations
 from cellkit.core.calib.sync import set_times, synchronise
-from cellkit.io.detection_cache import DetectionCache, frame_key, summarize_detections, write_detections
+from cellkit.io.detection_cache import CACHE_NAME, DetectionCache, frame_key, summarize_detections, write_detections
 from cellkit.io.images import load_gray
+from cellkit.io.paths import refuse_outside
 
 Progress = Callable[[int, int], None]
 __all__ = ["SessionDetections", "detect_session", "build_observations", "require_board_seen",
@@ -162,11 +163,13 @@ def detect_session(session, board: Board, *, executor: Executor | None = None, p
         Called as batches finish; ``total`` grows once when the thorough pass is scheduled.
     cache : bool
         Reuse and update ``SESSION/.cellkit/detections.json`` (keyed by file path, size, mtime and board
-        size); a corrupt cache is ignored and rebuilt.
+        size); a corrupt cache is ignored and rebuilt, one behind a link outside the session is not used.
 
     Returns
     -------
     SessionDetections
+        A capture that is (or lies behind) a link pointing outside ``session.root``, or a broken one, is
+        never opened: it is flagged like an unreadable image, with the message of `refuse_outside`.
 
     Raises
     ------
@@ -180,10 +183,16 @@ def detect_session(session, board: Board, *, executor: Executor | None = None, p
     cams = tuple(session.cameras)
     views = [("frames", c, i, f) for c in cams for i, f in enumerate(session.frames[c])]
     views += [("closeups", c, i, f) for c in cams for i, f in enumerate(session.closeups.get(c, ()))]
+    cache = cache and refuse_outside(session.state_dir / CACHE_NAME, session.root) is None
     store = DetectionCache.open(session.state_dir, enabled=cache)
     results: dict[tuple[str, str, int], tuple] = {}
     keys = {}
     for kind, cam, i, frame in views:
+        refused = refuse_outside(frame.path, session.root)
+        if refused:  # the session reader skips these; a Session made otherwise must not reach outside either
+            results[(kind, cam, i)] = (None, None, refused)
+            keys[(kind, cam, i)] = None
+            continue
         keys[(kind, cam, i)] = key = frame_key(frame, board)
         hit = store.get(key) if key is not None else None
         if hit is not None:
@@ -311,8 +320,13 @@ def require_board_seen(detections: SessionDetections, board: Board | None = None
         if n_frames + n_close:
             continue
         frames = list(detections.frames[cam]) + list(detections.closeup_frames.get(cam, ()))
+        flagged = ([detections.frames[cam][i] for (c, i) in detections.errors if c == cam]
+                   + [detections.closeup_frames[cam][i] for (c, i) in detections.closeup_errors
+                      if c == cam and cam in detections.closeup_frames])
+        flagged_ids = {(f.path, f.video_index) for f in flagged}  # an unreadable or refused view gives no hint
+        readable = [f for f in frames if (f.path, f.video_index) not in flagged_ids]
         hint = None
-        for frame in frames[:: max(len(frames) // 3, 1)][:3]:  # a few images spread over the capture
+        for frame in readable[:: max(len(readable) // 3, 1)][:3]:  # a few images spread over the capture
             try:
                 hint = diagnose_board(load_gray(frame), board)
             except InputError:

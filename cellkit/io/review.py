@@ -1,7 +1,8 @@
 """A review session: the session folder, its cached detections, the decision store, calibration runs.
 
 Thin: it delegates to `cellkit.io.session`, `cellkit.io.detection`, `cellkit.core.calib.pipeline` and the
-exporters, and keeps every file it touches inside the session folder.
+exporters, and keeps every file it touches inside the session folder (`cellkit.io.paths.refuse_outside`
+decides which paths of the session may be read).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from cellkit.core.calib.board import Board
 from cellkit.core.errors import InputError
 from cellkit.core.calib.observations import Observations
 from cellkit.io.images import load_color
+from cellkit.io.paths import refuse_outside
 from cellkit.io.session import Frame, Session, read_session
 from cellkit.io.store import DecisionStore, Decisions
 
@@ -142,8 +144,9 @@ class ReviewSession:
                 self._images.move_to_end(key)
                 return self._images[key]
         frame = self.frame(camera, set_index)
-        if not _inside(frame.path, self.root):
-            raise InputError(f"{frame.path}: outside the session folder {self.root}; not read")
+        refused = refuse_outside(frame.path, self.root)
+        if refused:
+            raise InputError(refused)
         image = load_color(frame)
         with self._lock:
             self._images[key] = image
@@ -203,16 +206,21 @@ class ReviewSession:
             run_id = int(runs[-1]["id"])
             path = self._run_path(run_id)
             try:
+                _require_inside(path, self.root)
                 calibration = read_calibration(path)
             except (InputError, OSError, ValueError) as exc:
                 return None, f"The last calibration (run {run_id}) cannot be read ({exc}); calibrate again."
             try:
+                _require_inside(path.with_suffix(".npz"), self.root)
                 arrays = read_run_arrays(path.with_suffix(".npz"), self.observations.corners.shape)
             except (InputError, OSError, ValueError) as exc:
                 return (_stored(calibration, {}, run_id, path),
                         f"Run {run_id}: its residuals cannot be read ({exc}); calibrate again to see them.")
             return _stored(calibration, arrays, run_id, path), ""
         path = self.root / "calibration.json"
+        refused = refuse_outside(path, self.root)
+        if refused:
+            return None, f"{refused}; calibrate to make a new one."
         if not path.is_file():
             return None, ""
         try:
@@ -315,8 +323,8 @@ def view_tables(session: Session, detections) -> tuple[dict, dict]:
     return quality, flags
 
 
-def _inside(path: Path, root: Path) -> bool:
-    try:
-        return Path(path).resolve().is_relative_to(Path(root).resolve())
-    except OSError:
-        return False
+def _require_inside(path: Path, root: Path) -> None:
+    """InputError (with the message of `refuse_outside`) when ``path`` may not be read as part of ``root``."""
+    refused = refuse_outside(path, root)
+    if refused:
+        raise InputError(refused)

@@ -14,6 +14,7 @@ import numpy as np
 from cellkit.core.calib.board import Board
 from cellkit.core.errors import InputError
 from cellkit.io.images import IMAGE_SUFFIXES, VIDEO_SUFFIXES
+from cellkit.io.paths import refuse_outside
 
 CONFIG_NAME = "cellkit.toml"
 RESERVED_DIRS = frozenset({"intrinsics", ".cellkit", "calibration", "KP"})
@@ -54,7 +55,8 @@ class Session:
     factory : dict of str -> (K (3, 3), dist (5,))
         Factory intrinsics per camera from ``cellkit.toml``.
     warnings : tuple of str
-        Things worth telling the user that did not stop reading (ignored files...).
+        Things worth telling the user that did not stop reading (ignored files, links that point
+        outside the session folder or to nothing: those are never read).
     """
 
     root: Path
@@ -73,9 +75,34 @@ class Session:
         return self.root / ".cellkit"
 
 
-def read_config(root: Path) -> dict:
-    """Parse ``SESSION/cellkit.toml`` (empty dict when absent); InputError naming the file when malformed."""
+def read_config(root: Path, warnings: list[str] | None = None) -> dict:
+    """Parse ``SESSION/cellkit.toml``.
+
+    Parameters
+    ----------
+    root : Path
+        The session folder.
+    warnings : list of str, optional
+        Where to say that the file is a link outside the session (or a broken one) and is not read;
+        without it that is an InputError.
+
+    Returns
+    -------
+    dict
+        Empty when the file is absent or not read.
+
+    Raises
+    ------
+    InputError
+        Malformed TOML (naming the file), or a refused link when ``warnings`` is None.
+    """
     path = root / CONFIG_NAME
+    problem = refuse_outside(path, root)
+    if problem:
+        if warnings is None:
+            raise InputError(problem)
+        warnings.append(problem)
+        return {}
     if not path.exists():
         return {}
     try:
@@ -110,8 +137,12 @@ def _factory_from(config: dict, path: Path) -> dict:
     return factory
 
 
-def _timestamps_csv(folder: Path) -> dict[str, float]:
+def _timestamps_csv(folder: Path, root: Path, warnings: list[str]) -> dict[str, float]:
     path = folder / "timestamps.csv"
+    problem = refuse_outside(path, root)
+    if problem:
+        warnings.append(problem)
+        return {}
     if not path.exists():
         return {}
     times = {}
@@ -124,11 +155,17 @@ def _timestamps_csv(folder: Path) -> dict[str, float]:
     return times
 
 
-def _image_frames(camera: str, folder: Path, warnings: list[str]) -> tuple[Frame, ...]:
-    csv_times = _timestamps_csv(folder)
-    frames = []
+def _image_frames(camera: str, folder: Path, root: Path, warnings: list[str]) -> tuple[Frame, ...]:
+    csv_times = _timestamps_csv(folder, root, warnings)
+    frames, refused = [], []
     for path in sorted(folder.iterdir()):
-        if path.is_dir() or path.name.startswith(".") or path.name == "timestamps.csv":
+        if path.name.startswith(".") or path.name == "timestamps.csv":
+            continue
+        problem = refuse_outside(path, root)
+        if problem:
+            refused.append(problem)
+            continue
+        if path.is_dir():
             continue
         if path.suffix.lower() not in IMAGE_SUFFIXES:
             warnings.append(f"{path}: ignored (not an image file: expected {', '.join(sorted(IMAGE_SUFFIXES))})")
@@ -145,7 +182,9 @@ def _image_frames(camera: str, folder: Path, warnings: list[str]) -> tuple[Frame
                 ) from None
         frames.append(Frame(camera, time_ms, path))
     if not frames:
-        raise InputError(f"{folder}: camera folder '{camera}' holds no images")
+        raise InputError(f"{folder}: camera folder '{camera}' holds no images"
+                         + "".join(f"; {why}" for why in refused[:3]))
+    warnings.extend(refused)
     return tuple(sorted(frames, key=lambda f: f.time_ms))
 
 
@@ -165,16 +204,24 @@ def _video_frames(camera: str, path: Path) -> tuple[Frame, ...]:
     return tuple(Frame(camera, i * period, path, i) for i in range(count))
 
 
-def _discover_cameras(root: Path) -> dict[str, Path]:
-    found = {}
+def _discover_cameras(root: Path, warnings: list[str]) -> tuple[dict[str, Path], dict[str, str]]:
+    """Camera sources in ``root`` by name, and the refused links (name -> why) that would have been one."""
+    found, refused = {}, {}
     for path in sorted(root.iterdir()):
         if path.name.startswith(".") or path.name in RESERVED_DIRS:
+            continue
+        problem = refuse_outside(path, root)
+        if problem:  # a folder, a video or a broken link: what would have been a camera (stat only)
+            video = path.suffix.lower() in VIDEO_SUFFIXES and not path.is_dir()
+            if video or path.is_dir() or not path.exists():
+                warnings.append(problem)
+                refused[path.stem if video else path.name] = problem
             continue
         if path.is_dir() and any(p.suffix.lower() in IMAGE_SUFFIXES for p in path.iterdir()):
             found[path.name] = path
         elif path.is_file() and path.suffix.lower() in VIDEO_SUFFIXES:
             found[path.stem] = path
-    return found
+    return found, refused
 
 
 def read_session(root: str | Path) -> Session:
@@ -189,6 +236,8 @@ def read_session(root: str | Path) -> Session:
     Returns
     -------
     Session
+        Nothing outside the session folder is read: a file or folder that is a link pointing outside it
+        (or to nothing) is skipped with a warning naming the link and its target (`refuse_outside`).
 
     Raises
     ------
@@ -199,32 +248,45 @@ def read_session(root: str | Path) -> Session:
     root = Path(root)
     if not root.is_dir():
         raise InputError(f"{root}: the session folder does not exist")
-    config = read_config(root)
+    warnings: list[str] = []
+    config = read_config(root, warnings)
     config_path = root / CONFIG_NAME
     rig = config.get("rig", {})
-    discovered = _discover_cameras(root)
+    discovered, refused = _discover_cameras(root, warnings)
     names = list(rig.get("cameras") or discovered)
     if not names:
-        raise InputError(f"{root}: no camera folders with images and no videos found")
-    warnings: list[str] = []
+        raise InputError(f"{root}: no camera folders with images and no videos found"
+                         + "".join(f"; {why}" for why in refused.values()))
     frames = {}
     for name in names:
         source = discovered.get(name)
         if source is None:
+            if name in refused:
+                raise InputError(f"{config_path}: camera '{name}' is listed but {refused[name]}")
             folder = root / name
             if folder.is_dir():
                 raise InputError(f"{folder}: camera folder '{name}' holds no images")
             raise InputError(f"{config_path}: camera '{name}' is listed but {folder} does not exist")
-        frames[name] = _video_frames(name, source) if source.is_file() else _image_frames(name, source, warnings)
+        frames[name] = (_video_frames(name, source) if source.is_file()
+                        else _image_frames(name, source, root, warnings))
     for path in sorted(root.iterdir()):
-        if (path.is_dir() and path.name not in discovered and path.name not in names
+        if (path.is_dir() and path.name not in discovered and path.name not in names and path.name not in refused
                 and not path.name.startswith(".") and path.name not in RESERVED_DIRS):
             warnings.append(f"{path}: ignored (the folder holds no images, so it is not used as a camera)")
     closeups = {}
     for name in names:
         folder = root / "intrinsics" / name
-        if folder.is_dir():
-            paths = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        problem = refuse_outside(folder, root)
+        if problem:
+            warnings.append(problem)
+        elif folder.is_dir():
+            paths = []
+            for p in sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES):
+                problem = refuse_outside(p, root)
+                if problem:
+                    warnings.append(problem)
+                else:
+                    paths.append(p)
             closeups[name] = tuple(Frame(name, float("nan"), p) for p in paths)
     reference = rig.get("reference")
     if reference is not None and reference not in names:
@@ -241,5 +303,5 @@ def read_session(root: str | Path) -> Session:
         reference=reference,
         sync_tolerance_ms=tolerance,
         factory=_factory_from(config, config_path),
-        warnings=tuple(warnings),
+        warnings=tuple(dict.fromkeys(warnings)),  # a link above several paths is named once
     )

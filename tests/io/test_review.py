@@ -57,8 +57,23 @@ def test_images_outside_the_session_folder_are_not_read(tmp_path, root):
     shutil.move(first, outside)
     first.symlink_to(outside)
     rv = ReviewSession.open(copy)
-    with pytest.raises(InputError, match="outside the session folder"):
+    assert f"{first}: not read (a link to {outside}, outside the session folder {copy})" in rv.session.warnings
+    assert first not in {f.path for f in rv.session.frames["cam2"]}
+    with pytest.raises(LookupError):  # skipped by the reader: set 0 has no cam2 capture
         rv.image("cam2", 0)
+    second = rv.frame("cam2", 1).path  # a file swapped for a link after opening is refused as well
+    shutil.move(second, tmp_path / "second.png")
+    second.symlink_to(tmp_path / "second.png")
+    with pytest.raises(InputError, match=rf"{second.name}: not read \(a link to .*outside the session folder"):
+        rv.image("cam2", 1)
+
+
+def test_a_calibration_json_linked_outside_is_not_read(tmp_path, root):
+    copy = shutil.copytree(root, tmp_path / "cell", ignore=shutil.ignore_patterns(".cellkit"))
+    (tmp_path / "other.json").write_text("{}")
+    (copy / "calibration.json").symlink_to(tmp_path / "other.json")
+    stored, note = ReviewSession.open(copy).latest_run()
+    assert stored is None and note.startswith(f"{copy / 'calibration.json'}: not read (a link to")
 
 
 def test_a_folder_without_a_board_is_refused(tmp_path):
