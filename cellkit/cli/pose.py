@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 import sys
 from pathlib import Path
 
@@ -126,35 +125,44 @@ def _read_any_calibration(path: str):
     return read_calibration(p)
 
 
-def _match_cameras(kp_cameras: list[str], calibration) -> list:
-    """Calibration camera per keypoint camera: same name, or same name without punctuation (cam01 ~ cam_01)."""
-    norm = lambda n: re.sub(r"[^a-z0-9]", "", n.lower())  # noqa: E731
-    by_norm = {norm(c.name): c for c in calibration.cameras}
-    out = []
-    for name in kp_cameras:
-        cam = next((c for c in calibration.cameras if c.name == name), None) or by_norm.get(norm(name))
-        if cam is None:
-            raise InputError(f"keypoint camera {name!r} is not in the calibration (cameras: {', '.join(calibration.names)})")
-        out.append(cam)
-    return out
+def _match_cameras(kp_cameras: list[str], calibration, camera_map: str | None = None) -> list:
+    """Calibration camera per keypoint camera (`cellkit.core.people.camera_pairing`); prints a pairing
+    that did not go by name."""
+    from cellkit.core.people.camera_pairing import BY_NAME, CameraPairingError, pair_cameras, parse_camera_map
+
+    try:
+        mapping = parse_camera_map(camera_map) if camera_map is not None else None
+        pairing = pair_cameras(kp_cameras, calibration.names, mapping)
+    except CameraPairingError as exc:
+        raise InputError(f"--cameras: {exc}" if camera_map is not None else f"{exc} with --cameras") from None
+    if pairing.method != BY_NAME:
+        print(f"cameras paired by {pairing.method}: {pairing.describe()}")
+    return [calibration.camera(name) for name in pairing.calibration_names]
 
 
 def run_lift(args) -> int:
     from cellkit.core.people.lifting import lift_clip, reprojection_errors
+    from cellkit.core.triangulate import REJECT_THRESHOLD_PX
     from cellkit.io.keypoints import read_selection, write_joints_json, write_trc
 
+    threshold = REJECT_THRESHOLD_PX if args.reproj_threshold is None else args.reproj_threshold
+    if not threshold >= 0:
+        raise InputError(f"--reproj-threshold must be >= 0 px (0 = no view rejection), got {threshold:g}")
     folder, cameras, frames, kp = _operator(args, openpose18=False)
     calibration = _read_any_calibration(args.calibration)
-    models = _match_cameras(cameras, calibration)
+    models = _match_cameras(cameras, calibration, args.cameras)
     selection = None
     if args.selection:
         sel_cameras, chosen = read_selection(args.selection)
         selection = np.array([[c in chosen.get(f, set(cameras)) for c in cameras] for f in frames])
     lifted = lift_clip(models, kp, selection, optimise=not args.no_optimise, min_confidence=args.min_confidence,
-                       bones=folder.schema.bones)
-    err = reprojection_errors(models, lifted.joints, kp, args.min_confidence)
+                       reproj_threshold_px=threshold, bones=folder.schema.bones)
+    err = np.where(lifted.rejected, np.nan, reprojection_errors(models, lifted.joints, kp, args.min_confidence))
+    rejected = (f"{int(lifted.rejected.sum())} views rejected (joint's mean reprojection over "
+                f"{threshold:g} px)" if threshold > 0 else "view rejection off")
     print(f"{len(frames)} frames, {kp.shape[2]} joints ({folder.schema.name}): reprojection {np.nanmean(err):.2f} px mean, "
-          f"{np.nanmedian(err):.2f} px median; {int(lifted.fell_back.sum())} joints fell back to every confident view; "
+          f"{np.nanmedian(err):.2f} px median over the views used; {rejected}; "
+          f"{int(lifted.fell_back.sum())} joints fell back to every confident view; "
           f"{int(np.isnan(lifted.joints).any(-1).sum())} joints not lifted")
     out = Path(args.out)
     if out.suffix == ".trc":
@@ -223,5 +231,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     lf.add_argument("--out", required=True, help="output .json or .trc")
     lf.add_argument("--no-optimise", action="store_true", help="weighted DLT only, no clip optimisation")
     lf.add_argument("--min-confidence", type=float, default=0.3)
+    lf.add_argument("--cameras", default=None, metavar="KP_NAME=CALIB_NAME,...",
+                    help="which calibration camera each keypoint camera is (default: by name; when the names "
+                         "differ and the counts match, by sorted order, printed)")
+    lf.add_argument("--reproj-threshold", type=float, default=None, metavar="PX",
+                    help="per joint, leave out views while the mean reprojection error of its views is over PX "
+                         "and more than two remain; a joint still over it is not lifted by the DLT "
+                         "(default 15, Pose2Sim's; 0 = every confident view)")
     lf.add_argument("--rate", type=float, default=30.0, help="frame rate for TRC times (default 30)")
     lf.set_defaults(func=run_lift)

@@ -70,6 +70,36 @@ def camera_center(R: np.ndarray, t: np.ndarray) -> np.ndarray:
     return -R.T @ t
 
 
+def fit_rigid(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares rigid transform (Kabsch, no scale) taking ``source`` points onto ``target`` points.
+
+    Parameters
+    ----------
+    source, target : ndarray, shape (..., 3)
+        Corresponding points, e.g. (F, J, 3) joints of two reconstructions, mm; pairs with a NaN in
+        either are left out.
+
+    Returns
+    -------
+    R : ndarray, shape (3, 3)
+    t : ndarray, shape (3,)
+        ``target ~ source @ R.T + t``.
+    """
+    a = np.asarray(source, dtype=np.float64).reshape(-1, 3)
+    b = np.asarray(target, dtype=np.float64).reshape(-1, 3)
+    if a.shape != b.shape:
+        raise ValueError(f"source and target must have the same shape, got {a.shape} and {b.shape}")
+    ok = np.isfinite(a).all(axis=1) & np.isfinite(b).all(axis=1)
+    if ok.sum() < 3:
+        raise ValueError(f"a rigid fit needs at least 3 point pairs finite in both, got {int(ok.sum())}")
+    a, b = a[ok], b[ok]
+    ca, cb = a.mean(axis=0), b.mean(axis=0)
+    U, _, Vt = np.linalg.svd((a - ca).T @ (b - cb))
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
+    R = Vt.T @ D @ U.T
+    return R, cb - R @ ca
+
+
 def distort_normalized(xy: np.ndarray, dist: np.ndarray) -> np.ndarray:
     """Apply OpenCV's radial-tangential model to normalised image coordinates.
 

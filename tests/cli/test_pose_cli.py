@@ -68,10 +68,66 @@ def test_predict_with_fewer_cameras_than_trained(people, tmp_path, capsys):
 
 def test_lift_pose2sim_with_qualisys_calibration(tmp_path, capsys):
     out = tmp_path / "p2s.trc"
-    assert main(["lift", "--keypoints", str(SAMPLE / "pose2sim_trial" / "pose-associated"), "--calibration",
-                 str(SAMPLE / "pose2sim_calibration" / "Calib_qualisys.toml"), "--no-optimise", "--out", str(out)]) == 0
+    args = ["lift", "--keypoints", str(SAMPLE / "pose2sim_trial" / "pose-associated"), "--calibration",
+            str(SAMPLE / "pose2sim_calibration" / "Calib_qualisys.toml"), "--no-optimise", "--out", str(out)]
+    assert main(args + ["--reproj-threshold", "0"]) == 0                  # every confident view: the reference
     text = capsys.readouterr().out
-    assert "reprojection 13.6" in text and "12.3" in text and "body25b" in text
+    assert "reprojection 13.6" in text and "12.3" in text and "body25b" in text and "view rejection off" in text
+    assert "cameras paired" not in text                                    # cam01 ~ cam_01: by name, nothing to say
+    assert main(args) == 0                                                 # default: views over 15 px left out
+    text = capsys.readouterr().out
+    assert "reprojection 9.8" in text and "9.2" in text and "views rejected (joint's mean reprojection over 15 px)" in text
+    assert "22 joints not lifted" in text                                  # 4 unseen + 18 whose last two views disagree
+
+
+def _first_frames(tmp_path, n=10, cameras=("cam01", "cam02", "cam03", "cam04")):
+    """A copy of the first ``n`` frames of Pose2Sim's keypoints (camNN_json/camNN.NNNN.json)."""
+    kp = tmp_path / "KP"
+    for cam in cameras:
+        (kp / f"{cam}_json").mkdir(parents=True)
+        for f in range(n):
+            name = f"{cam}_json/{cam}.{f:04d}.json"
+            shutil.copy(SAMPLE / "pose2sim_trial" / "pose-associated" / name, kp / name)
+    return kp
+
+
+def test_lift_pose2sim_keypoints_with_pose2sim_calibration_pairs_by_sorted_order(tmp_path, cli):
+    """Pose2Sim's demo: keypoints of cam01..cam04, its calibration names int_cam01_img..int_cam04_img."""
+    kp = _first_frames(tmp_path)
+    calib = SAMPLE / "pose2sim_calibration" / "Calib_scene.toml"
+    rc, out, err = cli("lift", "--keypoints", kp, "--calibration", calib, "--out", tmp_path / "scene.json")
+    assert rc == 0, err
+    assert ("cameras paired by sorted order: cam01 -> int_cam01_img, cam02 -> int_cam02_img, "
+            "cam03 -> int_cam03_img, cam04 -> int_cam04_img") in out
+    assert "10 frames, 25 joints (body25b)" in out
+    doc = json.loads((tmp_path / "scene.json").read_text())
+    assert len(doc["frames"]) == 10 and doc["frames"][0]["joints"][0] is not None
+    # an explicit map is used as given (and printed); a swapped pair makes the views disagree everywhere
+    rc, out, err = cli("lift", "--keypoints", kp, "--calibration", calib, "--no-optimise", "--out", tmp_path / "s.trc",
+                       "--cameras", "cam01=int_cam02_img,cam02=int_cam01_img,cam03=int_cam03_img,cam04=int_cam04_img")
+    assert rc == 0, err
+    assert "cameras paired by explicit map: cam01 -> int_cam02_img, cam02 -> int_cam01_img" in out
+
+
+def test_lift_camera_pairing_errors(tmp_path, cli):
+    kp = _first_frames(tmp_path, n=2)
+    calib = SAMPLE / "pose2sim_calibration" / "Calib_scene.toml"
+    base = ("lift", "--keypoints", kp, "--calibration", calib, "--no-optimise", "--out", tmp_path / "x.trc")
+    rc, _, err = cli(*base, "--cameras", "cam01=int_cam01_img,cam02")
+    assert rc == 2 and "--cameras: camera map entry 'cam02' is not KP_NAME=CALIB_NAME" in err
+    rc, _, err = cli(*base, "--cameras", "cam01=int_cam09_img")
+    assert rc == 2 and "camera map entry cam01=int_cam09_img: 'int_cam09_img' is not a calibration camera" in err
+    rc, _, err = cli(*base, "--cameras", "cam07=int_cam01_img")
+    assert rc == 2 and "'cam07' is not a keypoint camera (keypoint cameras: cam01, cam02, cam03, cam04)" in err
+    rc, _, err = cli(*base, "--cameras", "cam01=int_cam01_img")
+    assert rc == 2 and "cam02, cam03, cam04 are not in the camera map" in err
+    rc, _, err = cli(*base, "--reproj-threshold", "-1")
+    assert rc == 2 and "--reproj-threshold must be >= 0 px" in err
+    three = _first_frames(tmp_path / "three", n=2, cameras=("cam01", "cam02", "cam03"))
+    rc, _, err = cli("lift", "--keypoints", three, "--calibration", calib, "--no-optimise", "--out", tmp_path / "y.trc")
+    assert rc == 2 and "cam01, cam02, cam03 are not in the calibration and the counts differ" in err
+    assert "4 calibration cameras: int_cam01_img" in err and "with --cameras" in err
+    assert not (tmp_path / "x.trc").exists() and not (tmp_path / "y.trc").exists()
 
 
 def test_pose_on_video_and_bad_inputs(tmp_path, capsys):

@@ -15,7 +15,7 @@ from scipy.sparse import lil_matrix
 
 from cellkit.core.errors import CellkitError
 from cellkit.core.people.keypoints import OPENPOSE18, normalise_missing
-from cellkit.core.triangulate import triangulate_weighted, undistort_pixels
+from cellkit.core.triangulate import REJECT_THRESHOLD_PX, triangulate_rejecting, undistort_pixels
 
 
 class LiftingError(CellkitError):
@@ -29,16 +29,21 @@ class Lifted:
     Parameters
     ----------
     joints : ndarray (F, J, 3), mm
-        NaN where no two confident views saw the joint.
+        NaN where no two confident views saw the joint, or (`triangulate_clip`) its views could not be
+        brought under the reprojection threshold.
     n_views : ndarray (F, J) int
-        Views used per joint.
+        Views used per joint (after rejection).
     fell_back : ndarray (F, J) bool
         The selected views were not enough and every confident view was used instead.
+    rejected : ndarray (C, F, J) bool
+        Confident (and chosen) views left out of the joint because the views disagreed by more than the
+        reprojection threshold (every view of a joint that could not be resolved: NaN in ``joints``).
     """
 
     joints: np.ndarray
     n_views: np.ndarray
     fell_back: np.ndarray
+    rejected: np.ndarray
 
 
 def _check(cameras, keypoints) -> np.ndarray:
@@ -49,8 +54,9 @@ def _check(cameras, keypoints) -> np.ndarray:
 
 
 def triangulate_clip(cameras, keypoints: np.ndarray, selection: np.ndarray | None = None,
-                     min_confidence: float = 0.3, fallback: bool = True) -> Lifted:
-    """Confidence-weighted DLT of every joint in every frame.
+                     min_confidence: float = 0.3, fallback: bool = True,
+                     reproj_threshold_px: float | None = REJECT_THRESHOLD_PX, drop_unresolved: bool = True) -> Lifted:
+    """Confidence-weighted DLT of every joint in every frame, leaving out the views that disagree.
 
     Parameters
     ----------
@@ -64,27 +70,34 @@ def triangulate_clip(cameras, keypoints: np.ndarray, selection: np.ndarray | Non
     fallback : bool
         Where the selected cameras give fewer than two confident views of a joint, use every camera with
         a confident view instead of losing the joint.
+    reproj_threshold_px : float or None
+        Per joint, while the mean reprojection error of its views is over this many px and more than two
+        views remain, drop the view whose removal lowers it most and triangulate again
+        (`cellkit.core.triangulate.triangulate_rejecting`; default 15 px, Pose2Sim's). None or 0 = plain
+        weighted DLT over every chosen view.
+    drop_unresolved : bool
+        With rejection on, a joint whose last views still disagree by more than the threshold is NaN (not
+        lifted; `lift_clip`'s optimisation fills it from its neighbours) rather than placed where two
+        inconsistent rays nearly meet.
     """
     kp = _check(cameras, keypoints)
-    dlt = triangulate_weighted
     C, F, J = kp.shape[:3]
     sel = np.ones((F, C), dtype=bool) if selection is None else np.asarray(selection, dtype=bool)
     if sel.shape != (F, C):
         raise LiftingError(f"selection must be (n_frames={F}, n_cameras={C}), got {sel.shape}")
     und = np.stack([undistort_pixels(kp[c, ..., :2].reshape(-1, 2), cam.K, cam.dist) for c, cam in enumerate(cameras)])
     conf = kp[..., 2].reshape(C, -1)
-    confident = conf >= min_confidence
+    confident = (conf >= min_confidence) & np.isfinite(und).all(-1)
     P = np.stack([cam.projection_matrix for cam in cameras])
     chosen = confident & np.repeat(sel.T, J, axis=1)
-    joints = dlt(P, und, np.where(chosen, conf, 0.0))
-    n_views = chosen.sum(0)
     fell_back = np.zeros(F * J, dtype=bool)
     if fallback:
-        fell_back = (n_views < 2) & (confident.sum(0) >= 2)
-        if fell_back.any():
-            joints[fell_back] = dlt(P, und[:, fell_back], np.where(confident, conf, 0.0)[:, fell_back])
-            n_views = np.where(fell_back, confident.sum(0), n_views)
-    return Lifted(joints.reshape(F, J, 3), n_views.reshape(F, J), fell_back.reshape(F, J))
+        fell_back = (chosen.sum(0) < 2) & (confident.sum(0) >= 2)
+        chosen = np.where(fell_back, confident, chosen)
+    joints, used = triangulate_rejecting(P, und, np.where(chosen, conf, 0.0), reproj_threshold_px,
+                                         drop_unresolved=drop_unresolved)
+    return Lifted(joints.reshape(F, J, 3), used.sum(0).reshape(F, J), fell_back.reshape(F, J),
+                  (chosen & ~used).reshape(C, F, J))
 
 
 def reprojection_errors(cameras, joints: np.ndarray, keypoints: np.ndarray, min_confidence: float = 0.0) -> np.ndarray:
@@ -144,7 +157,8 @@ def _initial_guess(cameras, kp: np.ndarray, joints: np.ndarray, bones, min_confi
 
 def optimise_clip(cameras, keypoints: np.ndarray, initial: np.ndarray, selection: np.ndarray | None = None,
                   bones=OPENPOSE18.bones, bone_weight: float = 1.0, temporal_weight: float = 1.0,
-                  min_confidence: float = 0.3, loss_scale_px: float = 5.0, max_nfev: int = 30) -> np.ndarray:
+                  min_confidence: float = 0.3, loss_scale_px: float = 5.0, max_nfev: int = 30,
+                  rejected: np.ndarray | None = None) -> np.ndarray:
     """Refine a clip's 3-D joints (seed 2: f = sum e_ll + sum (e_rp + e_ff)).
 
     Parameters
@@ -164,6 +178,9 @@ def optimise_clip(cameras, keypoints: np.ndarray, initial: np.ndarray, selection
         Weight (per mm) of the frame-to-frame motion of occluded joints (fewer than two confident views).
     loss_scale_px : float
         soft-L1 scale of the reprojection residuals (robust to wrong detections).
+    rejected : ndarray (C, F, J) bool, optional
+        Observations left out of the reprojection term, e.g. `Lifted.rejected` (the views the DLT
+        rejected for disagreeing with the others).
 
     Returns
     -------
@@ -184,6 +201,11 @@ def optimise_clip(cameras, keypoints: np.ndarray, initial: np.ndarray, selection
     if selection is not None:
         sel = np.asarray(selection, dtype=bool).T[:, :, None] & confident
         confident = np.where((sel.sum(0) < 2)[None], confident, sel)
+    if rejected is not None:
+        rejected = np.asarray(rejected, dtype=bool)
+        if rejected.shape != (C, F, J):
+            raise LiftingError(f"rejected must be (n_cameras={C}, n_frames={F}, n_joints={J}), got {rejected.shape}")
+        confident = confident & ~rejected
     obs = confident & known[None, None, :]
     oc, of, oj = np.nonzero(obs)
     w_obs = kp[oc, of, oj, 2]
@@ -242,9 +264,15 @@ def optimise_clip(cameras, keypoints: np.ndarray, initial: np.ndarray, selection
 
 
 def lift_clip(cameras, keypoints: np.ndarray, selection: np.ndarray | None = None, optimise: bool = True,
-              window: int = 50, min_confidence: float = 0.3, **options) -> Lifted:
-    """`triangulate_clip`, then `optimise_clip` over consecutive windows of ``window`` frames."""
-    lifted = triangulate_clip(cameras, keypoints, selection, min_confidence)
+              window: int = 50, min_confidence: float = 0.3, reproj_threshold_px: float | None = REJECT_THRESHOLD_PX,
+              **options) -> Lifted:
+    """`triangulate_clip`, then `optimise_clip` over consecutive windows of ``window`` frames.
+
+    The views the DLT rejected (mean reprojection error of a joint's views over ``reproj_threshold_px``,
+    see `triangulate_clip`) stay out of the optimisation's reprojection term too; ``options`` go to
+    `optimise_clip`.
+    """
+    lifted = triangulate_clip(cameras, keypoints, selection, min_confidence, reproj_threshold_px=reproj_threshold_px)
     if not optimise:
         return lifted
     kp = _check(cameras, keypoints)
@@ -253,8 +281,8 @@ def lift_clip(cameras, keypoints: np.ndarray, selection: np.ndarray | None = Non
         part = slice(start, start + window)
         sel = None if selection is None else np.asarray(selection)[part]
         joints[part] = optimise_clip(cameras, kp[:, part], lifted.joints[part], sel, min_confidence=min_confidence,
-                                     **options)
-    return Lifted(joints, lifted.n_views, lifted.fell_back)
+                                     rejected=lifted.rejected[:, part], **options)
+    return Lifted(joints, lifted.n_views, lifted.fell_back, lifted.rejected)
 
 
 def mpjpe(predicted: np.ndarray, truth: np.ndarray) -> float:
