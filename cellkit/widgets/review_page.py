@@ -90,7 +90,7 @@ def rig_page(root, *, poll_ms: int = 1000) -> pn.Column:
                                                         "then reload this page.", css_classes=["ck-rig-note"]))
     cameras = list(stored.calibration.names)
     rig = RigView3D(camera=cameras[0], calibration=stored.calibration, board_R=stored.board_R,
-                    board_t=stored.board_t)
+                    board_t=stored.board_t, height=600)  # the page's only view: give it room
     pick = pn.widgets.Select(label="highlight", options=cameras, value=cameras[0], width=140)
     pick.param.watch(lambda e: setattr(rig, "camera", e.new), "value")
     shown = {"run": stored.run_id, "revision": review.store.revision}

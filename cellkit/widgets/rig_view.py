@@ -1,4 +1,5 @@
-"""RigView3D: the calibrated cameras as frustums and the board poses in 3-D (pyvista through vtk.js)."""
+"""RigView3D: the calibrated cameras as named frustums over the floor of the board cloud, and the board
+poses, in 3-D (pyvista through vtk.js)."""
 
 from __future__ import annotations
 
@@ -10,40 +11,37 @@ import param
 from panel.viewable import Viewer
 
 from cellkit.core.calib.calibration import Calibration
+from cellkit.widgets._rig_geometry import (board_outline, convex_footprint, floor_rectangle, frustum_depth,
+                                           frustum_points, nice_step, rig_up, view_axes)
 
 # Headless machines have no X server: VTK renders off screen through EGL (Mesa llvmpipe).
 os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 
+__all__ = ["RigView3D", "board_outline", "frustum_points"]
+
 SELECTED = "#e0562a"
 CAMERA = "#4a7bd0"
 BOARD = "#7a7a7a"
-
-
-def frustum_points(camera, depth_mm: float) -> np.ndarray:
-    """World coordinates (5, 3), mm, of a camera centre and its image corners pushed to ``depth_mm``."""
-    w, h = camera.image_size
-    pix = np.array([[-0.5, -0.5], [w - 0.5, -0.5], [w - 0.5, h - 0.5], [-0.5, h - 0.5]])
-    rays = np.linalg.solve(camera.K, np.c_[pix, np.ones(4)].T).T  # z = 1 in the camera frame
-    cam_pts = np.vstack([np.zeros(3), rays * depth_mm])
-    return (cam_pts - camera.t) @ camera.R  # R^T (x_cam - t), row-wise
-
-
-def board_outline(board, R: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """World corners (4, 3), mm, of the board's outer squares for a board -> world pose."""
-    s = board.square_mm
-    corners = np.array([[-s, -s, 0], [board.cols * s, -s, 0], [board.cols * s, board.rows * s, 0],
-                        [-s, board.rows * s, 0]])
-    return corners @ R.T + t
+FLOOR = "#c9b98f"
+GRID = "#9c8c66"
+LABEL_SIZE = 0.7  # height of a camera's name / frustum depth
+LABEL_GAP = 0.15  # space between the top of a frustum and the bottom of its camera's name / frustum depth
+ELEVATION_DEG = 40.0  # the first view looks down on the rig from this far above its floor
+ZOOM = 1.5  # nearer than the bounding sphere that reset_camera fits: the rig fills the view
+_FRUSTUM_LINES = np.array([2, 0, 1, 2, 0, 2, 2, 0, 3, 2, 0, 4, 2, 1, 2, 2, 2, 3, 2, 3, 4, 2, 4, 1])
 
 
 class RigView3D(Viewer):
-    """Cameras as frustums (the selected one highlighted) and every board pose of the calibration."""
+    """Cameras as frustums scaled to the camera spacing, each named by a 3-D label facing the first view
+    (the selected camera highlighted), every board pose of the calibration, and a translucent floor
+    with a grid under the board cloud (under the cameras when no board pose is known)."""
 
     calibration = param.ClassSelector(class_=Calibration, doc="The calibrated rig.")
     board_R = param.Array(default=None, allow_None=True, doc="Board -> world rotations (S, 3, 3); NaN unused.")
     board_t = param.Array(default=None, allow_None=True, doc="Board -> world translations (S, 3), mm.")
     camera = param.String(default="", doc="The highlighted camera.")
-    frustum_mm = param.Number(default=0.0, bounds=(0, None), doc="Frustum depth, mm (0: a third of the rig size).")
+    frustum_mm = param.Number(default=0.0, bounds=(0, None), doc=(
+        "Frustum depth, mm (0: 18 % of the median distance from a camera to its nearest neighbour)."))
     height = param.Integer(default=420, doc="Height of the 3-D view, px.")
 
     def __init__(self, **params):
@@ -53,9 +51,13 @@ class RigView3D(Viewer):
         super().__init__(**params)
         self._plotter = pv.Plotter(off_screen=True, window_size=(640, self.height))
         self._plotter.set_background("white")
-        self._pane = pn.pane.VTK(self._plotter.ren_win, orientation_widget=True, sizing_mode="stretch_width",
+        # No orientation widget: Panel 1.9 rebuilds the vtk.js render window on every synchronize (the
+        # highlight, a new run) and leaves the old widget observing resizes of a deleted window, an
+        # uncaught error on the page at the next resize. The floor and the names orient the view instead.
+        self._pane = pn.pane.VTK(self._plotter.ren_win, orientation_widget=False, sizing_mode="stretch_width",
                                  height=self.height, enable_keybindings=False)
         self._note = pn.pane.Markdown("", css_classes=["ck-rig-note"])
+        self._summary = ""
         self._layout = pn.Column(self._note, self._pane, sizing_mode="stretch_width")
         self._build()
 
@@ -64,19 +66,34 @@ class RigView3D(Viewer):
 
     @property
     def actor_names(self) -> list[str]:
-        """Names of the scene's actors: ``camera:<name>``, ``label:<name>``, ``board:<set>``."""
+        """Names of the scene's actors: ``camera:<name>`` (frustum), ``apex:<name>``, ``label:<name>``
+        (the 3-D name), ``board:<set>``, ``floor`` and ``floor:grid``."""
         return sorted(self._plotter.actors)
 
     def actor_color(self, name: str) -> tuple[float, float, float]:
         """RGB (0-1) of an actor, e.g. ``camera:C1``."""
         return tuple(self._plotter.actors[name].GetProperty().GetColor())
 
+    def actor_points(self, name: str) -> np.ndarray:
+        """World points (n, 3), mm, of an actor's mesh, e.g. the 5 of ``camera:C1`` (apex first)."""
+        return np.asarray(self._plotter.actors[name].GetMapper().GetInput().points, dtype=float)
+
+    def label_text(self, name: str) -> str:
+        """The text a ``label:<camera>`` actor spells (kept with its mesh)."""
+        return str(self._plotter.actors[name].GetMapper().GetInput().field_data["text"][0])
+
     def _depth(self) -> float:
         if self.frustum_mm > 0:
             return self.frustum_mm
-        centers = np.array([c.center for c in self.calibration.cameras])
-        span = float(np.ptp(centers, axis=0).max()) if len(centers) > 1 else 0.0
-        return max(span / 3.0, 4.0 * self.calibration.board.square_mm, 1.0)
+        board = self.calibration.board
+        fallback = 8.0 * board.square_mm if board is not None else 200.0
+        return frustum_depth(np.array([c.center for c in self.calibration.cameras]), fallback_mm=fallback)
+
+    def _board_poses(self) -> list[tuple[int, np.ndarray, np.ndarray]]:
+        if self.board_R is None or self.board_t is None:
+            return []
+        return [(s, R, t) for s, (R, t) in enumerate(zip(np.asarray(self.board_R), np.asarray(self.board_t)))
+                if np.isfinite(R).all() and np.isfinite(t).all()]
 
     @param.depends("calibration", "board_R", "board_t", "frustum_mm", watch=True)
     def _build(self) -> None:
@@ -89,40 +106,112 @@ class RigView3D(Viewer):
             self._pane.synchronize()
             return
         depth = self._depth()
+        centers = np.array([c.center for c in calib.cameras])
+        up = rig_up(np.array([c.R for c in calib.cameras]))
+        poses = self._board_poses()
+        board_pts = [board_outline(calib.board, R, t) if calib.board is not None else t[None] for _, R, t in poses]
+        for s, quad in zip((p[0] for p in poses), board_pts):
+            if len(quad) == 4:
+                self._plotter.add_mesh(pv.PolyData(quad, faces=np.array([4, 0, 1, 2, 3])), color=BOARD,
+                                       opacity=0.35, show_edges=True, name=f"board:{s}")
+        grid = self._add_floor(np.vstack(board_pts) if board_pts else None, centers, up)
+        scene = np.vstack([centers, *board_pts])
+        toward_eye = self._toward_eye(scene.mean(axis=0), up)
+        axes = view_axes(up, toward_eye)
         for cam in calib.cameras:
-            pts = frustum_points(cam, depth)
-            lines = np.array([2, 0, 1, 2, 0, 2, 2, 0, 3, 2, 0, 4, 2, 1, 2, 2, 2, 3, 2, 3, 4, 2, 4, 1])
-            mesh = pv.PolyData(pts, lines=lines)
             color = SELECTED if cam.name == self.camera else CAMERA
-            self._plotter.add_mesh(mesh, color=color, line_width=3, name=f"camera:{cam.name}")
-            self._plotter.add_mesh(pv.Sphere(radius=depth * 0.06, center=pts[0]), color=color,
-                                   name=f"label:{cam.name}")
-        n_boards = 0
-        if self.board_R is not None and self.board_t is not None:
-            for s, (R, t) in enumerate(zip(np.asarray(self.board_R), np.asarray(self.board_t))):
-                if not (np.isfinite(R).all() and np.isfinite(t).all()):
-                    continue
-                quad = pv.PolyData(board_outline(calib.board, R, t), faces=np.array([4, 0, 1, 2, 3]))
-                self._plotter.add_mesh(quad, color=BOARD, opacity=0.35, show_edges=True, name=f"board:{s}")
-                n_boards += 1
-        # Look obliquely from above the rig (cameras use y down, so "up" is -y).
-        self._plotter.view_vector((0.8, -1.2, -1.0), viewup=(0.0, -1.0, 0.0))
+            pts = frustum_points(cam, depth)
+            self._plotter.add_mesh(pv.PolyData(pts, lines=_FRUSTUM_LINES), color=color, line_width=3,
+                                   name=f"camera:{cam.name}")
+            self._plotter.add_mesh(pv.Sphere(radius=depth * 0.07, center=pts[0]), color=color,
+                                   name=f"apex:{cam.name}")
+            # Above the frustum as the first view shows it (the screen's up), so the two never overlap there.
+            lift = max(float(((pts - pts[0]) @ axes[:, 1]).max()), 0.0) + depth * (LABEL_GAP + LABEL_SIZE / 2)
+            self._plotter.add_mesh(_label_mesh(cam.name, depth * LABEL_SIZE, axes, pts[0] + lift * axes[:, 1]),
+                                   color=color, name=f"label:{cam.name}")
+        self._plotter.view_vector(toward_eye, viewup=up)
         self._plotter.reset_camera()
-        self._note.object = (f"{len(calib.cameras)} cameras, {n_boards} board poses · reference "
-                             f"**{calib.reference}** · highlighted **{self.camera or '-'}**")
+        self._plotter.camera.Dolly(ZOOM)  # (not Zoom: Panel sends vtk.js no view angle, only the position)
+        self._plotter.renderer.ResetCameraClippingRange()
+        self._summary = (f"{len(calib.cameras)} cameras ({', '.join(calib.names)}), {len(poses)} board poses · "
+                         f"reference **{calib.reference}** · frustum depth {depth:.0f} mm"
+                         + (f" · floor grid {grid:.0f} mm" if grid else ""))
+        self._show_note()
         self._pane.synchronize()
+
+    def _toward_eye(self, middle: np.ndarray, up: np.ndarray) -> np.ndarray:
+        """Unit direction from the scene's middle to the first view's eye: from behind the reference
+        camera (it sits nearest, the rig spread out beyond it), ``ELEVATION_DEG`` above the floor."""
+        ref = next((c for c in self.calibration.cameras if c.name == self.calibration.reference),
+                   self.calibration.cameras[0])
+        for side in (ref.center - middle, -ref.R[2], np.eye(3)[np.argmin(np.abs(up))]):
+            flat = side - np.dot(side, up) * up
+            if np.linalg.norm(flat) > 1e-6 * max(np.linalg.norm(side), 1e-12):
+                break
+        flat /= np.linalg.norm(flat)
+        el = np.radians(ELEVATION_DEG)
+        return np.cos(el) * flat + np.sin(el) * up
+
+    def _add_floor(self, board_pts: np.ndarray | None, centers: np.ndarray, up: np.ndarray) -> float:
+        """The floor under the board cloud (a rectangle with a round-numbered grid; returns its step, mm),
+        or under the cameras (their convex footprint; returns 0)."""
+        import pyvista as pv
+
+        if board_pts is None:
+            if len(centers) < 3:
+                return 0.0
+            ring = convex_footprint(centers, up)
+            if len(ring) >= 3:
+                self._plotter.add_mesh(pv.PolyData(ring, faces=np.r_[len(ring), np.arange(len(ring))]),
+                                       color=FLOOR, opacity=0.2, show_edges=True, edge_color=GRID, name="floor")
+            return 0.0
+        quad = floor_rectangle(board_pts, up)
+        self._plotter.add_mesh(pv.PolyData(quad, faces=np.array([4, 0, 1, 2, 3])), color=FLOOR, opacity=0.2,
+                               name="floor")
+        a, b = quad[1] - quad[0], quad[3] - quad[0]
+        step = nice_step(max(np.linalg.norm(a), np.linalg.norm(b)))
+        segments = [(quad[0] + f * a, quad[0] + f * a + b) for f in _ticks(np.linalg.norm(a), step)]
+        segments += [(quad[0] + f * b, quad[0] + f * b + a) for f in _ticks(np.linalg.norm(b), step)]
+        pts = np.array(segments).reshape(-1, 3)
+        lines = np.c_[np.full(len(segments), 2), np.arange(0, len(pts), 2), np.arange(1, len(pts), 2)].ravel()
+        self._plotter.add_mesh(pv.PolyData(pts, lines=lines), color=GRID, opacity=0.6, line_width=1,
+                               name="floor:grid")
+        return step
+
+    def _show_note(self) -> None:
+        self._note.object = f"{self._summary} · highlighted **{self.camera or '-'}**"
 
     @param.depends("camera", watch=True)
     def _highlight(self) -> None:
         if self.calibration is None:
             return
         for cam in self.calibration.cameras:
-            for kind in ("camera", "label"):
+            for kind in ("camera", "apex", "label"):
                 actor = self._plotter.actors.get(f"{kind}:{cam.name}")
                 if actor is not None:
                     actor.GetProperty().SetColor(_rgb(SELECTED if cam.name == self.camera else CAMERA))
-        self._note.object = self._note.object.rsplit("highlighted", 1)[0] + f"highlighted **{self.camera or '-'}**"
+        self._show_note()
         self._pane.synchronize()
+
+
+def _ticks(length: float, step: float) -> np.ndarray:
+    """Fractions (0-1) of a side of ``length`` at both ends and every ``step`` from its middle."""
+    half = np.arange(step, length / 2, step) if step > 0 else np.array([])
+    return np.unique(np.r_[0.0, 1.0, 0.5, 0.5 - half / length, 0.5 + half / length])
+
+
+def _label_mesh(text: str, height: float, axes: np.ndarray, center: np.ndarray):
+    """``text`` as a 3-D mesh ``height`` mm tall (cap height), centred on ``center``, laid in the plane
+    of ``axes``' first two columns (reading along the first); the text is kept in its field data."""
+    import pyvista as pv
+
+    mesh = pv.Text3D(text, depth=0.08)
+    cap = pv.Text3D("C", depth=0.08).bounds
+    scale = height / (cap[3] - cap[2])
+    pts = (np.asarray(mesh.points, dtype=float) - np.asarray(mesh.center)) * scale
+    mesh.points = pts @ axes.T + center
+    mesh.field_data["text"] = np.array([text])
+    return mesh
 
 
 def _rgb(hex_color: str) -> tuple[float, float, float]:

@@ -1,4 +1,5 @@
-"""A small session on disk for the browser tests: three cameras that all see the board in every set.
+"""A small session on disk for the browser tests: three cameras (or those of ``ARC5``) that all see the
+board in every set.
 
 640 x 480 grey PNGs rendered with `cellkit.core.synth.render`, so detection is fast and calibration has
 enough views per camera; the full synthetic cell (`cellkit.io.synth_session`) is for the benchmarks.
@@ -18,6 +19,10 @@ from cellkit.core.synth.render import render_view
 
 SIZE = (640, 480)
 CENTERS = ([0.0, 0.0, -900.0], [600.0, 0.0, -750.0], [-600.0, 60.0, -750.0])
+# Five cameras on an arc in front of the board (-36 to 36 degrees, 900 mm away), alternately 250 mm higher:
+# a rig whose cameras are close together next to the board, for the 3-D rig page.
+ARC5 = tuple([900.0 * np.sin(a), -250.0 * (i % 2), -900.0 * np.cos(a)]
+             for i, a in enumerate(np.radians([0.0, 18.0, -18.0, 36.0, -36.0])))
 
 
 def _look_at(center: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -28,14 +33,15 @@ def _look_at(center: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return R, -R @ center
 
 
-def write_rig_session(root: Path, n_sets: int = 12, seed: int = 0) -> Path:
-    """Write ``root/cellkit.toml`` and ``root/<cam>/<t_ms>.png``; returns ``root``."""
+def write_rig_session(root: Path, n_sets: int = 12, seed: int = 0, centers=CENTERS) -> Path:
+    """Write ``root/cellkit.toml`` and ``root/<cam>/<t_ms>.png`` for cameras at ``centers`` (mm, each
+    looking at the origin); returns ``root``."""
     rng = np.random.default_rng(seed)
     board = Board(7, 4, 40.0)
     K = np.array([[700.0, 0, 319.5], [0, 700.0, 239.5], [0, 0, 1]])
     dist = np.array([-0.05, 0.02, 0.0, 0.0, 0.0])
     cams = []
-    for i, c in enumerate(CENTERS):
+    for i, c in enumerate(centers):
         R, t = _look_at(np.array(c))
         cams.append(CameraModel(f"cam{i + 1}", SIZE, K, dist, R, t))
     middle = board.object_points().mean(axis=0)

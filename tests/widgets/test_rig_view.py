@@ -1,11 +1,52 @@
-"""RigView3D: frustums where the cameras are, board poses, highlight (off-screen VTK, no browser)."""
+"""RigView3D: frustums where the cameras are and scaled to their spacing, named cameras, board poses, the
+floor under them, highlight (off-screen VTK, no browser)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+from cellkit.core.calib.board import Board
+from cellkit.core.calib.calibration import Calibration, CameraModel
+from cellkit.core.geometry import rotvec_to_matrix
+from cellkit.widgets._rig_geometry import (convex_footprint, floor_rectangle, frustum_depth, nice_step, rig_up,
+                                           view_axes)
 from cellkit.widgets.rig_view import RigView3D, _rgb, board_outline, frustum_points
+
+UP = np.array([0.0, -1.0, 0.0])  # the widget rig's world: cameras' y points down
+
+
+def _look_at(center: np.ndarray, target) -> tuple[np.ndarray, np.ndarray]:
+    """World -> camera rotation and translation of an upright camera at ``center`` looking at ``target``."""
+    z = np.asarray(target, float) - center
+    z /= np.linalg.norm(z)
+    x = np.cross(-UP, z)
+    x /= np.linalg.norm(x)
+    R = np.stack([x, np.cross(z, x), z])
+    return R, -R @ center
+
+
+def ring_rig(n: int = 5, radius: float = 2000.0, n_sets: int = 8, seed: int = 1):
+    """``n`` cameras on a ring (alternating 1 m / 2 m high, looking at the middle) and boards near it."""
+    rng = np.random.default_rng(seed)
+    K = np.array([[640.0, 0, 639.5], [0, 640.0, 359.5], [0, 0, 1]])
+    cams = []
+    for i in range(n):
+        a = 2 * np.pi * i / n
+        center = np.array([radius * np.cos(a), -(2000.0 if i % 2 else 1000.0), radius * np.sin(a)])
+        R, t = _look_at(center, target=(0.0, -300.0, 0.0))
+        cams.append(CameraModel(f"cam{i + 1}", (1280, 720), K, np.zeros(5), R, t))
+    board = Board(7, 4, 30.0)
+    board_R = rotvec_to_matrix(np.c_[np.full(n_sets, np.pi / 2), rng.normal(0, 0.4, (n_sets, 2))])
+    board_t = rng.uniform(-400, 400, (n_sets, 3)) + [0.0, -300.0, 0.0]
+    return Calibration(board, "cam1", tuple(cams)), board_R, board_t
+
+
+def nearest_distances(calib: Calibration) -> np.ndarray:
+    c = np.array([cam.center for cam in calib.cameras])
+    d = np.linalg.norm(c[:, None] - c[None], axis=-1)
+    np.fill_diagonal(d, np.inf)
+    return d.min(axis=1)
 
 
 def test_frustum_apex_is_the_camera_centre_and_corners_project_to_image_corners(rig):
@@ -25,18 +66,122 @@ def test_board_outline_follows_the_pose(rig):
     np.testing.assert_allclose(np.linalg.norm(out[1] - out[0]), (rig.board.cols + 1) * s)
 
 
+def test_frustum_depth_is_a_fraction_of_the_median_nearest_neighbour_distance():
+    square = np.array([[0.0, 0, 0], [1000, 0, 0], [1000, 1000, 0], [0, 1000, 0]])
+    assert frustum_depth(square) == pytest.approx(0.18 * 1000)
+    assert frustum_depth(square, fraction=0.2) == pytest.approx(200.0)
+    # one camera far away does not blow the frusta up: the median neighbour distance decides
+    assert frustum_depth(np.vstack([square, [[50_000.0, 0, 0]]])) == pytest.approx(180.0)
+    assert frustum_depth(square * 10) == pytest.approx(1800.0)  # scales with the rig
+    assert frustum_depth(square[:1], fallback_mm=77.0) == 77.0
+    assert frustum_depth(np.zeros((3, 3)), fallback_mm=77.0) == 77.0  # coincident centres
+
+
+def test_frustum_depth_on_a_five_camera_ring_is_well_under_the_camera_spacing():
+    calib, _, _ = ring_rig()
+    depth = frustum_depth(np.array([c.center for c in calib.cameras]))
+    assert depth < 0.3 * nearest_distances(calib).min()
+    extent = np.ptp(np.array([c.center for c in calib.cameras]), axis=0).max()
+    assert depth < 0.15 * extent
+
+
+def test_rig_up_is_the_vertical_of_cameras_pitched_down_at_the_middle():
+    calib, _, _ = ring_rig()
+    up = rig_up(np.array([c.R for c in calib.cameras]))
+    assert np.degrees(np.arccos(np.dot(up, UP))) < 5.0  # an odd ring is not quite symmetric
+
+
+def test_floor_rectangle_lies_under_every_point_and_covers_their_footprint():
+    rng = np.random.default_rng(3)
+    up = np.array([0.3, -0.9, 0.1])
+    up /= np.linalg.norm(up)
+    pts = rng.normal(0, 300, (40, 3)) * [3.0, 1.0, 0.5]
+    quad = floor_rectangle(pts, up)
+    heights = quad @ up
+    np.testing.assert_allclose(heights, (pts @ up).min())  # flat, at the lowest point
+    _assert_inside(pts, quad, up)
+    flat = pts - np.outer(pts @ up, up)
+    diameter = np.linalg.norm(flat[:, None] - flat[None], axis=-1).max()
+    sides = np.linalg.norm(np.diff(np.vstack([quad, quad[:1]]), axis=0), axis=1)
+    assert sides.max() <= (1 + 2 * 0.08) * diameter + 1e-6  # the footprint and its margin, no more
+
+
+def test_convex_footprint_of_a_ring_is_the_ring():
+    a = np.linspace(0, 2 * np.pi, 7)[:-1]
+    ring = np.c_[np.cos(a) * 1000, -np.where(np.arange(6) % 2, 2000, 1000), np.sin(a) * 1000]
+    hull = convex_footprint(np.vstack([ring, [[0.0, -1500, 0]]]), UP)  # the middle point is not on it
+    assert len(hull) == 6
+    np.testing.assert_allclose(hull @ UP, 1000.0)  # at the lowest camera
+    np.testing.assert_allclose(np.sort(np.hypot(hull[:, 0], hull[:, 2])), 1000.0)
+
+
+def test_nice_step_and_view_axes():
+    assert [nice_step(x) for x in (600, 1300, 2500, 4200)] == [100, 500, 500, 1000]
+    ax = view_axes(UP, np.array([0.0, -1.0, -1.0]))
+    np.testing.assert_allclose(ax.T @ ax, np.eye(3), atol=1e-12)
+    assert np.linalg.det(ax) == pytest.approx(1.0)  # right-handed: text is not mirrored
+    assert np.dot(ax[:, 1], UP) > 0.7  # the text's up leans to the rig's up
+
+
+def _assert_inside(points: np.ndarray, quad: np.ndarray, up: np.ndarray) -> None:
+    a, b = quad[1] - quad[0], quad[3] - quad[0]
+    rel = points - quad[0]
+    assert np.dot(a, b) == pytest.approx(0.0, abs=1e-6 * np.linalg.norm(a) * np.linalg.norm(b))
+    fa, fb = rel @ a / np.dot(a, a), rel @ b / np.dot(b, b)
+    assert (fa > 0).all() and (fa < 1).all() and (fb > 0).all() and (fb < 1).all()
+
+
 @pytest.mark.slow
 def test_scene_has_every_camera_and_board_and_highlights_the_selected_one(rig):
     view = RigView3D(calibration=rig.calibration, board_R=rig.board_R, board_t=rig.board_t, camera="C2")
     names = view.actor_names
     assert {f"camera:C{i}" for i in (1, 2, 3)} <= set(names)
     assert sum(n.startswith("board:") for n in names) == 5
-    assert view.actor_color("camera:C2") == pytest.approx(_rgb("#e0562a"), abs=1e-3)
-    assert view.actor_color("camera:C1") == pytest.approx(_rgb("#4a7bd0"), abs=1e-3)
+    for kind in ("camera", "apex", "label"):
+        assert view.actor_color(f"{kind}:C2") == pytest.approx(_rgb("#e0562a"), abs=1e-3)
+        assert view.actor_color(f"{kind}:C1") == pytest.approx(_rgb("#4a7bd0"), abs=1e-3)
     view.camera = "C1"
-    assert view.actor_color("camera:C1") == pytest.approx(_rgb("#e0562a"), abs=1e-3)
-    assert view.actor_color("camera:C2") == pytest.approx(_rgb("#4a7bd0"), abs=1e-3)
+    for kind in ("camera", "apex", "label"):
+        assert view.actor_color(f"{kind}:C1") == pytest.approx(_rgb("#e0562a"), abs=1e-3)
+        assert view.actor_color(f"{kind}:C2") == pytest.approx(_rgb("#4a7bd0"), abs=1e-3)
     nan_R = rig.board_R.copy()
     nan_R[2] = np.nan
     view.board_R = nan_R
     assert sum(n.startswith("board:") for n in view.actor_names) == 4
+
+
+@pytest.mark.slow
+def test_five_camera_ring_has_small_frusta_one_name_per_camera_and_a_floor_under_the_boards():
+    calib, board_R, board_t = ring_rig()
+    view = RigView3D(calibration=calib, board_R=board_R, board_t=board_t, camera="cam3")
+    nearest = nearest_distances(calib)
+    labels = [n for n in view.actor_names if n.startswith("label:")]
+    assert sorted(view.label_text(n) for n in labels) == sorted(calib.names)
+    for cam, near in zip(calib.cameras, nearest):
+        frustum = view.actor_points(f"camera:{cam.name}")
+        np.testing.assert_allclose(frustum[0], cam.center, atol=1e-6)
+        depth = ((frustum[1:] - cam.t @ cam.R) @ cam.R[2]).max()  # along the optical axis, mm
+        assert depth < 0.3 * near
+        assert view.label_text(f"label:{cam.name}") == cam.name
+        label = view.actor_points(f"label:{cam.name}")
+        middle = label.mean(axis=0)
+        assert np.linalg.norm(middle - cam.center) < 0.3 * near  # by its own camera, nearer than any other
+        assert ((label - cam.center) @ UP).min() > 0  # above its camera (and its frustum, in the first view)
+        assert np.ptp(label @ UP) < 0.15 * near  # sized to the rig, not to the room
+    floor = view.actor_points("floor")
+    _assert_inside(board_t, floor, UP)
+    corners = np.vstack([board_outline(calib.board, R, t) for R, t in zip(board_R, board_t)])
+    _assert_inside(corners, floor, UP)
+    up = rig_up(np.array([c.R for c in calib.cameras]))  # the floor is normal to the rig's estimated up
+    np.testing.assert_allclose(floor @ up, (corners @ up).min(), atol=1e-6)  # flat, under every board
+    assert "floor:grid" in view.actor_names
+
+
+@pytest.mark.slow
+def test_without_board_poses_the_floor_is_the_cameras_footprint_and_names_still_show():
+    calib, _, _ = ring_rig()
+    calib = Calibration(None, calib.reference, calib.cameras)  # imported: no board recorded
+    view = RigView3D(calibration=calib, camera="cam1")
+    assert not any(n.startswith("board:") for n in view.actor_names)
+    assert len(view.actor_points("floor")) == 5
+    assert sorted(view.label_text(f"label:{n}") for n in calib.names) == calib.names
