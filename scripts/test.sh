@@ -57,6 +57,7 @@ export XDG_CACHE_HOME="$tmp/cache" MPLCONFIGDIR="$tmp/mpl" PYVISTA_OFF_SCREEN=tr
 "$py" -m pytest "$@"
 
 if [ "$relock" = 1 ]; then
+  mkdir -p "$(dirname "$LOCK")"
   {
     echo "# Exact versions the whole suite passed with (Linux x86_64, $("$py" -c 'import platform; print("Python", platform.python_version())'))."
     echo "# Used as pip constraints by scripts/test.sh, .ci/run and the README's quick start."
