@@ -106,8 +106,9 @@ def _detect(args, session, board):
         bar.close()
 
 
-def _print_warnings(session) -> None:
-    for warning in session.warnings:
+def _print_warnings(source) -> None:
+    """A session's reading problems, or a calibration's (poorly determined focal length, parallel views)."""
+    for warning in source.warnings:
         print(f"warning: {warning}", file=sys.stderr)
 
 
@@ -161,6 +162,7 @@ def run_calibrate(args) -> int:
     out = Path(args.out) if args.out else session.root / "calibration.json"
     with _writing(out):
         write_calibration(run.calibration, out)
+    _print_warnings(run)
     print(format_report(run.calibration))
     print(f"\nwrote {out}")
     return 0
@@ -229,6 +231,7 @@ def run_demo(args) -> int:
     args.board, args.square, args.reference, args.disable, args.fix_intrinsics = None, None, None, None, False
     run = calibrate_session(args, session, session.board)
     out = write_calibration(run.calibration, root / "calibration.json")
+    _print_warnings(run)
     print(format_report(run.calibration))
     if args.sample == "synth":
         from cellkit.io.synth_session import compare_with_truth

@@ -5,9 +5,13 @@ Layout (design.md, "Calibration file")::
     format: "cellkit.calibration/1"
     board: {inner_cols, inner_rows, square_mm} | null (null: imported from a tool that has no board)
     reference: camera name, units: "mm"
-    cameras: [{name, image_size [w, h], K 3x3, dist [k1, k2, p1, p2, k3], R 3x3, t [3], rms_px, n_views}]
+    cameras: [{name, image_size [w, h], K 3x3, dist [k1, k2, p1, p2, k3], R 3x3, t [3], rms_px, n_views,
+               std (optional): {fx, fy, cx, cy, dist [5], rotation_deg [3], translation_mm [3], center_mm [3]}}]
     pairs: [{a, b, n_shared, rms_px, mse_px2, enabled}]
-    metrics: {rms_px, per_camera_rms_px, method, ...}
+    metrics: {rms_px, per_camera_rms_px, method, warnings (optional): [{camera, kind, message}], ...}
+
+``std`` holds 1-sigma uncertainties (px, deg about the camera axes, mm); ``null`` entries were held
+fixed (or are not determined by the views). Files written before it existed have no ``std``.
 
 x_cam = R @ x_world + t, millimetres. Numbers that are not known (NaN) are written as ``null``; K, dist,
 R and t must always be finite.
@@ -26,13 +30,15 @@ from pathlib import Path
 import numpy as np
 
 from cellkit.core.calib.board import Board
-from cellkit.core.calib.calibration import Calibration, CameraModel, PairResult
+from cellkit.core.calib.calibration import Calibration, CameraModel, CameraStd, PairResult
 from cellkit.core.errors import BoardError, CalibrationError, InputError
 
 FORMAT = "cellkit.calibration/1"
 ROTATION_TOLERANCE = 1e-6
 _TOP_LEVEL_KEYS = ("format", "board", "reference", "units", "cameras", "pairs", "metrics")
 _CAMERA_KEYS = ("name", "image_size", "K", "dist", "R", "t", "rms_px", "n_views")
+_STD_SCALARS = ("fx", "fy", "cx", "cy")
+_STD_VECTORS = {"dist": 5, "rotation_deg": 3, "translation_mm": 3, "center_mm": 3}
 
 
 @contextmanager
@@ -141,19 +147,7 @@ def calibration_to_dict(calibration: Calibration) -> dict:
         else {"inner_cols": int(board.cols), "inner_rows": int(board.rows), "square_mm": float(board.square_mm)},
         "reference": calibration.reference,
         "units": "mm",
-        "cameras": [
-            {
-                "name": cam.name,
-                "image_size": [int(v) for v in cam.image_size],
-                "K": np.asarray(cam.K, dtype=float).tolist(),
-                "dist": np.asarray(cam.dist, dtype=float).ravel().tolist(),
-                "R": np.asarray(cam.R, dtype=float).tolist(),
-                "t": np.asarray(cam.t, dtype=float).ravel().tolist(),
-                "rms_px": float(cam.rms_px),
-                "n_views": int(cam.n_views),
-            }
-            for cam in calibration.cameras
-        ],
+        "cameras": [_camera_to_dict(cam) for cam in calibration.cameras],
         "pairs": [
             {
                 "a": p.a,
@@ -167,6 +161,23 @@ def calibration_to_dict(calibration: Calibration) -> dict:
         ],
         "metrics": dict(calibration.metrics),
     }
+
+
+def _camera_to_dict(cam: CameraModel) -> dict:
+    entry = {
+        "name": cam.name,
+        "image_size": [int(v) for v in cam.image_size],
+        "K": np.asarray(cam.K, dtype=float).tolist(),
+        "dist": np.asarray(cam.dist, dtype=float).ravel().tolist(),
+        "R": np.asarray(cam.R, dtype=float).tolist(),
+        "t": np.asarray(cam.t, dtype=float).ravel().tolist(),
+        "rms_px": float(cam.rms_px),
+        "n_views": int(cam.n_views),
+    }
+    if cam.std is not None:
+        entry["std"] = {**{k: float(getattr(cam.std, k)) for k in _STD_SCALARS},
+                        **{k: [float(v) for v in getattr(cam.std, k)] for k in _STD_VECTORS}}
+    return entry
 
 
 def calibration_from_dict(document: object, source: str) -> Calibration:
@@ -210,6 +221,8 @@ def calibration_from_dict(document: object, source: str) -> Calibration:
             k: _optional_float(v, f"metrics.per_camera_rms_px.{k}", source)
             for k, v in metrics["per_camera_rms_px"].items()
         }
+    if "warnings" in metrics:
+        metrics["warnings"] = _warnings_from(metrics["warnings"], source, names)
     return Calibration(board=board, reference=reference, cameras=cameras, pairs=pairs, metrics=metrics)
 
 
@@ -288,7 +301,44 @@ def _camera_from(entry: object, where: str, source: str) -> CameraModel:
     if not (isinstance(n_views, int) and not isinstance(n_views, bool) and n_views >= 0):
         raise InputError(f"{source}: {where}.n_views must be a whole number >= 0, got {n_views!r}")
     rms = _optional_float(entry["rms_px"], f"{where}.rms_px", source)
-    return CameraModel(name, (int(size[0]), int(size[1])), K, dist, R, t, rms, n_views)
+    std = _std_from(entry["std"], f"{where}.std", source) if entry.get("std") is not None else None
+    return CameraModel(name, (int(size[0]), int(size[1])), K, dist, R, t, rms, n_views, std)
+
+
+def _std_from(value: object, where: str, source: str) -> CameraStd:
+    """A camera's ``std`` object: numbers >= 0 or null (-> NaN), vectors of the documented lengths."""
+    if not isinstance(value, dict):
+        raise InputError(f"{source}: {where} must be an object {{{', '.join(_STD_SCALARS + tuple(_STD_VECTORS))}}}")
+    for key in _STD_SCALARS + tuple(_STD_VECTORS):
+        if key not in value:
+            raise InputError(f"{source}: missing key '{where}.{key}'")
+
+    def number(v, at):
+        x = _optional_float(v, at, source)
+        if x < 0:
+            raise InputError(f"{source}: {at} is a standard deviation and cannot be negative, got {x!r}")
+        return x
+
+    vectors = {}
+    for key, n in _STD_VECTORS.items():
+        v = value[key]
+        if not isinstance(v, list) or len(v) != n:
+            raise InputError(f"{source}: {where}.{key} must be a list of {n} numbers or nulls, got {v!r}")
+        vectors[key] = tuple(number(x, f"{where}.{key}[{i}]") for i, x in enumerate(v))
+    return CameraStd(*(number(value[k], f"{where}.{k}") for k in _STD_SCALARS), **vectors)
+
+
+def _warnings_from(value: object, source: str, names: list[str]) -> list[dict]:
+    """``metrics.warnings``: a list of {camera: a camera name or null, kind: str, message: str}."""
+    if not isinstance(value, list):
+        raise InputError(f"{source}: metrics.warnings must be a list, got {type(value).__name__}")
+    for i, w in enumerate(value):
+        where = f"metrics.warnings[{i}]"
+        if not (isinstance(w, dict) and isinstance(w.get("message"), str) and isinstance(w.get("kind"), str)):
+            raise InputError(f"{source}: {where} must be an object with text 'kind' and 'message'")
+        if w.get("camera") is not None and w["camera"] not in names:
+            raise InputError(f"{source}: {where}.camera {w['camera']!r} is not one of the cameras ({', '.join(names)})")
+    return [dict(w) for w in value]
 
 
 def _pair_from(entry: object, where: str, source: str, names: list[str]) -> PairResult:

@@ -2,12 +2,13 @@
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from cellkit.core.calib.board import Board
-from cellkit.core.calib.calibration import Calibration, CameraModel, PairResult
+from cellkit.core.calib.calibration import Calibration, CameraModel, CameraStd, PairResult
 from cellkit.core.errors import CalibrationError, InputError
 from cellkit.core.geometry import rotvec_to_matrix
 from cellkit.io.calibration_file import read_calibration, write_calibration
@@ -196,3 +197,57 @@ def test_crash_before_the_rename_leaves_the_old_file_intact(tmp_path, monkeypatc
         write_calibration(rig_calibration(k3=0.0), path)
     assert path.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["calibration.json"]
+
+
+def with_std(calibration: Calibration) -> Calibration:
+    """The calibration with 1-sigma values on every camera (k3 held fixed: NaN) and one warning."""
+    cameras = tuple(
+        replace(cam, std=CameraStd(0.5 + i, 0.6, 0.7, 0.8, dist=(1e-3, 2e-3, 1e-4, 2e-4, float("nan")),
+                                   rotation_deg=(0.0, 0.0, 0.0) if i == 0 else (0.05, 0.06, 0.01),
+                                   translation_mm=(0.0, 0.0, 0.0) if i == 0 else (1.5, 2.5, 3.5),
+                                   center_mm=(0.0, 0.0, 0.0) if i == 0 else (2.0, 1.0, 4.0)))
+        for i, cam in enumerate(calibration.cameras))
+    warning = {"camera": "top", "kind": "focal_std", "message": "camera top: focal length is poorly determined"}
+    return replace(calibration, cameras=cameras, metrics={**calibration.metrics, "warnings": [warning]})
+
+
+def test_round_trip_keeps_std_and_warnings(tmp_path):
+    original = with_std(rig_calibration())
+    back = read_calibration(write_calibration(original, tmp_path / "c.json"))
+    for a, b in zip(original.cameras, back.cameras):
+        assert (b.std.fx, b.std.fy, b.std.cx, b.std.cy) == (a.std.fx, a.std.fy, a.std.cx, a.std.cy)
+        np.testing.assert_array_equal(b.std.dist, a.std.dist)  # NaN (held fixed) comes back as NaN
+        assert b.std.rotation_deg == a.std.rotation_deg and b.std.center_mm == a.std.center_mm
+        assert b.std.translation_mm == a.std.translation_mm
+    assert back.warnings == ("camera top: focal length is poorly determined",)
+    document = json.loads((tmp_path / "c.json").read_text())
+    assert document["cameras"][1]["std"]["dist"][4] is None
+
+
+def test_file_without_std_or_warnings_still_loads(tmp_path):
+    path = write_calibration(rig_calibration(), tmp_path / "old.json")
+    assert "std" not in json.loads(path.read_text())["cameras"][0]  # files written before std existed
+    back = read_calibration(path)
+    assert all(cam.std is None for cam in back.cameras) and back.warnings == ()
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda d: d["cameras"][1]["std"].update(fx=-1.0), r"\('right'\)\.std\.fx .* cannot be negative"),
+        (lambda d: d["cameras"][1]["std"].update(center_mm=[1.0, 2.0]), r"std\.center_mm must be a list of 3"),
+        (lambda d: d["cameras"][1]["std"].pop("cy"), r"missing key 'cameras\[1\] \('right'\)\.std\.cy'"),
+        (lambda d: d["cameras"][1]["std"].update(fy="big"), r"std\.fy must be a number or null"),
+        (lambda d: d["cameras"][1].update(std=[1.0]), r"\.std must be an object"),
+        (lambda d: d["metrics"].update(warnings="oops"), r"metrics\.warnings must be a list"),
+        (lambda d: d["metrics"]["warnings"][0].pop("message"), r"metrics\.warnings\[0\] must be an object"),
+        (lambda d: d["metrics"]["warnings"][0].update(camera="ghost"), r"warnings\[0\]\.camera 'ghost' is not one"),
+    ],
+)
+def test_malformed_std_or_warnings_are_refused(tmp_path, edit, message):
+    path = write_calibration(with_std(rig_calibration()), tmp_path / "c.json")
+    document = json.loads(path.read_text())
+    edit(document)
+    write_document(path, document)
+    with pytest.raises(InputError, match=message):
+        read_calibration(path)

@@ -27,7 +27,7 @@ from cellkit.core.calib.board import Board
 from cellkit.core.errors import CalibrationError
 from cellkit.core.geometry import matrix_to_rotvec, rotvec_to_matrix
 from cellkit.core.calib.jacobian import SparseProblem, intrinsics_matrices, intrinsics_vector, solve_levenberg_marquardt
-
+from cellkit.core.calib.uncertainty import camera_std, covariance
 
 
 @dataclass(frozen=True)
@@ -58,7 +58,16 @@ class BundleResult:
     cost : float
         Final least-squares cost, 0.5 * sum of squared inlier residuals, px^2.
     success : bool
+        Both passes converged (`solve_levenberg_marquardt`); False when either hit the iteration cap
+        or its damping blew up away from a minimum.
     message : str
+        What each pass ended on.
+    robust_converged, final_converged : bool
+        The same per pass: the final pass makes the estimate, the robust one only picks the outliers.
+    std : tuple of CameraStd
+        Per-camera standard deviations from the final pass's covariance (reference pose fixed).
+    sigma_px : float
+        Residual standard deviation per coordinate at unit weight, px (scales the covariance).
     """
 
     K: np.ndarray
@@ -76,6 +85,10 @@ class BundleResult:
     cost: float
     success: bool
     message: str
+    std: tuple = ()
+    sigma_px: float = float("nan")
+    robust_converged: bool = True
+    final_converged: bool = True
 
 
 def _require_finite(name: str, value: np.ndarray, shape: tuple) -> np.ndarray:
@@ -119,6 +132,7 @@ def bundle_adjust(
     loss: str = "soft_l1",
     f_scale_px: float = 1.0,
     outlier_sigma: float = 5.0,
+    max_iterations: int = 100,
     progress: Callable[[str, int, float], None] | None = None,
 ) -> BundleResult:
     """Refine intrinsics, camera poses and board poses jointly by sparse bundle adjustment.
@@ -153,6 +167,8 @@ def bundle_adjust(
     outlier_sigma : float
         Observations further than this many robust standard deviations (estimated from the first
         pass's residuals, at least 0.5 px) are dropped before the final plain least-squares pass.
+    max_iterations : int
+        Iteration cap of each pass; a pass that reaches it is reported as not converged.
     progress : callable(stage, iteration, cost), optional
         Called after each iteration with stage "robust" or "final".
 
@@ -244,7 +260,7 @@ def bundle_adjust(
         np.concatenate(points), np.concatenate(uv), index, intrinsics_vector(K0, dist0),
         cam_pose, np.concatenate(board_poses), intr_free, pose_free,
     )
-    first = _solve(problem, loss, f_scale_px, progress, "robust")
+    first = _solve(problem, loss, f_scale_px, progress, "robust", max_iterations)
     err = np.linalg.norm(problem.residuals(first.x).reshape(-1, 2), axis=1)
     sigma = 1.4826 * np.median(err) / np.sqrt(2.0 * np.log(2.0))  # median length of a 2-D Gaussian
     inlier = err <= max(outlier_sigma * sigma, 0.5)
@@ -254,11 +270,13 @@ def bundle_adjust(
     inlier &= np.bincount(view_of, weights=inlier)[view_of] >= 4
     problem.obs_weight = _noise_weights(err, problem.index[0], n_set_obs=int(seen.sum()), inlier=inlier)
     final_problem = problem.subset(inlier, first.x)
-    final = _solve(final_problem, "linear", 1.0, progress, "final")
+    final = _solve(final_problem, "linear", 1.0, progress, "final", max_iterations)
     intr, cam, board = final_problem.unpack(final.x)
     full = problem.residuals(np.concatenate([intr[intr_free], cam[pose_free], board.ravel()])).reshape(-1, 2)
+    cov, sigma2 = covariance(final_problem, final.x)
+    std = camera_std(cov, final_problem.intr_col, final_problem.pose_col[:n_cam], cam[:n_cam])
     return _result(full, problem.index[0], inlier, intr, cam, board, first, final, corners.shape, seen, used,
-                   closeup_slices)
+                   closeup_slices, std, float(np.sqrt(sigma2)))
 
 
 def _noise_weights(err: np.ndarray, cam_i: np.ndarray, n_set_obs: int, inlier: np.ndarray) -> np.ndarray:
@@ -291,18 +309,20 @@ class _Pass:
     message: str
 
 
-def _solve(problem: SparseProblem, loss: str, f_scale: float, progress, stage: str) -> _Pass:
+def _solve(problem: SparseProblem, loss: str, f_scale: float, progress, stage: str, max_iterations: int) -> _Pass:
     # The robust pass only has to be close enough to tell outliers apart and to start the final
     # pass; the final pass stops at a relative cost change of 1e-8 (parameters then move by far less
     # than their noise: measured 2e-4 deg and 0.006 mm further when going on to 1e-10).
     x, cost, nit, ok, msg = solve_levenberg_marquardt(
         problem, problem.pack(), loss=loss, f_scale=f_scale, ftol=1e-6 if stage == "robust" else 1e-8,
+        max_iterations=max_iterations,
         callback=None if progress is None else (lambda it, c: progress(stage, it, c)),
     )
     return _Pass(x, cost, nit, ok, msg)
 
 
-def _result(res, cam_i, inlier, intr, cam, board, first, final, shape, seen, used, closeup_slices) -> BundleResult:
+def _result(res, cam_i, inlier, intr, cam, board, first, final, shape, seen, used, closeup_slices, std,
+            sigma_px) -> BundleResult:
     n_cam, n_sets, n_pts, _ = shape
     n_set_obs = int(seen.sum())
     residuals = np.full(shape, np.nan)
@@ -331,6 +351,7 @@ def _result(res, cam_i, inlier, intr, cam, board, first, final, shape, seen, use
         n_iterations=first.n_iterations + final.n_iterations, cost=final.cost,
         success=first.success and final.success,
         message=f"robust pass: {first.message}; final pass: {final.message}",
+        std=std, sigma_px=sigma_px, robust_converged=first.success, final_converged=final.success,
     )
 
 

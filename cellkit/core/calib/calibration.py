@@ -11,6 +11,44 @@ from cellkit.core.geometry import camera_center, project_points
 
 
 @dataclass(frozen=True)
+class CameraStd:
+    """One-sigma uncertainty of a calibrated camera, from the bundle adjustment's covariance.
+
+    The gauge is the solver's: the reference camera's pose is fixed (its pose std is 0) and the
+    board fixes the scale. NaN marks a parameter that was held fixed rather than estimated (factory
+    intrinsics, k3 without data at the border) or not given; ``inf`` one the views do not determine
+    (written to JSON as null, like NaN). Poses are in the calibration's world frame: re-expressing
+    the rig in another frame changes the translation and centre std, not the others.
+
+    Parameters
+    ----------
+    fx, fy, cx, cy : float
+        px.
+    dist : tuple of 5 float
+        k1, k2, p1, p2, k3.
+    rotation_deg : tuple of 3 float
+        About the camera's own x, y, z axes (tilt, pan, roll), degrees.
+    translation_mm : tuple of 3 float
+        Of ``t`` (x_cam = R x_world + t), mm.
+    center_mm : tuple of 3 float
+        Of the camera centre along the world (reference camera) axes, mm.
+    """
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    dist: tuple[float, ...] = (float("nan"),) * 5
+    rotation_deg: tuple[float, ...] = (float("nan"),) * 3
+    translation_mm: tuple[float, ...] = (float("nan"),) * 3
+    center_mm: tuple[float, ...] = (float("nan"),) * 3
+
+    def focal_relative(self, K: np.ndarray) -> float:
+        """The larger of std(fx) / fx and std(fy) / fy for camera matrix ``K`` (3, 3); NaN if not estimated."""
+        return float(np.fmax(self.fx / K[0, 0], self.fy / K[1, 1]))
+
+
+@dataclass(frozen=True)
 class CameraModel:
     """One calibrated camera.
 
@@ -29,6 +67,8 @@ class CameraModel:
         Reprojection RMS of this camera's observations in the final solution.
     n_views : int
         Number of board views that constrained this camera.
+    std : CameraStd or None
+        Standard deviations of the intrinsics and pose; None when not computed (PSO, imports).
     """
 
     name: str
@@ -39,6 +79,7 @@ class CameraModel:
     t: np.ndarray = field(default_factory=lambda: np.zeros(3))
     rms_px: float = float("nan")
     n_views: int = 0
+    std: CameraStd | None = None
 
     def project(self, points: np.ndarray) -> np.ndarray:
         """Project world points (n, 3) mm to pixels (n, 2); NaN behind the camera."""
@@ -95,7 +136,8 @@ class Calibration:
     cameras : tuple of CameraModel
     pairs : tuple of PairResult
     metrics : dict
-        At least ``rms_px`` (float), ``per_camera_rms_px`` ({name: float}) and ``method`` (str).
+        At least ``rms_px`` (float), ``per_camera_rms_px`` ({name: float}) and ``method`` (str); from
+        the pipeline also ``warnings`` (list of {camera: str or None, kind: str, message: str}).
     """
 
     board: Board | None
@@ -108,6 +150,11 @@ class Calibration:
     def names(self) -> list[str]:
         """Camera names in file order."""
         return [c.name for c in self.cameras]
+
+    @property
+    def warnings(self) -> tuple[str, ...]:
+        """The messages of ``metrics["warnings"]`` in order (each names the camera it concerns)."""
+        return tuple(w["message"] for w in self.metrics.get("warnings", ()))
 
     def camera(self, name: str) -> CameraModel:
         """The camera called ``name``; KeyError naming the known cameras otherwise."""

@@ -5,7 +5,8 @@ The bundle adjustment projects board corners through two rigid transforms,
 Everything here is vectorised over observations: one row per (camera, board pose, corner).
 Rotations are rotation vectors; their derivative uses the left Jacobian of SO(3),
 ``d(R(r) v)/dr = -[R(r) v]_x J_l(r)``. `SparseProblem` lays the parameters out and assembles the
-normal equations block by block; `solve_levenberg_marquardt` eliminates the board poses.
+normal equations block by block; `solve_levenberg_marquardt` eliminates the board poses (the same
+reduced system gives the covariance, `cellkit.core.calib.uncertainty.covariance`).
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ from cellkit.core.geometry import rotvec_to_matrix
 
 #: Order of the nine intrinsic parameters of one camera.
 INTRINSIC_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
+#: Cost change per observation (px^2) that is rounding: a fit this close to exact has nothing left to gain.
+ZERO_COST_PX2 = 1e-20
 
 
 def skew(v: np.ndarray) -> np.ndarray:
@@ -184,6 +187,7 @@ class SparseProblem:
         pose_col = np.full(cam_pose.shape, -1)
         pose_col[pose_free] = n_i + np.arange(n_c)
         board_col = n_i + n_c + np.arange(board_pose.size).reshape(board_pose.shape)
+        self.intr_col, self.pose_col = intr_col, pose_col  # column of each entry, -1 = fixed
         self.n_params = n_i + n_c + board_pose.size
         cam_i, pose_i, board_i = index
         cols = np.concatenate([intr_col[cam_i], pose_col[pose_i], board_col[board_i]], axis=1)
@@ -306,8 +310,13 @@ class _BlockLayout:
         W = (self.to_view @ (AwT @ B).reshape(n, 90)).reshape(-1, 15, 6)
         return U, g_group, V, g_board, W
 
-    def solve(self, parts, lam):
-        """Damped step (global dx, board dx) for 0.5 |J dx + e|_W^2 + Marquardt damping ``lam``."""
+    def reduced(self, parts, lam):
+        """The damped normal equations with the board poses eliminated (Schur complement).
+
+        Returns S (n_global, n_global), the right-hand side rhs (n_global,) of S dx = rhs, and the
+        inverted damped board blocks V_inv (n_board, 6, 6). With ``lam = 0``, S is the reduced
+        J^T W J whose inverse is the global block of the full inverse (the covariance up to sigma^2).
+        """
         U, g_group, V, g_board, W = parts
         ng, k = self.n_global, self.n_groups
         P = self.to_global
@@ -324,6 +333,13 @@ class _BlockLayout:
         S[np.diag_indices(ng)] += lam * H_diag
         rhs_group = -g_group + self.view_to_group @ np.einsum("vij,vj->vi", Y, g_board[self.view_board])
         rhs = (P.T @ rhs_group.ravel())[:ng]
+        return S, rhs, V_inv
+
+    def solve(self, parts, lam):
+        """Damped step (global dx, board dx) for 0.5 |J dx + e|_W^2 + Marquardt damping ``lam``."""
+        _, _, _, g_board, W = parts
+        k, P = self.n_groups, self.to_global
+        S, rhs, V_inv = self.reduced(parts, lam)
         # Jacobi scaling: columns differ by orders of magnitude (px per mm vs px per radian).
         scale = 1.0 / np.sqrt(np.maximum(np.diag(S), 1e-300))
         S_scaled = S * scale[:, None] * scale[None, :]
@@ -357,6 +373,8 @@ def solve_levenberg_marquardt(problem: SparseProblem, x0, *, loss="linear", f_sc
     cost : float
     n_iterations : int
     converged : bool
+        False when the iteration cap is reached, or when the damping blows up (no step decreases the
+        cost) while the undamped step still promises more than ``ftol`` of the cost.
     message : str
     """
 
@@ -379,7 +397,14 @@ def solve_levenberg_marquardt(problem: SparseProblem, x0, *, loss="linear", f_sc
                 break
             lam *= 10.0
             if lam > 1e10:
-                return x, cost, it, True, "converged: no step decreases the cost any more"
+                # Damping that blows up is convergence only where nothing is left to gain: the undamped
+                # step promises less than ftol (or less than rounding at a zero-residual optimum).
+                # Elsewhere (a wrong or non-smooth model, a start in a NaN region) it is a failure.
+                gain = _predicted_gain(problem, parts)
+                if gain <= ftol * cost or gain <= ZERO_COST_PX2 * len(problem.uv):
+                    return x, cost, it, True, "converged: no step decreases the cost any more"
+                return x, cost, it, False, (f"damping blew up at iteration {it}: no step decreases the cost "
+                                            f"{cost:.6g} px^2 although the model promises {gain:.3g} px^2 less")
         small_step = np.linalg.norm(dx) <= xtol * (np.linalg.norm(x) + xtol)
         small_gain = cost - cost_new <= ftol * cost
         x, cost, w = x_new, cost_new, w_new
@@ -388,6 +413,15 @@ def solve_levenberg_marquardt(problem: SparseProblem, x0, *, loss="linear", f_sc
             callback(it, cost)
         if small_step or small_gain:
             return x, cost, it, True, "converged: " + ("step below xtol" if small_step else "cost change below ftol")
-    return x, cost, max_iterations, False, "maximum number of iterations reached"
+    return x, cost, max_iterations, False, (f"maximum number of iterations ({max_iterations}) reached "
+                                            f"without converging (cost {cost:.6g} px^2)")
 
+
+def _predicted_gain(problem: SparseProblem, parts) -> float:
+    """Cost decrease the undamped Gauss-Newton step promises at the current point, 0.5 g^T H^-1 g."""
+    _, g_group, _, g_board, _ = parts
+    blocks = problem.blocks
+    step = blocks.solve(parts, 0.0)
+    g = np.concatenate([(blocks.to_global.T @ g_group.ravel())[: blocks.n_global], g_board.ravel()])
+    return float(-0.5 * g @ step)
 

@@ -10,9 +10,11 @@ import numpy as np
 from cellkit.core.calib.board import Board
 from cellkit.core.calib.calibration import Calibration, CameraModel, PairResult
 from cellkit.core.errors import CalibrationError
-from cellkit.core.calib.intrinsics import IntrinsicsResult, calibrate_intrinsics, compare_intrinsics
+from cellkit.core.calib.intrinsics import (IntrinsicsResult, calibrate_intrinsics, compare_intrinsics,
+                                           estimate_board_poses)
 from cellkit.core.calib.metrics import cross_camera_mse, per_camera_rms, per_set_rms, rms
 from cellkit.core.calib.observations import Observations
+from cellkit.core.calib.uncertainty import tilt_spread_deg, uncertainty_warnings
 
 METHODS = ("ba", "pso")
 Progress = Callable[[str, float], None]
@@ -53,6 +55,11 @@ class CalibrationRun:
     tree: tuple[tuple[str, str], ...]
     graph: object
     intrinsics: tuple[IntrinsicsResult, ...]
+
+    @property
+    def warnings(self) -> tuple[str, ...]:
+        """What the caller should show about this calibration (each names the camera it concerns)."""
+        return self.calibration.warnings
 
 
 MIN_VIEW_CORNERS = 6
@@ -128,8 +135,15 @@ def calibrate_rig(
     Returns
     -------
     CalibrationRun
+        Its calibration's ``metrics["warnings"]`` names cameras whose focal length is poorly
+        determined or whose views lack tilt diversity (`cellkit.core.calib.uncertainty`), and says
+        when the bundle adjustment's robust pass did not converge (kind "not_converged").
+
+    Raises
+    ------
+    CalibrationError
+        Among others when the bundle adjustment's final pass does not converge.
     """
-    from cellkit.core.calib.bundle import bundle_adjust
     from cellkit.core.calib.pairs import initial_rig
 
     report = progress or (lambda stage, fraction: None)
@@ -162,7 +176,7 @@ def calibrate_rig(
             corners, board, K0, dist0, rig, closeups, ref, fix_intrinsics,
             # k3 stays free where the intrinsics step found data to support it
             fit_k3=bool(np.any(dist0[:, 4] != 0)))
-        K, dist, R, t = result.K, result.dist, result.R, result.t
+        K, dist, R, t, std = result.K, result.dist, result.R, result.t, result.std
         board_R, board_t, residuals = result.board_R, result.board_t, result.residuals
         outliers = result.outliers.copy()
         for c, k, _ in rejected:
@@ -172,12 +186,21 @@ def calibrate_rig(
         from cellkit.core.calib.pso import pso_refine
 
         result = pso_refine(corners, board, K0, dist0, rig.R, rig.t, rig.board_R, rig.board_t, reference=ref)
-        K, dist, R, t = K0, dist0, result.R, result.t
+        K, dist, R, t, std = K0, dist0, result.R, result.t, None
         board_R, board_t, residuals = result.board_R, result.board_t, result.residuals
         outliers = np.zeros(residuals.shape[:3], dtype=bool)
     report("metrics", 0.9)
     inliers = np.where(outliers[..., None], np.nan, residuals)
-    cams = _cameras(obs, K, dist, R, t, intrinsics, inliers)
+    cams = _cameras(obs, K, dist, R, t, intrinsics, inliers, std)
+    held = [fix_intrinsics and n in (factory or {}) for n in names]
+    spread = _tilt_spreads(obs, board, K, dist, outliers, held)
+    warnings = uncertainty_warnings(cams, spread)
+    if method == "ba":
+        _require_converged(result, [w["message"] for w in warnings if w["kind"] == "tilt_diversity"])
+        if not result.robust_converged:
+            warnings.append({"camera": None, "kind": "not_converged", "message": (
+                f"bundle adjustment: the robust pass did not converge ({result.message}); the final pass "
+                "did, but the outlier corners were picked from an unconverged fit")})
     pairs, initial_mse = _pair_results(corners, board, rig, cams, initial_cams)
     rms_cam = per_camera_rms(inliers)
     metrics = {
@@ -190,7 +213,11 @@ def calibrate_rig(
         "intrinsics_rms_px": {n: float(r.rms_px) for n, r in zip(names, intrinsics)},
         "pair_mse_initial_px2": initial_mse,
         "rejected_views": [{"camera": names[c], "set": int(k), "rms_px": float(v)} for c, k, v in rejected],
+        "tilt_spread_deg": {n: v for n, v in zip(names, spread)},
+        "warnings": warnings,
     }
+    if method == "ba":
+        metrics["residual_sigma_px"] = result.sigma_px
     if factory:
         metrics["factory_comparison"] = {
             n: compare_intrinsics(r, *factory[n]) for n, r in zip(names, intrinsics) if n in factory
@@ -235,12 +262,50 @@ def _bundle_with_view_rejection(corners, board, K0, dist0, rig, closeups, ref, f
     return result, rejected
 
 
-def _cameras(obs, K, dist, R, t, intrinsics, residuals=None) -> list[CameraModel]:
+def _tilt_spreads(obs, board, K, dist, outliers, held) -> list[float]:
+    """`tilt_spread_deg` of each camera's views (close-ups and kept sets), posed with the final intrinsics.
+
+    Poses from the intrinsics step would do when its intrinsics are right, but near-parallel views are
+    exactly when they are not (fx 2243 px for a true 900 measured), and wrong intrinsics tilt the poses.
+    Intrinsics held at factory values do not rest on the views: NaN (no check) for them.
+    """
+    out = []
+    for c, name in enumerate(obs.cameras):
+        if held[c]:
+            out.append(float("nan"))
+            continue
+        kept = np.where(outliers[c].all(axis=-1)[:, None, None], np.nan, obs.corners[c])
+        closeups = obs.closeups.get(name)
+        views = kept if closeups is None or len(closeups) == 0 else np.concatenate([closeups, kept])
+        out.append(tilt_spread_deg(estimate_board_poses(views, board, K[c], dist[c])[0]))
+    return out
+
+
+def _require_converged(result, hints: list[str]) -> None:
+    """Refuse a bundle adjustment whose final pass did not converge, with ``hints`` (tilt warnings) appended.
+
+    An error rather than a warning: parameters where the solver gave up are not the least-squares
+    estimate, so the covariance, the std and the warnings computed there would be wrong too, and a
+    written calibration.json is used by triangulation and the exporters, which read no warnings. The
+    review app shows the error and keeps its previous run; the CLI writes nothing. The robust pass
+    only picks outliers for the final one: when it alone stops short (it can crawl along the valley of
+    near-parallel views at the noise floor), the caller warns instead.
+    """
+    if not result.final_converged:
+        raise CalibrationError(
+            f"bundle adjustment did not converge ({result.message}): the result is not a least-squares "
+            "solution, so no calibration was produced. Likely causes: a start far from the solution "
+            "(check each camera's intrinsics RMS and the pair graph) or views that do not determine "
+            "the cameras (too few, or all boards parallel)" + "".join(f"; {h}" for h in hints))
+
+
+def _cameras(obs, K, dist, R, t, intrinsics, residuals=None, std=None) -> list[CameraModel]:
     rms_cam = per_camera_rms(residuals) if residuals is not None else [r.rms_px for r in intrinsics]
     seen = obs.seen.sum(axis=1)
     return [
         CameraModel(name, tuple(obs.image_sizes[c]), np.asarray(K[c]), np.asarray(dist[c]), np.asarray(R[c]),
-                    np.asarray(t[c]), float(rms_cam[c]), int(seen[c]) + _closeup_count(obs, name))
+                    np.asarray(t[c]), float(rms_cam[c]), int(seen[c]) + _closeup_count(obs, name),
+                    std[c] if std else None)
         for c, name in enumerate(obs.cameras)
     ]
 

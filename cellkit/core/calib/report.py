@@ -14,7 +14,7 @@ def _table(header: list[str], rows: list[list[str]]) -> list[str]:
 
 
 def format_report(calibration: Calibration) -> str:
-    """Human-readable summary: cameras, pair table (seed Table 5.1 layout), factory comparison.
+    """Human-readable summary: warnings, cameras, uncertainty, pair table (seed Table 5.1), factory comparison.
 
     Parameters
     ----------
@@ -31,15 +31,17 @@ def format_report(calibration: Calibration) -> str:
         f"cellkit calibration: {len(calibration.cameras)} cameras, {board}, "
         f"method {m.get('method', '?')}, reference {calibration.reference}",
         f"overall reprojection RMS {finite_or_nan(m.get('rms_px')):.3f} px",
-        "",
-        "cameras (camera centre in the world frame, mm)",
     ]
+    # First, where nobody scrolls past them: a low RMS does not make a well-determined camera.
+    out += [f"WARNING: {w}" for w in calibration.warnings]
+    out += ["", "cameras (camera centre in the world frame, mm)"]
     rows = []
     for cam in calibration.cameras:
         x, y, z = cam.center
         rows.append([cam.name, f"{cam.K[0, 0]:.2f}", f"{cam.K[1, 1]:.2f}", f"{cam.K[0, 2]:.2f}", f"{cam.K[1, 2]:.2f}",
                      f"{cam.dist[0]:+.4f}", f"{finite_or_nan(cam.rms_px):.3f}", str(cam.n_views), f"{x:.1f}", f"{y:.1f}", f"{z:.1f}"])
     out += _table(["camera", "fx", "fy", "cx", "cy", "k1", "rms px", "views", "X", "Y", "Z"], rows)
+    out += _uncertainty(calibration)
     if calibration.pairs:
         out += ["", "camera pairs (cross-camera MSE, px^2: board pose from the first camera, corners into the second)"]
         initial = m.get("pair_mse_initial_px2", {})
@@ -57,6 +59,23 @@ def format_report(calibration: Calibration) -> str:
                                   else "?" for k in ("fx", "fy", "cx", "cy")])
         out += _table(["camera", "fx", "fy", "cx", "cy"], rows)
     return "\n".join(out)
+
+
+def _uncertainty(calibration: Calibration) -> list[str]:
+    """The 1-sigma table; nothing when no camera has a std (PSO, imported files)."""
+    cams = [c for c in calibration.cameras if c.std is not None]
+    if not cams:
+        return []
+    std = lambda v, fmt=".2f": "-" if np.isnan(v) else f"{v:{fmt}}"  # noqa: E731  (NaN: held fixed)
+    rows = []
+    for cam in cams:
+        s = cam.std
+        rot = float(np.sqrt(np.sum(np.square(s.rotation_deg))))
+        rows.append([cam.name, std(s.fx), std(s.fy), std(s.cx), std(s.cy), std(s.dist[0], ".4f"),
+                     std(100 * s.focal_relative(cam.K)), std(rot, ".3f"), *(std(v, ".3g") for v in s.center_mm)])
+    return ["", f"uncertainty (1 sigma, px / deg / mm; pose of the reference {calibration.reference} fixed, "
+                "- = held fixed)",
+            *_table(["camera", "fx", "fy", "cx", "cy", "k1", "focal %", "rot deg", "X", "Y", "Z"], rows)]
 
 
 def finite_or_nan(value) -> float:
