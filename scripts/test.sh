@@ -8,7 +8,7 @@
 #                                               dependency, to see breakage before users do; with
 #                                               --relock a passing run rewrites requirements/lock.txt
 #
-# Debian's Chromium is installed for the browser tests when /usr/bin/chromium is missing.
+# Debian's Chromium (browser tests) and PostgreSQL (team label store tests) are installed when missing.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -45,10 +45,15 @@ else
     | tr '\n' ' ' && echo
 fi
 
-if [ ! -x /usr/bin/chromium ]; then
-  echo "installing Debian's chromium for the browser tests"
+# Debian packages the tests use for real: Chromium for the browser tests, a PostgreSQL server for the
+# team label store (started by the tests themselves in a temporary folder).
+debs=()
+[ -x /usr/bin/chromium ] || debs+=(chromium)
+compgen -G "/usr/lib/postgresql/*/bin/initdb" >/dev/null || debs+=(postgresql)
+if [ ${#debs[@]} -gt 0 ]; then
+  echo "installing Debian's ${debs[*]} for the tests"
   if [ "$(id -u)" = 0 ]; then SUDO=""; else SUDO="sudo"; fi
-  $SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq chromium >/dev/null
+  $SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${debs[@]}" >/dev/null
 fi
 
 tmp=$(mktemp -d)

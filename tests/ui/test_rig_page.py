@@ -4,11 +4,10 @@ under the boards, and the highlight follows the picker."""
 
 from __future__ import annotations
 
-import urllib.request
 
 import numpy as np
 import pytest
-from ui_support import ConsoleLog, free_port, screenshot, wait_for
+from ui_support import ConsoleLog, free_port, listens, screenshot, wait_for
 
 pytestmark = pytest.mark.ui
 
@@ -52,17 +51,8 @@ def rig_url(five_cameras):
     port = free_port()
     pn.serve({"/": lambda: calibrate_app(five_cameras, poll_ms=0)}, port=port, address="127.0.0.1", threaded=True,
              show=False, websocket_origin=[f"127.0.0.1:{port}"])
-    url = f"http://127.0.0.1:{port}/"
-    wait_for(lambda: _answers(url), timeout=20, what="the server to listen")
-    return url + "?view=rig"
-
-
-def _answers(url: str) -> bool:
-    try:
-        with urllib.request.urlopen(url, timeout=2):
-            return True
-    except OSError:
-        return False
+    wait_for(lambda: listens(port), timeout=20, what="the server to listen")
+    return f"http://127.0.0.1:{port}/?view=rig"
 
 
 def _expected_scene(root):
