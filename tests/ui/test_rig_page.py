@@ -4,7 +4,6 @@ under the boards, and the highlight follows the picker."""
 
 from __future__ import annotations
 
-
 import numpy as np
 import pytest
 from ui_support import ConsoleLog, free_port, listens, screenshot, wait_for
