@@ -106,6 +106,18 @@ def load_color(frame_or_path) -> np.ndarray:
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
 
 
+_REDUCED = {2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4, 8: cv2.IMREAD_REDUCED_COLOR_8}
+
+
+def load_color_reduced(path, factor: int) -> np.ndarray:
+    """Load an image file as 8-bit RGB at 1/``factor`` (1, 2, 4 or 8) of its size per side, which a JPEG
+    decodes several times faster; same errors as `load_color`."""
+    if factor not in (1, *_REDUCED):
+        raise ValueError(f"factor must be 1, 2, 4 or 8, got {factor}")
+    bgr = _decode(Path(path), _REDUCED.get(factor, cv2.IMREAD_COLOR))
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+
+
 def image_size(frame_or_path) -> tuple[int, int]:
     """(width, height) of a capture without keeping the pixels around."""
     gray = load_gray(frame_or_path)

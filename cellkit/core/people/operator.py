@@ -97,32 +97,40 @@ def track_operator(frames: list[np.ndarray], rule: str = "largest", schema: Sche
     n_joints = next((p.shape[1] for p in frames if np.ndim(p) == 3 and len(p)), 0)
     out = np.full((len(frames), n_joints, 3), np.nan)
     out[..., 2] = 0.0
-    last_box = None
-    for f, people in enumerate(frames):
-        people = normalise_missing(people) if np.ndim(people) == 3 and len(people) else np.zeros((0, n_joints, 3))
-        if not len(people):
+    counts = [len(p) if np.ndim(p) == 3 else 0 for p in frames]
+    if not any(counts):
+        return out
+    # Everyone of every frame in one array: boxes and sizes in one vectorised pass, the loop stays scalar.
+    everyone = normalise_missing(np.concatenate([np.asarray(p, dtype=np.float64) for p, n in zip(frames, counts) if n]))
+    starts = np.r_[0, np.cumsum(counts)]
+    tracked = rule == "largest"
+    if tracked:
+        boxes = bounding_box(everyone, 0.1)
+        centers = 0.5 * (boxes[:, :2] + boxes[:, 2:])
+        sizes = skeleton_size(everyone, schema=schema)
+        present = (everyone[..., 2] > 0).any(axis=-1)
+    last_center = last_scale = None
+    for f, n in enumerate(counts):
+        if not n:
             continue
+        lo, hi = starts[f], starts[f + 1]
         pick = -1
-        if rule == "largest" and last_box is not None:
-            boxes = bounding_box(people, 0.1)
-            centers = 0.5 * (boxes[:, :2] + boxes[:, 2:])
-            sizes = skeleton_size(people, schema=schema)
-            last_center = 0.5 * (last_box[:2] + last_box[2:])
-            last_size = last_scale
+        if tracked and last_center is not None:
             with np.errstate(invalid="ignore"):
-                jump = np.linalg.norm(centers - last_center, axis=1) / max(last_size, 1.0)
-                ratio = sizes / max(last_size, 1.0)
+                jump = np.linalg.norm(centers[lo:hi] - last_center, axis=1) / max(last_scale, 1.0)
+                ratio = sizes[lo:hi] / max(last_scale, 1.0)
             ok = np.isfinite(jump) & (jump < max_jump) & (ratio > 0.5) & (ratio < 2.0)
             if ok.any():
                 pick = int(np.argmin(np.where(ok, jump, np.inf)))
-        if pick < 0:
-            pick = select_operator(people, rule, schema)
+        if pick < 0 and tracked:  # `select_operator`'s largest rule on the sizes already known
+            pick = int(np.argmax(np.where(present[lo:hi], sizes[lo:hi], -1.0))) if present[lo:hi].any() else -1
+        elif pick < 0:
+            pick = select_operator(everyone[lo:hi], rule, schema)
         if pick < 0:
             continue
-        out[f] = people[pick]
-        box = bounding_box(people[pick], 0.1)
-        if np.isfinite(box).all():
-            last_box, last_scale = box, float(skeleton_size(people[pick:pick + 1], schema=schema)[0])
+        out[f] = everyone[lo + pick]
+        if tracked and np.isfinite(boxes[lo + pick]).all():
+            last_center, last_scale = centers[lo + pick], float(sizes[lo + pick])
     return out
 
 
@@ -153,8 +161,17 @@ def operator_keypoints(people: dict, cameras: list[str], frames: list[int], sche
     for c, cam in enumerate(cameras):
         seen = [people.get((cam, f), np.zeros((0, 0, 3))) for f in frames]
         if openpose18:
-            seen = [to_openpose18(p, schema) if len(p) else np.zeros((0, 18, 3)) for p in seen]
+            seen = _each_to_openpose18(seen, schema)
         track = track_operator(seen, rule, "openpose18" if openpose18 else schema)
         if track.shape[1]:
             out[c] = track
     return out
+
+
+def _each_to_openpose18(frames: list[np.ndarray], schema: Schema) -> list[np.ndarray]:
+    """`to_openpose18` of every frame's people (n_people may be 0), converted in one pass."""
+    counts = [len(p) for p in frames]
+    if not any(counts):
+        return [np.zeros((0, 18, 3)) for _ in frames]
+    converted = to_openpose18(np.concatenate([p for p, n in zip(frames, counts) if n]), schema)
+    return np.split(converted, np.cumsum(counts)[:-1])

@@ -156,7 +156,7 @@ class ViewSelector:
 
 
 def train_view_selector(features: np.ndarray, labels: np.ndarray, cameras: list[str], n_estimators: int = 100,
-                        under_sample: bool = True, seed: int = 0) -> ViewSelector:
+                        under_sample: bool = True, seed: int = 0, progress=None) -> ViewSelector:
     """Fit one random forest per camera (seed hyper-parameters), each on randomly under-sampled data.
 
     Parameters
@@ -164,6 +164,8 @@ def train_view_selector(features: np.ndarray, labels: np.ndarray, cameras: list[
     features : ndarray, shape (n_frames, n_cameras * 56)
     labels : ndarray, shape (n_frames, n_cameras), bool
     cameras : list of str
+    progress : callable (done, total), optional
+        Called after each camera's forest.
     """
     from imblearn.under_sampling import RandomUnderSampler
     from sklearn.ensemble import RandomForestClassifier
@@ -180,6 +182,8 @@ def train_view_selector(features: np.ndarray, labels: np.ndarray, cameras: list[
         forest = RandomForestClassifier(n_estimators=n_estimators, max_features="sqrt", max_depth=None,
                                         random_state=seed + c, n_jobs=1)
         forests.append(forest.fit(X, y))
+        if progress is not None:
+            progress(c + 1, len(cameras))
     params = {"n_estimators": n_estimators, "under_sample": under_sample, "seed": seed}
     return ViewSelector(tuple(cameras), tuple(forests), pack_forests(forests), params)
 

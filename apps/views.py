@@ -1,0 +1,8 @@
+"""View-selection inspector app: ``panel serve apps/views.py --args SESSION [--model FILE] [--calibration FILE]``
+(or ``cellkit serve views SESSION``)."""
+
+import sys
+
+from cellkit.widgets.views_page import views_app_from_args
+
+views_app_from_args(sys.argv[1:]).servable(title="cellkit · view selection")

@@ -1,0 +1,128 @@
+"""The view-selection app in headless Chromium: load, arrow keys, playback, timeline clicks."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+from ui_support import ConsoleLog, free_port, listens, screenshot, wait_for
+
+pytestmark = pytest.mark.ui
+
+SAMPLE = Path(__file__).parents[2] / "sample_data"
+
+# Where a frame of the timeline is on the page (its Bokeh view maps data x to canvas px).
+TIMELINE_XY = """(index) => {
+  const view = Bokeh.index.find_one(Bokeh.documents[0].get_model_by_name('ck-timeline'));
+  view.el.scrollIntoView({block: 'center'});
+  const box = view.el.getBoundingClientRect();
+  return {x: box.left + view.frame.x_scale.compute(index), y: box.top + view.frame.bbox.vcenter};
+}"""
+
+
+@pytest.fixture(scope="module")
+def people_session(tmp_path_factory) -> Path:
+    from cellkit.core.synth.people import synthesize_people
+    from cellkit.io.synth_people import write_people_dataset
+
+    data = synthesize_people(seed=6, n_users=2, frames_per_zone=6)  # 48 labelled frames
+    return write_people_dataset(tmp_path_factory.mktemp("ui-views") / "people", data)
+
+
+@pytest.fixture
+def app_url(people_session):
+    import panel as pn
+
+    from cellkit.widgets.views_page import views_app
+
+    port = free_port()
+    pn.serve({"/": lambda: views_app(people_session, n_folds=2, n_estimators=5)}, port=port, address="127.0.0.1",
+             threaded=True, show=False, websocket_origin=[f"127.0.0.1:{port}"])
+    wait_for(lambda: listens(port), timeout=20, what="the server to listen")
+    return f"http://127.0.0.1:{port}/"
+
+
+def status(page) -> str:
+    return page.locator(".ck-views-status").inner_text()
+
+
+def open_app(page, url: str) -> None:
+    page.goto(url)
+    page.locator(".ck-view").first.wait_for(timeout=120_000)  # the first open trains the forests
+
+
+def _answers(url: str) -> bool:
+    try:
+        with urllib.request.urlopen(url, timeout=2):
+            return True
+    except OSError:
+        return False
+
+
+def test_cellkit_serve_views_loads_pose2sim_trial_without_console_errors(page, tmp_path):
+    port = free_port()
+    out = tmp_path / "serve.log"
+    command = [sys.executable, "-m", "cellkit", "serve", "views", str(SAMPLE / "pose2sim_trial"), "--calibration",
+               str(SAMPLE / "pose2sim_calibration" / "Calib_qualisys.toml"), "--port", str(port), "--liveness"]
+    with out.open("wb") as log_file:
+        proc = subprocess.Popen(command, env={**os.environ, "PYTHONUNBUFFERED": "1"}, stdout=log_file,
+                                stderr=subprocess.STDOUT)
+    try:
+        wait_for(lambda: _answers(f"http://127.0.0.1:{port}/liveness") or proc.poll() is not None, timeout=60,
+                 what="cellkit serve views to answer /liveness")
+        assert proc.poll() is None, out.read_text()
+        log = ConsoleLog(page)
+        open_app(page, f"http://127.0.0.1:{port}/")
+        page.locator(".ck-title", has_text="pose2sim_trial · 4 cameras · 100 frames").wait_for()
+        wait_for(lambda: page.locator(".ck-view").count() == 4, what="four views")
+        assert "the session has no labels" in status(page)
+        assert page.title() == "cellkit · view selection"
+        time.sleep(0.5)  # late errors still count
+        screenshot(page, "views_pose2sim_trial")
+        assert log.errors == []
+        assert "Traceback" not in out.read_text()
+    finally:
+        proc.terminate()
+        proc.wait(10)
+
+
+def test_arrow_keys_step_and_space_plays(app_url, page):
+    log = ConsoleLog(page)
+    open_app(page, app_url)
+    wait_for(lambda: status(page).startswith("frame 0 (1 of 48)"), what="frame 0")
+    first = page.locator(".ck-view img").first.get_attribute("src")
+    page.keyboard.press("ArrowRight")
+    wait_for(lambda: status(page).startswith("frame 1 (2 of 48)"), what="the arrow key to step")
+    assert page.locator(".ck-view img").first.get_attribute("src") != first
+    page.keyboard.press("Shift+ArrowRight")
+    wait_for(lambda: status(page).startswith("frame 11 (12 of 48)"), what="Shift+arrow to step 10")
+    page.keyboard.press("ArrowLeft")
+    wait_for(lambda: status(page).startswith("frame 10 "), what="the left arrow to step back")
+    page.keyboard.press(" ")
+    wait_for(lambda: int(status(page).split()[1]) >= 12, timeout=10, what="playback to move on")
+    page.keyboard.press(" ")
+    time.sleep(0.6)
+    paused = status(page)
+    time.sleep(0.6)
+    assert status(page) == paused  # stopped
+    screenshot(page, "views_synthetic_cell")
+    assert log.errors == []
+
+
+def test_clicking_the_timeline_jumps_to_the_frame(app_url, page):
+    open_app(page, app_url)
+    wait_for(lambda: status(page).startswith("frame 0 "), what="frame 0")
+    for index in (37, 5, 44):
+        xy = page.evaluate(TIMELINE_XY, index)
+        time.sleep(0.35)  # Bokeh takes two clicks within 300 ms for a double tap, which selects nothing
+        page.mouse.click(xy["x"], xy["y"])
+        wait_for(lambda: status(page).startswith(f"frame {index} ({index + 1} of 48)"), what=f"a jump to frame {index}")
+    page.keyboard.press("n")  # the next frame whose selection disagrees with its labels, if any
+    time.sleep(0.5)
+    assert status(page).startswith("frame ")
+    screenshot(page, "views_timeline_jump")
