@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
-from cellkit.core.errors import InputError
+from cellkit.core.errors import CellkitError, InputError
 
 # Panel's own authentication options, passed through unchanged.
 AUTH_OPTIONS = ("basic_auth", "cookie_secret", "oauth_provider", "oauth_key", "oauth_secret",
@@ -28,6 +29,8 @@ def register(subparsers) -> None:
         cal.add_argument("--" + name.replace("_", "-"), dest=name, default=None, help=argparse.SUPPRESS
                          if name.startswith("oauth_") and name != "oauth_provider" else f"passed to Panel ({name})")
     cal.set_defaults(func=run_serve_calibrate)
+    _register_views(apps)
+    _register_zones(apps)
 
 
 def serve_options(args) -> dict:
@@ -45,6 +48,7 @@ def run_serve_calibrate(args) -> int:
     root = Path(args.session)
     if not root.is_dir():
         raise InputError(f"{root}: the session folder does not exist")
+    _print_session_warnings(root)
     import panel as pn
 
     from cellkit.widgets.review_page import calibrate_app, warm_review
@@ -55,4 +59,102 @@ def run_serve_calibrate(args) -> int:
     warm_review(root)  # detection (or its cache) starts now, not when the first browser connects
     print(f"serving {root} at http://{args.address}:{args.port}/ (Ctrl+C to stop)", flush=True)
     pn.serve(lambda: calibrate_app(root, rig_3d=not args.no_3d), **serve_options(args), threaded=False)
+    return 0
+
+
+def _print_session_warnings(root: Path) -> None:
+    """What the session reader skipped (links outside the session, stray files), as ``cellkit detect``
+    prints it; an unreadable session is left for the page to explain."""
+    from cellkit.io.session import read_session
+
+    try:
+        session = read_session(root)
+    except CellkitError:
+        return
+    for warning in session.warnings:
+        print(f"warning: {warning}", file=sys.stderr)
+
+
+def _register_views(apps) -> None:
+    """``cellkit serve views SESSION``: per-frame view selection of a people session in the browser."""
+    vw = apps.add_parser("views", help="inspect per-frame camera view selection of a people session in the browser")
+    vw.add_argument("session", help="the people session folder (KP/<camera>/<frame>.json, ...)")
+    vw.add_argument("--model", default=None, help="a model from `cellkit views train` (default: forests trained on "
+                    "the session's labels, each user's frames held out)")
+    vw.add_argument("--calibration", default=None, help="calibration file to use instead of the session's own "
+                    "(cellkit JSON, Pose2Sim .toml or Qualisys .qca.txt)")
+    vw.add_argument("--folds", type=int, default=3, help="folds of users for the forests trained on open "
+                    "(default 3; 0: one forest on every labelled frame, which scores its own training frames)")
+    vw.add_argument("--trees", type=int, default=100, help="trees per camera forest (default 100)")
+    vw.add_argument("--port", type=int, default=5006)
+    vw.add_argument("--address", default="127.0.0.1", help="interface to bind (default 127.0.0.1: this machine only)")
+    vw.add_argument("--show", action="store_true", help="open a browser tab")
+    vw.add_argument("--allow-websocket-origin", action="append", default=None, metavar="HOST[:PORT]",
+                    help="extra origins allowed to connect (default: the address and port served)")
+    vw.add_argument("--liveness", action="store_true", help="answer GET /liveness (for health checks)")
+    for name in AUTH_OPTIONS:
+        vw.add_argument("--" + name.replace("_", "-"), dest=name, default=None, help=argparse.SUPPRESS
+                        if name.startswith("oauth_") and name != "oauth_provider" else f"passed to Panel ({name})")
+    vw.set_defaults(func=run_serve_views)
+
+
+def run_serve_views(args) -> int:
+    root = Path(args.session)
+    if not root.is_dir():
+        raise InputError(f"{root}: the people session folder does not exist")
+    for value, what in ((args.model, "model"), (args.calibration, "calibration")):
+        if value is not None and not Path(value).is_file():
+            raise InputError(f"{value}: the {what} file does not exist")
+    if args.folds < 0 or args.folds == 1 or args.trees < 1:
+        raise InputError(f"--folds must be 0 or at least 2 (got {args.folds}) and --trees at least 1 "
+                         f"(got {args.trees})")
+    import panel as pn
+
+    from cellkit.widgets.views_page import ViewsOptions, views_app, views_job
+
+    pn.extension()
+    views_job(ViewsOptions(str(root), args.model, args.calibration, args.folds, args.trees))  # starts now
+    print(f"serving {root} at http://{args.address}:{args.port}/ (Ctrl+C to stop)", flush=True)
+
+    def app():
+        return views_app(root, model=args.model, calibration=args.calibration, n_folds=args.folds,
+                         n_estimators=args.trees)
+
+    pn.serve(app, **{**serve_options(args), "title": "cellkit · view selection"}, threaded=False)
+    return 0
+
+
+def _register_zones(apps) -> None:
+    """``cellkit serve zones SESSION``: draw zones, label the operator's zone per frame, check agreement."""
+    zn = apps.add_parser("zones", help="draw zones and label the operator's zone frame by frame (several annotators)")
+    zn.add_argument("session", help="the people session folder (KP/<camera>/<frame>.json, images, calibration, zones.json)")
+    zn.add_argument("--db", default=None, metavar="URL", help="label store database (default: SQLite in "
+                    "SESSION/.cellkit/labels.db; a team: postgresql://user@host:port/dbname)")
+    zn.add_argument("--port", type=int, default=5006)
+    zn.add_argument("--address", default="127.0.0.1", help="interface to bind (default 127.0.0.1: this machine only)")
+    zn.add_argument("--show", action="store_true", help="open a browser tab")
+    zn.add_argument("--allow-websocket-origin", action="append", default=None, metavar="HOST[:PORT]",
+                    help="extra origins allowed to connect (default: the address and port served)")
+    zn.add_argument("--liveness", action="store_true", help="answer GET /liveness (for health checks)")
+    for name in AUTH_OPTIONS:
+        zn.add_argument("--" + name.replace("_", "-"), dest=name, default=None, help=argparse.SUPPRESS
+                        if name.startswith("oauth_") and name != "oauth_provider" else f"passed to Panel ({name})")
+    zn.set_defaults(func=run_serve_zones)
+
+
+def run_serve_zones(args) -> int:
+    root = Path(args.session)
+    if not root.is_dir():
+        raise InputError(f"{root}: the people session folder does not exist")
+    import panel as pn
+
+    from cellkit.widgets.zones_page import open_zones, zones_app
+
+    pn.extension()
+    session, store = open_zones(root, args.db)  # a bad session or database fails here, not on the page
+    for problem in session.problems:
+        print(f"warning: {problem}", file=sys.stderr)
+    print(f"serving {root} (labels in {store.url}) at http://{args.address}:{args.port}/ (Ctrl+C to stop)", flush=True)
+    pn.serve(lambda: zones_app(root, args.db), **{**serve_options(args), "title": "cellkit · zones and labels"},
+             threaded=False)
     return 0

@@ -1,0 +1,177 @@
+"""Zones app in headless Chromium: key press -> label committed -> acknowledged in the page, on loopback.
+
+    python benchmarks/zones_app.py [--presses 100] [--users 4] [--frames-per-zone 25] [--db URL] [--postgres]
+
+Serves ``cellkit serve zones`` on a synthetic people session (``--users`` x 4 zones x
+``--frames-per-zone`` frames, six cameras, skeletons only) as a separate process, opens the page as one
+annotator and presses zone keys one at a time, the way a person labels: each press waits for its
+acknowledgement before the next (plus a 150 ms pause: the next frame's tiles arrive in the meantime).
+The round trip is measured inside the page (`KeyListener`: performance.now() at keydown -> the
+acknowledgement message, which the server sends only after the label's transaction committed), so it
+includes the websocket both ways, the SQLite (or PostgreSQL) commit with the hand-out of the next frame,
+and the browser's message handling. Afterwards every acknowledged label is checked in the store.
+``--postgres`` starts a private PostgreSQL server (tests/postgres_server.py) and measures it too.
+The peer ("floor") is the same `KeyListener` on an otherwise empty page that acknowledges each press at
+once, without a store: what Panel and the websocket cost by themselves on this machine.
+Target (issue #8): p95 < 50 ms.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+CHROMIUM = "/usr/bin/chromium"
+ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+        "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+REPO = Path(__file__).resolve().parents[1]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def serve(root: Path, db: str | None, log: Path) -> tuple[subprocess.Popen, int]:
+    port = free_port()
+    command = [sys.executable, "-m", "cellkit", "serve", "zones", str(root), "--port", str(port)]
+    command += ["--db", db] if db else []
+    proc = subprocess.Popen(command, stdout=log.open("wb"), stderr=subprocess.STDOUT,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    end = time.monotonic() + 120
+    while time.monotonic() < end:
+        try:
+            socket.create_connection(("127.0.0.1", port), timeout=1).close()
+            return proc, port
+        except OSError:
+            if proc.poll() is not None:
+                raise SystemExit(log.read_text())
+            time.sleep(0.1)
+    raise SystemExit("the app did not start")
+
+
+def percentile(values: list[float], q: float) -> float:
+    values = sorted(values)
+    return values[min(len(values) - 1, int(round(q / 100 * (len(values) - 1))))]
+
+
+def measure(root: Path, db: str | None, presses: int, annotator: str) -> dict:
+    from playwright.sync_api import sync_playwright
+
+    from cellkit.io.label_store import LabelStore
+
+    proc, port = serve(root, db, root.parent / f"serve-{annotator}.log")
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+            page = browser.new_page(viewport={"width": 1500, "height": 1000})
+            page.goto(f"http://127.0.0.1:{port}/?annotator={annotator}")
+            page.locator(".ck-tile").first.wait_for(timeout=120_000)
+            time.sleep(1.0)
+            for i in range(presses):
+                page.keyboard.press(str(1 + i % 4))
+                page.wait_for_function(f"(window.cellkitKeyAcks || []).length > {i}", timeout=20_000)
+                time.sleep(0.15)
+            acks = page.evaluate("window.cellkitKeyAcks")
+            browser.close()
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(20)
+    url = db or f"sqlite:///{(root / '.cellkit' / 'labels.db').resolve()}"
+    with LabelStore(url, root.resolve().name) as store:
+        stored = store.labels(annotator)
+    saved = [a["status"] for a in acks if "✓ saved" in a["status"]]
+    ms = [a["ms"] for a in acks]
+    return {"n": len(ms), "p50": statistics.median(ms), "p95": percentile(ms, 95), "max": max(ms),
+            "saved": len(saved), "in_store": len(stored)}
+
+
+def floor(presses: int) -> dict:
+    """The same key component on an empty page, acknowledging at once (no store, no tiles)."""
+    import panel as pn
+    from playwright.sync_api import sync_playwright
+
+    from cellkit.widgets.keyboard import KeyListener
+
+    def app():
+        keys = KeyListener(keys=list("1234"))
+        keys.param.watch(lambda e: keys.acknowledge(keys.seq, f"press {keys.seq}"), "presses")
+        return pn.Column(keys)
+
+    port = free_port()
+    pn.serve({"/": app}, port=port, address="127.0.0.1", threaded=True, show=False,
+             websocket_origin=[f"127.0.0.1:{port}"])
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+            page = browser.new_page()
+            page.goto(f"http://127.0.0.1:{port}/")
+            page.locator(".ck-keys").wait_for(timeout=60_000)
+            time.sleep(1.0)
+            for i in range(presses):
+                page.keyboard.press(str(1 + i % 4))
+                page.wait_for_function(f"(window.cellkitKeyAcks || []).length > {i}", timeout=20_000)
+                time.sleep(0.15)
+            ms = page.evaluate("window.cellkitKeyLatencies")
+            browser.close()
+    finally:
+        pn.state.kill_all_servers()
+    return {"n": len(ms), "p50": statistics.median(ms), "p95": percentile(ms, 95), "max": max(ms)}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--presses", type=int, default=100)
+    parser.add_argument("--users", type=int, default=4)
+    parser.add_argument("--frames-per-zone", type=int, default=25)
+    parser.add_argument("--db", default=None, help="measure this database instead of the session's SQLite file")
+    parser.add_argument("--postgres", action="store_true", help="also measure a private PostgreSQL server")
+    args = parser.parse_args()
+    from cellkit.core.synth.people import synthesize_people
+    from cellkit.io.synth_people import write_people_dataset
+
+    folder = Path(tempfile.mkdtemp(prefix="cellkit-zones-bench-"))
+    server = None
+    try:
+        root = folder / "cell"
+        data = synthesize_people(seed=0, n_users=args.users, frames_per_zone=args.frames_per_zone)
+        write_people_dataset(root, data)
+        print(f"session: {len(data.frames)} frames x {len(data.cameras)} cameras; {os.cpu_count()} cores; "
+              f"load {os.getloadavg()[0]:.1f}")
+        runs = [("sqlite (SESSION/.cellkit/labels.db)" if args.db is None else args.db, args.db)]
+        if args.postgres:
+            sys.path.insert(0, str(REPO / "tests"))
+            from postgres_server import PostgresServer, server_binaries
+
+            binaries = server_binaries()
+            if binaries is None:
+                raise SystemExit("no PostgreSQL server binaries (apt-get install postgresql)")
+            server = PostgresServer(binaries).start()
+            runs.append(("postgresql (loopback)", server.url))
+        for i, (name, db) in enumerate(runs):
+            r = measure(root, db, args.presses, f"bench{i}")
+            print(f"{name:38s} key -> committed -> acknowledged: p50 {r['p50']:6.1f} ms  p95 {r['p95']:6.1f} ms  "
+                  f"max {r['max']:6.1f} ms  ({r['n']} presses; {r['saved']} acknowledged as saved, "
+                  f"{r['in_store']} in the store)")
+        r = floor(args.presses)
+        print(f"{'floor: KeyListener alone, no store':38s} key -> acknowledged:              p50 {r['p50']:6.1f} ms  "
+              f"p95 {r['p95']:6.1f} ms  max {r['max']:6.1f} ms  ({r['n']} presses)")
+        print(f"load average after the run: {os.getloadavg()[0]:.1f}")
+    finally:
+        if server is not None:
+            server.stop()
+        shutil.rmtree(folder, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
