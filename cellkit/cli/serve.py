@@ -18,19 +18,24 @@ def register(subparsers) -> None:
     apps = serve.add_subparsers(dest="app", required=True)
     cal = apps.add_parser("calibrate", help="review, fix and recalibrate a session in the browser")
     cal.add_argument("session", help="the session folder")
-    cal.add_argument("--port", type=int, default=5006)
-    cal.add_argument("--address", default="127.0.0.1", help="interface to bind (default 127.0.0.1: this machine only)")
-    cal.add_argument("--show", action="store_true", help="open a browser tab")
-    cal.add_argument("--allow-websocket-origin", action="append", default=None, metavar="HOST[:PORT]",
-                     help="extra origins allowed to connect (default: the address and port served)")
+    _add_server_options(cal)
     cal.add_argument("--no-3d", action="store_true", help="leave out the 3-D rig view (pages load faster without vtk.js)")
-    cal.add_argument("--liveness", action="store_true", help="answer GET /liveness (for health checks)")
-    for name in AUTH_OPTIONS:
-        cal.add_argument("--" + name.replace("_", "-"), dest=name, default=None, help=argparse.SUPPRESS
-                         if name.startswith("oauth_") and name != "oauth_provider" else f"passed to Panel ({name})")
     cal.set_defaults(func=run_serve_calibrate)
     _register_views(apps)
     _register_zones(apps)
+
+
+def _add_server_options(parser) -> None:
+    """Where and how an app is served: the options every ``cellkit serve`` app shares."""
+    parser.add_argument("--port", type=int, default=5006)
+    parser.add_argument("--address", default="127.0.0.1", help="interface to bind (default 127.0.0.1: this machine only)")
+    parser.add_argument("--show", action="store_true", help="open a browser tab")
+    parser.add_argument("--allow-websocket-origin", action="append", default=None, metavar="HOST[:PORT]",
+                        help="extra origins allowed to connect (default: the address and port served)")
+    parser.add_argument("--liveness", action="store_true", help="answer GET /liveness (for health checks)")
+    for name in AUTH_OPTIONS:
+        parser.add_argument("--" + name.replace("_", "-"), dest=name, default=None, help=argparse.SUPPRESS
+                            if name.startswith("oauth_") and name != "oauth_provider" else f"passed to Panel ({name})")
 
 
 def serve_options(args) -> dict:
@@ -86,15 +91,7 @@ def _register_views(apps) -> None:
     vw.add_argument("--folds", type=int, default=3, help="folds of users for the forests trained on open "
                     "(default 3; 0: one forest on every labelled frame, which scores its own training frames)")
     vw.add_argument("--trees", type=int, default=100, help="trees per camera forest (default 100)")
-    vw.add_argument("--port", type=int, default=5006)
-    vw.add_argument("--address", default="127.0.0.1", help="interface to bind (default 127.0.0.1: this machine only)")
-    vw.add_argument("--show", action="store_true", help="open a browser tab")
-    vw.add_argument("--allow-websocket-origin", action="append", default=None, metavar="HOST[:PORT]",
-                    help="extra origins allowed to connect (default: the address and port served)")
-    vw.add_argument("--liveness", action="store_true", help="answer GET /liveness (for health checks)")
-    for name in AUTH_OPTIONS:
-        vw.add_argument("--" + name.replace("_", "-"), dest=name, default=None, help=argparse.SUPPRESS
-                        if name.startswith("oauth_") and name != "oauth_provider" else f"passed to Panel ({name})")
+    _add_server_options(vw)
     vw.set_defaults(func=run_serve_views)
 
 
@@ -130,15 +127,7 @@ def _register_zones(apps) -> None:
     zn.add_argument("session", help="the people session folder (KP/<camera>/<frame>.json, images, calibration, zones.json)")
     zn.add_argument("--db", default=None, metavar="URL", help="label store database (default: SQLite in "
                     "SESSION/.cellkit/labels.db; a team: postgresql://user@host:port/dbname)")
-    zn.add_argument("--port", type=int, default=5006)
-    zn.add_argument("--address", default="127.0.0.1", help="interface to bind (default 127.0.0.1: this machine only)")
-    zn.add_argument("--show", action="store_true", help="open a browser tab")
-    zn.add_argument("--allow-websocket-origin", action="append", default=None, metavar="HOST[:PORT]",
-                    help="extra origins allowed to connect (default: the address and port served)")
-    zn.add_argument("--liveness", action="store_true", help="answer GET /liveness (for health checks)")
-    for name in AUTH_OPTIONS:
-        zn.add_argument("--" + name.replace("_", "-"), dest=name, default=None, help=argparse.SUPPRESS
-                        if name.startswith("oauth_") and name != "oauth_provider" else f"passed to Panel ({name})")
+    _add_server_options(zn)
     zn.set_defaults(func=run_serve_zones)
 
 
