@@ -3,6 +3,6 @@
 
 import sys
 
-from cellkit.widgets.review_page import calibrate_app
+from cellkit.widgets.calib.review_page import calibrate_app
 
 calibrate_app(sys.argv[1] if len(sys.argv) > 1 else ".").servable(title="cellkit · calibration review")

@@ -3,6 +3,6 @@
 
 import sys
 
-from cellkit.widgets.views_page import views_app_from_args
+from cellkit.widgets.people.views_page import views_app_from_args
 
 views_app_from_args(sys.argv[1:]).servable(title="cellkit · view selection")

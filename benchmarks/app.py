@@ -93,8 +93,8 @@ def measure_steps(browser, url: str, n_steps: int, pause_s: float) -> list[float
 def serve_grid(root: Path, prefetch: bool) -> str:
     import panel as pn
 
-    from cellkit.io.review import ReviewSession
-    from cellkit.widgets.calibration_review import CalibrationReview
+    from cellkit.io.calib.review import ReviewSession
+    from cellkit.widgets.calib.calibration_review import CalibrationReview
 
     review = ReviewSession.open(root)
 
@@ -144,7 +144,7 @@ def main() -> None:
     import panel as pn
     from playwright.sync_api import sync_playwright
 
-    from cellkit.io.synth_session import write_synth_session
+    from cellkit.io.synth.session import write_synth_session
 
     work = Path(tempfile.mkdtemp(prefix="cellkit-bench-app-"))
     try:

@@ -1,6 +1,6 @@
 """Corner detection: cellkit's session detection vs a plain OpenCV loop on the same held-out images.
 
-Renders a synthetic 1280 x 720 session (`cellkit.io.synth_session`, a seed the tests do not use: small,
+Renders a synthetic 1280 x 720 session (`cellkit.io.synth.session`, a seed the tests do not use: small,
 distant, tilted, blurred boards; many views without the board), then in this one process times
 
 * cellkit: ``detect_session`` (cheap passes on every image, thorough passes where another camera saw the
@@ -32,9 +32,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from cellkit.io.detection import detect_session  # noqa: E402
-from cellkit.io.session import read_session  # noqa: E402
-from cellkit.io.synth_session import read_synth_truth, write_synth_session  # noqa: E402
+from cellkit.io.calib.detection import detect_session  # noqa: E402
+from cellkit.io.calib.session import read_session  # noqa: E402
+from cellkit.io.synth.session import read_synth_truth, write_synth_session  # noqa: E402
 
 SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 0.01)
 

@@ -28,7 +28,7 @@ from cellkit.core.people.operator import select_operator
 from cellkit.core.people.pck import head_length, pckh
 from cellkit.core.synth.people import synthesize_people
 from cellkit.core.people.view_selection import confidence_scores, evaluate_views, train_view_selector, view_features
-from cellkit.io.keypoints import read_openpose_json
+from cellkit.io.people.keypoints import read_openpose_json
 
 SAMPLE = Path(__file__).resolve().parents[1] / "sample_data"
 MODELS = SAMPLE / "models"

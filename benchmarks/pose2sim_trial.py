@@ -51,7 +51,7 @@ from cellkit.core.people.lifting import lift_clip, reprojection_errors, triangul
 from cellkit.core.people.operator import operator_keypoints
 from cellkit.core.triangulate import REJECT_THRESHOLD_PX
 from cellkit.io.importers import read_pose2sim_toml, read_qualisys_qca
-from cellkit.io.keypoints import read_keypoint_folder, read_trc
+from cellkit.io.people.keypoints import read_keypoint_folder, read_trc
 
 SAMPLE = Path(__file__).resolve().parents[1] / "sample_data"
 TRIAL = SAMPLE / "pose2sim_trial"

@@ -53,7 +53,7 @@ STEP_JS = """
 
 def make_session(root: Path, frames_per_zone: int, pictures: bool) -> Path:
     from cellkit.core.synth.people import synthesize_people
-    from cellkit.io.synth_people import write_people_dataset
+    from cellkit.io.synth.people import write_people_dataset
 
     data = synthesize_people(seed=0, n_users=3, frames_per_zone=frames_per_zone)
     write_people_dataset(root, data)
@@ -75,7 +75,7 @@ def stats(ms: list[float]) -> str:
 
 
 def python_steps(session, scores, steps: int, prefetch: bool, pause: float) -> list[float]:
-    from cellkit.widgets.view_selection_inspector import ViewSelectionInspector
+    from cellkit.widgets.people.view_selection_inspector import ViewSelectionInspector
 
     insp = ViewSelectionInspector(session=session, scores=scores, prefetch=prefetch, hotkeys=False)
     insp.__panel__().get_root()  # the bokeh models exist, as on a page
@@ -92,7 +92,7 @@ def browser_steps(session, scores, steps: int) -> list[float]:
     import panel as pn
     from playwright.sync_api import sync_playwright
 
-    from cellkit.widgets.view_selection_inspector import ViewSelectionInspector
+    from cellkit.widgets.people.view_selection_inspector import ViewSelectionInspector
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -127,7 +127,7 @@ def main() -> None:
     args = parser.parse_args()
     from cellkit.core.people.operator import operator_keypoints
     from cellkit.core.people.view_scores import score_views
-    from cellkit.io.people_session import read_people_session
+    from cellkit.io.people.people_session import read_people_session
 
     import os
 

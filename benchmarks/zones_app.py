@@ -68,7 +68,7 @@ def percentile(values: list[float], q: float) -> float:
 def measure(root: Path, db: str | None, presses: int, annotator: str) -> dict:
     from playwright.sync_api import sync_playwright
 
-    from cellkit.io.label_store import LabelStore
+    from cellkit.io.people.label_store import LabelStore
 
     proc, port = serve(root, db, root.parent / f"serve-{annotator}.log")
     try:
@@ -138,7 +138,7 @@ def main() -> None:
     parser.add_argument("--postgres", action="store_true", help="also measure a private PostgreSQL server")
     args = parser.parse_args()
     from cellkit.core.synth.people import synthesize_people
-    from cellkit.io.synth_people import write_people_dataset
+    from cellkit.io.synth.people import write_people_dataset
 
     folder = Path(tempfile.mkdtemp(prefix="cellkit-zones-bench-"))
     server = None

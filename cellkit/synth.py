@@ -1,12 +1,12 @@
 """The synthetic cells in one place: `import cellkit.synth` for the truth, the renderer and the writers.
 
-The pieces live in their layers (`cellkit.core.synth.cell`, `cellkit.core.synth.render`, `cellkit.io.synth_session`,
-`cellkit.core.synth.people`, `cellkit.io.synth_people`); this module only gathers them.
+The pieces live in their layers (`cellkit.core.synth.cell`, `cellkit.core.synth.render`, `cellkit.io.synth.session`,
+`cellkit.core.synth.people`, `cellkit.io.synth.people`); this module only gathers them.
 """
 
 from cellkit.core.synth.render import render_view
 from cellkit.core.synth.cell import default_rig, synthesize_cell, true_observations, truth_in_reference_frame, view_truth
-from cellkit.io.synth_session import compare_with_truth, read_synth_truth, write_synth_session
+from cellkit.io.synth.session import compare_with_truth, read_synth_truth, write_synth_session
 
 __all__ = ["compare_with_truth", "default_rig", "read_synth_truth", "render_view", "synthesize_cell",
            "true_observations", "truth_in_reference_frame", "view_truth", "write_synth_session"]

@@ -12,7 +12,7 @@ from pathlib import Path
 @lru_cache(maxsize=None)
 def _template(users: int, frames_per_zone: int) -> Path:
     from cellkit.core.synth.people import synthesize_people
-    from cellkit.io.synth_people import write_people_dataset
+    from cellkit.io.synth.people import write_people_dataset
 
     folder = Path(tempfile.mkdtemp(prefix="cellkit-people-"))
     atexit.register(shutil.rmtree, folder, True)

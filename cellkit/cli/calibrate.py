@@ -95,7 +95,7 @@ def _require_synchronised(session, detections) -> None:
 
 
 def _detect(args, session, board):
-    from cellkit.io.detection import detect_session
+    from cellkit.io.calib.detection import detect_session
 
     _require_jobs(args)
     bar = ProgressBar("detecting corners")
@@ -113,8 +113,8 @@ def _print_warnings(source) -> None:
 
 
 def run_detect(args) -> int:
-    from cellkit.io.detection_cache import summarize_detections, write_detections
-    from cellkit.io.session import read_session
+    from cellkit.io.calib.detection_cache import summarize_detections, write_detections
+    from cellkit.io.calib.session import read_session
 
     session = read_session(args.session)
     _print_warnings(session)
@@ -131,7 +131,7 @@ def calibrate_session(args, session, board):
     """Detection, then the pipeline; the detection cache keeps the work if calibration fails."""
     from cellkit.core.calib.pipeline import calibrate_rig
     from cellkit.core.calib.sync import require_overlap
-    from cellkit.io.detection import build_observations, require_board_seen
+    from cellkit.io.calib.detection import build_observations, require_board_seen
 
     disabled = _require_cameras(args, session)
     detections = _detect(args, session, board)
@@ -153,7 +153,7 @@ def calibrate_session(args, session, board):
 def run_calibrate(args) -> int:
     from cellkit.core.calib.report import format_report
     from cellkit.io.calibration_file import write_calibration
-    from cellkit.io.session import read_session
+    from cellkit.io.calib.session import read_session
 
     session = read_session(args.session)
     _print_warnings(session)
@@ -194,7 +194,7 @@ def run_export(args) -> int:
 
 def ensure_synth_sample(root: Path) -> Path:
     """The shipped synthetic sample session, rendered on first use (deterministic, so not committed)."""
-    from cellkit.io.synth_session import write_synth_session
+    from cellkit.io.synth.session import write_synth_session
 
     if (root / "truth.json").exists():
         return root
@@ -224,7 +224,7 @@ def _demo_root(args) -> Path:
 def run_demo(args) -> int:
     from cellkit.core.calib.report import format_report
     from cellkit.io.calibration_file import write_calibration
-    from cellkit.io.session import read_session
+    from cellkit.io.calib.session import read_session
 
     root = _demo_root(args)
     session = read_session(root)
@@ -234,7 +234,7 @@ def run_demo(args) -> int:
     _print_warnings(run)
     print(format_report(run.calibration))
     if args.sample == "synth":
-        from cellkit.io.synth_session import compare_with_truth
+        from cellkit.io.synth.session import compare_with_truth
 
         print("\n" + compare_with_truth(run.calibration, root))
     print(f"\nwrote {out}", flush=True)

@@ -14,7 +14,7 @@ from cellkit.core.errors import InputError
 
 
 def run_pose(args) -> int:
-    from cellkit.io.pose_inference import estimate_poses
+    from cellkit.io.people.pose_inference import estimate_poses
 
     options = {"input_size": args.input_size} if args.model == "movenet" and args.input_size else {}
     bar = ProgressBar(f"{args.model} poses")
@@ -31,7 +31,7 @@ def run_pose(args) -> int:
 def _operator(args, cameras=None, openpose18=True):
     """(folder, cameras, frames, keypoints (C, F, J, 3)) of the operator from a keypoint folder."""
     from cellkit.core.people.operator import operator_keypoints
-    from cellkit.io.keypoints import read_keypoint_folder
+    from cellkit.io.people.keypoints import read_keypoint_folder
 
     folder = read_keypoint_folder(args.keypoints, schema=args.schema, cameras=cameras, strict=not args.lenient)
     for problem in folder.problems:
@@ -43,7 +43,7 @@ def _operator(args, cameras=None, openpose18=True):
 
 def _labelled(args):
     from cellkit.core.people.view_selection import view_features, zone_labels
-    from cellkit.io.keypoints import read_labels, read_zone_map
+    from cellkit.io.people.keypoints import read_labels, read_zone_map
 
     folder, cameras, frames, kp = _operator(args)
     labels = read_labels(args.labels)
@@ -85,7 +85,7 @@ def run_views_evaluate(args) -> int:
 
 def run_views_train(args) -> int:
     from cellkit.core.people.view_selection import train_view_selector
-    from cellkit.io.models import save_view_model
+    from cellkit.io.people.models import save_view_model
 
     cameras, X, Y, _ = _labelled(args)
     model = train_view_selector(X, Y, cameras, n_estimators=args.trees, seed=args.seed)
@@ -95,8 +95,8 @@ def run_views_train(args) -> int:
 
 def run_views_predict(args) -> int:
     from cellkit.core.people.view_selection import select_views, view_features
-    from cellkit.io.keypoints import read_keypoint_folder, write_selection
-    from cellkit.io.models import load_view_model
+    from cellkit.io.people.keypoints import read_keypoint_folder, write_selection
+    from cellkit.io.people.models import load_view_model
 
     model = load_view_model(args.model)
     available = read_keypoint_folder(args.keypoints, schema=args.schema, strict=False).cameras
@@ -143,7 +143,7 @@ def _match_cameras(kp_cameras: list[str], calibration, camera_map: str | None = 
 def run_lift(args) -> int:
     from cellkit.core.people.lifting import lift_clip, reprojection_errors
     from cellkit.core.triangulate import REJECT_THRESHOLD_PX
-    from cellkit.io.keypoints import read_selection, write_joints_json, write_trc
+    from cellkit.io.people.keypoints import read_selection, write_joints_json, write_trc
 
     threshold = REJECT_THRESHOLD_PX if args.reproj_threshold is None else args.reproj_threshold
     if not threshold >= 0:

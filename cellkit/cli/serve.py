@@ -56,7 +56,7 @@ def run_serve_calibrate(args) -> int:
     _print_session_warnings(root)
     import panel as pn
 
-    from cellkit.widgets.review_page import calibrate_app, warm_review
+    from cellkit.widgets.calib.review_page import calibrate_app, warm_review
 
     # vtk.js is registered for the whole process, but each page names its own extensions: only the
     # rig page (?view=rig) loads it, so the review page stays light.
@@ -70,7 +70,7 @@ def run_serve_calibrate(args) -> int:
 def _print_session_warnings(root: Path) -> None:
     """What the session reader skipped (links outside the session, stray files), as ``cellkit detect``
     prints it; an unreadable session is left for the page to explain."""
-    from cellkit.io.session import read_session
+    from cellkit.io.calib.session import read_session
 
     try:
         session = read_session(root)
@@ -107,7 +107,7 @@ def run_serve_views(args) -> int:
                          f"(got {args.trees})")
     import panel as pn
 
-    from cellkit.widgets.views_page import ViewsOptions, views_app, views_job
+    from cellkit.widgets.people.views_page import ViewsOptions, views_app, views_job
 
     pn.extension()
     views_job(ViewsOptions(str(root), args.model, args.calibration, args.folds, args.trees))  # starts now
@@ -137,7 +137,7 @@ def run_serve_zones(args) -> int:
         raise InputError(f"{root}: the people session folder does not exist")
     import panel as pn
 
-    from cellkit.widgets.zones_page import open_zones, zones_app
+    from cellkit.widgets.people.zones_page import open_zones, zones_app
 
     pn.extension()
     session, store = open_zones(root, args.db)  # a bad session or database fails here, not on the page

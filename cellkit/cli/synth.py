@@ -8,7 +8,7 @@ from tqdm import tqdm
 
 
 def _write_calibration(args: argparse.Namespace) -> None:
-    from cellkit.io.synth_session import write_synth_session
+    from cellkit.io.synth.session import write_synth_session
 
     bars = []  # created on the first image, so an early error prints no empty bar
 
@@ -47,7 +47,7 @@ def _at_least(minimum: int):
 
 def _write_people(args: argparse.Namespace) -> None:
     from cellkit.core.synth.people import synthesize_people
-    from cellkit.io.synth_people import write_people_dataset
+    from cellkit.io.synth.people import write_people_dataset
 
     data = synthesize_people(seed=args.seed, n_users=args.users, frames_per_zone=args.frames_per_zone,
                              bystander=args.bystander)

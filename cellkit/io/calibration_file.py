@@ -20,11 +20,7 @@ R and t must always be finite.
 from __future__ import annotations
 
 import json
-import math
 import os
-import tempfile
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +28,7 @@ import numpy as np
 from cellkit.core.calib.board import Board
 from cellkit.core.calib.calibration import Calibration, CameraModel, CameraStd, PairResult
 from cellkit.core.errors import BoardError, CalibrationError, InputError
+from cellkit.io.writing import emit_json, replacing
 
 FORMAT = "cellkit.calibration/1"
 ROTATION_TOLERANCE = 1e-6
@@ -39,29 +36,6 @@ _TOP_LEVEL_KEYS = ("format", "board", "reference", "units", "cameras", "pairs", 
 _CAMERA_KEYS = ("name", "image_size", "K", "dist", "R", "t", "rms_px", "n_views")
 _STD_SCALARS = ("fx", "fy", "cx", "cy")
 _STD_VECTORS = {"dist": 5, "rotation_deg": 3, "translation_mm": 3, "center_mm": 3}
-
-
-@contextmanager
-def replacing(path: Path) -> Iterator[Path]:
-    """Write to a temporary sibling of ``path`` and move it over ``path`` only when writing succeeded.
-
-    Yields the temporary path (same folder, same suffix, so format-sniffing writers such as
-    ``cv2.FileStorage`` behave). A crash or an exception leaves the previous ``path`` untouched and
-    removes the temporary file; ``os.replace`` is atomic on one file system.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}")
-    os.close(fd)
-    tmp = Path(tmp_name)
-    try:
-        yield tmp
-        with open(tmp, "rb+") as f:  # flush to disk before the rename makes it visible
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o644)  # mkstemp creates 0600
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
 
 
 def write_calibration(calibration: Calibration, path: str | os.PathLike) -> Path:
@@ -95,7 +69,7 @@ def write_calibration(calibration: Calibration, path: str | os.PathLike) -> Path
         raise CalibrationError(f"cannot write {path}: {err}") from None
     with replacing(path) as tmp:
         with open(tmp, "w", encoding="utf-8") as f:
-            for chunk in _emit_json(document, 0, "calibration"):  # streamed: a bad value fails mid-file
+            for chunk in emit_json(document, 0, "calibration"):  # streamed: a bad value fails mid-file
                 f.write(chunk)
             f.write("\n")
     return path
@@ -383,49 +357,3 @@ def _is_positive_int(value: object) -> bool:
 
 def _shape_text(value: object, array: np.ndarray) -> str:
     return "x".join(str(n) for n in array.shape) if array.ndim else repr(value)
-
-
-def _emit_json(value: object, depth: int, where: str) -> Iterator[str]:
-    """JSON text in chunks; lists of numbers stay on one line so K and R read as matrices."""
-    if isinstance(value, np.ndarray):
-        value = value.tolist()
-    pad, inner = "  " * depth, "  " * (depth + 1)
-    if isinstance(value, dict):
-        if not value:
-            yield "{}"
-            return
-        yield "{\n"
-        for i, (key, item) in enumerate(value.items()):
-            if not isinstance(key, (str, int, float, bool)) or isinstance(key, bool):
-                raise CalibrationError(f"{where} has a key {key!r} that JSON cannot hold (keys must be text)")
-            yield f"{inner}{json.dumps(str(key), ensure_ascii=False)}: "
-            yield from _emit_json(item, depth + 1, f"{where}.{key}")
-            yield ",\n" if i < len(value) - 1 else "\n"
-        yield pad + "}"
-    elif isinstance(value, (list, tuple)):
-        items = [v.tolist() if isinstance(v, np.ndarray) else v for v in value]
-        if not items or all(not isinstance(v, (dict, list, tuple)) for v in items):
-            yield "[" + ", ".join(_json_scalar(v, f"{where}[{i}]") for i, v in enumerate(items)) + "]"
-            return
-        yield "[\n"
-        for i, item in enumerate(items):
-            yield inner
-            yield from _emit_json(item, depth + 1, f"{where}[{i}]")
-            yield ",\n" if i < len(items) - 1 else "\n"
-        yield pad + "]"
-    else:
-        yield _json_scalar(value, where)
-
-
-def _json_scalar(value: object, where: str) -> str:
-    if value is None:
-        return "null"
-    if isinstance(value, (bool, np.bool_)):
-        return "true" if value else "false"
-    if isinstance(value, (int, np.integer)):
-        return str(int(value))
-    if isinstance(value, (float, np.floating)):
-        return repr(float(value)) if math.isfinite(value) else "null"  # JSON has no NaN
-    if isinstance(value, str):
-        return json.dumps(value, ensure_ascii=False)
-    raise CalibrationError(f"{where} is a {type(value).__name__}, which a JSON calibration file cannot hold")

@@ -18,7 +18,8 @@ import tomli_w
 from cellkit.core.calib.calibration import Calibration, CameraModel
 from cellkit.core.errors import CalibrationError, CellkitError, InputError
 from cellkit.core.geometry import matrix_to_rotvec
-from cellkit.io.calibration_file import calibration_from_dict, calibration_to_dict, replacing
+from cellkit.io.calibration_file import calibration_from_dict, calibration_to_dict
+from cellkit.io.writing import replacing
 
 FORMATS = ("opencv", "pose2sim", "ros", "kalibr")
 _DEFAULT_FILE = {"opencv": "calibration.yaml", "pose2sim": "Calib.toml", "kalibr": "camchain.yaml"}

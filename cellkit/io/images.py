@@ -73,7 +73,7 @@ def load_gray(frame_or_path) -> np.ndarray:
 
     Parameters
     ----------
-    frame_or_path : cellkit.io.session.Frame or path-like
+    frame_or_path : cellkit.io.calib.session.Frame or path-like
         A frame of a session (image file or video frame) or an image path.
 
     Returns

@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 
 from cellkit.cli import main
-from cellkit.io.synth_session import write_synth_session
+from cellkit.io.synth.session import write_synth_session
 
 # The synthetic cell is made for six cameras; three of them rarely see the board together (small, distant
 # boards, squares of 4-6 px). Seed 108 with 36 sets shows cam1-cam2 the board together in 5 sets and

@@ -23,7 +23,7 @@ from cellkit.core.calib.accuracy import compare_to_truth
 from cellkit.core.geometry import compose, invert
 from cellkit.io.calibration_file import read_calibration
 from cellkit.io.importers import read_opencv_yaml, read_pose2sim_toml
-from cellkit.io.synth_session import read_synth_truth
+from cellkit.io.synth.session import read_synth_truth
 
 CAMERAS = ["cam1", "cam2", "cam3"]
 

@@ -49,7 +49,7 @@ def test_detect_skips_links_outside_with_a_warning_and_never_opens_them(cli, lin
 def test_serve_prints_what_the_session_reader_skipped(cli, linked, monkeypatch):
     import panel as pn
 
-    import cellkit.widgets.review_page as review_page
+    import cellkit.widgets.calib.review_page as review_page
 
     root, elsewhere = linked
     monkeypatch.setattr(review_page, "warm_review", lambda root: None)

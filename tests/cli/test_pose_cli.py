@@ -41,7 +41,7 @@ def test_train_predict_lift(people, tmp_path, capsys):
     out = tmp_path / "joints.json"
     assert main(["lift", "--keypoints", str(people / "KP"), "--calibration", str(people / "calibration.json"),
                  "--selection", str(sel), "--out", str(out)]) == 0
-    from cellkit.io.synth_people import read_people_truth
+    from cellkit.io.synth.people import read_people_truth
 
     _, truth = read_people_truth(people / "truth_people.json")
     joints = np.array([[j if j is not None else [np.nan] * 3 for j in f["joints"]] for f in json.loads(out.read_text())["frames"]])
@@ -141,7 +141,7 @@ def test_pose_on_video_and_bad_inputs(tmp_path, capsys):
     assert "broken.mp4" in err and "cannot be opened or decoded" in err
     files = sorted((out / "cam02").glob("*.json"))
     assert len(files) == 10          # the good camera's frames were all written despite the bad one
-    from cellkit.io.keypoints import read_openpose_json
+    from cellkit.io.people.keypoints import read_openpose_json
 
     person = read_openpose_json(files[0])
     assert person.shape[1:] == (17, 3)

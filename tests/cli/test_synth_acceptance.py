@@ -12,9 +12,9 @@ import pytest
 
 from cellkit.core.calib.accuracy import compare_to_truth
 from cellkit.core.calib.pipeline import calibrate_rig
-from cellkit.io.detection import build_observations, detect_session
-from cellkit.io.session import read_session
-from cellkit.io.synth_session import read_synth_truth, write_synth_session
+from cellkit.io.calib.detection import build_observations, detect_session
+from cellkit.io.calib.session import read_session
+from cellkit.io.synth.session import read_synth_truth, write_synth_session
 
 pytestmark = pytest.mark.slow
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from cellkit.io.label_store import LabelStore
+from cellkit.io.people.label_store import LabelStore
 
 
 def labeller(databases, name, frames, barrier, queue) -> None:

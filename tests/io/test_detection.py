@@ -16,9 +16,9 @@ from cellkit.core.calib.calibration import CameraModel
 from cellkit.core.errors import BoardError, InputError
 from cellkit.core.geometry import project_points, rotvec_to_matrix
 from cellkit.core.synth.render import render_view
-from cellkit.io.detection import (build_observations, detect_session, require_board_seen, summarize_detections,
+from cellkit.io.calib.detection import (build_observations, detect_session, require_board_seen, summarize_detections,
                                   write_detections)
-from cellkit.io.session import read_session
+from cellkit.io.calib.session import read_session
 
 BOARD = Board(7, 4, 30.0)
 SIZE = (640, 480)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from cellkit.core.errors import InputError
-from cellkit.io.keypoints import (frame_number, read_keypoint_folder, read_labels, read_openpose_json, read_trc,
+from cellkit.io.people.keypoints import (frame_number, read_keypoint_folder, read_labels, read_openpose_json, read_trc,
                                   read_zone_map, write_keypoint_folder, write_labels, write_openpose_json,
                                   write_trc, write_zone_map)
 
@@ -103,7 +103,7 @@ def test_synthetic_people_dataset_in_the_data_contract(tmp_path):
     from cellkit.core.people.operator import operator_keypoints
     from cellkit.core.synth.people import synthesize_people
     from cellkit.io.calibration_file import read_calibration
-    from cellkit.io.synth_people import read_people_truth, write_people_dataset
+    from cellkit.io.synth.people import read_people_truth, write_people_dataset
 
     data = synthesize_people(seed=5, n_users=2, frames_per_zone=3, bystander=True)
     write_people_dataset(tmp_path, data)

@@ -11,7 +11,8 @@ import pytest
 
 from cellkit.core.errors import InputError
 from cellkit.core.people.zones import Zone
-from cellkit.io.label_store import LabelStore, database_url
+from cellkit.io.people._label_schema import database_url
+from cellkit.io.people.label_store import LabelStore
 from label_workers import labeller
 
 FRAMES = list(range(0, 60))

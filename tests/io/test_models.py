@@ -5,7 +5,7 @@ from cellkit.core.errors import InputError
 from cellkit.core.people.estimators import MoveNet
 from cellkit.core.synth.people import synthesize_people
 from cellkit.core.people.view_selection import train_view_selector, view_features
-from cellkit.io.models import VIEW_MODEL_FORMAT, load_estimator, load_view_model, read_model_bytes, save_view_model
+from cellkit.io.people.models import VIEW_MODEL_FORMAT, load_estimator, load_view_model, read_model_bytes, save_view_model
 
 
 @pytest.fixture(scope="module")

@@ -13,8 +13,8 @@ import pytest
 
 from cellkit.core.errors import InputError
 from cellkit.core.synth.people import synthesize_people
-from cellkit.io.people_session import read_people_session
-from cellkit.io.synth_people import write_people_dataset
+from cellkit.io.people.people_session import read_people_session
+from cellkit.io.synth.people import write_people_dataset
 
 SAMPLE = Path(__file__).parents[2] / "sample_data"
 TRIAL, CALIBRATIONS = SAMPLE / "pose2sim_trial", SAMPLE / "pose2sim_calibration"

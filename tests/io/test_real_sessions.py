@@ -19,7 +19,7 @@ from cellkit.core.calib.observations import Observations
 from cellkit.core.calib.pipeline import calibrate_rig
 from cellkit.core.calib.sync import set_times, synchronise
 from cellkit.io.images import load_gray
-from cellkit.io.session import read_session
+from cellkit.io.calib.session import read_session
 
 STEREO = Path(__file__).resolve().parents[2] / "sample_data" / "opencv_stereo"
 TIMES_MS = [1000.0 * n for n in (1, 2, 3, 4, 5, 6, 7, 8, 9, 11, 12, 13, 14)]  # OpenCV never shipped pair 10

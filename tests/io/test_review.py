@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from cellkit.core.errors import InputError
-from cellkit.io.review import ReviewSession
+from cellkit.io.calib.review import ReviewSession
 
 _spec = importlib.util.spec_from_file_location("rig_session", Path(__file__).parents[1] / "ui" / "rig_session.py")
 rig_session = importlib.util.module_from_spec(_spec)

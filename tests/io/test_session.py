@@ -4,7 +4,7 @@ import pytest
 
 from cellkit.core.errors import InputError
 from cellkit.io.images import load_color, load_gray
-from cellkit.io.session import read_session
+from cellkit.io.calib.session import read_session
 
 
 def _write(path, value=128, size=(32, 24)):

@@ -9,11 +9,11 @@ import cv2
 import numpy as np
 import pytest
 
-import cellkit.io.detection as detection
+import cellkit.io.calib.detection as detection
 from cellkit.core.calib.board import Board
 from cellkit.core.errors import InputError
-from cellkit.io.detection import detect_session
-from cellkit.io.session import Frame, read_session
+from cellkit.io.calib.detection import detect_session
+from cellkit.io.calib.session import Frame, read_session
 
 BOARD = Board(7, 4, 30.0)
 

@@ -11,7 +11,7 @@ import pytest
 
 from cellkit.core.errors import InputError
 from cellkit.core.calib.observations import Observations
-from cellkit.io.store import DecisionStore, Decisions, edge
+from cellkit.io.calib.store import DecisionStore, Decisions, edge
 
 
 def test_store_lives_in_session_folder_and_uses_wal(tmp_path):
@@ -164,7 +164,7 @@ def test_two_threads_and_a_reader_see_each_others_decisions(tmp_path):
 def test_run_arrays_round_trip_atomically_and_bad_files_name_the_problem(tmp_path):
     from types import SimpleNamespace
 
-    from cellkit.io.review import read_run_arrays, write_run_arrays
+    from cellkit.io.calib.review import read_run_arrays, write_run_arrays
 
     rng = np.random.default_rng(1)
     C, S, P = 3, 4, 6

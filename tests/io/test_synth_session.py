@@ -9,8 +9,8 @@ import pytest
 
 from cellkit.core.errors import InputError
 from cellkit.core.synth.cell import synthesize_cell, view_truth
-from cellkit.io.session import read_session
-from cellkit.io.synth_session import TRUTH_FORMAT, compare_with_truth, read_synth_truth, write_synth_session
+from cellkit.io.calib.session import read_session
+from cellkit.io.synth.session import TRUTH_FORMAT, compare_with_truth, read_synth_truth, write_synth_session
 
 SIZE = dict(seed=4, n_sets=5, n_closeups=2, n_cameras=3)
 

@@ -11,10 +11,10 @@ from people_sessions import people_session
 
 from cellkit.core.errors import InputError
 from cellkit.core.people.zones import PLAN, Zone
-from cellkit.io.keypoints import read_labels, read_zone_map
-from cellkit.io.zone_labels import export_rows, labels_csv, write_labels_csv
-from cellkit.io.zone_session import ZoneSession
-from cellkit.io.zones_file import POLYGONS, read_zones, write_zones
+from cellkit.io.people.keypoints import read_labels, read_zone_map
+from cellkit.io.people.zone_labels import export_rows, labels_csv, write_labels_csv
+from cellkit.io.people.zone_session import ZoneSession
+from cellkit.io.people.zones_file import POLYGONS, read_zones, write_zones
 
 
 @pytest.fixture

@@ -2,7 +2,7 @@
 board in every set.
 
 640 x 480 grey PNGs rendered with `cellkit.core.synth.render`, so detection is fast and calibration has
-enough views per camera; the full synthetic cell (`cellkit.io.synth_session`) is for the benchmarks.
+enough views per camera; the full synthetic cell (`cellkit.io.synth.session`) is for the benchmarks.
 """
 
 from __future__ import annotations

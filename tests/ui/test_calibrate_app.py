@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 from ui_support import ConsoleLog, clear_store, free_port, listens, screenshot, wait_for
 
-from cellkit.io.store import DecisionStore
+from cellkit.io.calib.store import DecisionStore
 
 pytestmark = pytest.mark.ui
 
@@ -22,7 +22,7 @@ def app_url(rig_session):
     """The review app served in this process on a free loopback port, with an empty decision store."""
     import panel as pn
 
-    from cellkit.widgets.review_page import calibrate_app
+    from cellkit.widgets.calib.review_page import calibrate_app
 
     clear_store(rig_session)
     pn.extension("vtk")  # as `cellkit serve` does: only the rig page may load it

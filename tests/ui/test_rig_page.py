@@ -33,7 +33,7 @@ def five_cameras(tmp_path_factory):
     """Five cameras on an arc in front of the board, calibrated once (a stored run with board poses)."""
     from rig_session import ARC5, write_rig_session
 
-    from cellkit.io.review import ReviewSession
+    from cellkit.io.calib.review import ReviewSession
 
     root = write_rig_session(tmp_path_factory.mktemp("rig5") / "arc5", n_sets=12, centers=ARC5)
     ReviewSession.open(root).calibrate()
@@ -44,7 +44,7 @@ def five_cameras(tmp_path_factory):
 def rig_url(five_cameras):
     import panel as pn
 
-    from cellkit.widgets.review_page import calibrate_app
+    from cellkit.widgets.calib.review_page import calibrate_app
 
     pn.extension("vtk")
     port = free_port()
@@ -56,8 +56,8 @@ def rig_url(five_cameras):
 
 def _expected_scene(root):
     """The scene the page builds, built here from the same stored run (off screen, no browser)."""
-    from cellkit.io.review import ReviewSession
-    from cellkit.widgets.rig_view import RigView3D
+    from cellkit.io.calib.review import ReviewSession
+    from cellkit.widgets.calib.rig_view import RigView3D
 
     stored, _ = ReviewSession.open(root).latest_run()
     return stored.calibration, RigView3D(calibration=stored.calibration, board_R=stored.board_R,
@@ -82,7 +82,7 @@ def _rgb(hex_color: str) -> list[float]:
 
 
 def test_every_camera_is_named_in_the_browser_scene_and_the_highlight_follows_the_picker(rig_url, five_cameras, page):
-    from cellkit.widgets.rig_view import CAMERA, SELECTED
+    from cellkit.widgets.calib.rig_view import CAMERA, SELECTED
 
     log = ConsoleLog(page)
     calib, expected = _expected_scene(five_cameras)

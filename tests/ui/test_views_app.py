@@ -28,7 +28,7 @@ TIMELINE_XY = """(index) => {
 @pytest.fixture(scope="module")
 def people_session(tmp_path_factory) -> Path:
     from cellkit.core.synth.people import synthesize_people
-    from cellkit.io.synth_people import write_people_dataset
+    from cellkit.io.synth.people import write_people_dataset
 
     data = synthesize_people(seed=6, n_users=2, frames_per_zone=6)  # 48 labelled frames
     return write_people_dataset(tmp_path_factory.mktemp("ui-views") / "people", data)
@@ -38,7 +38,7 @@ def people_session(tmp_path_factory) -> Path:
 def app_url(people_session):
     import panel as pn
 
-    from cellkit.widgets.views_page import views_app
+    from cellkit.widgets.people.views_page import views_app
 
     port = free_port()
     pn.serve({"/": lambda: views_app(people_session, n_folds=2, n_estimators=5)}, port=port, address="127.0.0.1",

@@ -16,7 +16,7 @@ import pytest
 from people_sessions import people_session
 from ui_support import ConsoleLog, free_port, listens, screenshot, wait_for
 
-from cellkit.io.label_store import LabelStore
+from cellkit.io.people.label_store import LabelStore
 
 pytestmark = pytest.mark.ui
 

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from cellkit.io.calibration_file import read_calibration
-from cellkit.io.review import ReviewSession
-from cellkit.io.store import DecisionStore
-from cellkit.widgets.calibration_review import CalibrationReview
+from cellkit.io.calib.review import ReviewSession
+from cellkit.io.calib.store import DecisionStore
+from cellkit.widgets.calib.calibration_review import CalibrationReview
 
 _spec = importlib.util.spec_from_file_location("rig_session", Path(__file__).parents[1] / "ui" / "rig_session.py")
 rig_session = importlib.util.module_from_spec(_spec)
@@ -71,7 +71,7 @@ def test_a_disconnected_graph_is_reported_not_raised(review):
 
 
 def _forget_decisions(review) -> None:
-    from cellkit.io.store import Decisions
+    from cellkit.io.calib.store import Decisions
 
     review.store.save(Decisions(), review.store.decisions())
 

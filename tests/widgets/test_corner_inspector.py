@@ -7,7 +7,7 @@ import base64
 import cv2
 import numpy as np
 
-from cellkit.widgets.corner_inspector import CornerInspector
+from cellkit.widgets.calib.corner_inspector import CornerInspector
 
 
 def _points(insp):

@@ -7,8 +7,8 @@ import base64
 import cv2
 import numpy as np
 
-from cellkit.io.store import Decisions
-from cellkit.widgets.frame_curator import FrameCurator
+from cellkit.io.calib.store import Decisions
+from cellkit.widgets.calib.frame_curator import FrameCurator
 
 
 def _decode(url: str) -> np.ndarray:

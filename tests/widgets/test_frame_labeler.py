@@ -6,10 +6,10 @@ import pytest
 from people_sessions import people_session
 
 from cellkit.core.people.zones import Zone
-from cellkit.io.label_store import LabelStore, StoreError
-from cellkit.io.zone_session import ZoneSession
-from cellkit.io.zones_file import read_zones
-from cellkit.widgets.frame_labeler import FrameLabeler
+from cellkit.io.people.label_store import LabelStore, StoreError
+from cellkit.io.people.zone_session import ZoneSession
+from cellkit.io.people.zones_file import read_zones
+from cellkit.widgets.people.frame_labeler import FrameLabeler
 
 
 @pytest.fixture
@@ -100,7 +100,7 @@ def test_a_camera_with_images_shows_its_picture_with_the_zones_outlined(parts, t
     folder = session.root / "images" / "cam2"
     folder.mkdir(parents=True)
     cv2.imwrite(str(folder / "000000.jpg"), np.full((720, 1280, 3), 230, np.uint8))  # a bright picture
-    from cellkit.io.zone_session import ZoneSession
+    from cellkit.io.people.zone_session import ZoneSession
 
     with_images = ZoneSession.open(session.root)
     zones = [zones[0].with_polygon("cam2", [(100, 100), (600, 100), (600, 500)]), *zones[1:]]

@@ -6,8 +6,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from cellkit.io.store import Decisions
-from cellkit.widgets.pair_graph_editor import PairGraphEditor
+from cellkit.io.calib.store import Decisions
+from cellkit.widgets.calib.pair_graph_editor import PairGraphEditor
 
 
 def test_edges_carry_shared_sets_errors_and_the_tree(rig):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cellkit.widgets.reprojection_overlay import ReprojectionOverlay
+from cellkit.widgets.calib.reprojection_overlay import ReprojectionOverlay
 
 
 def test_vectors_run_from_detected_to_scaled_reprojection(rig, gray_images):

@@ -11,7 +11,7 @@ from cellkit.core.calib.calibration import Calibration, CameraModel
 from cellkit.core.geometry import rotvec_to_matrix
 from cellkit.widgets._rig_geometry import (convex_footprint, floor_rectangle, frustum_depth, nice_step, rig_up,
                                            view_axes)
-from cellkit.widgets.rig_view import RigView3D, _rgb, board_outline, frustum_points
+from cellkit.widgets.calib.rig_view import RigView3D, _rgb, board_outline, frustum_points
 
 UP = np.array([0.0, -1.0, 0.0])  # the widget rig's world: cameras' y points down
 

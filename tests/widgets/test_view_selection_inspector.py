@@ -11,12 +11,12 @@ import pytest
 
 from cellkit.core.people.view_scores import ViewScores
 from cellkit.core.synth.people import synthesize_people
-from cellkit.io.keypoints import read_labels, read_zone_map, write_openpose_json
-from cellkit.io.people_session import read_people_session
-from cellkit.io.synth_people import write_people_dataset
-from cellkit.widgets._skeletons import CANVAS, OTHERS, confidence_color
-from cellkit.widgets.view_selection_inspector import ViewSelectionInspector
-from cellkit.widgets.views_page import views_app
+from cellkit.io.people.keypoints import read_labels, read_zone_map, write_openpose_json
+from cellkit.io.people.people_session import read_people_session
+from cellkit.io.synth.people import write_people_dataset
+from cellkit.widgets.people._skeletons import CANVAS, OTHERS, confidence_color
+from cellkit.widgets.people.view_selection_inspector import ViewSelectionInspector
+from cellkit.widgets.people.views_page import views_app
 
 SAMPLE = Path(__file__).parents[2] / "sample_data"
 

@@ -8,11 +8,11 @@ import pytest
 from people_sessions import people_session
 
 from cellkit.core.people.zones import PLAN
-from cellkit.io.keypoints import read_zone_map
-from cellkit.io.label_store import LabelStore
-from cellkit.io.zone_session import ZoneSession
-from cellkit.io.zones_file import read_zones
-from cellkit.widgets.zone_editor import ZoneEditor
+from cellkit.io.people.keypoints import read_zone_map
+from cellkit.io.people.label_store import LabelStore
+from cellkit.io.people.zone_session import ZoneSession
+from cellkit.io.people.zones_file import read_zones
+from cellkit.widgets.people.zone_editor import ZoneEditor
 
 
 @pytest.fixture

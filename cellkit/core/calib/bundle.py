@@ -21,12 +21,12 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-import scipy.sparse
 
 from cellkit.core.calib.board import Board
 from cellkit.core.errors import CalibrationError
 from cellkit.core.geometry import matrix_to_rotvec, rotvec_to_matrix
-from cellkit.core.calib.jacobian import SparseProblem, intrinsics_matrices, intrinsics_vector, solve_levenberg_marquardt
+from cellkit.core.calib.jacobian import SparseProblem, intrinsics_matrices, intrinsics_vector
+from cellkit.core.calib.solver import solve_levenberg_marquardt
 from cellkit.core.calib.uncertainty import camera_std, covariance
 
 

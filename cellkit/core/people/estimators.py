@@ -2,7 +2,7 @@
 
 Images are RGB uint8 arrays (H, W, 3); keypoints come back in that image's pixels (x, y) with a
 confidence, in the model's schema (MoveNet: COCO-17, BlazePose: MediaPipe-33). The sessions are
-built from model bytes (``cellkit.io.models`` reads the files) or passed in ready-made.
+built from model bytes (``cellkit.io.people.models`` reads the files) or passed in ready-made.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Keypoint schemas (OpenPose-18, COCO-17, BODY_25, BODY_25B, MediaPipe-33) and the mappings between them.
 
 A skeleton array is shaped (..., n_joints, 3): pixel x, pixel y and a confidence in [0, 1]. A missing
-joint has confidence 0 and x = y = NaN (files use OpenPose's (0, 0, 0); `cellkit.io.keypoints`
+joint has confidence 0 and x = y = NaN (files use OpenPose's (0, 0, 0); `cellkit.io.people.keypoints`
 converts at the boundary).
 """
 

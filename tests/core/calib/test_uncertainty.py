@@ -7,7 +7,8 @@ import pytest
 
 from cellkit.core.calib import bundle as bundle_module
 from cellkit.core.calib.bundle import bundle_adjust
-from cellkit.core.calib.jacobian import SparseProblem, intrinsics_vector, solve_levenberg_marquardt
+from cellkit.core.calib.jacobian import SparseProblem, intrinsics_vector
+from cellkit.core.calib.solver import solve_levenberg_marquardt
 from cellkit.core.calib.observations import Observations
 from cellkit.core.calib.pipeline import calibrate_rig
 from cellkit.core.calib.report import format_report

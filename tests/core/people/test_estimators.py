@@ -26,7 +26,7 @@ def blazepose():
 @pytest.fixture(scope="module")
 def frames():
     """First frame of each Pose2Sim camera with the OpenPose (BODY_25B) detections shipped beside it."""
-    from cellkit.io.keypoints import read_openpose_json
+    from cellkit.io.people.keypoints import read_openpose_json
 
     out = []
     for cam in ("cam01", "cam02", "cam03", "cam04"):

@@ -124,7 +124,7 @@ def test_bad_shapes(cell):
 
 def _balancing_trial():
     """Pose2Sim's BODY_25B keypoints of the balancing trial as (4, 100, 25, 3), and the folder."""
-    from cellkit.io.keypoints import read_keypoint_folder
+    from cellkit.io.people.keypoints import read_keypoint_folder
 
     folder = read_keypoint_folder(SAMPLE / "pose2sim_trial" / "pose-associated")
     kp = np.full((4, 100, 25, 3), np.nan)
@@ -170,7 +170,7 @@ def test_pose2sim_balancing_trial_against_pose2sim_triangulation():
     calibration (Calib_qualisys.toml), which its triangulation used: 0.86 mm mean, 0.37 mm median.
     """
     from cellkit.io.importers import read_pose2sim_toml, read_qualisys_qca
-    from cellkit.io.keypoints import read_trc
+    from cellkit.io.people.keypoints import read_trc
 
     folder, kp = _balancing_trial()
     names, ref = read_trc(SAMPLE / "pose2sim_trial" / "pose-3d" / "S00_P00_T01_BalancingTrial_0-100.trc")

@@ -1,0 +1,131 @@
+"""The label store's tables and the statements of its labelling path (SQLAlchemy Core), opening the
+engine (SQLite's transaction setup), and the zone row codec. Every row carries the session's key, so
+several sessions can share one database."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+from sqlalchemy import (Column, Float, Integer, MetaData, String, Table, Text, UniqueConstraint, and_, bindparam,
+                        create_engine, delete, event, select, update)
+from sqlalchemy.engine import Engine, make_url
+from sqlalchemy.exc import ArgumentError, DBAPIError, NoSuchModuleError
+
+from cellkit.core.errors import InputError
+from cellkit.core.people.zones import Zone
+
+META = MetaData()
+INFO = Table("ck_label_store", META, Column("key", String(40), primary_key=True), Column("value", Text, nullable=False))
+REVISIONS = Table("ck_revisions", META, Column("session", String(200), primary_key=True),
+                  Column("value", Integer, nullable=False))
+SETTINGS = Table("ck_settings", META, Column("session", String(200), primary_key=True),
+                 Column("key", String(40), primary_key=True), Column("value", Text, nullable=False))
+ZONES = Table("ck_zones", META, Column("id", Integer, primary_key=True, autoincrement=True),
+              Column("session", String(200), nullable=False, index=True), Column("name", String(80), nullable=False),
+              Column("cameras", Text, nullable=False), Column("plan", Text, nullable=False),
+              Column("images", Text, nullable=False), Column("time", Float, nullable=False),
+              UniqueConstraint("session", "name"))
+ANNOTATORS = Table("ck_annotators", META, Column("session", String(200), primary_key=True),
+                   Column("name", String(80), primary_key=True), Column("frame", Integer),
+                   Column("last_seen", Float, nullable=False))
+LABELS = Table("ck_labels", META, Column("session", String(200), primary_key=True),
+               Column("frame", Integer, primary_key=True), Column("annotator", String(80), primary_key=True),
+               Column("zone", String(80), nullable=False), Column("time", Float, nullable=False))
+EVENTS = Table("ck_label_events", META, Column("id", Integer, primary_key=True, autoincrement=True),
+               Column("session", String(200), nullable=False, index=True),
+               Column("annotator", String(80), nullable=False), Column("frame", Integer, nullable=False),
+               Column("zone", String(80)), Column("previous", String(80)), Column("time", Float, nullable=False),
+               Column("undone", Integer, nullable=False, default=0))
+LEASES = Table("ck_leases", META, Column("session", String(200), primary_key=True),
+               Column("frame", Integer, primary_key=True), Column("annotator", String(80), primary_key=True),
+               Column("expires", Float, nullable=False))
+
+
+# The statements of the labelling path, built once (building a statement costs more than running it).
+_B = bindparam
+BUMP = (update(REVISIONS).where(REVISIONS.c.session == _B("ss")).values(value=REVISIONS.c.value + _B("by"))
+        .returning(REVISIONS.c.value))
+THIS_LABEL = and_(LABELS.c.session == _B("ss"), LABELS.c.frame == _B("ff"), LABELS.c.annotator == _B("aa"))
+LABEL_OF = select(LABELS.c.zone).where(THIS_LABEL)
+LABEL_SET = update(LABELS).where(THIS_LABEL).values(zone=_B("zz"), time=_B("tt"))
+LABEL_DEL = delete(LABELS).where(THIS_LABEL)
+LEASE_DROP = delete(LEASES).where(LEASES.c.session == _B("ss"), LEASES.c.frame == _B("ff"),
+                                  LEASES.c.annotator == _B("aa"))
+LEASE_RENEW = (update(LEASES).where(LEASES.c.session == _B("ss"), LEASES.c.annotator == _B("aa"))
+               .values(expires=_B("ee")).returning(LEASES.c.frame))
+TOUCH = (update(ANNOTATORS).where(ANNOTATORS.c.session == _B("ss"), ANNOTATORS.c.name == _B("aa"))
+         .values(frame=_B("ff"), last_seen=_B("tt")))
+
+
+def sqlite_transactions(engine) -> None:
+    """SQLite in WAL mode, with cellkit (not the sqlite3 module) issuing BEGIN: ``BEGIN IMMEDIATE`` for
+    writes, so two writers queue on the lock instead of failing to upgrade a read lock."""
+
+    @event.listens_for(engine, "connect")
+    def connect(dbapi_connection, record) -> None:
+        dbapi_connection.isolation_level = None
+        cur = dbapi_connection.cursor()
+        cur.execute("PRAGMA busy_timeout=30000")
+        cur.execute("PRAGMA journal_mode=WAL")
+        cur.execute("PRAGMA synchronous=FULL")
+        cur.close()
+
+    @event.listens_for(engine, "begin")
+    def begin(con) -> None:
+        con.exec_driver_sql("BEGIN IMMEDIATE" if con.get_execution_options().get("cellkit_write") else "BEGIN")
+
+
+def database_url(url: str) -> str:
+    """A SQLAlchemy URL for ``url``: ``postgresql://`` and ``postgres://`` use the psycopg (3) driver."""
+    if url.startswith("postgres://"):
+        url = "postgresql://" + url[len("postgres://"):]
+    if url.startswith("postgresql://"):
+        url = "postgresql+psycopg://" + url[len("postgresql://"):]
+    return url
+
+
+def zone_row(zone: Zone) -> dict:
+    """A zone as a ZONES row (cameras and polygons as JSON text)."""
+    return dict(name=zone.name, cameras=json.dumps(list(zone.cameras)), plan=json.dumps([list(p) for p in zone.plan]),
+                images=json.dumps({k: [list(p) for p in v] for k, v in zone.images.items()}))
+
+
+def zone_from(row) -> Zone:
+    """The zone of a ZONES row."""
+    images = {k: tuple(tuple(p) for p in v) for k, v in json.loads(row.images).items()}
+    return Zone(row.name, tuple(json.loads(row.cameras)), tuple(tuple(p) for p in json.loads(row.plan)), images)
+
+
+def driver_reason(exc: DBAPIError) -> str:
+    """The driver's own first line (no SQL, no parameters)."""
+    text = str(getattr(exc, "orig", exc)).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
+def open_engine(url: str) -> tuple[Engine, str, str]:
+    """The SQLAlchemy engine of a label store URL, the URL as shown (password hidden) and its dialect.
+
+    Raises
+    ------
+    InputError
+        Not a usable URL, not SQLite or PostgreSQL, or PostgreSQL without its driver installed.
+    """
+    try:
+        parsed = make_url(database_url(str(url)))
+        shown = parsed.render_as_string(hide_password=True)
+        dialect = parsed.get_backend_name()
+        if dialect not in ("sqlite", "postgresql"):
+            raise InputError(f"{shown}: the label store needs SQLite or PostgreSQL, not {dialect}")
+        if dialect == "postgresql" and importlib.util.find_spec("psycopg") is None:
+            raise InputError(f"{shown}: a PostgreSQL label store needs psycopg: pip install 'cellkit[team]'")
+        if dialect == "sqlite" and parsed.database not in (None, "", ":memory:"):
+            Path(parsed.database).parent.mkdir(parents=True, exist_ok=True)
+        options = dict(connect_args={"timeout": 30.0}) if dialect == "sqlite" else dict(pool_pre_ping=True)
+        engine = create_engine(parsed, **options)
+    except (ArgumentError, NoSuchModuleError, ValueError) as exc:
+        raise InputError(f"{url}: not a usable database URL ({exc})") from None
+    if dialect == "sqlite":
+        sqlite_transactions(engine)
+    return engine, shown, dialect

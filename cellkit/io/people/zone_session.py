@@ -1,0 +1,256 @@
+"""A people session opened for zone annotation: frames, cameras, keypoints, images, calibration, subjects.
+
+Layout read (everything optional but the keypoints or the images)::
+
+    SESSION/KP/<camera>/<frame>.json      OpenPose JSON per camera and frame (or SESSION/pose/<camera>_json/)
+    SESSION/images/<camera>/<frame>.jpg   images per camera and frame (or SESSION/<camera>/..., or <camera>.mp4)
+    SESSION/calibration.json              cellkit.calibration/1; else a Pose2Sim Calib*.toml or a Qualisys
+                                          .qca.txt in SESSION/ or SESSION/calibration/
+    SESSION/zones.json, zone_polygons.json  (`cellkit.io.people.zones_file`)
+    SESSION/users.csv                     frame,user: who was recorded in each frame; else the user column
+                                          of SESSION/labels.csv
+
+The subject ("user") of a frame is the person recorded, which ``cellkit views evaluate --folds users``
+needs; annotators are the people labelling. Nothing outside the session folder is read.
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from cellkit.core.errors import CellkitError, InputError
+from cellkit.core.people.keypoints import Schema, detect_schema
+from cellkit.io.people.keypoints import camera_name, frame_number, read_labels, read_openpose_json
+from cellkit.io.paths import refuse_outside
+from cellkit.io.people.pose_inference import IMAGE_SUFFIXES, VIDEO_SUFFIXES
+
+KEYPOINT_FOLDERS = ("KP", "pose")
+IMAGE_FOLDERS = ("images", "videos", ".")
+UNKNOWN_USER = "unknown"
+
+
+@dataclass
+class ZoneSession:
+    """What the zone annotator shows of a session (see the module docstring for the layout).
+
+    Parameters
+    ----------
+    root : Path
+    cameras : tuple of str
+        Keypoint (or image) camera names, sorted.
+    frames : tuple of int
+        Frame numbers, sorted.
+    keypoint_files : dict (camera, frame) -> Path
+    image_files : dict (camera, frame) -> Path
+    videos : dict camera -> Path
+    calibration : Calibration or None
+    calibration_cameras : dict keypoint camera -> calibration camera name
+    users : dict frame -> str
+    schema : Schema or None
+    problems : list of str
+        What was skipped or could not be read, one line each.
+    """
+
+    root: Path
+    cameras: tuple[str, ...]
+    frames: tuple[int, ...]
+    keypoint_files: dict = field(repr=False, default_factory=dict)
+    image_files: dict = field(repr=False, default_factory=dict)
+    videos: dict = field(default_factory=dict)
+    calibration: object = None
+    calibration_cameras: dict = field(default_factory=dict)
+    users: dict = field(repr=False, default_factory=dict)
+    schema: Schema | None = None
+    problems: list = field(default_factory=list)
+
+    @classmethod
+    def open(cls, root: str | Path) -> "ZoneSession":
+        """Index session ``root`` (file names only; keypoints and images are read when shown).
+
+        Raises
+        ------
+        InputError
+            The folder does not exist or holds neither keypoints nor images.
+        """
+        root = Path(root)
+        if not root.is_dir():
+            raise InputError(f"{root}: the session folder does not exist")
+        problems: list[str] = []
+        kp = _index_keypoints(root, problems)
+        kp_cameras = sorted({c for c, _ in kp})
+        images, videos = _index_images(root, kp_cameras, problems)
+        cameras = tuple(kp_cameras or sorted({c for c, _ in images} | set(videos)))
+        frames = tuple(sorted({f for _, f in kp} | {f for _, f in images}))
+        if not frames and not videos:
+            raise InputError(f"{root}: no keypoints (KP/<camera>/<frame>.json) and no images "
+                             f"(images/<camera>/<frame>.jpg) to annotate")
+        calibration, pairs = _find_calibration(root, cameras, problems)
+        session = cls(root, cameras, frames, kp, images, videos, calibration, pairs, _read_users(root, problems),
+                      None, problems)
+        session.schema = session._detect_schema()
+        return session
+
+    # ---- per frame ----
+    def people(self, camera: str, frame: int) -> np.ndarray:
+        """Everyone detected by ``camera`` in ``frame``: (n_people, n_joints, 3), (0, 0, 3) for nobody
+        or no file; an unreadable file raises InputError naming it."""
+        path = self.keypoint_files.get((camera, int(frame)))
+        return np.zeros((0, 0, 3)) if path is None else read_openpose_json(path)
+
+    def image(self, camera: str, frame: int) -> np.ndarray | None:
+        """RGB image of ``camera`` at ``frame``, None when the session has none; InputError when unreadable."""
+        from cellkit.io.images import load_color, read_video_frame
+
+        path = self.image_files.get((camera, int(frame)))
+        if path is not None:
+            return load_color(path)
+        if camera in self.videos:
+            import cv2
+
+            return cv2.cvtColor(read_video_frame(self.videos[camera], int(frame), color=True), cv2.COLOR_BGR2RGB)
+        return None
+
+    def has_images(self, camera: str) -> bool:
+        """Whether ``camera`` has images or a video."""
+        return camera in self.videos or camera in {c for c, _ in self.image_files}
+
+    def image_size(self, camera: str) -> tuple[int, int]:
+        """(width, height) px of ``camera``: from the calibration, else 1280 x 720."""
+        cal = self.calibration_camera(camera)
+        return tuple(int(v) for v in cal.image_size) if cal is not None else (1280, 720)
+
+    def calibration_camera(self, camera: str):
+        """The calibration's CameraModel of keypoint camera ``camera``, None without one."""
+        name = self.calibration_cameras.get(camera)
+        if self.calibration is None or name is None:
+            return None
+        return self.calibration.camera(name)
+
+    def user(self, frame: int) -> str:
+        """Who was recorded in ``frame`` ("unknown" when the session does not say)."""
+        return self.users.get(int(frame), UNKNOWN_USER)
+
+    def _detect_schema(self) -> Schema | None:
+        samples = []
+        for path in list(self.keypoint_files.values())[:: max(1, len(self.keypoint_files) // 20)][:20]:
+            try:
+                people = read_openpose_json(path)
+            except InputError:
+                continue
+            if len(people):
+                samples.append(people)
+        if not samples or len({s.shape[1] for s in samples}) > 1:
+            return None
+        try:
+            return detect_schema(np.concatenate(samples))
+        except CellkitError:
+            return None
+
+
+def _inside(path: Path, root: Path, problems: list[str]) -> bool:
+    refusal = refuse_outside(path, root)
+    if refusal:
+        problems.append(refusal)
+    return refusal is None
+
+
+def _index_keypoints(root: Path, problems: list[str]) -> dict:
+    out: dict = {}
+    for name in KEYPOINT_FOLDERS:
+        folder = root / name
+        if not folder.is_dir() or not _inside(folder, root, problems):
+            continue
+        for cam_dir in sorted(d for d in folder.iterdir() if d.is_dir()):
+            if not _inside(cam_dir, root, problems):
+                continue
+            cam = camera_name(cam_dir)
+            for file in sorted(cam_dir.glob("*.json")):
+                if not _inside(file, root, problems):
+                    continue
+                try:
+                    out[(cam, frame_number(file))] = file
+                except InputError as exc:
+                    problems.append(str(exc))
+        if out:
+            return out
+    return out
+
+
+def _index_images(root: Path, cameras: list[str], problems: list[str]) -> tuple[dict, dict]:
+    images: dict = {}
+    videos: dict = {}
+    for name in IMAGE_FOLDERS:
+        folder = root / name if name != "." else root
+        if not folder.is_dir() or (name != "." and not _inside(folder, root, problems)):
+            continue
+        for entry in sorted(folder.iterdir()):
+            cam = entry.stem if entry.is_file() else entry.name
+            if cameras and cam not in cameras or entry.name in KEYPOINT_FOLDERS or entry.name.startswith("."):
+                continue
+            if not _inside(entry, root, problems):
+                continue
+            if entry.is_file() and entry.suffix.lower() in VIDEO_SUFFIXES:
+                videos[cam] = entry
+            elif entry.is_dir():
+                for file in sorted(entry.iterdir()):
+                    if file.suffix.lower() in IMAGE_SUFFIXES and _inside(file, root, problems):
+                        try:
+                            images[(cam, frame_number(file))] = file
+                        except InputError:
+                            pass  # not a frame (a stray file)
+        if images or videos:
+            break
+    return images, videos
+
+
+def _find_calibration(root: Path, cameras: tuple, problems: list[str]):
+    from cellkit.core.people.camera_pairing import CameraPairingError, pair_cameras
+    from cellkit.io.calibration_file import read_calibration
+    from cellkit.io.importers import read_pose2sim_toml, read_qualisys_qca
+
+    candidates = [root / "calibration.json"]
+    for folder in (root, root / "calibration"):
+        if folder.is_dir():
+            candidates += sorted(folder.glob("*.toml")) + sorted(folder.glob("*.qca.txt")) + sorted(folder.glob("*.qca"))
+    for path in candidates:
+        if not path.is_file() or not _inside(path, root, problems):
+            continue
+        try:
+            if path.suffix == ".toml":
+                calibration = read_pose2sim_toml(path)
+            elif path.suffix in (".txt", ".qca"):
+                calibration = read_qualisys_qca(path)
+            else:
+                calibration = read_calibration(path)
+        except CellkitError as exc:
+            problems.append(f"calibration not used: {exc}")
+            continue
+        try:
+            pairing = pair_cameras(list(cameras), list(calibration.names))
+            pairs = dict(pairing.pairs)
+        except CameraPairingError as exc:
+            problems.append(f"{path.name}: cameras not paired with the keypoint cameras ({exc})")
+            pairs = {}
+        return calibration, pairs
+    return None, {}
+
+
+def _read_users(root: Path, problems: list[str]) -> dict:
+    users_csv, labels_csv = root / "users.csv", root / "labels.csv"
+    if users_csv.is_file() and _inside(users_csv, root, problems):
+        try:
+            with users_csv.open(newline="") as fh:
+                rows = list(csv.DictReader(fh))
+            return {int(r["frame"]): str(r["user"]).strip() for r in rows}
+        except (OSError, KeyError, TypeError, ValueError) as exc:
+            problems.append(f"{users_csv}: not a frame,user CSV ({exc})")
+    if labels_csv.is_file() and _inside(labels_csv, root, problems):
+        try:
+            return {f: user for f, (user, _) in read_labels(labels_csv).items()}
+        except InputError as exc:
+            problems.append(str(exc))
+    return {}

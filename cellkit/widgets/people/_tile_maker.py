@@ -1,0 +1,93 @@
+"""The picture of one camera at one frame for the view-selection inspector: the image (or an empty
+canvas) with the skeletons drawn, as RGB and as a cached JPEG data URL."""
+
+from __future__ import annotations
+
+import threading
+from collections import OrderedDict
+
+import numpy as np
+
+from cellkit.core.errors import CellkitError
+from cellkit.core.people.keypoints import OPENPOSE18, to_openpose18
+from cellkit.widgets._images import jpeg_data_url, placeholder
+from cellkit.widgets.people._skeletons import base_tile, draw_people
+
+
+class TileMaker:
+    """Tiles of a `PeopleSession` with the operator's OpenPose-18 keypoints (C, F, 18, 3)."""
+
+    def __init__(self, session, operator: np.ndarray, width: int, cache_size: int = 256):
+        self.session, self.operator, self.width = session, operator, int(width)
+        self._cache: OrderedDict = OrderedDict()
+        self._size = cache_size
+        self._lock = threading.Lock()
+        self._wanted: list[int] = []
+        self._worker: threading.Thread | None = None
+        self.errors: dict = {}
+
+    def others(self, c: int, f: int) -> list[np.ndarray]:
+        """Everyone but the operator in camera ``c`` at frame index ``f``, OpenPose-18."""
+        people = self.session.keypoints.people.get((self.session.cameras[c], self.session.frames[f]))
+        if people is None or not len(people):
+            return []
+        op18 = to_openpose18(people, self.session.keypoints.schema)
+        me = self.operator[c, f]
+        return [p for p in op18 if not np.array_equal(p, me, equal_nan=True)]
+
+    def picture(self, c: int, f: int) -> np.ndarray:
+        """RGB tile (h, width, 3) uint8 of camera ``c`` at frame index ``f``, skeletons drawn."""
+        cam, frame = self.session.cameras[c], self.session.frames[f]
+        size = self.session.image_sizes[cam]
+        try:
+            image, reduced = self.session.picture(cam, frame, self.width)
+        except CellkitError as exc:  # an unreadable picture: say so on the tile and draw the skeletons anyway
+            self.errors[(cam, frame)] = str(exc)
+            h = int(round(self.width * size[1] / size[0]))
+            tile, scale = placeholder(self.width, h, "cannot read this picture"), self.width / size[0]
+        else:
+            tile, scale = base_tile(image, size if image is None else (image.shape[1], image.shape[0]), self.width)
+            scale *= reduced  # tile px per picture px x picture px per image px
+        return draw_people(tile, self.operator[c, f], self.others(c, f), OPENPOSE18.bones, scale)
+
+    def url(self, c: int, f: int) -> str:
+        """The JPEG data URL of `picture` (cached)."""
+        key = (c, f)
+        with self._lock:
+            if key in self._cache:
+                self._cache.move_to_end(key)
+                return self._cache[key]
+        url = jpeg_data_url(self.picture(c, f), 80)
+        with self._lock:
+            self._cache[key] = url
+            while len(self._cache) > self._size:
+                self._cache.popitem(last=False)
+        return url
+
+    def has(self, c: int, f: int) -> bool:
+        with self._lock:
+            return (c, f) in self._cache
+
+    def prefetch(self, frames: list[int]) -> None:
+        """Prepare the tiles of frame indices ``frames`` in a background thread (decoding and resizing
+        release the GIL), so that stepping forward finds them ready. Only sessions with pictures need it."""
+        if not self.session.media:
+            return
+        n = len(self.session.frames)
+        with self._lock:
+            self._wanted = [f % n for f in frames]
+            if self._worker is not None and self._worker.is_alive():
+                return
+            self._worker = threading.Thread(target=self._work, daemon=True, name="cellkit-views-prefetch")
+            self._worker.start()
+
+    def _work(self) -> None:
+        while True:
+            with self._lock:
+                if not self._wanted:
+                    self._worker = None
+                    return
+                f = self._wanted.pop(0)
+            for c in range(len(self.session.cameras)):
+                if not self.has(c, f):
+                    self.url(c, f)

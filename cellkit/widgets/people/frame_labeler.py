@@ -1,0 +1,324 @@
+"""FrameLabeler: the operator's zone, frame by frame, seen from every camera at once; every label is
+committed to the label store before the page calls it saved."""
+
+from __future__ import annotations
+
+import html
+import threading
+from collections import OrderedDict
+
+import numpy as np
+import panel as pn
+import param
+from panel.viewable import Viewer
+
+from cellkit.core.errors import CellkitError
+from cellkit.core.people.zones import Zone, key_for_zone, zone_for_key
+from cellkit.widgets._images import jpeg_data_url
+from cellkit.widgets._tile_grid import TileGrid
+from cellkit.widgets.people._zone_tiles import view_tile, zone_hex
+
+KEYS = [*"123456789", "ArrowLeft", "ArrowRight", " ", "z", "Z", "Backspace", "Enter"]
+HELP = ("<b>1–9</b> label the zone · <b>←/→</b> step (Shift: 10) · <b>Space</b> same zone as the frame before · "
+        "<b>Z</b> or <b>Backspace</b> undo · <b>Enter</b> next frame for you")
+
+
+class FrameLabeler(Viewer):
+    """Label the operator's zone in each frame, looking at every camera of the frame at once (the images,
+    or the skeletons on an empty canvas when the session has no images).
+
+    Keys (anywhere on the page; the page's `KeyListener` hands them to `press`): 1-9 label with the zone of
+    that key, left / right step one frame (with Shift ten), Space gives this frame the label of the frame
+    before, Z or Backspace undoes your newest label (also after a reload), Enter goes to the next frame
+    handed out to you. After a label the labeler moves on to your next frame (see ``advance``).
+    """
+
+    session = param.Parameter(doc="The cellkit.io.people.zone_session.ZoneSession shown (frames, cameras, keypoints, images).")
+    store = param.Parameter(doc="The cellkit.io.people.label_store.LabelStore every label is committed to.")
+    annotator = param.String(default="", doc="Who labels: every label, lease and place is theirs.")
+    zones = param.List(default=[], item_type=Zone, doc="The zones, in key order (key n labels the n-th).")
+    frame = param.Integer(default=0, doc="The frame shown.")
+    advance = param.Boolean(default=True, doc="After a label, go on to the next frame handed out to this annotator.")
+    tile_width = param.Integer(default=380, bounds=(80, 1280), doc="Width of one camera's tile, px.")
+    n_cols = param.Integer(default=3, bounds=(1, 12), doc="Tiles per row.")
+    labels = param.Dict(default={}, constant=True, doc="This annotator's committed labels {frame: zone} (read-only).")
+    message = param.String(default="", constant=True, doc="What the last action did, as shown on the page.")
+    error = param.String(default="", constant=True, doc="Why the last action failed ('' when it did not).")
+
+    def __init__(self, **params):
+        self._cache: OrderedDict = OrderedDict()
+        self._lock = threading.Lock()
+        self._holders: dict = {}
+        self._labelled: set[int] = set()  # frames anyone labelled, as of the last refresh and this page's labels
+        self._grid = TileGrid(sizing_mode="stretch_width", css_classes=["ck-views"])
+        self._status = pn.pane.HTML("", css_classes=["ck-label-status"], sizing_mode="stretch_width")
+        self._legend = pn.pane.HTML("", css_classes=["ck-zone-keys"], sizing_mode="stretch_width")
+        self._help = pn.pane.HTML(f"<span style='color:#555;font-size:12px'>{HELP}</span>", css_classes=["ck-help"])
+        self._prev = pn.widgets.Button(label="◀ Prev", width=80)
+        self._next = pn.widgets.Button(label="Next ▶", width=80)
+        self._mine = pn.widgets.Button(label="My next frame", width=130)
+        self._undo = pn.widgets.Button(label="Undo", width=80)
+        super().__init__(**params)
+        self._frames = [int(f) for f in self.session.frames]
+        self._index = {f: i for i, f in enumerate(self._frames)}
+        self._prev.on_click(lambda e: self.step(-1))
+        self._next.on_click(lambda e: self.step(1))
+        self._mine.on_click(lambda e: self.next_frame())
+        self._undo.on_click(lambda e: self.undo())
+        self._layout = pn.Column(
+            pn.Row(self._prev, self._next, self._mine, self._undo, self._help),
+            self._legend, self._status, self._grid, sizing_mode="stretch_width")
+        self._pending = False
+        self._own_revisions: set[int] = set()
+        self._with_images = any(map(self.session.has_images, self.session.cameras))
+        self.refresh()
+        if self.frame not in self._index:
+            self.frame = self._frames[0] if self._frames else 0
+        self._draw()
+
+    def __panel__(self):
+        return self._layout
+
+    # ---- state from the store ----
+    def refresh(self) -> None:
+        """Re-read this annotator's labels, who holds which frame and the totals (after another page wrote)."""
+        labels = self.store.labels(self.annotator)
+        everyone = self.store.labels()
+        self._holders = self.store.holders()
+        self._labelled = {f for f, _ in everyone}
+        with param.edit_constant(self):
+            self.labels = labels
+        self._schedule()
+
+    def wrote(self, revisions) -> bool:
+        """Whether every store revision in ``revisions`` is one of this labeler's own label writes (so a
+        poll that sees only those has nothing to re-read)."""
+        return all(r in self._own_revisions for r in revisions)
+
+    # ---- actions (each commits before it reports) ----
+    def label(self, zone: str):
+        """Label the shown frame with ``zone``; returns the store's Ack (None when it failed)."""
+        frame = self.frame
+        try:
+            ack = self.store.record_label(self.annotator, frame, zone, frames=self._frames if self.advance else None)
+        except CellkitError as exc:
+            return self._fail(f"frame {frame} NOT saved: {exc}")
+        self._own_revisions.add(ack.revision)
+        self._labelled.add(frame)
+        labels = dict(self.labels)
+        labels[frame] = zone
+        text = f"frame {frame} → zone {zone} ✓ saved"
+        if self.advance and ack.next_frame is None:
+            text += " · every frame handed out is done"
+        self._done(text, labels=labels)
+        if self.advance and ack.next_frame is not None:
+            self.frame = int(ack.next_frame)  # the next key labels the next frame, drawn or not yet
+        return ack
+
+    def carry_forward(self):
+        """Give the shown frame the label of the frame before it (your label); None when it has none."""
+        i = self._index.get(self.frame, 0)
+        previous = self.labels.get(self._frames[i - 1]) if i > 0 else None
+        if previous is None or previous not in self._zone_names():
+            self._done(f"frame {self.frame}: the frame before has no label of yours to carry forward")
+            return None
+        return self.label(previous)
+
+    def undo(self):
+        """Take back your newest label (it may be from before a reload) and show its frame."""
+        try:
+            ack = self.store.undo(self.annotator)
+        except CellkitError as exc:
+            return self._fail(f"undo NOT saved: {exc}")
+        if ack is None:
+            self._done("nothing to undo")
+            return None
+        labels = {f: z for f, z in self.labels.items() if f != ack.frame}
+        if ack.zone is not None:
+            labels[ack.frame] = ack.zone
+        self._own_revisions.add(ack.revision)
+        if ack.zone is None:  # did anyone else label it? (rare: ask the store)
+            self._labelled = {f for f, _ in self.store.labels()}
+        now = f"zone {ack.zone}" if ack.zone is not None else "no label"
+        self._done(f"undone: frame {ack.frame} has {now} again ✓ saved", labels=labels)
+        self.frame = int(ack.frame)
+        return ack
+
+    def step(self, n: int) -> None:
+        """Show the frame ``n`` places later (earlier when negative) in the session's order."""
+        if not self._frames:
+            return
+        i = min(max(self._index.get(self.frame, 0) + int(n), 0), len(self._frames) - 1)
+        self.go(self._frames[i])
+
+    def go(self, frame: int) -> None:
+        """Show ``frame`` and remember it as this annotator's place."""
+        self.frame = int(frame)
+        try:
+            self.store.move(self.annotator, self.frame)
+        except CellkitError as exc:
+            self._fail(f"your place was not saved: {exc}")
+
+    def next_frame(self) -> None:
+        """Go to the next frame handed out to this annotator (leasing a new block when theirs is done)."""
+        try:
+            frame = self.store.claim(self.annotator, self._frames, after=self.frame)
+        except CellkitError as exc:
+            self._fail(f"no frame handed out: {exc}")
+            return
+        if frame is None:
+            self._done("every frame has its labels: nothing left to hand out")
+        else:
+            self.frame = frame
+            self._holders = self.store.holders()
+            self._schedule()
+
+    def press(self, key: str, modifiers=()) -> str:
+        """Act on a key press (see the class docstring); returns the text the page acknowledges it with."""
+        zone = zone_for_key(key, self._zone_names())
+        if zone is not None:
+            self.label(zone)
+        elif key in "123456789" and len(key) == 1:
+            self._done(f"key {key}: there are only {len(self.zones)} zones")
+        elif key in ("ArrowLeft", "ArrowRight"):
+            self.step((10 if "shift" in modifiers else 1) * (-1 if key == "ArrowLeft" else 1))
+            return f"frame {self.frame}"
+        elif key == " ":
+            self.carry_forward()
+        elif key in ("z", "Z", "Backspace"):
+            self.undo()
+        elif key == "Enter":
+            self.next_frame()
+            return f"frame {self.frame}"
+        return self.error or self.message
+
+    # ---- messages ----
+    def _done(self, text: str, labels: dict | None = None) -> None:
+        with param.edit_constant(self):
+            if labels is not None:
+                self.labels = labels
+            self.param.update(message=text, error="")
+        self._schedule()
+
+    def _fail(self, text: str):
+        with param.edit_constant(self):
+            self.param.update(error=text)
+        self._schedule()
+        return None
+
+    def _schedule(self) -> None:
+        """Draw after the key's acknowledgement went out (and once for a burst of keys): in a served page
+        on the next tick, so the tiles travel in a message of their own; elsewhere now."""
+        if not hasattr(self, "_layout"):
+            return
+        doc = pn.state.curdoc
+        if doc is None or doc.session_context is None:
+            self._draw()
+        elif not self._pending:
+            self._pending = True
+            doc.add_next_tick_callback(self._draw)
+
+    def _zone_names(self) -> list[str]:
+        return [z.name for z in self.zones]
+
+    # ---- drawing ----
+    @param.depends("zones", watch=True)
+    def _on_zones(self) -> None:
+        with self._lock:
+            self._cache.clear()
+        self._schedule()
+
+    @param.depends("frame", "tile_width", "n_cols", watch=True)
+    def _on_frame(self) -> None:
+        self._schedule()
+
+    def _draw(self) -> None:
+        self._pending = False
+        frame = self.frame
+        label = self.labels.get(frame)
+        chosen = next((z for z in self.zones if z.name == label), None)
+        tiles = []
+        for cam, src in zip(self.session.cameras, self._images(frame)):
+            in_views = chosen is not None and cam in chosen.cameras
+            tiles.append(dict(src=src, label=f"{cam}" + (f" · zone {label} view" if in_views else ""),
+                              status="kept" if in_views else "", selected=False, key=[frame, cam],
+                              title=f"{cam} at frame {frame}"))
+        self._grid.param.update(tiles=tiles, n_cols=min(self.n_cols, max(1, len(tiles))), tile_width=self.tile_width)
+        self._show_status()
+        self._prefetch(frame)
+
+    def _images(self, frame: int) -> list[str]:
+        key = (frame, self.tile_width)
+        with self._lock:
+            if key in self._cache:
+                self._cache.move_to_end(key)
+                return self._cache[key]
+        urls = [self._tile(cam, frame) for cam in self.session.cameras]
+        with self._lock:
+            self._cache[key] = urls
+            while len(self._cache) > 40:
+                self._cache.popitem(last=False)
+        return urls
+
+    def _tile(self, cam: str, frame: int) -> str:
+        s = self.session
+        note, image = "", None
+        try:
+            people = s.people(cam, frame)
+        except CellkitError:
+            people, note = np.zeros((0, 0, 3)), "keypoint file unreadable"
+        try:
+            image = s.image(cam, frame)
+        except CellkitError:
+            note = "image unreadable"
+        polygons = [(i, z.images[cam]) for i, z in enumerate(self.zones) if cam in z.images]
+        bones = s.schema.bones if s.schema is not None else ()
+        if image is None and not len(people) and not note:
+            note = "nobody detected"
+        tile = view_tile(image, s.image_size(cam), self.tile_width, people, bones, polygons, note=note)
+        return jpeg_data_url(tile, 80)
+
+    def _prefetch(self, frame: int) -> None:
+        """Prepare the next frames' tiles in the background when they need images read (drawing skeletons
+        alone is quicker than a thread competing with the next key press)."""
+        i = self._index.get(frame)
+        if i is None or pn.state.curdoc is None or not self._with_images:
+            return
+        ahead = [f for f in self._frames[i + 1:i + 3] if (f, self.tile_width) not in self._cache]
+        if ahead:
+            threading.Thread(target=lambda: [self._images(f) for f in ahead], daemon=True).start()
+
+    def _show_status(self) -> None:
+        frame, esc = self.frame, html.escape
+        position = self._index.get(frame, -1) + 1
+        label = self.labels.get(frame)
+        names = self._zone_names()
+        if label is None:
+            mine = "<span style='color:#777'>not labelled by you</span>"
+        else:
+            idx = names.index(label) if label in names else 0
+            key = key_for_zone(label, names)
+            mine = (f"your label: <b style='color:{zone_hex(idx)}'>zone {esc(label)}</b>"
+                    + (f" (key {key})" if key else "") + " <span class='ck-saved' style='color:#1a7f37'>✓ saved</span>")
+        others = sorted(self._holders.get(frame, set()) - {self.annotator})
+        held = (f" · <span class='ck-held' style='color:#b35900'>⚠ {esc(', '.join(others))} "
+                f"{'is' if len(others) == 1 else 'are'} also on this frame</span>") if others else ""
+        user = self.session.user(frame)
+        parts = [f"<b>frame {frame}</b> ({position} of {len(self._frames)}) · recorded: {esc(user)} · {mine}{held}",
+                 f"<span style='color:#555'>you: {len(self.labels)} labelled · anyone: {len(self._labelled)} of "
+                 f"{len(self._frames)} frames</span>"]
+        if self.error:
+            parts.append(f"<span class='ck-error' style='color:#c62828'><b>{esc(self.error)}</b></span>")
+        elif self.message:
+            parts.append(f"<span class='ck-message'>{esc(self.message)}</span>")
+        self._status.object = ("<div class='ck-status-text' style='font-size:14px;line-height:1.6'>"
+                               + "<br>".join(parts) + "</div>")
+        chips = []
+        for i, z in enumerate(self.zones[:9]):
+            on = "outline:3px solid #222;" if z.name == label else ""
+            chips.append(f"<span class='ck-zone-chip' style='display:inline-block;margin:2px 4px;padding:3px 10px;"
+                         f"border-radius:12px;color:white;background:{zone_hex(i)};{on}'>"
+                         f"<b>{i + 1}</b>" + ("" if z.name == str(i + 1) else f" · {esc(z.name)}") + "</span>")
+        if not chips:
+            chips.append("<span style='color:#c62828'>No zones yet: add them on the Zones tab.</span>")
+        self._legend.object = "<div>" + "".join(chips) + "</div>"
