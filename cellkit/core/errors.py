@@ -34,3 +34,15 @@ class DisconnectedGraphError(CalibrationError):
 
 class InputError(CellkitError):
     """A file or folder given to cellkit is missing, unreadable or malformed; the message names it."""
+
+
+class HandEyeError(CalibrationError):
+    """Hand-eye calibration cannot go on: too few robot poses, or none matching a capture."""
+
+
+class DegenerateMotionError(HandEyeError):
+    """The robot's rotations do not determine the hand-eye transform (all about one axis, or too small)."""
+
+
+class RobotPoseError(InputError):
+    """A robot pose file is malformed (missing column, non-unit quaternion); the message names file and row."""
