@@ -1,0 +1,90 @@
+import numpy as np
+import pytest
+
+from cellkit.core.calib.handeye import (match_robot_poses, opencv_hand_eye, pose_errors, quaternions_to_matrices,
+                                        require_motions)
+from cellkit.core.calib.handeye_fit import calibrate_hand_eye
+from cellkit.core.errors import CalibrationError, DegenerateMotionError, HandEyeError
+from cellkit.core.geometry import rotvec_to_matrix
+from cellkit.core.synth.handeye import synthesize_hand_eye
+
+MODES = ("eye-in-hand", "eye-to-hand")
+
+
+def _fit(s, **kw):
+    return calibrate_hand_eye(s.views, s.board, s.camera.K, s.camera.dist, s.robot_R, s.robot_t, s.mode, **kw)
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_every_opencv_method_and_the_fit_recover_exact_data(mode):
+    s = synthesize_hand_eye(mode, 5, seed=3, robot_noise=(0.0, 0.0))
+    for name, est in opencv_hand_eye(s.robot_R, s.robot_t, s.cam_R, s.cam_t, mode).items():
+        rot, trans = pose_errors(*est, s.X_R, s.X_t)
+        assert rot < 1e-4 and trans < 1e-3, name  # eye-to-hand: only right with the inverted robot poses
+    result = _fit(s)
+    assert pose_errors(result.R, result.t, s.X_R, s.X_t) < (1e-5, 1e-4)
+    np.testing.assert_allclose(result.board_t, s.board_t, atol=1e-4)
+
+
+@pytest.fixture(scope="module", params=MODES)
+def noisy(request):
+    s = synthesize_hand_eye(request.param, 10, seed=11, pixel_noise_px=0.2)
+    return s, _fit(s)
+
+
+def test_noisy_fit_is_close_to_truth_with_honest_uncertainty(noisy):
+    s, r = noisy
+    rot, trans = pose_errors(r.R, r.t, s.X_R, s.X_t)
+    assert rot < 0.2 and trans < 5.0
+    # the truth lies within 4 sigma of the estimate on every translation axis, and sigma is not absurdly large
+    assert np.all(np.abs(r.t - s.X_t) < 4 * r.translation_std_mm)
+    assert np.all(r.translation_std_mm < 5.0) and np.all(r.rotation_std_deg < 0.2)
+    assert 0.1 < r.corner_sigma_px < 0.3  # measured from per-view PnP residuals: 0.2 px was added
+    assert r.rms_px < 0.5
+
+
+def test_modelling_robot_noise_beats_treating_poses_as_exact():
+    s = synthesize_hand_eye("eye-in-hand", 10, seed=5, pixel_noise_px=0.05)
+    modelled = pose_errors(*(lambda r: (r.R, r.t))(_fit(s)), s.X_R, s.X_t)
+    exact = pose_errors(*(lambda r: (r.R, r.t))(_fit(s, robot_sigma=(1e-7, 1e-4))), s.X_R, s.X_t)
+    assert modelled[0] < exact[0] and modelled[1] < exact[1]
+
+
+def test_a_failing_opencv_method_is_never_the_start():
+    # small rotations: OpenCV's Tsai answers a rotation tens of degrees off (it only logs an error)
+    s = synthesize_hand_eye("eye-in-hand", 6, seed=1, rotation_deg=(3.0, 8.0), robot_noise=(0.0, 0.0), pixel_noise_px=0.05)
+    starts = opencv_hand_eye(s.robot_R, s.robot_t, s.cam_R, s.cam_t, s.mode)
+    assert pose_errors(*starts["Tsai"], s.X_R, s.X_t)[0] > 20
+    r = _fit(s)
+    assert r.start_method != "Tsai"
+    rot = pose_errors(r.R, r.t, s.X_R, s.X_t)[0]
+    assert rot < 0.5 and rot < 4 * np.linalg.norm(r.rotation_std_deg)  # small motions: weakly determined, and said so
+
+
+def test_too_few_poses_and_one_axis_rotations_are_refused():
+    s = synthesize_hand_eye("eye-in-hand", 2, seed=0)
+    with pytest.raises(HandEyeError, match="at least 3 robot poses"):
+        _fit(s)
+    turns = rotvec_to_matrix(np.array([[0, 0, a] for a in np.radians([0, 20, 45, 70])]))
+    base = rotvec_to_matrix(np.array([0.3, -0.2, 0.1]))
+    with pytest.raises(DegenerateMotionError, match="about one axis"):
+        require_motions(base @ turns)        # only the last joint turns
+    with pytest.raises(DegenerateMotionError, match="about one axis"):
+        require_motions(turns @ base)        # only the base joint turns
+    with pytest.raises(DegenerateMotionError, match="barely rotates"):
+        require_motions(np.repeat(base[None], 4, axis=0))
+    assert issubclass(DegenerateMotionError, CalibrationError)
+
+
+def test_robot_poses_match_captures_by_time_or_not_at_all():
+    index = match_robot_poses(np.array([1000.0, 2000.0, 3000.0]), np.array([1010.0, 2990.0, 5000.0]), 60.0)
+    assert index.tolist() == [0, -1, 1]
+    with pytest.raises(HandEyeError, match="no robot pose lies within 60 ms"):
+        match_robot_poses(np.array([1000.0]), np.array([5000.0]), 60.0)
+
+
+def test_non_unit_quaternions_are_refused():
+    R = quaternions_to_matrices(np.array([[0.0, 0.0, np.sin(0.25), np.cos(0.25)]]))
+    np.testing.assert_allclose(R[0], rotvec_to_matrix(np.array([0.0, 0.0, 0.5])), atol=1e-12)
+    with pytest.raises(ValueError, match="row 1 has norm 2"):
+        quaternions_to_matrices(np.array([[0, 0, 0, 1.0], [0, 0, 0, 2.0]]))
