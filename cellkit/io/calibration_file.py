@@ -9,6 +9,7 @@ Layout (design.md, "Calibration file")::
                std (optional): {fx, fy, cx, cy, dist [5], rotation_deg [3], translation_mm [3], center_mm [3]}}]
     pairs: [{a, b, n_shared, rms_px, mse_px2, enabled}]
     metrics: {rms_px, per_camera_rms_px, method, warnings (optional): [{camera, kind, message}], ...}
+    hand_eye (optional): {camera, mode, R, t, std, rms_px, n_views}  (cellkit.io.calib.hand_eye_file)
 
 ``std`` holds 1-sigma uncertainties (px, deg about the camera axes, mm); ``null`` entries were held
 fixed (or are not determined by the views). Files written before it existed have no ``std``.
@@ -28,6 +29,7 @@ import numpy as np
 from cellkit.core.calib.board import Board
 from cellkit.core.calib.calibration import Calibration, CameraModel, CameraStd, PairResult
 from cellkit.core.errors import BoardError, CalibrationError, InputError
+from cellkit.io.calib.hand_eye_file import hand_eye_from_dict, hand_eye_to_dict
 from cellkit.io.writing import emit_json, replacing
 
 FORMAT = "cellkit.calibration/1"
@@ -134,6 +136,7 @@ def calibration_to_dict(calibration: Calibration) -> dict:
             for p in calibration.pairs
         ],
         "metrics": dict(calibration.metrics),
+        **({} if calibration.hand_eye is None else {"hand_eye": hand_eye_to_dict(calibration.hand_eye)}),
     }
 
 
@@ -197,7 +200,10 @@ def calibration_from_dict(document: object, source: str) -> Calibration:
         }
     if "warnings" in metrics:
         metrics["warnings"] = _warnings_from(metrics["warnings"], source, names)
-    return Calibration(board=board, reference=reference, cameras=cameras, pairs=pairs, metrics=metrics)
+    hand_eye = document.get("hand_eye")
+    hand_eye = None if hand_eye is None else hand_eye_from_dict(hand_eye, source, names)
+    return Calibration(board=board, reference=reference, cameras=cameras, pairs=pairs, metrics=metrics,
+                       hand_eye=hand_eye)
 
 
 def finite_array(value: object, shape: tuple[int, ...], where: str, source: str) -> np.ndarray:

@@ -124,6 +124,37 @@ class PairResult:
 
 
 @dataclass(frozen=True)
+class HandEye:
+    """Where one camera sits relative to a robot (`cellkit.core.calib.handeye_fit.calibrate_hand_eye`).
+
+    Parameters
+    ----------
+    camera : str
+    mode : {"eye-in-hand", "eye-to-hand"}
+    R : ndarray, shape (3, 3)
+    t : ndarray, shape (3,), mm
+        eye-in-hand: x_flange = R x_cam + t; eye-to-hand: x_base = R x_cam + t.
+    rotation_std_deg : tuple of 3 float
+        1 sigma about the camera's x, y, z axes, degrees (NaN: not computed).
+    translation_std_mm : tuple of 3 float
+        1 sigma of ``t``, mm.
+    rms_px : float
+        Reprojection RMS of the fit.
+    n_views : int
+        Captures with a robot pose and a board view.
+    """
+
+    camera: str
+    mode: str
+    R: np.ndarray
+    t: np.ndarray
+    rotation_std_deg: tuple[float, ...] = (float("nan"),) * 3
+    translation_std_mm: tuple[float, ...] = (float("nan"),) * 3
+    rms_px: float = float("nan")
+    n_views: int = 0
+
+
+@dataclass(frozen=True)
 class Calibration:
     """A calibrated rig (the content of a ``cellkit.calibration/1`` file).
 
@@ -138,6 +169,8 @@ class Calibration:
     metrics : dict
         At least ``rms_px`` (float), ``per_camera_rms_px`` ({name: float}) and ``method`` (str); from
         the pipeline also ``warnings`` (list of {camera: str or None, kind: str, message: str}).
+    hand_eye : HandEye or None
+        One camera relative to a robot's flange or base, when calibrated (`cellkit handeye`).
     """
 
     board: Board | None
@@ -145,6 +178,7 @@ class Calibration:
     cameras: tuple[CameraModel, ...]
     pairs: tuple[PairResult, ...] = ()
     metrics: dict = field(default_factory=dict)
+    hand_eye: HandEye | None = None
 
     @property
     def names(self) -> list[str]:

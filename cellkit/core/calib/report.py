@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from cellkit.core.calib.calibration import Calibration
+from cellkit.core.geometry import matrix_to_rotvec
 
 
 def _table(header: list[str], rows: list[list[str]]) -> list[str]:
@@ -42,6 +43,7 @@ def format_report(calibration: Calibration) -> str:
                      f"{cam.dist[0]:+.4f}", f"{finite_or_nan(cam.rms_px):.3f}", str(cam.n_views), f"{x:.1f}", f"{y:.1f}", f"{z:.1f}"])
     out += _table(["camera", "fx", "fy", "cx", "cy", "k1", "rms px", "views", "X", "Y", "Z"], rows)
     out += _uncertainty(calibration)
+    out += _hand_eye(calibration)
     if calibration.pairs:
         out += ["", "camera pairs (cross-camera MSE, px^2: board pose from the first camera, corners into the second)"]
         initial = m.get("pair_mse_initial_px2", {})
@@ -76,6 +78,21 @@ def _uncertainty(calibration: Calibration) -> list[str]:
     return ["", f"uncertainty (1 sigma, px / deg / mm; pose of the reference {calibration.reference} fixed, "
                 "- = held fixed)",
             *_table(["camera", "fx", "fy", "cx", "cy", "k1", "focal %", "rot deg", "X", "Y", "Z"], rows)]
+
+
+def _hand_eye(calibration: Calibration) -> list[str]:
+    """The hand-eye transform with its 1-sigma; nothing when none was calibrated."""
+    h = calibration.hand_eye
+    if h is None:
+        return []
+    frame = "flange" if h.mode == "eye-in-hand" else "robot base"
+    rotvec = matrix_to_rotvec(h.R)
+    rot_std = float(np.sqrt(np.nansum(np.square(h.rotation_std_deg))))
+    return ["", f"hand-eye ({h.mode}): camera {h.camera} in the {frame} frame, x_{frame.split()[-1]} = R x_cam + t "
+                f"({h.n_views} views, reprojection RMS {finite_or_nan(h.rms_px):.3f} px)",
+            *_table(["", "x", "y", "z", "1 sigma"],
+                    [["t mm", *(f"{v:.2f}" for v in h.t), " / ".join(f"{v:.2f}" for v in h.translation_std_mm)],
+                     ["rotvec deg", *(f"{v:.3f}" for v in np.degrees(rotvec)), f"{rot_std:.3f} (angle)"]])]
 
 
 def finite_or_nan(value) -> float:

@@ -1,0 +1,66 @@
+"""The optional ``hand_eye`` entry of a ``cellkit.calibration/1`` file.
+
+Layout::
+
+    hand_eye: {camera, mode: "eye-in-hand" | "eye-to-hand", R 3x3, t [3] (mm),
+               std: {rotation_deg [3], translation_mm [3]}, rms_px, n_views}
+
+eye-in-hand: x_flange = R x_cam + t (camera on the flange); eye-to-hand: x_base = R x_cam + t (camera
+fixed, board on the flange). ``std`` holds 1-sigma values (degrees about the camera axes, mm); null = unknown.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cellkit.core.calib.calibration import HandEye
+from cellkit.core.calib.handeye import MODES
+from cellkit.core.errors import InputError
+
+
+def hand_eye_to_dict(hand_eye: HandEye) -> dict:
+    """The JSON object of ``hand_eye`` (NaN kept; the writer turns it into null)."""
+    return {
+        "camera": hand_eye.camera,
+        "mode": hand_eye.mode,
+        "R": np.asarray(hand_eye.R, dtype=float).tolist(),
+        "t": np.asarray(hand_eye.t, dtype=float).ravel().tolist(),
+        "std": {"rotation_deg": [float(v) for v in hand_eye.rotation_std_deg],
+                "translation_mm": [float(v) for v in hand_eye.translation_std_mm]},
+        "rms_px": float(hand_eye.rms_px),
+        "n_views": int(hand_eye.n_views),
+    }
+
+
+def hand_eye_from_dict(value: object, source: str, names: list[str]) -> HandEye:
+    """Validate a ``hand_eye`` object; `InputError` naming ``source`` and the field otherwise."""
+    from cellkit.io.calibration_file import finite_array, rotation_matrix
+
+    if not isinstance(value, dict):
+        raise InputError(f"{source}: hand_eye must be an object {{camera, mode, R, t, ...}} or absent")
+    for key in ("camera", "mode", "R", "t"):
+        if key not in value:
+            raise InputError(f"{source}: missing key 'hand_eye.{key}'")
+    if value["camera"] not in names:
+        raise InputError(f"{source}: hand_eye.camera {value['camera']!r} is not one of the cameras ({', '.join(names)})")
+    if value["mode"] not in MODES:
+        raise InputError(f"{source}: hand_eye.mode must be one of {', '.join(MODES)}, got {value['mode']!r}")
+    std = value.get("std") or {}
+    if not isinstance(std, dict):
+        raise InputError(f"{source}: hand_eye.std must be an object {{rotation_deg, translation_mm}}")
+
+    def vector(key):
+        v = std.get(key)
+        if v is None:
+            return (float("nan"),) * 3
+        if not (isinstance(v, list) and len(v) == 3 and all(x is None or isinstance(x, (int, float)) for x in v)):
+            raise InputError(f"{source}: hand_eye.std.{key} must be a list of 3 numbers or nulls, got {v!r}")
+        return tuple(float("nan") if x is None else float(x) for x in v)
+
+    rms = value.get("rms_px")
+    n_views = value.get("n_views", 0)
+    if not (isinstance(n_views, int) and not isinstance(n_views, bool) and n_views >= 0):
+        raise InputError(f"{source}: hand_eye.n_views must be a whole number >= 0, got {n_views!r}")
+    return HandEye(value["camera"], value["mode"], rotation_matrix(value["R"], "hand_eye.R", source),
+                   finite_array(value["t"], (3,), "hand_eye.t", source), vector("rotation_deg"),
+                   vector("translation_mm"), float("nan") if rms is None else float(rms), n_views)
