@@ -20,6 +20,7 @@ COMMAND_MODULES = {
     "views": "cellkit.cli.pose",
     "lift": "cellkit.cli.pose",
     "serve": "cellkit.cli.serve",
+    "handeye": "cellkit.cli.handeye",
 }
 
 

@@ -1,0 +1,121 @@
+"""``cellkit handeye SESSION --robot-poses POSES.csv --camera CAM --mode eye-in-hand|eye-to-hand``."""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from cellkit.cli._progress import add_executor_options
+from cellkit.core.errors import HandEyeError, InputError
+
+
+def _intrinsics(args, session, base, detections, views):
+    """(K, dist, source): an existing calibration, close-ups, cellkit.toml's factory values, or the views."""
+    from cellkit.core.calib.intrinsics import calibrate_intrinsics
+
+    cam = args.camera
+    if base is not None and cam in base.names:
+        model = base.camera(cam)
+        return model.K, model.dist, f"calibration {base_path(args, session)}"
+    size = detections.image_sizes.get(cam)
+    closeups = [d.corners for d in detections.closeups.get(cam, ()) if d is not None and d.found]
+    factory = session.factory.get(cam)
+    K0, dist0 = factory if factory is not None else (None, None)
+    if len(closeups) >= 4:
+        result = calibrate_intrinsics(np.stack(closeups), detections.board, size, K0=K0, dist0=dist0)
+        return result.K, result.dist, f"{len(closeups)} close-ups in intrinsics/{cam}/ (RMS {result.rms_px:.3f} px)"
+    if factory is not None:
+        return K0, dist0, f"[factory.{cam}] of cellkit.toml"
+    result = calibrate_intrinsics(views, detections.board, size)
+    return result.K, result.dist, f"the {result.n_used} hand-eye views themselves (no close-ups, no factory values)"
+
+
+def base_path(args, session) -> Path:
+    """The calibration the result is added to: --calibration, else --out, else SESSION/calibration.json."""
+    return Path(args.calibration or args.out or session.root / "calibration.json")
+
+
+def run_handeye(args) -> int:
+    from cellkit.cli.calibrate import _board, _detect, _print_warnings, _writing
+    from cellkit.core.calib.calibration import Calibration, CameraModel, HandEye
+    from cellkit.core.calib.handeye_fit import calibrate_hand_eye
+    from cellkit.core.calib.report import format_report
+    from cellkit.io.calib.robot_poses import match_captures, read_robot_poses
+    from cellkit.io.calib.session import read_session
+    from cellkit.io.calibration_file import read_calibration, write_calibration
+
+    session = read_session(args.session)
+    _print_warnings(session)
+    if args.camera not in session.cameras:
+        raise InputError(f"--camera {args.camera}: no such camera in {session.root} (cameras: {', '.join(session.cameras)})")
+    board = _board(args, session)
+    poses = read_robot_poses(args.robot_poses)
+    source = base_path(args, session)
+    base = read_calibration(source) if (args.calibration or source.exists()) else None
+    one = dataclasses.replace(session, cameras=(args.camera,), frames={args.camera: session.frames[args.camera]},
+                              closeups={k: v for k, v in session.closeups.items() if k == args.camera})
+    frames = one.frames[args.camera]
+    index = match_captures(poses, frames, session.sync_tolerance_ms)
+    detections = _detect(args, one, board)
+    views = np.full((len(frames), board.n_corners, 2), np.nan)
+    for i, det in enumerate(detections.detections[args.camera]):
+        if det is not None and det.found:
+            views[i] = det.corners
+    use = (index >= 0) & np.isfinite(views).all(axis=(1, 2))
+    if use.sum() < 3:
+        raise HandEyeError(f"{args.camera}: only {int(use.sum())} captures have both a robot pose in "
+                           f"{poses.path} ({int((index >= 0).sum())} matched) and the whole board; 3 are needed")
+    K, dist, where = _intrinsics(args, session, base, detections, views[use])
+    print(f"{args.camera}: {int(use.sum())} views with a robot pose; intrinsics from {where}")
+    result = calibrate_hand_eye(views[use], board, K, dist, poses.R[index[use]], poses.t[index[use]], args.mode,
+                                robot_sigma=tuple(args.robot_noise), free_intrinsics=args.free_intrinsics)
+    failed = [name for name, est in result.starts.items() if est is None]
+    print(f"started from OpenCV's {result.start_method}" + (f" ({', '.join(failed)} failed)" if failed else ""))
+    hand_eye = HandEye(args.camera, args.mode, result.R, result.t, tuple(result.rotation_std_deg),
+                       tuple(result.translation_std_mm), result.rms_px, result.n_views)
+    if base is None:
+        size = detections.image_sizes[args.camera]
+        camera = CameraModel(args.camera, tuple(size), result.K, result.dist, rms_px=result.rms_px, n_views=result.n_views)
+        base = Calibration(board, args.camera, (camera,), (), {"rms_px": result.rms_px, "method": "handeye",
+                                                                "per_camera_rms_px": {args.camera: result.rms_px}})
+    elif args.free_intrinsics:
+        cams = tuple(dataclasses.replace(c, K=result.K, dist=result.dist) if c.name == args.camera else c
+                     for c in base.cameras)
+        base = dataclasses.replace(base, cameras=cams)
+    calibration = dataclasses.replace(base, hand_eye=hand_eye)
+    out = Path(args.out) if args.out else source
+    with _writing(out):
+        write_calibration(calibration, out)
+    print(format_report(calibration))
+    print(f"\nwrote {out}", file=sys.stdout)
+    return 0
+
+
+def _robot_noise(text: str) -> float:
+    value = float(text)
+    if not value > 0:
+        raise ValueError(text)
+    return value
+
+
+def register(subparsers) -> None:
+    """Add ``cellkit handeye`` to the parser."""
+    p = subparsers.add_parser("handeye", help="calibrate a camera against a robot (eye-in-hand or eye-to-hand)")
+    p.add_argument("session", help="session folder: the camera's captures, cellkit.toml, optional intrinsics/<cam>/")
+    p.add_argument("--robot-poses", required=True,
+                   help="CSV: time_ms or file, x y z (mm), qx qy qz qw of the flange in the robot base")
+    p.add_argument("--camera", required=True, help="the camera to calibrate")
+    p.add_argument("--mode", choices=("eye-in-hand", "eye-to-hand"), required=True,
+                   help="eye-in-hand: camera on the flange, board fixed; eye-to-hand: camera fixed, board on the flange")
+    p.add_argument("--calibration", help="existing calibration: intrinsics from it, result added to it")
+    p.add_argument("--out", help="calibration file to write (default: --calibration, else SESSION/calibration.json)")
+    p.add_argument("--board", help="inner corners COLSxROWS (default: cellkit.toml)")
+    p.add_argument("--square", type=float, help="square size in mm (default: cellkit.toml)")
+    p.add_argument("--robot-noise", nargs=2, type=_robot_noise, default=(0.001, 1.0), metavar=("RAD", "MM"),
+                   help="the robot's pose noise per axis (default 0.001 rad, 1 mm)")
+    p.add_argument("--free-intrinsics", action="store_true", help="refine the camera's intrinsics in the fit too")
+    add_executor_options(p)
+    p.set_defaults(func=run_handeye)
