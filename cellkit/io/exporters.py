@@ -18,6 +18,7 @@ import tomli_w
 from cellkit.core.calib.calibration import Calibration, CameraModel
 from cellkit.core.errors import CalibrationError, CellkitError, InputError
 from cellkit.core.geometry import matrix_to_rotvec
+from cellkit.io.calib.ros import write_ros_transforms
 from cellkit.io.calibration_file import calibration_from_dict, calibration_to_dict
 from cellkit.io.writing import replacing
 
@@ -42,7 +43,8 @@ def export_calibration(calibration: Calibration, fmt: str, out_path: str | os.Pa
           (k3 appended only when it is non-zero, which OpenCV-based readers accept), Rodrigues rotation,
           translation in METRES, fisheye = false; then ``[metadata]`` adjusted = false, error = 0.0.
         - ``ros``: a folder with one ``camera_info`` YAML per camera (``<key>.yaml``), plumb_bob,
-          identity rectification, projection matrix [K | 0]. Intrinsics only, as camera_info holds.
+          identity rectification, projection matrix [K | 0]; and the static transforms (tf2 YAML, ROS 2
+          launch file, URDF; `cellkit.io.calib.ros`).
         - ``kalibr``: ``camchain.yaml``: cam0..camN pinhole/radtan with ``T_cn_cnm1`` (pose of camera n
           relative to camera n-1, 4x4, METRES; absent for cam0) and ``rostopic /<name>/image_raw``.
           radtan has no k3: a non-zero k3 is dropped and noted in a comment in the file.
@@ -70,7 +72,7 @@ def export_calibration(calibration: Calibration, fmt: str, out_path: str | os.Pa
     except InputError as err:
         raise CalibrationError(f"cannot export to {out_path}: {err}") from None
     if fmt == "ros":
-        return write_ros_camera_info(calibration, out_path)
+        return write_ros_camera_info(calibration, out_path) + write_ros_transforms(calibration, out_path)
     if out_path.is_dir():
         out_path = out_path / _DEFAULT_FILE[fmt]
     writer = {"opencv": write_opencv_yaml, "pose2sim": write_pose2sim_toml, "kalibr": write_kalibr_camchain}[fmt]

@@ -94,7 +94,7 @@ def test_pose2sim_toml_matches_pose2sims_own_layout(tmp_path):
 def test_ros_camera_info_per_camera(tmp_path):
     calibration = rig_calibration()
     paths = export_calibration(calibration, "ros", tmp_path / "camera_info")
-    assert [p.name for p in paths] == ["left.yaml", "right.yaml", "top.yaml"]
+    assert [p.name for p in paths[:3]] == ["left.yaml", "right.yaml", "top.yaml"]  # then the transforms (test_ros.py)
     for cam, path in zip(calibration.cameras, paths):
         info = yaml.safe_load(path.read_text())
         assert info["image_width"] == 1280 and info["image_height"] == 720 and info["camera_name"] == cam.name
@@ -112,7 +112,7 @@ def test_ros_camera_info_per_camera(tmp_path):
 def test_ros_small_numbers_stay_floats_for_yaml_1_1_readers(tmp_path):
     cam = rig_calibration().cameras[0]
     tiny = CameraModel("c", cam.image_size, cam.K, np.array([1e-05, -1e-07, 0.0, 3e-20, 2.0]), cam.R, cam.t)
-    [path] = export_calibration(Calibration(None, "c", (tiny,)), "ros", tmp_path)
+    path, *_transforms = export_calibration(Calibration(None, "c", (tiny,)), "ros", tmp_path)
     assert yaml.safe_load(path.read_text())["distortion_coefficients"]["data"] == [1e-05, -1e-07, 0.0, 3e-20, 2.0]
 
 
