@@ -19,10 +19,9 @@ from cellkit.core.calib.handeye import (board_poses_implied, chain_motions, mean
                                         require_mode, require_motions)
 from cellkit.core.calib.intrinsics import estimate_board_poses
 from cellkit.core.errors import HandEyeError
-from cellkit.core.geometry import distort_normalized
+from cellkit.core.geometry import distort_normalized, project_points
 
-LOSS = "soft_l1"
-LOSS_SCALE = 3.0          # whitened units: residuals within 3 sigma count fully
+LOSS_SCALE = 3.0          # whitened px: a corner within ~3 sigma counts fully (soft-L1 beyond)
 MIN_CORNER_SIGMA_PX = 0.05
 
 
@@ -156,9 +155,13 @@ class _Problem:
         return np.stack([K[0, 0] * xd[..., 0] + K[0, 2], K[1, 1] * xd[..., 1] + K[1, 2]], axis=-1)
 
     def residuals(self, p) -> np.ndarray:
+        """Soft-L1 on each corner's distance (an outlier corner loses weight), quadratic priors (Gaussian)."""
         local = p[self.n_global:].reshape(self.n, self.per_view)
-        reproj = ((self.project(p) - self.obs)[self.seen] / self.sigma_px).ravel()
-        return np.concatenate([reproj, (local / self.prior_sigma).ravel()])
+        reproj = (self.project(p) - self.obs)[self.seen] / self.sigma_px        # (m, 2)
+        s = np.sum(reproj**2, axis=1, keepdims=True) / LOSS_SCALE**2
+        robust = np.sqrt(2.0 * (np.sqrt(1.0 + s) - 1.0) / np.maximum(s, 1e-12))  # sum of squares = soft-L1 cost
+        robust = np.where(s < 1e-12, 1.0, robust)
+        return np.concatenate([(reproj * robust).ravel(), (local / self.prior_sigma).ravel()])
 
     def jacobian(self, p) -> np.ndarray:
         """Forward differences; a per-view parameter moves in every view at once (its rows are that view's)."""
@@ -183,12 +186,20 @@ class _Problem:
 
 
 def _corner_sigma(views, board, K, dist) -> tuple[float, np.ndarray, np.ndarray]:
-    """Corner noise from free per-view PnP (robot-free, so robot noise cannot inflate it), and the poses."""
-    cam_R, cam_t, rms = estimate_board_poses(views, board, K, dist)
-    n_pts = np.isfinite(views).all(axis=-1).sum(axis=1)
-    ok = np.isfinite(rms)
-    dof = np.sum(2 * n_pts[ok] - 6)
-    sigma = float(np.sqrt(np.sum(rms[ok] ** 2 * 2 * n_pts[ok]) / max(dof, 1)))
+    """Corner noise per axis from free per-view PnP (robot-free, so robot noise cannot inflate it), and the poses.
+
+    Robust: from the median squared corner distance (chi-square with 2 degrees of freedom has median
+    2 ln 2), so a corner on the wrong feature does not inflate it; corrected for the 6 pose parameters.
+    """
+    cam_R, cam_t, _ = estimate_board_poses(views, board, K, dist)
+    ok = np.isfinite(cam_t).all(axis=1)
+    d2 = []
+    obj = board.object_points()
+    for v in np.flatnonzero(ok):
+        seen = np.isfinite(views[v]).all(axis=1)
+        d = project_points(obj[seen], K, dist, cam_R[v], cam_t[v]) - views[v][seen]
+        d2.append(np.sum(d**2, axis=1) * (2 * seen.sum()) / max(2 * seen.sum() - 6, 1))
+    sigma = float(np.sqrt(np.median(np.concatenate(d2)) / (2 * np.log(2)))) if d2 else MIN_CORNER_SIGMA_PX
     return max(sigma, MIN_CORNER_SIGMA_PX), cam_R, cam_t
 
 
@@ -201,7 +212,7 @@ def calibrate_hand_eye(views: np.ndarray, board: Board, K: np.ndarray, dist: np.
     Starts from every OpenCV method (`opencv_hand_eye`), keeps those that returned a rotation, and
     starts from the one whose implied board poses reproject the corners best (a robust cost), so a
     failing method (NaN, near-parallel axes) is never chosen. Then minimises reprojection of every
-    corner plus the robot-pose priors with a soft-L1 loss; the 1-sigma uncertainty comes from the
+    corner (soft-L1 on each corner's distance) plus the robot-pose priors (quadratic); the 1-sigma comes from the
     normal equations (J^T J)^-1 scaled by the residual variance.
 
     Parameters
@@ -254,15 +265,18 @@ def calibrate_hand_eye(views: np.ndarray, board: Board, K: np.ndarray, dist: np.
         B = mean_pose(*board_poses_implied(*est, G_R, G_t, cam_R, cam_t))
         problem = _Problem(views, board, K, dist, robot_R, robot_t, mode, est, B, sigma_px, robot_sigma, view_sigma,
                            free_intrinsics)
-        r = problem.residuals(problem.x0(est[1], B[1]))
-        cost = float(np.sum(LOSS_SCALE**2 * 2 * (np.sqrt(1 + (r / LOSS_SCALE) ** 2) - 1)))
+        cost = float(np.sum(problem.residuals(problem.x0(est[1], B[1])) ** 2))
         if np.isfinite(cost) and (best is None or cost < best[0]):
             best = (cost, name, problem, problem.x0(est[1], B[1]))
     if best is None:
         raise HandEyeError("every OpenCV hand-eye method failed on these poses; check the robot poses' frames and units")
     _, start_method, problem, x0 = best
-    fit = least_squares(problem.residuals, x0, jac=problem.jacobian, loss=LOSS, f_scale=LOSS_SCALE, x_scale="jac",
-                        method="trf", tr_solver="exact")
+    fit = least_squares(problem.residuals, x0, jac=problem.jacobian, x_scale="jac", method="trf", tr_solver="exact")
+    if free_intrinsics:  # the corner noise was measured under the given intrinsics: measure again under the fitted
+        _, _, _, K_fit, dist_fit = problem.unpack(fit.x)
+        problem.sigma_px = sigma_px = _corner_sigma(views, board, K_fit, dist_fit)[0]
+        fit = least_squares(problem.residuals, fit.x, jac=problem.jacobian, x_scale="jac", method="trf",
+                            tr_solver="exact")
     (XR, Xt), (BR, Bt), local, K_fit, dist_fit = problem.unpack(fit.x)
     delta = local[:, :6]
     std = _parameter_std(fit)

@@ -88,3 +88,16 @@ def test_non_unit_quaternions_are_refused():
     np.testing.assert_allclose(R[0], rotvec_to_matrix(np.array([0.0, 0.0, 0.5])), atol=1e-12)
     with pytest.raises(ValueError, match="row 1 has norm 2"):
         quaternions_to_matrices(np.array([[0, 0, 0, 1.0], [0, 0, 0, 2.0]]))
+
+
+def test_free_intrinsics_are_refined_and_a_wild_corner_does_not_pull_the_fit():
+    s = synthesize_hand_eye("eye-in-hand", 10, seed=8, pixel_noise_px=0.2)
+    views = s.views.copy()
+    views[3, 5] += [40.0, -25.0]                    # one corner detected on the wrong feature
+    K_off = s.camera.K * np.array([[1.01, 1, 1.002], [1, 0.99, 0.998], [1, 1, 1]])
+    r = calibrate_hand_eye(views, s.board, K_off, s.camera.dist, s.robot_R, s.robot_t, s.mode, free_intrinsics=True)
+    # from 1 % off to within 0.5 % (10 views 450-700 mm away: focal length and distance trade off)
+    assert abs(r.K[0, 0] / s.camera.K[0, 0] - 1) < 0.005 and abs(r.K[1, 1] / s.camera.K[1, 1] - 1) < 0.005
+    assert 0.15 < r.corner_sigma_px < 0.3          # robust to the wild corner, measured under the fitted K
+    rot, trans = pose_errors(r.R, r.t, s.X_R, s.X_t)
+    assert rot < 0.5 and trans < 5.0
