@@ -185,3 +185,18 @@ def test_without_board_poses_the_floor_is_the_cameras_footprint_and_names_still_
     assert not any(n.startswith("board:") for n in view.actor_names)
     assert len(view.actor_points("floor")) == 5
     assert sorted(view.label_text(f"label:{n}") for n in calib.names) == calib.names
+
+
+def test_robot_base_of_an_eye_to_hand_result_is_drawn_where_the_transform_puts_it():
+    from dataclasses import replace
+
+    from cellkit.core.calib.calibration import HandEye
+
+    calib, board_R, board_t = ring_rig(3, n_sets=2)
+    X_R, X_t = rotvec_to_matrix(np.array([0.3, -1.2, 0.2])), np.array([100.0, -900.0, 600.0])
+    view = RigView3D(calibration=replace(calib, hand_eye=HandEye("cam2", "eye-to-hand", X_R, X_t)))
+    assert {"robot:base:x", "robot:base:y", "robot:base:z", "label:robot:base"} <= set(view.actor_names)
+    cam = calib.camera("cam2")
+    origin = view.actor_points("robot:base:x")[0]
+    # x_base = X_R x_cam + X_t: the base origin in camera coordinates is -X_R^T X_t
+    np.testing.assert_allclose(cam.R @ origin + cam.t, -X_R.T @ X_t, atol=1e-3)  # vtk keeps float32

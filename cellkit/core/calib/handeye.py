@@ -235,3 +235,28 @@ def mean_pose(R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def pose_errors(R: np.ndarray, t: np.ndarray, R_true: np.ndarray, t_true: np.ndarray) -> tuple[float, float]:
     """(rotation error deg, translation error mm) of an estimate against the truth."""
     return float(rotation_angle_deg(R, R_true)), float(np.linalg.norm(np.asarray(t) - np.asarray(t_true)))
+
+
+def robot_frame_in_world(calibration) -> tuple[str, np.ndarray, np.ndarray] | None:
+    """The robot frame a calibration's hand-eye result places in its world frame.
+
+    Eye-to-hand: the robot base (fixed). Eye-in-hand: the flange where it was when the camera stood at its
+    calibrated world pose (for a single-camera hand-eye calibration, the camera frame itself is the world).
+
+    Parameters
+    ----------
+    calibration : cellkit.core.calib.calibration.Calibration
+
+    Returns
+    -------
+    (name, R, t) or None
+        ``"base"`` or ``"flange"``, and its pose x_world = R x_frame + t (mm); None without a hand-eye result.
+    """
+    h = calibration.hand_eye
+    if h is None:
+        return None
+    cam = calibration.camera(h.camera)
+    R_frame_cam, t_frame_cam = h.R.T, -h.R.T @ h.t          # frame -> camera
+    R = cam.R.T @ R_frame_cam                                # camera -> world after frame -> camera
+    t = cam.R.T @ (t_frame_cam - cam.t)
+    return ("base" if h.mode == "eye-to-hand" else "flange"), R, t

@@ -27,6 +27,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from cellkit.core.calib.calibration import Calibration
+from cellkit.core.calib.handeye import robot_frame_in_world
 
 # body (x forward, y left, z up) -> optical (z forward, x right, y down): columns are the optical axes in body
 BODY_FROM_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
@@ -79,9 +80,7 @@ def static_transforms(calibration: Calibration) -> list[StaticTransform]:
         out.append(StaticTransform(parent, body, R_opt @ BODY_FROM_OPTICAL.T, t_opt / 1000.0))
         out.append(StaticTransform(body, optical, BODY_FROM_OPTICAL, np.zeros(3)))
     if h is not None and h.mode == "eye-to-hand":
-        cam = calibration.camera(h.camera)
-        R_base = cam.R.T @ h.R.T                                         # base -> world = (cam -> world)(base -> cam)
-        t_base = cam.R.T @ (-h.R.T @ h.t) - cam.R.T @ cam.t
+        _, R_base, t_base = robot_frame_in_world(calibration)
         out.insert(0, StaticTransform(WORLD, BASE, R_base, t_base / 1000.0))
     return out
 

@@ -11,6 +11,7 @@ import param
 from panel.viewable import Viewer
 
 from cellkit.core.calib.calibration import Calibration
+from cellkit.core.calib.handeye import robot_frame_in_world
 from cellkit.widgets._rig_geometry import (board_outline, convex_footprint, floor_rectangle, frustum_depth,
                                            frustum_points, nice_step, rig_up, view_axes)
 
@@ -24,6 +25,7 @@ CAMERA = "#4a7bd0"
 BOARD = "#7a7a7a"
 FLOOR = "#c9b98f"
 GRID = "#9c8c66"
+ROBOT = "#444444"
 LABEL_SIZE = 0.7  # height of a camera's name / frustum depth
 LABEL_GAP = 0.15  # space between the top of a frustum and the bottom of its camera's name / frustum depth
 ELEVATION_DEG = 40.0  # the first view looks down on the rig from this far above its floor
@@ -67,7 +69,8 @@ class RigView3D(Viewer):
     @property
     def actor_names(self) -> list[str]:
         """Names of the scene's actors: ``camera:<name>`` (frustum), ``apex:<name>``, ``label:<name>``
-        (the 3-D name), ``board:<set>``, ``floor`` and ``floor:grid``."""
+        (the 3-D name), ``board:<set>``, ``floor`` and ``floor:grid``; with a hand-eye result
+        ``robot:<base|flange>:<x|y|z>`` (axis lines) and ``label:robot:<base|flange>``."""
         return sorted(self._plotter.actors)
 
     def actor_color(self, name: str) -> tuple[float, float, float]:
@@ -129,6 +132,14 @@ class RigView3D(Viewer):
             lift = max(float(((pts - pts[0]) @ axes[:, 1]).max()), 0.0) + depth * (LABEL_GAP + LABEL_SIZE / 2)
             self._plotter.add_mesh(_label_mesh(cam.name, depth * LABEL_SIZE, axes, pts[0] + lift * axes[:, 1]),
                                    color=color, name=f"label:{cam.name}")
+        robot = robot_frame_in_world(calib)
+        if robot is not None:  # the robot base (eye-to-hand) or flange (eye-in-hand) as an axis triad
+            name, R, t = robot
+            for letter, axis, color in zip("xyz", R.T, ("#d03030", "#30a030", "#3050d0")):
+                self._plotter.add_mesh(pv.Line(t, t + axis * depth), color=color, line_width=4,
+                                       name=f"robot:{name}:{letter}")
+            self._plotter.add_mesh(_label_mesh(name, depth * LABEL_SIZE * 0.7, axes, t - depth * 0.5 * axes[:, 1]),
+                                   color=ROBOT, name=f"label:robot:{name}")
         self._plotter.view_vector(toward_eye, viewup=up)
         self._plotter.reset_camera()
         self._plotter.camera.Dolly(ZOOM)  # (not Zoom: Panel sends vtk.js no view angle, only the position)
