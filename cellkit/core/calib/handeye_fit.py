@@ -146,9 +146,8 @@ class _Problem:
         G_R, G_t = chain_motions(*self.robot(local[:, :6]), self.mode)
         R = XR.T @ G_R @ BR                                                 # board -> camera, (n, 3, 3)
         t = np.einsum("ij,nj->ni", XR.T, np.einsum("nij,j->ni", G_R, Bt) + G_t - Xt)
-        if self.per_view == 12:  # the view's own pose error, in the camera frame: exp(eps) (R, t) + eps_t
-            E = _rodrigues(local[:, 6:9])
-            R, t = E @ R, np.einsum("nij,nj->ni", E, t) + local[:, 9:12]
+        if self.per_view == 12:  # the view's own pose error: rotation exp(eps) about the board origin, shift eps_t
+            R, t = _rodrigues(local[:, 6:9]) @ R, t + local[:, 9:12]
         cam = np.einsum("nij,pj->npi", R, self.points) + t[:, None, :]
         z = np.maximum(cam[..., 2:3], 1e-6)
         xd = distort_normalized(cam[..., :2] / z, dist)
@@ -229,8 +228,9 @@ def calibrate_hand_eye(views: np.ndarray, board: Board, K: np.ndarray, dist: np.
     robot_sigma : (float, float)
         The robot's pose noise: rotation (rad, per axis) and translation (mm, per axis).
     view_sigma : (float, float), optional
-        A pose error of each view beyond its corner noise (rad, mm per axis, in the camera frame), e.g.
-        a robot still moving at the capture or a bent board; None: none.
+        A pose error of each view's board -> camera transform beyond its corner noise (rad, mm per axis,
+        camera axes; rotation about the board origin), e.g. a robot still moving at the capture or a bent
+        board, or the pose noise of OpenCV's own test; None: none.
     free_intrinsics : bool
         Refine fx, fy, cx, cy and the 5 distortion coefficients too.
 
