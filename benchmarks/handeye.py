@@ -9,6 +9,7 @@ Two kinds of dataset, eye-in-hand and eye-to-hand:
   cellkit runs with its defaults.
 
 OpenCV's methods get the board -> camera poses from PnP on the same corners with the same intrinsics.
+"robot exact" is cellkit's joint fit with the robot poses held (almost) exact: a reprojection-only fit.
 Prints rotation error (deg) / translation error (mm) per method per dataset, then per kind the mean
 error of each method and on how many datasets cellkit is no worse than the best OpenCV method there.
 
@@ -48,6 +49,9 @@ def run_one(kind: str, mode: str, seed: int) -> dict:
     start = time.perf_counter()
     fit = calibrate_hand_eye(views, s.board, s.camera.K, s.camera.dist, s.robot_R, s.robot_t, mode, **options)
     errors["cellkit"] = pose_errors(fit.R, fit.t, s.X_R, s.X_t)
+    exact = calibrate_hand_eye(views, s.board, s.camera.K, s.camera.dist, s.robot_R, s.robot_t, mode,
+                               **{**options, "robot_sigma": (1e-5, 1e-2)})
+    errors["robot exact"] = pose_errors(exact.R, exact.t, s.X_R, s.X_t)
     return {"errors": errors, "seconds": time.perf_counter() - start, "views": int(ok.sum()),
             "std": (float(np.linalg.norm(fit.rotation_std_deg)), float(np.linalg.norm(fit.translation_std_mm)))}
 
@@ -57,7 +61,7 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--kinds", nargs="+", default=["opencv", "rendered"], choices=["opencv", "rendered"])
     args = parser.parse_args()
-    names = [*METHODS, "cellkit"]
+    names = [*METHODS, "robot exact", "cellkit"]
     for kind in args.kinds:
         rows = []
         print(f"\n== {kind}: rotation deg / translation mm (nan: the method failed)")
@@ -75,7 +79,7 @@ def main() -> None:
         print(f"mean of the best OpenCV method per dataset: {best[:, 0].mean():.3f} deg / {best[:, 1].mean():.2f} mm; "
               f"cellkit/best: {mine[:, 0].mean() / best[:, 0].mean():.2f} (rotation), "
               f"{mine[:, 1].mean() / best[:, 1].mean():.2f} (translation)")
-        failures = {n: int(np.isnan(e[:, 0]).sum() + (e[:, 0] > 5).sum()) for n, e in err.items()}
+        failures = {n: int(np.isnan(e[:, 0]).sum() + (e[:, 0] > 5).sum()) for n, e in err.items() if n in METHODS + ["cellkit"]}
         print(f"cellkit <= best OpenCV: rotation on {int((mine[:, 0] <= best[:, 0]).sum())}/{len(rows)}, "
               f"translation on {int((mine[:, 1] <= best[:, 1]).sum())}/{len(rows)} datasets; "
               f"failures (NaN or > 5 deg): {failures}")

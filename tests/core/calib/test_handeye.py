@@ -44,10 +44,11 @@ def test_noisy_fit_is_close_to_truth_with_honest_uncertainty(noisy):
 
 
 def test_modelling_robot_noise_beats_treating_poses_as_exact():
-    s = synthesize_hand_eye("eye-in-hand", 10, seed=5, pixel_noise_px=0.05)
+    # 1 mm of robot noise becomes pixels of reprojection error that a fit trusting the robot blames on X
+    s = synthesize_hand_eye("eye-in-hand", 8, seed=6, pixel_noise_px=0.05)
     modelled = pose_errors(*(lambda r: (r.R, r.t))(_fit(s)), s.X_R, s.X_t)
-    exact = pose_errors(*(lambda r: (r.R, r.t))(_fit(s, robot_sigma=(1e-7, 1e-4))), s.X_R, s.X_t)
-    assert modelled[0] < exact[0] and modelled[1] < exact[1]
+    exact = pose_errors(*(lambda r: (r.R, r.t))(_fit(s, robot_sigma=(1e-5, 1e-2))), s.X_R, s.X_t)
+    assert 2 * modelled[0] < exact[0] and 2 * modelled[1] < exact[1]
 
 
 def test_a_failing_opencv_method_is_never_the_start():
