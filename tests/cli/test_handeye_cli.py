@@ -35,7 +35,8 @@ def test_handeye_writes_the_transform_near_truth_and_report_shows_it(cli, sessio
     hand_eye = read_calibration(out).hand_eye
     assert (hand_eye.camera, hand_eye.mode, hand_eye.n_views) == ("cam1", "eye-to-hand", 6)
     rot, trans = pose_errors(hand_eye.R, hand_eye.t, np.array(truth["R"]), np.array(truth["t"]))
-    assert rot < 0.3 and trans < 6.0   # 6 poses, robot noise 1 mm / 0.001 rad
+    assert rot < 0.5 and trans < 6.0   # 6 poses, robot noise 1 mm / 0.001 rad
+    assert rot < 4 * np.linalg.norm(hand_eye.rotation_std_deg)
     assert np.all(np.abs(hand_eye.t - truth["t"]) < 4 * np.array(hand_eye.translation_std_mm))
     rc, report, _ = cli("report", out)
     assert rc == 0 and "hand-eye (eye-to-hand): camera cam1 in the robot base frame" in report

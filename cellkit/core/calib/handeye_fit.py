@@ -22,7 +22,9 @@ from cellkit.core.errors import HandEyeError
 from cellkit.core.geometry import distort_normalized, project_points
 
 LOSS_SCALE = 3.0          # whitened px: a corner within ~3 sigma counts fully (soft-L1 beyond)
-MIN_CORNER_SIGMA_PX = 0.05
+# Corner-noise floor: below ~0.2 px, effects the model leaves out (board flatness, the lens model, the
+# detector's bias) dominate; weighting corners tighter made the fit trust them too much (benchmarks/handeye.py).
+MIN_CORNER_SIGMA_PX = 0.2
 
 
 @dataclass(frozen=True)

@@ -28,7 +28,7 @@ def test_every_opencv_method_and_the_fit_recover_exact_data(mode):
 
 @pytest.fixture(scope="module", params=MODES)
 def noisy(request):
-    s = synthesize_hand_eye(request.param, 10, seed=11, pixel_noise_px=0.2)
+    s = synthesize_hand_eye(request.param, 10, seed=11, pixel_noise_px=0.3)
     return s, _fit(s)
 
 
@@ -39,8 +39,8 @@ def test_noisy_fit_is_close_to_truth_with_honest_uncertainty(noisy):
     # the truth lies within 4 sigma of the estimate on every translation axis, and sigma is not absurdly large
     assert np.all(np.abs(r.t - s.X_t) < 4 * r.translation_std_mm)
     assert np.all(r.translation_std_mm < 5.0) and np.all(r.rotation_std_deg < 0.2)
-    assert 0.1 < r.corner_sigma_px < 0.3  # measured from per-view PnP residuals: 0.2 px was added
-    assert r.rms_px < 0.5
+    assert 0.25 < r.corner_sigma_px < 0.36  # measured from per-view PnP residuals: 0.3 px was added
+    assert r.rms_px < 0.7
 
 
 def test_modelling_robot_noise_beats_treating_poses_as_exact():
