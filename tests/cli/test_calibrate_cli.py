@@ -73,7 +73,7 @@ def _exported_intrinsics(fmt: str, paths: list[Path]) -> dict[str, np.ndarray]:
     if fmt == "pose2sim":
         return {c.name: c.K for c in read_pose2sim_toml(paths[0]).cameras}
     if fmt == "ros":
-        infos = [yaml.safe_load(p.read_text()) for p in paths]
+        infos = [yaml.safe_load(p.read_text()) for p in paths[:len(CAMERAS)]]  # then the static transforms
         return {i["camera_name"]: np.reshape(i["camera_matrix"]["data"], (3, 3)) for i in infos}
     chain = yaml.safe_load(paths[0].read_text())
     K = {}
@@ -92,7 +92,7 @@ def test_export_converts_the_calibration(cli, reference_calibration, tmp_path, f
     assert rc == 0, err
     paths = [Path(line.removeprefix("wrote ")) for line in stdout.splitlines() if line.startswith("wrote ")]
     assert paths and all(p.is_file() for p in paths)
-    assert len(paths) == (3 if fmt == "ros" else 1)
+    assert len(paths) == (len(CAMERAS) + 3 if fmt == "ros" else 1)  # ros: camera_info each, 3 transform files
     calibration = read_calibration(reference_calibration)
     exported = _exported_intrinsics(fmt, paths)
     assert sorted(exported) == CAMERAS
