@@ -197,23 +197,32 @@ def opencv_hand_eye(robot_R: np.ndarray, robot_t: np.ndarray, cam_R: np.ndarray,
     gripper_R = np.transpose(G_R, (0, 2, 1))  # G^-1: what calibrateHandEye calls gripper -> base
     gripper_t = -np.einsum("nij,nj->ni", gripper_R, G_t)
     out: dict[str, tuple[np.ndarray, np.ndarray] | None] = {}
+    level = cv2.utils.logging.getLogLevel()
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)  # Tsai logs "failed" and answers anyway
+    try:
+        _opencv_methods(gripper_R, gripper_t, G_R, G_t, cam_R, np.asarray(cam_t), out)
+    finally:
+        cv2.utils.logging.setLogLevel(level)
+    return out
+
+
+def _opencv_methods(gripper_R, gripper_t, G_R, G_t, cam_R, cam_t, out: dict) -> None:
     for name, flag in HAND_EYE_METHODS.items():
         try:
             R, t = cv2.calibrateHandEye(list(gripper_R), list(gripper_t[:, :, None]), list(cam_R),
-                                        list(np.asarray(cam_t)[:, :, None]), method=flag)
+                                        list(cam_t[:, :, None]), method=flag)
             R, t = np.asarray(R, dtype=np.float64), np.asarray(t, dtype=np.float64).ravel()
             out[name] = (R, t) if _valid_rotation(R, t) else None
         except cv2.error:
             out[name] = None
     for name, flag in ROBOT_WORLD_METHODS.items():
         try:  # A_i = Y G_i Z: Y = X^-1 (what OpenCV calls gripper -> cam), Z = B
-            _, _, R_y, t_y = cv2.calibrateRobotWorldHandEye(list(cam_R), list(np.asarray(cam_t)[:, :, None]),
+            _, _, R_y, t_y = cv2.calibrateRobotWorldHandEye(list(cam_R), list(cam_t[:, :, None]),
                                                             list(G_R), list(G_t[:, :, None]), method=flag)
             R_y, t_y = np.asarray(R_y, dtype=np.float64), np.asarray(t_y, dtype=np.float64).ravel()
             out[name] = (R_y.T, -R_y.T @ t_y) if _valid_rotation(R_y, t_y) else None
         except cv2.error:
             out[name] = None
-    return out
 
 
 def board_poses_implied(X_R: np.ndarray, X_t: np.ndarray, G_R: np.ndarray, G_t: np.ndarray,
