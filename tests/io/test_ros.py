@@ -5,6 +5,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import yaml
+from urdf_parser_py import urdf  # the test extra pins it (requirements/lock.txt)
 from scipy.spatial.transform import Rotation
 
 from cellkit.core.calib.calibration import HandEye
@@ -13,7 +14,6 @@ from cellkit.io.exporters import export_calibration
 
 from test_calibration_file import rig_calibration
 
-urdf = pytest.importorskip("urdf_parser_py.urdf", reason="urdf-parser-py is in the test extra (requirements/lock.txt)")
 
 X_R = rotvec_to_matrix(np.array([0.2, -1.9, 0.4]))
 X_t = np.array([35.0, -1250.0, 780.0])
