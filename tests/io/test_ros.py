@@ -3,7 +3,6 @@
 from dataclasses import replace
 
 import numpy as np
-import pytest
 import yaml
 from urdf_parser_py import urdf  # the test extra pins it (requirements/lock.txt)
 from scipy.spatial.transform import Rotation
