@@ -1,8 +1,10 @@
-"""Rigid transforms and the pinhole camera with OpenCV's 5-coefficient distortion, vectorised."""
+"""Rigid transforms and the pinhole camera with a lens model (`cellkit.core.lens`), vectorised."""
 
 from __future__ import annotations
 
 import numpy as np
+
+from cellkit.core.lens import distort
 
 
 def rotvec_to_matrix(rotvec: np.ndarray) -> np.ndarray:
@@ -100,40 +102,38 @@ def fit_rigid(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.nd
     return R, cb - R @ ca
 
 
-def distort_normalized(xy: np.ndarray, dist: np.ndarray) -> np.ndarray:
-    """Apply OpenCV's radial-tangential model to normalised image coordinates.
+def distort_normalized(xy: np.ndarray, dist: np.ndarray, model: str = "radtan") -> np.ndarray:
+    """Apply a lens model (`cellkit.core.lens`) to normalised image coordinates.
 
     Parameters
     ----------
     xy : ndarray, shape (..., 2)
         Normalised coordinates (X/Z, Y/Z).
-    dist : ndarray, shape (5,) or broadcastable (..., 5)
-        k1, k2, p1, p2, k3.
+    dist : ndarray, shape (n,) or broadcastable (..., n)
+        The model's coefficients: radtan k1, k2, p1, p2, k3; rational k1, k2, p1, p2, k3, k4, k5, k6;
+        fisheye k1, k2, k3, k4.
+    model : {"radtan", "rational", "fisheye"}
 
     Returns
     -------
     ndarray, shape (..., 2)
     """
-    dist = np.asarray(dist, dtype=np.float64)
-    k1, k2, p1, p2, k3 = (dist[..., i] for i in range(5))
-    x, y = xy[..., 0], xy[..., 1]
-    r2 = x * x + y * y
-    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
-    yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
-    return np.stack([xd, yd], axis=-1)
+    return distort(xy, dist, model)
 
 
-def project_points(points: np.ndarray, K: np.ndarray, dist: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+def project_points(points: np.ndarray, K: np.ndarray, dist: np.ndarray, R: np.ndarray, t: np.ndarray,
+                   model: str = "radtan") -> np.ndarray:
     """Project world points into one camera (x_cam = R x_world + t).
 
     Parameters
     ----------
     points : ndarray, shape (n, 3), mm
     K : ndarray, shape (3, 3)
-    dist : ndarray, shape (5,)
+    dist : ndarray, shape (n_coefficients,)
+        Of ``model`` (5 for radtan).
     R : ndarray, shape (3, 3)
     t : ndarray, shape (3,), mm
+    model : {"radtan", "rational", "fisheye"}
 
     Returns
     -------
@@ -144,7 +144,7 @@ def project_points(points: np.ndarray, K: np.ndarray, dist: np.ndarray, R: np.nd
     z = cam[:, 2:3]
     with np.errstate(divide="ignore", invalid="ignore"):
         xy = np.where(z > 1e-9, cam[:, :2] / z, np.nan)
-    xd = distort_normalized(xy, dist)
+    xd = distort(xy, dist, model)
     u = K[0, 0] * xd[:, 0] + K[0, 1] * xd[:, 1] + K[0, 2]
     v = K[1, 1] * xd[:, 1] + K[1, 2]
     return np.stack([u, v], axis=1)

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
+
+from cellkit.core.lens import undistort
 
 REJECT_THRESHOLD_PX = 15.0
 """Default threshold of `triangulate_rejecting`: largest mean reprojection error (px) of a point's views.
@@ -11,29 +12,31 @@ REJECT_THRESHOLD_PX = 15.0
 Pose2Sim's default ``reproj_error_threshold_triangulation``."""
 
 
-def undistort_pixels(points: np.ndarray, K: np.ndarray, dist: np.ndarray) -> np.ndarray:
+def undistort_pixels(points: np.ndarray, K: np.ndarray, dist: np.ndarray, model: str = "radtan") -> np.ndarray:
     """Remove lens distortion: distorted pixels -> ideal pinhole pixels of the same K.
+
+    The inverse is checked (`cellkit.core.lens.undistort`): a pixel that no ray in front of the fold of
+    the lens polynomial reaches comes back NaN rather than at a folded-back, wrong place.
 
     Parameters
     ----------
     points : ndarray, shape (N, 2), px (NaN allowed, kept NaN)
     K : ndarray, shape (3, 3)
-    dist : ndarray, shape (5,)
+    dist : ndarray, shape (n_coefficients,)
+        Of ``model``.
+    model : {"radtan", "rational", "fisheye"}
 
     Returns
     -------
     ndarray, shape (N, 2), px
+        NaN where the lens model cannot be inverted.
     """
     points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
-    out = np.full_like(points, np.nan)
-    ok = np.isfinite(points).all(axis=1)
-    if ok.any():
-        und = cv2.undistortPoints(
-            points[ok].reshape(-1, 1, 2), K, dist, None, None, K,
-            (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-10),
-        )
-        out[ok] = und.reshape(-1, 2)
-    return out
+    K = np.asarray(K, dtype=np.float64)
+    yd = (points[:, 1] - K[1, 2]) / K[1, 1]
+    xd = (points[:, 0] - K[0, 2] - K[0, 1] * yd) / K[0, 0]
+    xy = undistort(np.stack([xd, yd], axis=1), dist, model)
+    return np.stack([K[0, 0] * xy[:, 0] + K[0, 1] * xy[:, 1] + K[0, 2], K[1, 1] * xy[:, 1] + K[1, 2]], axis=1)
 
 
 def triangulate_weighted(projections: np.ndarray, points: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
@@ -207,7 +210,7 @@ def triangulate_cameras(cameras, points: np.ndarray, weights: np.ndarray | None 
     ndarray, shape (N, 3), mm in the calibration's world frame
     """
     points = np.asarray(points, dtype=np.float64)
-    und = np.stack([undistort_pixels(points[v], cam.K, cam.dist) for v, cam in enumerate(cameras)])
+    und = np.stack([undistort_pixels(points[v], cam.K, cam.dist, cam.model) for v, cam in enumerate(cameras)])
     P = np.stack([cam.projection_matrix for cam in cameras])
     return triangulate_weighted(P, und, weights)
 

@@ -41,7 +41,7 @@ def to_reference_frame(cameras: list[CameraModel], reference: str) -> list[Camer
     out = []
     for cam in cameras:
         R, t = compose(cam.R, cam.t, R_rw, t_rw)
-        out.append(CameraModel(cam.name, cam.image_size, cam.K, cam.dist, R, t, cam.rms_px, cam.n_views))
+        out.append(CameraModel(cam.name, cam.image_size, cam.K, cam.dist, R, t, cam.rms_px, cam.n_views, model=cam.model))
     return out
 
 

@@ -16,7 +16,7 @@ least-squares pass on the inliers, which is the maximum-likelihood estimate unde
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -25,7 +25,9 @@ import numpy as np
 from cellkit.core.calib.board import Board
 from cellkit.core.errors import CalibrationError
 from cellkit.core.geometry import matrix_to_rotvec, rotvec_to_matrix
-from cellkit.core.calib.jacobian import SparseProblem, intrinsics_matrices, intrinsics_vector
+from cellkit.core.calib.jacobian import SparseProblem, intrinsics_matrices, intrinsics_vector, intrinsics_width
+from cellkit.core.calib.pose import solve_board_pose
+from cellkit.core.lens import DEFAULT_MODEL, n_coefficients, require_coefficients
 from cellkit.core.calib.solver import solve_levenberg_marquardt
 from cellkit.core.calib.uncertainty import camera_std, covariance
 
@@ -37,8 +39,9 @@ class BundleResult:
     Attributes
     ----------
     K : ndarray, shape (C, 3, 3)
-    dist : ndarray, shape (C, 5)
-        k1, k2, p1, p2, k3.
+    dist : ndarray, shape (C, n), or tuple of C vectors
+        Each camera's coefficients of its lens model (``models``; radtan: k1, k2, p1, p2, k3): an
+        array when all cameras share one model, a tuple of vectors when their lengths differ.
     R, t : ndarray, shapes (C, 3, 3) and (C, 3), mm
         World -> camera; the world is the reference camera's frame (R = I, t = 0 there).
     board_R, board_t : ndarray, shapes (S, 3, 3) and (S, 3), mm
@@ -68,6 +71,8 @@ class BundleResult:
         Per-camera standard deviations from the final pass's covariance (reference pose fixed).
     sigma_px : float
         Residual standard deviation per coordinate at unit weight, px (scales the covariance).
+    models : tuple of str
+        Lens model of each camera.
     """
 
     K: np.ndarray
@@ -89,6 +94,7 @@ class BundleResult:
     sigma_px: float = float("nan")
     robust_converged: bool = True
     final_converged: bool = True
+    models: tuple = ()
 
 
 def _require_finite(name: str, value: np.ndarray, shape: tuple) -> np.ndarray:
@@ -128,7 +134,8 @@ def bundle_adjust(
     closeups: dict | None = None,
     reference: int = 0,
     fix_intrinsics: bool | np.ndarray = False,
-    fit_k3: bool = False,
+    fit_k3: bool | np.ndarray = False,
+    models: Sequence[str] | None = None,
     loss: str = "soft_l1",
     f_scale_px: float = 1.0,
     outlier_sigma: float = 5.0,
@@ -144,8 +151,9 @@ def bundle_adjust(
     board : Board
     K0 : ndarray, shape (C, 3, 3)
         Initial camera matrices (skew is ignored and returned as 0).
-    dist0 : ndarray, shape (C, 5)
-        Initial k1, k2, p1, p2, k3. k3 stays at its initial value unless ``fit_k3``.
+    dist0 : ndarray, shape (C, n), or sequence of C vectors
+        Initial lens coefficients of each camera's model (radtan: k1, k2, p1, p2, k3; k3 stays at its
+        initial value unless ``fit_k3``). rational and fisheye cameras refine all their coefficients.
     R0, t0 : ndarray, shapes (C, 3, 3) and (C, 3), mm
         Initial world -> camera poses. Any world frame will do: the result is expressed in the frame
         of camera ``reference``, which is held at identity.
@@ -158,8 +166,11 @@ def bundle_adjust(
         Index of the camera whose frame is the world frame.
     fix_intrinsics : bool or array of bool, shape (C,)
         Hold the intrinsics of all (True) or of the flagged cameras at their initial values.
-    fit_k3 : bool
-        Also refine k3 (off by default: it is poorly determined by boards that stay near the centre).
+    fit_k3 : bool or array of bool, shape (C,)
+        Also refine k3 of all (True) or of the flagged radtan cameras (off by default: it is poorly
+        determined by boards that stay near the centre).
+    models : sequence of str, length C, optional
+        Lens model of each camera (`cellkit.core.lens.LENS_MODELS`); all radtan by default.
     loss : str
         Robust loss of the first pass: "soft_l1", "huber", "cauchy" or "linear" (scipy's definitions).
     f_scale_px : float
@@ -191,7 +202,10 @@ def bundle_adjust(
     if not 0 <= reference < n_cam:
         raise CalibrationError(f"reference camera index {reference} is out of range for {n_cam} cameras")
     K0 = _require_finite("K0", K0, (n_cam, 3, 3))
-    dist0 = _require_finite("dist0", dist0, (n_cam, 5))
+    models = tuple(models or (DEFAULT_MODEL,) * n_cam)
+    if len(models) != n_cam:
+        raise CalibrationError(f"models must name one lens model per camera ({n_cam}), got {len(models)}")
+    dist0 = _require_dist(dist0, models)
     R0 = _require_finite("R0", R0, (n_cam, 3, 3))
     t0 = _require_finite("t0", t0, (n_cam, 3))
     board_R0 = np.asarray(board_R0, dtype=np.float64)
@@ -249,16 +263,20 @@ def bundle_adjust(
         blind = np.flatnonzero(observed == 0).tolist()
         raise CalibrationError(f"camera(s) {blind} saw no board with at least 4 corners: nothing constrains them")
 
-    intr_free = np.zeros((n_cam, 9), dtype=bool)
-    intr_free[:, :8] = ~fixed[:, None]
-    intr_free[:, 8] = ~fixed & fit_k3
+    intr0 = intrinsics_vector(K0, dist0, intrinsics_width(models))
+    intr_free = np.zeros(intr0.shape, dtype=bool)
+    fit_k3 = np.broadcast_to(np.asarray(fit_k3, dtype=bool), (n_cam,))
+    for c, model in enumerate(models):
+        intr_free[c, : 4 + n_coefficients(model)] = ~fixed[c]
+        if model == "radtan":
+            intr_free[c, 8] = ~fixed[c] & fit_k3[c]
     pose_free = np.ones((n_cam + 1, 6), dtype=bool)
     pose_free[[reference, n_cam]] = False
     cam_pose = np.concatenate([_pose_vector(R_cam, t_cam), np.zeros((1, 6))])
     index = tuple(np.concatenate(i) for i in (cam_idx, pose_idx, board_idx))
     problem = SparseProblem(
-        np.concatenate(points), np.concatenate(uv), index, intrinsics_vector(K0, dist0),
-        cam_pose, np.concatenate(board_poses), intr_free, pose_free,
+        np.concatenate(points), np.concatenate(uv), index, intr0,
+        cam_pose, np.concatenate(board_poses), intr_free, pose_free, models=models,
     )
     first = _solve(problem, loss, f_scale_px, progress, "robust", max_iterations)
     err = np.linalg.norm(problem.residuals(first.x).reshape(-1, 2), axis=1)
@@ -274,9 +292,20 @@ def bundle_adjust(
     intr, cam, board = final_problem.unpack(final.x)
     full = problem.residuals(np.concatenate([intr[intr_free], cam[pose_free], board.ravel()])).reshape(-1, 2)
     cov, sigma2 = covariance(final_problem, final.x)
-    std = camera_std(cov, final_problem.intr_col, final_problem.pose_col[:n_cam], cam[:n_cam])
+    std = camera_std(cov, final_problem.intr_col, final_problem.pose_col[:n_cam], cam[:n_cam], models)
     return _result(full, problem.index[0], inlier, intr, cam, board, first, final, corners.shape, seen, used,
-                   closeup_slices, std, float(np.sqrt(sigma2)))
+                   closeup_slices, std, float(np.sqrt(sigma2)), models)
+
+
+def _require_dist(dist0, models) -> tuple[np.ndarray, ...]:
+    """Each camera's initial coefficients, checked against its model's length and for NaN/inf."""
+    if len(dist0) != len(models):
+        raise CalibrationError(f"dist0 must hold one coefficient vector per camera ({len(models)}), got {len(dist0)}")
+    rows = [np.asarray(d, dtype=np.float64).ravel() for d in dist0]
+    bad = [c for c, d in enumerate(rows) if not np.isfinite(d).all()]
+    if bad:
+        raise CalibrationError(f"dist0 contains NaN or inf (entries {bad})")
+    return tuple(require_coefficients(d, m, f"dist0[{c}] ({m})") for c, (d, m) in enumerate(zip(rows, models)))
 
 
 def _noise_weights(err: np.ndarray, cam_i: np.ndarray, n_set_obs: int, inlier: np.ndarray) -> np.ndarray:
@@ -322,7 +351,7 @@ def _solve(problem: SparseProblem, loss: str, f_scale: float, progress, stage: s
 
 
 def _result(res, cam_i, inlier, intr, cam, board, first, final, shape, seen, used, closeup_slices, std,
-            sigma_px) -> BundleResult:
+            sigma_px, models) -> BundleResult:
     n_cam, n_sets, n_pts, _ = shape
     n_set_obs = int(seen.sum())
     residuals = np.full(shape, np.nan)
@@ -339,7 +368,7 @@ def _result(res, cam_i, inlier, intr, cam, board, first, final, shape, seen, use
     sums = np.bincount(cam_i[inlier], weights=sq[inlier], minlength=n_cam)
     with np.errstate(invalid="ignore", divide="ignore"):
         rms = np.sqrt(sums / counts)
-    K, dist = intrinsics_matrices(intr)
+    K, dist = intrinsics_matrices(intr, models)
     board_R = np.full((n_sets, 3, 3), np.nan)
     board_t = np.full((n_sets, 3), np.nan)
     board_R[used] = rotvec_to_matrix(board[: len(used), :3])
@@ -351,12 +380,13 @@ def _result(res, cam_i, inlier, intr, cam, board, first, final, shape, seen, use
         n_iterations=first.n_iterations + final.n_iterations, cost=final.cost,
         success=first.success and final.success,
         message=f"robust pass: {first.message}; final pass: {final.message}",
-        std=std, sigma_px=sigma_px, robust_converged=first.success, final_converged=final.success,
+        std=std, sigma_px=sigma_px, robust_converged=first.success, final_converged=final.success, models=models,
     )
 
 
 def initial_board_poses(
-    corners: np.ndarray, board: Board, K: np.ndarray, dist: np.ndarray, R: np.ndarray, t: np.ndarray
+    corners: np.ndarray, board: Board, K: np.ndarray, dist, R: np.ndarray, t: np.ndarray,
+    models: Sequence[str] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Board -> world pose per set from the camera that sees the board largest.
 
@@ -364,9 +394,11 @@ def initial_board_poses(
     ----------
     corners : ndarray, shape (C, S, P, 2), pixels, NaN = unseen
     board : Board
-    K, dist : ndarray, shapes (C, 3, 3), (C, 5)
+    K, dist : ndarray, shapes (C, 3, 3), (C, n) (or a sequence of C coefficient vectors)
     R, t : ndarray, shapes (C, 3, 3), (C, 3), mm
         World -> camera poses.
+    models : sequence of str, optional
+        Lens model per camera (all radtan by default).
 
     Returns
     -------
@@ -386,10 +418,10 @@ def initial_board_poses(
     for s in np.flatnonzero(spread.max(axis=0) > 0):
         c = int(np.argmax(spread[:, s]))
         m = seen[c, s]
-        ok, rvec, tvec = cv2.solvePnP(obj[m], corners[c, s, m], K[c], dist[c], flags=cv2.SOLVEPNP_IPPE if m.sum() >= 4 else 0)
-        if not ok:
+        pose = solve_board_pose(obj[m], corners[c, s, m], K[c], dist[c], models[c] if models else DEFAULT_MODEL)
+        if pose is None:
             continue
-        rvec, tvec = cv2.solvePnPRefineLM(obj[m], corners[c, s, m], K[c], dist[c], rvec, tvec)
+        rvec, tvec = pose
         R_bc = cv2.Rodrigues(rvec)[0]
         # board -> world = (world -> camera)^-1 o (board -> camera)
         board_R[s] = R[c].T @ R_bc

@@ -8,6 +8,7 @@ import numpy as np
 
 from cellkit.core.calib.board import Board
 from cellkit.core.geometry import camera_center, project_points
+from cellkit.core.lens import DEFAULT_MODEL, require_coefficients
 
 
 @dataclass(frozen=True)
@@ -24,8 +25,8 @@ class CameraStd:
     ----------
     fx, fy, cx, cy : float
         px.
-    dist : tuple of 5 float
-        k1, k2, p1, p2, k3.
+    dist : tuple of float
+        One per distortion coefficient of the camera's lens model (5 for radtan: k1, k2, p1, p2, k3).
     rotation_deg : tuple of 3 float
         About the camera's own x, y, z axes (tilt, pan, roll), degrees.
     translation_mm : tuple of 3 float
@@ -58,8 +59,9 @@ class CameraModel:
     image_size : (int, int)
         (width, height) in pixels.
     K : ndarray, shape (3, 3)
-    dist : ndarray, shape (5,)
-        k1, k2, p1, p2, k3 (OpenCV order).
+    dist : ndarray, shape (n,)
+        The coefficients of ``model`` in OpenCV's order (`cellkit.core.lens`): radtan k1, k2, p1, p2,
+        k3; rational k1, k2, p1, p2, k3, k4, k5, k6; fisheye k1, k2, k3, k4.
     R : ndarray, shape (3, 3)
         World-to-camera rotation: x_cam = R @ x_world + t.
     t : ndarray, shape (3,), mm
@@ -69,6 +71,8 @@ class CameraModel:
         Number of board views that constrained this camera.
     std : CameraStd or None
         Standard deviations of the intrinsics and pose; None when not computed (PSO, imports).
+    model : {"radtan", "rational", "fisheye"}
+        The lens model (`cellkit.core.lens.LENS_MODELS`).
     """
 
     name: str
@@ -80,10 +84,21 @@ class CameraModel:
     rms_px: float = float("nan")
     n_views: int = 0
     std: CameraStd | None = None
+    model: str = DEFAULT_MODEL
+
+    def __post_init__(self):
+        require_coefficients(self.dist, self.model, f"camera {self.name!r}")
 
     def project(self, points: np.ndarray) -> np.ndarray:
         """Project world points (n, 3) mm to pixels (n, 2); NaN behind the camera."""
-        return project_points(np.asarray(points, dtype=np.float64), self.K, self.dist, self.R, self.t)
+        return project_points(np.asarray(points, dtype=np.float64), self.K, self.dist, self.R, self.t, self.model)
+
+    def undistort(self, pixels: np.ndarray) -> np.ndarray:
+        """Distorted pixels (n, 2) -> ideal pinhole pixels of the same K (n, 2); NaN where the lens
+        model cannot be inverted (`cellkit.core.triangulate.undistort_pixels`)."""
+        from cellkit.core.triangulate import undistort_pixels
+
+        return undistort_pixels(pixels, self.K, self.dist, self.model)
 
     @property
     def center(self) -> np.ndarray:

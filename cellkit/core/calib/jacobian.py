@@ -16,9 +16,20 @@ import numpy as np
 import scipy.sparse
 
 from cellkit.core.geometry import rotvec_to_matrix
+from cellkit.core.lens import COEFFICIENT_NAMES, DEFAULT_MODEL, distort, n_coefficients, require_model
 
-#: Order of the nine intrinsic parameters of one camera.
+#: Order of the nine intrinsic parameters of one radtan camera (other models: `intrinsic_names`).
 INTRINSIC_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
+
+
+def intrinsic_names(model: str = DEFAULT_MODEL) -> tuple[str, ...]:
+    """fx, fy, cx, cy and the coefficient names of ``model`` (the first columns of its intrinsics row)."""
+    return ("fx", "fy", "cx", "cy") + COEFFICIENT_NAMES[require_model(model)]
+
+
+def intrinsics_width(models) -> int:
+    """Columns of an intrinsics array holding cameras of ``models``: 4 + the most coefficients (9 for radtan)."""
+    return 4 + max(n_coefficients(m) for m in models)
 
 
 def skew(v: np.ndarray) -> np.ndarray:
@@ -42,18 +53,33 @@ def left_jacobian(rotvec: np.ndarray) -> np.ndarray:
     return np.eye(3) + a * S + b * (S @ S)
 
 
-def intrinsics_vector(K: np.ndarray, dist: np.ndarray) -> np.ndarray:
-    """Pack (C, 3, 3) camera matrices and (C, 5) distortions into (C, 9) in `INTRINSIC_NAMES` order."""
+def intrinsics_vector(K: np.ndarray, dist, width: int | None = None) -> np.ndarray:
+    """Pack camera matrices (C, 3, 3) and distortions into (C, width): fx, fy, cx, cy, coefficients.
+
+    ``dist`` is a (C, n) array or a sequence of C vectors of each camera's model length; shorter rows
+    are padded with zeros (those columns are never free). ``width`` defaults to 4 + the longest.
+    """
     K = np.asarray(K, dtype=np.float64)
-    dist = np.asarray(dist, dtype=np.float64)
-    return np.stack([K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2], *dist[:, :5].T], axis=1)
+    rows = [np.asarray(d, dtype=np.float64).ravel() for d in dist]
+    width = width or 4 + max(len(d) for d in rows)
+    out = np.zeros((len(K), width))
+    out[:, :4] = np.stack([K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2]], axis=1)
+    for c, d in enumerate(rows):
+        out[c, 4 : 4 + len(d)] = d
+    return out
 
 
-def intrinsics_matrices(intr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Inverse of `intrinsics_vector`: (C, 9) -> K (C, 3, 3), dist (C, 5) (zero skew)."""
+def intrinsics_matrices(intr: np.ndarray, models=None):
+    """Inverse of `intrinsics_vector`: (C, width) -> K (C, 3, 3) (zero skew) and the distortions.
+
+    Without ``models`` (all radtan) the distortions are a (C, 5) array; with them, a (C, n) array when
+    every camera has the same model, else a tuple of each camera's (n_c,) vector.
+    """
     K = np.zeros((len(intr), 3, 3))
     K[:, 0, 0], K[:, 1, 1], K[:, 0, 2], K[:, 1, 2], K[:, 2, 2] = intr[:, 0], intr[:, 1], intr[:, 2], intr[:, 3], 1.0
-    return K, intr[:, 4:9].copy()
+    models = models or (DEFAULT_MODEL,) * len(intr)
+    dist = tuple(intr[c, 4 : 4 + n_coefficients(m)].copy() for c, m in enumerate(models))
+    return K, (np.stack(dist) if len({len(d) for d in dist}) == 1 else dist)
 
 
 def project_observations(
@@ -65,6 +91,7 @@ def project_observations(
     board_t: np.ndarray,
     index: tuple[np.ndarray, np.ndarray, np.ndarray],
     with_jacobian: bool = False,
+    models=None,
 ):
     """Project board corners through a board pose and a camera pose, optionally with derivatives.
 
@@ -72,8 +99,8 @@ def project_observations(
     ----------
     board_points : ndarray, shape (N, 3), mm
         Corner coordinates on the board, one row per observation.
-    intr : ndarray, shape (C, 9)
-        fx, fy, cx, cy, k1, k2, p1, p2, k3 per camera.
+    intr : ndarray, shape (C, W)
+        fx, fy, cx, cy and the lens coefficients per camera (`intrinsic_names`; zero padded to W).
     cam_rotvec, cam_t : ndarray, shape (Q, 3)
         World -> camera poses (rotation vector, radians; translation, mm).
     board_rotvec, board_t : ndarray, shape (B, 3)
@@ -82,11 +109,13 @@ def project_observations(
         Which intrinsics, camera pose and board pose each observation uses.
     with_jacobian : bool
         Also return the derivatives.
+    models : sequence of str, length C, optional
+        Lens model of each camera (`cellkit.core.lens`); all radtan by default.
 
     Returns
     -------
     uv : ndarray, shape (N, 2), pixels
-    d_intr : ndarray, shape (N, 2, 9)
+    d_intr : ndarray, shape (N, 2, W)
         Only with ``with_jacobian``: d(u, v)/d(intrinsics).
     d_cam : ndarray, shape (N, 2, 6)
         d(u, v)/d(camera rotvec, camera t).
@@ -104,39 +133,38 @@ def project_observations(
     inv_z = 1.0 / cam[:, 2]
     x = cam[:, 0] * inv_z
     y = cam[:, 1] * inv_z
-    fx, fy, cx, cy, k1, k2, p1, p2, k3 = intr[cam_i].T
-    r2 = x * x + y * y
-    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
-    yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
-    uv = np.stack([fx * xd + cx, fy * yd + cy], axis=1)
+    xy = np.stack([x, y], axis=1)
+    n, width = len(x), intr.shape[1]
+    models = models or (DEFAULT_MODEL,) * len(intr)
+    xd = np.empty((n, 2))
+    if with_jacobian:
+        d_xy, d_coef = np.empty((n, 2, 2)), np.zeros((n, 2, width - 4))
+    for model in sorted(set(models)):
+        rows = np.isin(cam_i, [c for c, m in enumerate(models) if m == model])
+        nc = n_coefficients(model)
+        got = distort(xy[rows], intr[cam_i[rows], 4 : 4 + nc], model, with_jacobian)
+        if with_jacobian:
+            xd[rows], d_xy[rows], d_coef[rows, :, :nc] = got
+        else:
+            xd[rows] = got
+    fx, fy = intr[cam_i, 0], intr[cam_i, 1]
+    uv = np.stack([fx * xd[:, 0] + intr[cam_i, 2], fy * xd[:, 1] + intr[cam_i, 3]], axis=1)
     if not with_jacobian:
         return uv
 
-    n = len(x)
-    d_intr = np.zeros((n, 2, 9))
-    d_intr[:, 0, 0] = xd
-    d_intr[:, 1, 1] = yd
+    d_intr = np.zeros((n, 2, width))
+    d_intr[:, 0, 0] = xd[:, 0]
+    d_intr[:, 1, 1] = xd[:, 1]
     d_intr[:, 0, 2] = 1.0
     d_intr[:, 1, 3] = 1.0
-    r4 = r2 * r2
-    d_intr[:, 0, 4:9] = np.stack([x * r2, x * r4, 2.0 * x * y, r2 + 2.0 * x * x, x * r4 * r2], axis=1) * fx[:, None]
-    d_intr[:, 1, 4:9] = np.stack([y * r2, y * r4, r2 + 2.0 * y * y, 2.0 * x * y, y * r4 * r2], axis=1) * fy[:, None]
+    d_intr[:, 0, 4:] = d_coef[:, 0] * fx[:, None]
+    d_intr[:, 1, 4:] = d_coef[:, 1] * fy[:, None]
 
-    # d(xd, yd)/d(x, y), then d(u, v)/d(camera-frame point) with x = X/Z, y = Y/Z: shape (N, 2, 3).
-    d_radial = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
-    dxd_dy = 2.0 * x * y * d_radial + 2.0 * p1 * x + 2.0 * p2 * y
-    du_dx = fx * (radial + 2.0 * x * x * d_radial + 2.0 * p1 * y + 6.0 * p2 * x)
-    du_dy = fx * dxd_dy
-    dv_dx = fy * dxd_dy
-    dv_dy = fy * (radial + 2.0 * y * y * d_radial + 6.0 * p1 * y + 2.0 * p2 * x)
+    # d(u, v)/d(camera-frame point) with x = X/Z, y = Y/Z: shape (N, 2, 3).
+    d_uv = d_xy * np.stack([fx, fy], axis=1)[:, :, None]
     d_point = np.empty((n, 2, 3))
-    d_point[:, 0, 0] = du_dx * inv_z
-    d_point[:, 0, 1] = du_dy * inv_z
-    d_point[:, 0, 2] = -(du_dx * x + du_dy * y) * inv_z
-    d_point[:, 1, 0] = dv_dx * inv_z
-    d_point[:, 1, 1] = dv_dy * inv_z
-    d_point[:, 1, 2] = -(dv_dx * x + dv_dy * y) * inv_z
+    d_point[:, :, :2] = d_uv * inv_z[:, None, None]
+    d_point[:, :, 2] = -(d_uv[:, :, 0] * x[:, None] + d_uv[:, :, 1] * y[:, None]) * inv_z[:, None]
 
     d_cam = np.empty((n, 2, 6))
     J_c = left_jacobian(cam_rotvec)[pose_i]
@@ -164,17 +192,21 @@ class SparseProblem:
     uv : ndarray, shape (N, 2)
         Detected pixels.
     index : (camera, camera pose, board pose) int arrays of shape (N,)
-    intr : ndarray, shape (C, 9)
-        Intrinsics (initial values, and the values of fixed entries).
+    intr : ndarray, shape (C, W)
+        Intrinsics (initial values, and the values of fixed entries), `intrinsics_vector` layout.
     cam_pose, board_pose : ndarray, shapes (Q, 6), (B, 6)
         Rotation vector and translation of each camera pose and board pose.
-    intr_free, pose_free : bool ndarray, shapes (C, 9), (Q, 6)
+    intr_free, pose_free : bool ndarray, shapes (C, W), (Q, 6)
         Which intrinsics and camera-pose entries are optimised.
     obs_weight : ndarray, shape (N,), optional
         Prior weight of each observation (1 / its noise variance, up to a common scale); default 1.
+    models : sequence of str, length C, optional
+        Lens model of each camera; all radtan by default.
     """
 
-    def __init__(self, points, uv, index, intr, cam_pose, board_pose, intr_free, pose_free, obs_weight=None):
+    def __init__(self, points, uv, index, intr, cam_pose, board_pose, intr_free, pose_free, obs_weight=None,
+                 models=None):
+        self.models = tuple(models or (DEFAULT_MODEL,) * len(intr))
         self.points, self.uv, self.index = points, uv, index
         self.obs_weight = np.ones(len(uv)) if obs_weight is None else np.asarray(obs_weight, dtype=np.float64)
         self.intr, self.cam_pose, self.board_pose = intr, cam_pose, board_pose
@@ -213,7 +245,8 @@ class SparseProblem:
     def project(self, x: np.ndarray, with_jacobian: bool = False):
         intr, cam, board = self.unpack(x)
         return project_observations(
-            self.points, intr, cam[:, :3], cam[:, 3:], board[:, :3], board[:, 3:], self.index, with_jacobian
+            self.points, intr, cam[:, :3], cam[:, 3:], board[:, :3], board[:, 3:], self.index, with_jacobian,
+            self.models,
         )
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
@@ -237,28 +270,30 @@ class SparseProblem:
         intr, cam, board = self.unpack(x)
         index = tuple(i[rows] for i in self.index)
         return SparseProblem(self.points[rows], self.uv[rows], index, intr, cam, board, self.intr_free, self.pose_free,
-                             self.obs_weight[rows])
+                             self.obs_weight[rows], self.models)
 
 
 class _BlockLayout:
     """Which global columns and board pose each observation touches, for blockwise normal equations.
 
-    Observations are grouped by (camera intrinsics, camera pose): a group's 15 global columns are the
-    same for all its observations (-1 = fixed, sent to a dump column ``n_global``). A view is a
+    Observations are grouped by (camera intrinsics, camera pose): a group's m global columns (the
+    intrinsics width + 6 pose entries: 15 for radtan) are the same for all its observations (-1 = fixed,
+    sent to a dump column ``n_global``). A view is a
     (group, board pose) pair; the Schur complement couples the groups of views sharing a board.
     Sums over observations, views and pairs are sparse 0/1 aggregation matrices (built once).
     """
 
     def __init__(self, cam_i, pose_i, board_i, intr_col, pose_col, n_global, n_board):
         self.n_global, self.n_board = n_global, n_board
+        self.m = m = intr_col.shape[1] + pose_col.shape[1]  # global columns per group
         key = cam_i * len(pose_col) + pose_i
         group_keys, group = np.unique(key, return_inverse=True)
         n_groups = self.n_groups = len(group_keys)
         cols = np.concatenate([intr_col[group_keys // len(pose_col)], pose_col[group_keys % len(pose_col)]], axis=1)
         cols = np.where(cols >= 0, cols, n_global).ravel()
-        # Group space (n_groups * 15) -> global parameters (+ the dump column).
-        self.to_global = np.zeros((15 * n_groups, n_global + 1))
-        self.to_global[np.arange(15 * n_groups), cols] = 1.0
+        # Group space (n_groups * m) -> global parameters (+ the dump column).
+        self.to_global = np.zeros((m * n_groups, n_global + 1))
+        self.to_global[np.arange(m * n_groups), cols] = 1.0
         self.to_group = _aggregator(group, n_groups)
         view_keys, view = np.unique(group * n_board + board_i, return_inverse=True)
         self.view_group, self.view_board = view_keys // n_board, view_keys % n_board
@@ -278,18 +313,18 @@ class _BlockLayout:
     def assemble(self, A, B, e, w):
         """Blocks of J^T W J and J^T W e.
 
-        A (N, 2, 15) global and B (N, 2, 6) board derivatives, e (N, 2) residuals, w (N,) weights.
-        Returns U (n_groups, 15, 15), g_group (n_groups, 15), V (n_board, 6, 6), g_board (n_board, 6),
-        W (n_views, 15, 6).
+        A (N, 2, m) global and B (N, 2, 6) board derivatives, e (N, 2) residuals, w (N,) weights.
+        Returns U (n_groups, m, m), g_group (n_groups, m), V (n_board, 6, 6), g_board (n_board, 6),
+        W (n_views, m, 6).
         """
-        n = len(A)
+        n, m = len(A), A.shape[2]
         AwT = (A * w[:, None, None]).transpose(0, 2, 1)
         BwT = (B * w[:, None, None]).transpose(0, 2, 1)
-        U = (self.to_group @ (AwT @ A).reshape(n, 225)).reshape(-1, 15, 15)
-        g_group = self.to_group @ (AwT @ e[:, :, None]).reshape(n, 15)
+        U = (self.to_group @ (AwT @ A).reshape(n, m * m)).reshape(-1, m, m)
+        g_group = self.to_group @ (AwT @ e[:, :, None]).reshape(n, m)
         V = (self.to_board @ (BwT @ B).reshape(n, 36)).reshape(-1, 6, 6)
         g_board = self.to_board @ (BwT @ e[:, :, None]).reshape(n, 6)
-        W = (self.to_view @ (AwT @ B).reshape(n, 90)).reshape(-1, 15, 6)
+        W = (self.to_view @ (AwT @ B).reshape(n, 6 * m)).reshape(-1, m, 6)
         return U, g_group, V, g_board, W
 
     def reduced(self, parts, lam):
@@ -300,17 +335,17 @@ class _BlockLayout:
         J^T W J whose inverse is the global block of the full inverse (the covariance up to sigma^2).
         """
         U, g_group, V, g_board, W = parts
-        ng, k = self.n_global, self.n_groups
+        ng, k, m = self.n_global, self.n_groups, self.m
         P = self.to_global
         H_diag = (P.T @ np.einsum("gii->gi", U).ravel())[:ng]  # U is block-diagonal in group space
         V_diag = np.einsum("bii->bi", V)
         # The tiny ridge keeps a board pose whose observations were all dropped as outliers solvable.
         V_inv = np.linalg.inv(V + (lam * V_diag[:, :, None] + 1e-12) * np.eye(6))
-        Y = W @ V_inv[self.view_board]  # (n_views, 15, 6)
-        terms = (self.pair_to_groups @ (Y[self.pair_a] @ W[self.pair_b].transpose(0, 2, 1)).reshape(-1, 225))
-        G = -terms.reshape(k, k, 15, 15).transpose(0, 2, 1, 3).reshape(15 * k, 15 * k)
+        Y = W @ V_inv[self.view_board]  # (n_views, m, 6)
+        terms = (self.pair_to_groups @ (Y[self.pair_a] @ W[self.pair_b].transpose(0, 2, 1)).reshape(-1, m * m))
+        G = -terms.reshape(k, k, m, m).transpose(0, 2, 1, 3).reshape(m * k, m * k)
         for g in range(k):
-            G[15 * g : 15 * g + 15, 15 * g : 15 * g + 15] += U[g]
+            G[m * g : m * g + m, m * g : m * g + m] += U[g]
         S = (P.T @ G @ P)[:ng, :ng]
         S[np.diag_indices(ng)] += lam * H_diag
         rhs_group = -g_group + self.view_to_group @ np.einsum("vij,vj->vi", Y, g_board[self.view_board])
@@ -329,7 +364,7 @@ class _BlockLayout:
             dg = scale * np.linalg.solve(S_scaled, rhs * scale)
         except np.linalg.LinAlgError:
             dg = scale * np.linalg.lstsq(S_scaled, rhs * scale, rcond=None)[0]
-        dg_group = (P @ np.concatenate([dg, [0.0]])).reshape(k, 15)
+        dg_group = (P @ np.concatenate([dg, [0.0]])).reshape(k, self.m)
         coupling = self.view_to_board @ np.einsum("vij,vi->vj", W, dg_group[self.view_group])
         db = -np.einsum("bij,bj->bi", V_inv, g_board + coupling)
         return np.concatenate([dg, db.ravel()])

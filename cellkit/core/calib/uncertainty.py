@@ -16,6 +16,7 @@ import numpy as np
 from cellkit.core.calib.calibration import CameraModel, CameraStd
 from cellkit.core.calib.jacobian import SparseProblem, left_jacobian, skew
 from cellkit.core.geometry import rotvec_to_matrix
+from cellkit.core.lens import DEFAULT_MODEL, n_coefficients
 
 #: Relative focal-length std (the larger of fx, fy) above which a camera gets a warning.
 FOCAL_STD_LIMIT = 0.01
@@ -67,19 +68,22 @@ def covariance(problem: SparseProblem, x: np.ndarray) -> tuple[np.ndarray, float
 
 
 def camera_std(cov: np.ndarray, intr_col: np.ndarray, pose_col: np.ndarray,
-               cam_pose: np.ndarray) -> tuple[CameraStd, ...]:
+               cam_pose: np.ndarray, models=None) -> tuple[CameraStd, ...]:
     """Standard deviations of each camera's intrinsics and pose from the global covariance.
 
     Parameters
     ----------
     cov : ndarray, shape (G, G)
         Covariance of the free global parameters (`covariance`).
-    intr_col : int ndarray, shape (C, 9)
-        Column of each intrinsic in ``cov`` (`INTRINSIC_NAMES` order), -1 where held fixed.
+    intr_col : int ndarray, shape (C, W)
+        Column of each intrinsic in ``cov`` (`intrinsic_names` order of the camera's model), -1 where
+        held fixed.
     pose_col : int ndarray, shape (C, 6)
         Column of each camera's rotation vector (rad) and translation (mm), -1 where fixed.
     cam_pose : ndarray, shape (C, 6)
         The camera poses (world -> camera rotation vector and t) at the solution.
+    models : sequence of str, optional
+        Lens model per camera (all radtan by default): ``dist`` gets one std per coefficient.
 
     Returns
     -------
@@ -87,6 +91,7 @@ def camera_std(cov: np.ndarray, intr_col: np.ndarray, pose_col: np.ndarray,
         Fixed intrinsics are NaN; a fixed pose (the reference camera, which defines the world) is 0.
     """
     out = []
+    models = models or (DEFAULT_MODEL,) * len(intr_col)
     for c in range(len(intr_col)):
         cols = intr_col[c]
         var = np.where(cols >= 0, np.diag(cov)[np.maximum(cols, 0)], np.nan)
@@ -94,7 +99,8 @@ def camera_std(cov: np.ndarray, intr_col: np.ndarray, pose_col: np.ndarray,
         rot = trans = centre = np.zeros(3)
         if (pose_col[c] >= 0).all():
             rot, trans, centre = _pose_std(cov[np.ix_(pose_col[c], pose_col[c])], cam_pose[c])
-        out.append(CameraStd(*map(float, intr_std[:4]), dist=tuple(map(float, intr_std[4:9])),
+        n = 4 + n_coefficients(models[c])
+        out.append(CameraStd(*map(float, intr_std[:4]), dist=tuple(map(float, intr_std[4:n])),
                              rotation_deg=tuple(map(float, rot)), translation_mm=tuple(map(float, trans)),
                              center_mm=tuple(map(float, centre))))
     return tuple(out)

@@ -85,7 +85,7 @@ def triangulate_clip(cameras, keypoints: np.ndarray, selection: np.ndarray | Non
     sel = np.ones((F, C), dtype=bool) if selection is None else np.asarray(selection, dtype=bool)
     if sel.shape != (F, C):
         raise LiftingError(f"selection must be (n_frames={F}, n_cameras={C}), got {sel.shape}")
-    und = np.stack([undistort_pixels(kp[c, ..., :2].reshape(-1, 2), cam.K, cam.dist) for c, cam in enumerate(cameras)])
+    und = np.stack([undistort_pixels(kp[c, ..., :2].reshape(-1, 2), cam.K, cam.dist, cam.model) for c, cam in enumerate(cameras)])
     conf = kp[..., 2].reshape(C, -1)
     confident = (conf >= min_confidence) & np.isfinite(und).all(-1)
     P = np.stack([cam.projection_matrix for cam in cameras])
@@ -147,7 +147,7 @@ def _initial_guess(cameras, kp: np.ndarray, joints: np.ndarray, bones, min_confi
         c = int(np.argmax(conf))
         if conf[c] >= min_confidence and np.isfinite(x[f, j]).all():
             cam = cameras[c]
-            uv = undistort_pixels(kp[c, f, j, :2][None], cam.K, cam.dist)[0]
+            uv = undistort_pixels(kp[c, f, j, :2][None], cam.K, cam.dist, cam.model)[0]
             ray = cam.R.T @ np.linalg.solve(cam.K, [uv[0], uv[1], 1.0])
             ray /= np.linalg.norm(ray)
             origin = cam.center

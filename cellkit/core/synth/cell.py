@@ -17,6 +17,7 @@ import numpy as np
 from cellkit.core.calib.board import Board
 from cellkit.core.calib.calibration import CameraModel
 from cellkit.core.geometry import compose, project_points, rotvec_to_matrix
+from cellkit.core.lens import fold_radius
 from cellkit.core.calib.observations import Observations
 from cellkit.core.synth.render import board_outline
 
@@ -126,7 +127,7 @@ def _look_at(center: np.ndarray, target: np.ndarray, roll_rad: float) -> np.ndar
     return rotvec_to_matrix(np.array([0.0, 0.0, roll_rad])) @ R
 
 
-def default_rig(n_cameras: int = 6, seed: int = 0) -> tuple[CameraModel, ...]:
+def default_rig(n_cameras: int = 6, seed: int = 0, lens: str = "radtan") -> tuple[CameraModel, ...]:
     """Cameras cam1..camN around the table at two heights, near RealSense D455 factory intrinsics.
 
     Parameters
@@ -135,6 +136,10 @@ def default_rig(n_cameras: int = 6, seed: int = 0) -> tuple[CameraModel, ...]:
         At least 2. Azimuths are spread evenly (with jitter) around the table; even-numbered cameras
         are mounted high (~2.0 m above the floor), odd ones low (~1.0 m).
     seed : int
+    lens : {"radtan", "rational", "fisheye"}
+        ``radtan``: the D455-like lenses below. ``fisheye``: equidistant lenses about 150 deg across the
+        diagonal (fx ~ 545 px, k1..k4 of a few hundredths). ``rational``: a strongly barrel-distorted
+        wide-angle lens, about 125 deg across the diagonal (fx ~ 700 px).
 
     Returns
     -------
@@ -157,8 +162,26 @@ def default_rig(n_cameras: int = 6, seed: int = 0) -> tuple[CameraModel, ...]:
         fy = fx - rng.uniform(0.3, 1.8)
         K = np.array([[fx, 0.0, rng.uniform(637.0, 657.0)], [0.0, fy, rng.uniform(357.0, 364.0)], [0.0, 0.0, 1.0]])
         dist = np.array([rng.uniform(-0.06, -0.03), rng.uniform(0.01, 0.05), rng.uniform(-5e-4, 5e-4), rng.uniform(-5e-4, 5e-4), 0.0])
-        cameras.append(CameraModel(f"cam{i + 1}", (1280, 720), K, dist, R, -R @ center))
+        if lens != "radtan":
+            K, dist = _wide_angle_intrinsics(lens, rng)
+        cameras.append(CameraModel(f"cam{i + 1}", (1280, 720), K, dist, R, -R @ center, model=lens))
     return tuple(cameras)
+
+
+def _wide_angle_intrinsics(lens: str, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """K and coefficients of a wide-angle lens of model ``lens`` (monotonic well past the image corners)."""
+    if lens == "fisheye":
+        fx = rng.uniform(538.0, 552.0)
+        dist = np.array([rng.uniform(0.0, 0.04), rng.uniform(-0.012, 0.0), rng.uniform(0.0, 0.002), rng.uniform(-4e-4, 0.0)])
+    elif lens == "rational":
+        fx = rng.uniform(690.0, 710.0)
+        dist = np.array([rng.uniform(0.4, 0.6), rng.uniform(0.05, 0.12), rng.uniform(-5e-4, 5e-4), rng.uniform(-5e-4, 5e-4),
+                         0.0, rng.uniform(0.8, 0.95), rng.uniform(0.15, 0.25), 0.01])
+    else:
+        raise ValueError(f"unknown lens model {lens!r}")
+    K = np.array([[fx, 0.0, rng.uniform(632.0, 648.0)], [0.0, fx - rng.uniform(0.0, 1.0), rng.uniform(354.0, 366.0)],
+                  [0.0, 0.0, 1.0]])
+    return K, dist
 
 
 def _board_axes(normal_back: np.ndarray, in_plane_rad: float) -> np.ndarray:
@@ -233,7 +256,8 @@ def _closeups(board: Board, camera: CameraModel, n: int, seed: int, index: int) 
             R = rotvec_to_matrix(tilt) @ rotvec_to_matrix(np.array([0.0, 0.0, spin]))
             pull = 0.85 * 0.97**attempt
             px = np.array([w / 2 + ax * pull * w / 2, h / 2 + ay * pull * h / 2])
-            ray = np.linalg.solve(camera.K, np.append(px, 1.0))
+            ideal = px if camera.model == "radtan" else camera.undistort(px[None])[0]  # the ray of that pixel
+            ray = np.linalg.solve(camera.K, np.append(ideal, 1.0))
             t = ray * depth - R @ _board_center_local(board)
             if view_truth(camera, board, R, t, margin_px=6.0, max_angle_deg=55.0).visible:
                 break
@@ -243,7 +267,8 @@ def _closeups(board: Board, camera: CameraModel, n: int, seed: int, index: int) 
     return tuple(found)
 
 
-def synthesize_cell(seed: int = 0, n_sets: int = 60, n_closeups: int = 12, n_cameras: int = 6) -> SynthCell:
+def synthesize_cell(seed: int = 0, n_sets: int = 60, n_closeups: int = 12, n_cameras: int = 6,
+                    lens: str = "radtan", board: Board | None = None) -> SynthCell:
     """The full ground truth of a synthetic session, deterministic from ``seed``.
 
     Parameters
@@ -254,13 +279,18 @@ def synthesize_cell(seed: int = 0, n_sets: int = 60, n_closeups: int = 12, n_cam
     n_closeups : int
         Close-up captures per camera (board 0.26-0.52 m away, tilted 25-50 deg, reaching the image corners).
     n_cameras : int
+    lens : {"radtan", "rational", "fisheye"}
+        The lens of every camera (`default_rig`).
+    board : Board, optional
+        7 x 4 inner corners, 25 mm squares by default (wide-angle lenses see that board small: a
+        larger one keeps the far sets visible).
 
     Returns
     -------
     SynthCell
     """
-    board = Board(7, 4, 25.0)
-    cameras = default_rig(n_cameras, seed)
+    board = board or Board(7, 4, 25.0)
+    cameras = default_rig(n_cameras, seed, lens)
     cell_sets = _trajectory(board, cameras, n_sets, seed)
     closeups = tuple(_closeups(board, cam, n_closeups, seed, i) for i, cam in enumerate(cameras))
     return SynthCell(board, cameras, cell_sets, closeups, seed=seed)
@@ -303,15 +333,19 @@ def view_truth(
     ViewTruth
     """
     R, t = np.asarray(R_board_to_cam, float), np.asarray(t_board_to_cam, float)
-    corners = project_points(board.object_points(), camera.K, camera.dist, R, t)
+    corners = project_points(board.object_points(), camera.K, camera.dist, R, t, camera.model)
     outline = board_outline(board)
     outline_cam = outline @ R.T + t
     w, h = camera.image_size
     z = np.maximum(outline_cam[:, 2], 1e-9)
     # Only trust the distortion polynomial near the image (it folds back far outside it).
-    near_image = (outline_cam[:, 2] > 1.0).all() and (np.abs(outline_cam[:, 0] / z) < 1.6 * w / camera.K[0, 0]).all() \
-        and (np.abs(outline_cam[:, 1] / z) < 1.6 * h / camera.K[1, 1]).all()
-    px = project_points(outline, camera.K, camera.dist, R, t)
+    if camera.model == "radtan":
+        near_image = (outline_cam[:, 2] > 1.0).all() and (np.abs(outline_cam[:, 0] / z) < 1.6 * w / camera.K[0, 0]).all() \
+            and (np.abs(outline_cam[:, 1] / z) < 1.6 * h / camera.K[1, 1]).all()
+    else:  # wide-angle models are checked up to their fold
+        near_image = (outline_cam[:, 2] > 1.0).all() and \
+            (np.hypot(outline_cam[:, 0] / z, outline_cam[:, 1] / z) < fold_radius(camera.dist, camera.model)).all()
+    px = project_points(outline, camera.K, camera.dist, R, t, camera.model)
     in_frame = bool(near_image and ((px >= margin_px) & (px <= np.array([w, h]) - 1 - margin_px)).all())
     facing = bool((-R.T @ t)[2] < 0)
     center = R @ _board_center_local(board) + t
@@ -376,5 +410,6 @@ def truth_in_reference_frame(cameras: tuple[CameraModel, ...], reference_index: 
     out = []
     for cam in cameras:
         R = cam.R @ ref.R.T
-        out.append(CameraModel(cam.name, cam.image_size, cam.K, cam.dist, R, cam.t - R @ ref.t, cam.rms_px, cam.n_views))
+        out.append(CameraModel(cam.name, cam.image_size, cam.K, cam.dist, R, cam.t - R @ ref.t, cam.rms_px, cam.n_views,
+                               model=cam.model))
     return tuple(out)
