@@ -1,6 +1,8 @@
 """Per-camera intrinsics (Zhang's method via OpenCV) with iterative rejection of outlier views.
 
-Distortion model: OpenCV's k1, k2, p1, p2, k3.  ``k3`` is held at 0 unless there are at least
+Lens models (`cellkit.core.lens`): ``radtan`` (OpenCV's k1, k2, p1, p2, k3, ``cv2.calibrateCamera``),
+``rational`` (k1..k6, p1, p2, ``CALIB_RATIONAL_MODEL``) and ``fisheye`` (k1..k4, ``cv2.fisheye.calibrate``).
+For radtan, ``k3`` is held at 0 unless there are at least
 `K3_MIN_VIEWS` views and at least `K3_MIN_OUTER_FRACTION` of the corners lie beyond
 `K3_OUTER_RADIUS` of the half-diagonal from the image centre: a sixth-order term fitted without data
 in the periphery extrapolates wildly there, while with k1, k2 alone the RMS of typical webcam or
@@ -16,7 +18,10 @@ import cv2
 import numpy as np
 
 from cellkit.core.calib.board import Board
+from cellkit.core.calib.pose import solve_board_pose
 from cellkit.core.errors import CalibrationError
+from cellkit.core.geometry import project_points
+from cellkit.core.lens import DEFAULT_MODEL, n_coefficients, require_coefficients, require_model
 
 K3_MIN_VIEWS = 15
 K3_OUTER_RADIUS = 0.7
@@ -35,8 +40,8 @@ class IntrinsicsResult:
     Parameters
     ----------
     K : ndarray, shape (3, 3)
-    dist : ndarray, shape (5,)
-        k1, k2, p1, p2, k3.
+    dist : ndarray, shape (n,)
+        The coefficients of ``model`` (radtan: k1, k2, p1, p2, k3).
     rms_px : float
         Reprojection RMS over the kept views, px.
     per_view_rms_px : ndarray, shape (V,)
@@ -49,6 +54,11 @@ class IntrinsicsResult:
     board_t : ndarray, shape (V, 3), board units (mm)
     image_size : (int, int)
         (width, height), px.
+    model : {"radtan", "rational", "fisheye"}
+        The lens model.
+    available : ndarray, shape (V,), bool, optional
+        Views with enough corners to be used at all (None: not recorded); ``available & ~used`` are
+        the views rejected as outliers.
     """
 
     K: np.ndarray
@@ -59,6 +69,8 @@ class IntrinsicsResult:
     board_R: np.ndarray
     board_t: np.ndarray
     image_size: tuple[int, int]
+    model: str = DEFAULT_MODEL
+    available: np.ndarray | None = None
 
     @property
     def n_used(self) -> int:
@@ -81,7 +93,7 @@ def usable_views(views: np.ndarray, min_points: int = 6) -> np.ndarray:
 
 
 def estimate_board_poses(
-    views: np.ndarray, board: Board, K: np.ndarray, dist: np.ndarray
+    views: np.ndarray, board: Board, K: np.ndarray, dist: np.ndarray, model: str = DEFAULT_MODEL
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Board-to-camera pose of each view with the intrinsics fixed (IPPE, then Levenberg-Marquardt).
 
@@ -90,7 +102,9 @@ def estimate_board_poses(
     views : ndarray, shape (V, P, 2), px; NaN = not seen
     board : Board
     K : ndarray, shape (3, 3)
-    dist : ndarray, shape (5,)
+    dist : ndarray, shape (n,)
+        Coefficients of ``model``.
+    model : {"radtan", "rational", "fisheye"}
 
     Returns
     -------
@@ -111,13 +125,13 @@ def estimate_board_poses(
     for v in np.flatnonzero(usable_views(views)):
         ok_pts = np.isfinite(views[v]).all(axis=-1)
         o, p = obj[ok_pts], views[v][ok_pts]
-        ok, rvec, tvec = cv2.solvePnP(o, p, K, dist, flags=cv2.SOLVEPNP_IPPE)
-        if not ok:
+        pose = solve_board_pose(o, p, K, dist, model)
+        if pose is None:
             continue
-        rvec, tvec = cv2.solvePnPRefineLM(o, p, K, dist, rvec, tvec)
-        R[v] = cv2.Rodrigues(rvec)[0]
-        t[v] = tvec.ravel()
-        rms[v] = _view_rms(o, p, rvec, tvec, K, dist)
+        R[v] = cv2.Rodrigues(pose[0])[0]
+        t[v] = pose[1].ravel()
+        proj = project_points(o, K, dist, R[v], t[v], model)
+        rms[v] = float(np.sqrt(np.mean(np.sum((proj - p) ** 2, axis=1))))
     return R, t, rms
 
 
@@ -132,6 +146,7 @@ def calibrate_intrinsics(
     outlier_sigma: float = 3.0,
     min_views: int = 4,
     free_k3: bool | None = None,
+    model: str = DEFAULT_MODEL,
 ) -> IntrinsicsResult:
     """Calibrate one camera from board views, rejecting outlier views iteratively.
 
@@ -148,9 +163,9 @@ def calibrate_intrinsics(
     board : Board
     image_size : (int, int)
         (width, height), px.
-    K0, dist0 : ndarray, shapes (3, 3) and (5,), optional
-        Factory intrinsics: the initial guess, or the fixed values when ``fix_intrinsics`` (a guessed
-        k3 is reset to 0 when k3 is held).
+    K0, dist0 : ndarray, shapes (3, 3) and (n,), optional
+        Factory intrinsics (``dist0`` in ``model``'s coefficients): the initial guess, or the fixed
+        values when ``fix_intrinsics`` (a guessed radtan k3 is reset to 0 when k3 is held).
     fix_intrinsics : bool
         Keep ``K0``/``dist0`` and only estimate the board pose of each view.
     outlier_sigma : float
@@ -158,8 +173,10 @@ def calibrate_intrinsics(
     min_views : int
         Fewest views a calibration may rest on.
     free_k3 : bool, optional
-        Estimate k3 (True), hold it at 0 (False) or decide from the views' number and coverage
-        (None, see the module notes).
+        radtan only: estimate k3 (True), hold it at 0 (False) or decide from the views' number and
+        coverage (None, see the module notes).
+    model : {"radtan", "rational", "fisheye"}
+        The lens model; rational and fisheye estimate all their coefficients.
 
     Returns
     -------
@@ -182,8 +199,12 @@ def calibrate_intrinsics(
     n_avail = int(available.sum())
     if n_avail < min_views:
         raise CalibrationError(f"only {n_avail} usable views (need {min_views})")
-    dist_init = np.zeros(5) if dist0 is None else np.asarray(dist0, dtype=np.float64).ravel()[:5]
-    if free_k3 is None:
+    require_model(model)
+    n_coef = n_coefficients(model)
+    dist_init = np.zeros(n_coef) if dist0 is None else require_coefficients(dist0, model, "factory dist")
+    if model != "radtan":
+        free_k3 = True
+    elif free_k3 is None:
         free_k3 = _coverage_supports_k3(views[available], image_size)
 
     used = available.copy()
@@ -191,8 +212,8 @@ def calibrate_intrinsics(
         if fix_intrinsics:
             K, dist = np.asarray(K0, dtype=np.float64), dist_init
         else:
-            K, dist = _zhang(views, used, board, image_size, K0, dist_init, free_k3)
-        R, t, rms = estimate_board_poses(np.where(available[:, None, None], views, np.nan), board, K, dist)
+            K, dist = _zhang(views, used, board, image_size, K0, dist_init, free_k3, model)
+        R, t, rms = estimate_board_poses(np.where(available[:, None, None], views, np.nan), board, K, dist, model)
         drop = _outlier_views(rms, used, outlier_sigma, min_views)
         if drop.size == 0:
             break
@@ -202,7 +223,8 @@ def calibrate_intrinsics(
     R[~used] = np.nan
     t[~used] = np.nan
     total = _pooled_rms(rms[used], views[used])
-    return IntrinsicsResult(K, dist.copy(), total, rms, used, R, t, (int(image_size[0]), int(image_size[1])))
+    return IntrinsicsResult(K, dist.copy(), total, rms, used, R, t, (int(image_size[0]), int(image_size[1])), model,
+                            available)
 
 
 def compare_intrinsics(result: IntrinsicsResult, K_ref: np.ndarray, dist_ref: np.ndarray) -> dict:
@@ -212,14 +234,15 @@ def compare_intrinsics(result: IntrinsicsResult, K_ref: np.ndarray, dist_ref: np
     ----------
     result : IntrinsicsResult
     K_ref : ndarray, shape (3, 3)
-    dist_ref : ndarray, shape (5,)
+    dist_ref : ndarray, shape (n,)
+        Coefficients of the same model as ``result``.
 
     Returns
     -------
     dict
         ``{"fx" | "fy" | "cx" | "cy": {"estimated", "reference", "diff_px", "diff_pct"}}`` (diff =
         estimated - reference; percent of the reference) and ``"dist": {"estimated", "reference",
-        "diff"}`` as lists of 5 floats.
+        "diff"}`` as lists of the model's coefficient count.
     """
     K_ref = np.asarray(K_ref, dtype=np.float64)
     rows = {}
@@ -231,9 +254,10 @@ def compare_intrinsics(result: IntrinsicsResult, K_ref: np.ndarray, dist_ref: np
             "diff_px": est - ref,
             "diff_pct": 100.0 * (est - ref) / ref if ref != 0 else float("nan"),
         }
-    d_est = np.asarray(result.dist, dtype=np.float64).ravel()[:5]
-    d_ref = np.zeros(5)
-    flat = np.asarray(dist_ref, dtype=np.float64).ravel()[:5]
+    n = n_coefficients(result.model)
+    d_est = np.asarray(result.dist, dtype=np.float64).ravel()[:n]
+    d_ref = np.zeros(n)
+    flat = np.asarray(dist_ref, dtype=np.float64).ravel()[:n]
     d_ref[: flat.size] = flat
     rows["dist"] = {"estimated": d_est.tolist(), "reference": d_ref.tolist(), "diff": (d_est - d_ref).tolist()}
     return rows
@@ -262,14 +286,17 @@ def robust_threshold(values: np.ndarray, sigma: float) -> float:
     return max(med + sigma * spread, MIN_OUTLIER_RATIO * med)
 
 
-def _zhang(views, used, board, image_size, K0, dist0, free_k3):
+def _zhang(views, used, board, image_size, K0, dist0, free_k3, model=DEFAULT_MODEL):
     obj = board.object_points().astype(np.float32)
     obj_list, img_list = [], []
     for v in np.flatnonzero(used):
         ok = np.isfinite(views[v]).all(axis=-1)
         obj_list.append(obj[ok])
         img_list.append(views[v][ok].astype(np.float32))
-    flags = 0 if free_k3 else cv2.CALIB_FIX_K3
+    size = (int(image_size[0]), int(image_size[1]))
+    if model == "fisheye":
+        return _fisheye_zhang(obj_list, img_list, size, K0, dist0)
+    flags = (0 if free_k3 else cv2.CALIB_FIX_K3) | (cv2.CALIB_RATIONAL_MODEL if model == "rational" else 0)
     if K0 is not None:
         flags |= cv2.CALIB_USE_INTRINSIC_GUESS
         K_init, d_init = np.asarray(K0, dtype=np.float64).copy(), dist0.copy()
@@ -277,12 +304,28 @@ def _zhang(views, used, board, image_size, K0, dist0, free_k3):
             d_init[4] = 0.0
     else:
         K_init, d_init = None, None
-    size = (int(image_size[0]), int(image_size[1]))
     try:
         _, K, dist, _, _ = cv2.calibrateCamera(obj_list, img_list, size, K_init, d_init, flags=flags, criteria=_CRITERIA)
     except cv2.error as exc:
         raise CalibrationError(f"calibrateCamera failed on {len(obj_list)} views: {exc.err}") from None
-    return np.asarray(K, dtype=np.float64), np.asarray(dist, dtype=np.float64).ravel()[:5]
+    return np.asarray(K, dtype=np.float64), np.asarray(dist, dtype=np.float64).ravel()[: n_coefficients(model)]
+
+
+def _fisheye_zhang(obj_list, img_list, size, K0, dist0):
+    """``cv2.fisheye.calibrate`` (no skew); without a guess it starts from the equidistant f = max(w, h) / pi."""
+    flags = cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC | cv2.fisheye.CALIB_FIX_SKEW
+    if K0 is not None:
+        flags |= cv2.fisheye.CALIB_USE_INTRINSIC_GUESS
+        K_init, d_init = np.asarray(K0, dtype=np.float64).copy(), dist0.reshape(4, 1).copy()
+    else:
+        K_init, d_init = np.zeros((3, 3)), np.zeros((4, 1))
+    obj = [o.reshape(-1, 1, 3).astype(np.float64) for o in obj_list]
+    img = [i.reshape(-1, 1, 2).astype(np.float64) for i in img_list]
+    try:
+        _, K, dist, _, _ = cv2.fisheye.calibrate(obj, img, size, K_init, d_init, flags=flags, criteria=_CRITERIA)
+    except cv2.error as exc:
+        raise CalibrationError(f"fisheye.calibrate failed on {len(obj)} views: {exc.err}") from None
+    return np.asarray(K, dtype=np.float64), np.asarray(dist, dtype=np.float64).ravel()[:4]
 
 
 def _outlier_views(rms, used, sigma, min_views):
@@ -303,11 +346,6 @@ def _coverage_supports_k3(views, image_size):
     half_diag = np.hypot(*centre)
     r = np.linalg.norm(pts - centre, axis=1) / half_diag
     return bool(np.mean(r > K3_OUTER_RADIUS) >= K3_OUTER_FRACTION)
-
-
-def _view_rms(obj, pts, rvec, tvec, K, dist):
-    proj, _ = cv2.projectPoints(obj, rvec, tvec, K, dist)
-    return float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - pts) ** 2, axis=1))))
 
 
 def _pooled_rms(per_view, views):

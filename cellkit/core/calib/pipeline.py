@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -12,9 +12,12 @@ from cellkit.core.calib.calibration import Calibration, CameraModel, PairResult
 from cellkit.core.errors import CalibrationError
 from cellkit.core.calib.intrinsics import (IntrinsicsResult, calibrate_intrinsics, compare_intrinsics,
                                            estimate_board_poses)
+from cellkit.core.calib.lens_fit import (fold_warnings, lens_fit_metrics, lens_warnings, pinhole_corners,
+                                         pinhole_view)
 from cellkit.core.calib.metrics import cross_camera_mse, per_camera_rms, per_set_rms, rms
 from cellkit.core.calib.observations import Observations
 from cellkit.core.calib.uncertainty import tilt_spread_deg, uncertainty_warnings
+from cellkit.core.lens import DEFAULT_MODEL, require_model
 
 METHODS = ("ba", "pso")
 Progress = Callable[[str, float], None]
@@ -75,12 +78,28 @@ def _clean_corners(corners: np.ndarray) -> np.ndarray:
     return np.where(enough[..., None, None], cleaned, np.nan)
 
 
+def camera_models(names: Sequence[str], lens: str | Mapping[str, str] = DEFAULT_MODEL) -> tuple[str, ...]:
+    """The lens model of each camera: ``lens`` is one model for all, or {camera: model} (radtan elsewhere).
+
+    A `CalibrationError` names an unknown model or a camera that is not in ``names``.
+    """
+    if isinstance(lens, str):
+        return tuple(require_model(lens, "--lens") for _ in names)
+    unknown = sorted(set(lens) - set(names))
+    if unknown:
+        raise CalibrationError(f"lens models given for unknown camera(s) {', '.join(unknown)} (cameras: {', '.join(names)})")
+    return tuple(require_model(lens.get(n, DEFAULT_MODEL), f"camera '{n}'") for n in names)
+
+
 def calibrate_cameras(observations: Observations, board: Board, factory: dict | None = None,
-                      fix_intrinsics: bool = False) -> tuple[IntrinsicsResult, ...]:
+                      fix_intrinsics: bool = False, models: Sequence[str] | None = None) -> tuple[IntrinsicsResult, ...]:
     """Intrinsics of every camera from its close-ups plus its synchronised views.
 
     A camera that never sees the board, or sees it too rarely, is a `CalibrationError` naming it.
+    ``models`` gives each camera's lens model (radtan by default); ``fix_intrinsics`` holds only the
+    cameras that have factory values.
     """
+    models = models or (DEFAULT_MODEL,) * len(observations.cameras)
     corners = _clean_corners(observations.corners)
     results = []
     for c, name in enumerate(observations.cameras):
@@ -92,7 +111,7 @@ def calibrate_cameras(observations: Observations, board: Board, factory: dict | 
         K0, dist0 = (factory or {}).get(name, (None, None))
         try:
             results.append(calibrate_intrinsics(views, board, observations.image_sizes[c], K0=K0, dist0=dist0,
-                                                fix_intrinsics=fix_intrinsics and K0 is not None))
+                                                fix_intrinsics=fix_intrinsics and K0 is not None, model=models[c]))
         except CalibrationError as exc:
             raise CalibrationError(f"camera '{name}': {exc}") from None
     return tuple(results)
@@ -113,6 +132,7 @@ def calibrate_rig(
     factory: dict | None = None,
     fix_intrinsics: bool = False,
     progress: Progress | None = None,
+    lens: str | Mapping[str, str] = DEFAULT_MODEL,
 ) -> CalibrationRun:
     """Calibrate a rig from corner observations.
 
@@ -128,15 +148,22 @@ def calibrate_rig(
         Camera whose frame is the world frame; the first camera by default.
     disabled_pairs : frozenset of (str, str)
         Pair-graph edges the user switched off.
-    factory : dict of str -> (K (3, 3), dist (5,)), optional
-        Factory intrinsics, used as the initial guess (or held fixed with ``fix_intrinsics``).
+    factory : dict of str -> (K (3, 3), dist (n,)), optional
+        Factory intrinsics (in the camera's lens model), used as the initial guess (or held fixed with
+        ``fix_intrinsics``).
+    fix_intrinsics : bool
+        Hold the intrinsics of the cameras that have factory values; the others are calibrated.
     progress : callable(stage: str, fraction: float), optional
+    lens : str or dict of str -> str
+        Lens model of every camera ("radtan", "rational", "fisheye"), or per camera (radtan where
+        not named).
 
     Returns
     -------
     CalibrationRun
         Its calibration's ``metrics["warnings"]`` names cameras whose focal length is poorly
-        determined or whose views lack tilt diversity (`cellkit.core.calib.uncertainty`), and says
+        determined or whose views lack tilt diversity (`cellkit.core.calib.uncertainty`), whose lens
+        model misfits the lens or folds inside the image (`cellkit.core.calib.lens_fit`), and says
         when the bundle adjustment's robust pass did not converge (kind "not_converged").
 
     Raises
@@ -155,15 +182,20 @@ def calibrate_rig(
         raise CalibrationError(f"only one camera ({', '.join(names) or 'none'}): a rig calibration needs at least two")
     reference = reference or names[0]
     ref = observations.index(reference)
+    models = camera_models(names, lens)
+    if method == "pso" and set(models) != {DEFAULT_MODEL}:
+        raise CalibrationError("--method pso models radtan lenses only; use --method ba for rational or fisheye cameras")
     corners = _clean_corners(observations.corners)
     obs = Observations(names, observations.image_sizes, corners, observations.set_times_ms, observations.closeups)
 
     report("intrinsics", 0.0)
-    intrinsics = calibrate_cameras(obs, board, factory, fix_intrinsics)
+    intrinsics = calibrate_cameras(obs, board, factory, fix_intrinsics, models)
     report("pair graph", 0.3)
-    rig = initial_rig(obs, board, list(intrinsics), reference, frozenset(disabled_pairs))
+    pin_obs, pin_intrinsics = pinhole_view(obs, intrinsics)
+    rig = initial_rig(pin_obs, board, list(pin_intrinsics), reference, frozenset(disabled_pairs))
     K0 = np.stack([r.K for r in intrinsics])
-    dist0 = np.stack([r.dist for r in intrinsics])
+    dist0 = [r.dist for r in intrinsics]
+    held = np.array([fix_intrinsics and n in (factory or {}) for n in names])
     initial_cams = _cameras(obs, K0, dist0, rig.R, rig.t, intrinsics)
     report(f"refinement ({method})", 0.5)
     if method == "ba":
@@ -173,9 +205,9 @@ def calibrate_rig(
             if n:
                 closeups[c] = (obs.closeups[name], intrinsics[c].board_R[:n], intrinsics[c].board_t[:n])
         result, rejected = _bundle_with_view_rejection(
-            corners, board, K0, dist0, rig, closeups, ref, fix_intrinsics,
-            # k3 stays free where the intrinsics step found data to support it
-            fit_k3=bool(np.any(dist0[:, 4] != 0)))
+            corners, board, K0, dist0, rig, closeups, ref, held,
+            # k3 stays free for each radtan camera whose intrinsics step found data to support it
+            fit_k3=np.array([m == "radtan" and d[4] != 0 for m, d in zip(models, dist0)]), models=models)
         K, dist, R, t, std = result.K, result.dist, result.R, result.t, result.std
         board_R, board_t, residuals = result.board_R, result.board_t, result.residuals
         outliers = result.outliers.copy()
@@ -192,9 +224,12 @@ def calibrate_rig(
     report("metrics", 0.9)
     inliers = np.where(outliers[..., None], np.nan, residuals)
     cams = _cameras(obs, K, dist, R, t, intrinsics, inliers, std)
-    held = [fix_intrinsics and n in (factory or {}) for n in names]
-    spread = _tilt_spreads(obs, board, K, dist, outliers, held)
+    spread = _tilt_spreads(obs, board, K, dist, outliers, held, models)
     warnings = uncertainty_warnings(cams, spread)
+    lens_metrics = lens_fit_metrics(obs, board, cams, intrinsics, residuals, outliers,
+                                    result.closeup_residuals if method == "ba" else {})
+    warnings += lens_warnings(cams, [lens_metrics["radial_residual_px"][n] for n in names],
+                              lens_metrics.pop("rejected_zones")) + fold_warnings(cams)
     if method == "ba":
         _require_converged(result, [w["message"] for w in warnings if w["kind"] == "tilt_diversity"])
         if not result.robust_converged:
@@ -214,6 +249,8 @@ def calibrate_rig(
         "pair_mse_initial_px2": initial_mse,
         "rejected_views": [{"camera": names[c], "set": int(k), "rms_px": float(v)} for c, k, v in rejected],
         "tilt_spread_deg": {n: v for n, v in zip(names, spread)},
+        "lens_models": dict(zip(names, models)),
+        **lens_metrics,
         "warnings": warnings,
     }
     if method == "ba":
@@ -229,7 +266,7 @@ def calibrate_rig(
 
 
 def _bundle_with_view_rejection(corners, board, K0, dist0, rig, closeups, ref, fix_intrinsics, fit_k3,
-                                sigma: float = 5.0, rounds: int = 2):
+                                sigma: float = 5.0, rounds: int = 2, models=None):
     """Bundle adjustment, then drop whole views whose RMS is an outlier among all views and refine again.
 
     A view can be consistently off by a pixel (a small, oblique board that the detector places with a
@@ -244,7 +281,7 @@ def _bundle_with_view_rejection(corners, board, K0, dist0, rig, closeups, ref, f
     rejected: list[tuple[int, int, float]] = []
     for round_ in range(rounds + 1):
         result = bundle_adjust(corners, board, *start, closeups=closeups, reference=ref,
-                               fix_intrinsics=fix_intrinsics, fit_k3=fit_k3)
+                               fix_intrinsics=fix_intrinsics, fit_k3=fit_k3, models=models)
         if round_ == rounds:
             break
         view_rms = per_set_rms(result.residuals)
@@ -262,7 +299,7 @@ def _bundle_with_view_rejection(corners, board, K0, dist0, rig, closeups, ref, f
     return result, rejected
 
 
-def _tilt_spreads(obs, board, K, dist, outliers, held) -> list[float]:
+def _tilt_spreads(obs, board, K, dist, outliers, held, models) -> list[float]:
     """`tilt_spread_deg` of each camera's views (close-ups and kept sets), posed with the final intrinsics.
 
     Poses from the intrinsics step would do when its intrinsics are right, but near-parallel views are
@@ -277,7 +314,7 @@ def _tilt_spreads(obs, board, K, dist, outliers, held) -> list[float]:
         kept = np.where(outliers[c].all(axis=-1)[:, None, None], np.nan, obs.corners[c])
         closeups = obs.closeups.get(name)
         views = kept if closeups is None or len(closeups) == 0 else np.concatenate([closeups, kept])
-        out.append(tilt_spread_deg(estimate_board_poses(views, board, K[c], dist[c])[0]))
+        out.append(tilt_spread_deg(estimate_board_poses(views, board, K[c], dist[c], models[c])[0]))
     return out
 
 
@@ -305,7 +342,7 @@ def _cameras(obs, K, dist, R, t, intrinsics, residuals=None, std=None) -> list[C
     return [
         CameraModel(name, tuple(obs.image_sizes[c]), np.asarray(K[c]), np.asarray(dist[c]), np.asarray(R[c]),
                     np.asarray(t[c]), float(rms_cam[c]), int(seen[c]) + _closeup_count(obs, name),
-                    std[c] if std else None)
+                    std[c] if std else None, intrinsics[c].model)
         for c, name in enumerate(obs.cameras)
     ]
 
@@ -316,7 +353,10 @@ def _pair_results(corners, board, rig, cams, initial_cams) -> tuple[list[PairRes
     out, initial = [], {}
     for pair in rig.pairs:
         a, b = index[pair.a], index[pair.b]
-        final = cross_camera_mse(corners[a], corners[b], board, cams[a], cams[b])
-        initial[f"{pair.a}-{pair.b}"] = cross_camera_mse(corners[a], corners[b], board, initial_cams[a], initial_cams[b])
+        # the board pose comes from camera a's PnP, which OpenCV runs on pinhole views for fisheye lenses
+        pin_a, pin_cam = pinhole_corners(corners[a], cams[a])
+        final = cross_camera_mse(pin_a, corners[b], board, pin_cam, cams[b])
+        pin_a, pin_cam = pinhole_corners(corners[a], initial_cams[a])
+        initial[f"{pair.a}-{pair.b}"] = cross_camera_mse(pin_a, corners[b], board, pin_cam, initial_cams[b])
         out.append(PairResult(pair.a, pair.b, pair.n_shared, pair.rms_px, final, pair.enabled))
     return out, initial

@@ -10,7 +10,7 @@ Render the views with `cellkit.core.synth.render.render_view`.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -248,16 +248,16 @@ def _closeups(board: Board, camera: CameraModel, n: int, seed: int, index: int) 
     found = []
     for i in range(n):
         ax, ay = anchors[i % len(anchors)]
+        pulls = np.array([0.85 * 0.97**attempt for attempt in range(80)])
+        targets = np.stack([w / 2 + ax * pulls * w / 2, h / 2 + ay * pulls * h / 2], axis=1)
+        ideal = targets if camera.model == "radtan" else camera.undistort(targets)  # the ray of each pixel
         for attempt in range(80):  # redraw, sliding towards the image centre, until the whole checker fits
             depth = rng.uniform(260.0, 520.0)
             tilt_axis = rng.normal(size=2)
             tilt = np.append(tilt_axis / np.linalg.norm(tilt_axis), 0.0) * np.radians(rng.uniform(25.0, 50.0))
             spin = rng.uniform(-0.7, 0.7) + (np.pi / 2 if rng.random() < 0.25 else 0.0)
             R = rotvec_to_matrix(tilt) @ rotvec_to_matrix(np.array([0.0, 0.0, spin]))
-            pull = 0.85 * 0.97**attempt
-            px = np.array([w / 2 + ax * pull * w / 2, h / 2 + ay * pull * h / 2])
-            ideal = px if camera.model == "radtan" else camera.undistort(px[None])[0]  # the ray of that pixel
-            ray = np.linalg.solve(camera.K, np.append(ideal, 1.0))
+            ray = np.linalg.solve(camera.K, np.append(ideal[attempt], 1.0))
             t = ray * depth - R @ _board_center_local(board)
             if view_truth(camera, board, R, t, margin_px=6.0, max_angle_deg=55.0).visible:
                 break
@@ -294,6 +294,48 @@ def synthesize_cell(seed: int = 0, n_sets: int = 60, n_closeups: int = 12, n_cam
     cell_sets = _trajectory(board, cameras, n_sets, seed)
     closeups = tuple(_closeups(board, cam, n_closeups, seed, i) for i, cam in enumerate(cameras))
     return SynthCell(board, cameras, cell_sets, closeups, seed=seed)
+
+
+def wide_angle_cell(lens: str = "fisheye", seed: int = 0, n_sets: int = 12, n_closeups: int = 9,
+                    n_cameras: int = 3) -> SynthCell:
+    """A small rig of wide-angle cameras with truth: cameras on an arc facing one volume, every set shared.
+
+    ``n_cameras`` cameras 35 deg apart on an arc of radius 1.4 m, 0.5 m above the table, all aimed at a
+    point 300 mm above its centre; the board (7 x 4 inner corners, 60 mm squares) is held in a box
+    around that point, tilted up to 35 deg from facing the rig, so that every camera sees nearly every
+    set. Close-ups reach the image corners as in `synthesize_cell`, where a wrong lens model shows.
+
+    Parameters
+    ----------
+    lens : {"radtan", "rational", "fisheye"}
+        The lens of every camera (`default_rig`).
+    seed, n_sets, n_closeups, n_cameras : int
+
+    Returns
+    -------
+    SynthCell
+    """
+    board = Board(7, 4, 60.0)
+    rng = np.random.default_rng([seed, 3])
+    target = np.array([0.0, 0.0, 300.0])
+    cameras = []
+    for i, cam in enumerate(default_rig(n_cameras, seed, lens)):
+        azimuth = np.radians(35.0 * (i - (n_cameras - 1) / 2.0)) + rng.uniform(-0.03, 0.03)
+        center = np.array([1400.0 * np.sin(azimuth), -1400.0 * np.cos(azimuth), 500.0 + rng.uniform(-50.0, 50.0)])
+        R = _look_at(center, target + rng.uniform(-60.0, 60.0, 3), rng.uniform(-0.03, 0.03))
+        cameras.append(replace(cam, R=R, t=-R @ center))
+    cameras = tuple(cameras)
+    rig_centre = np.mean([c.center for c in cameras], axis=0)
+    sets = []
+    for s in range(n_sets):
+        center = target + rng.uniform([-350.0, -250.0, -200.0], [350.0, 250.0, 300.0])
+        facing = _tilted((rig_centre - center) / np.linalg.norm(rig_centre - center), np.radians(35.0), rng)
+        R = _board_axes(-facing, rng.uniform(-0.5, 0.5))
+        t = center - R @ _board_center_local(board)
+        time_ms = FIRST_SET_MS + SET_SPACING_MS * s
+        sets.append(SynthSet(s, time_ms, R, t, tuple(time_ms for _ in cameras)))
+    closeups = tuple(_closeups(board, cam, n_closeups, seed, i) for i, cam in enumerate(cameras))
+    return SynthCell(board, cameras, tuple(sets), closeups, seed=seed)
 
 
 def board_to_camera(cell: SynthCell, set_index: int, camera_index: int) -> tuple[np.ndarray, np.ndarray]:
