@@ -5,13 +5,16 @@ Layout (design.md, "Calibration file")::
     format: "cellkit.calibration/1"
     board: {inner_cols, inner_rows, square_mm} | null (null: imported from a tool that has no board)
     reference: camera name, units: "mm"
-    cameras: [{name, image_size [w, h], K 3x3, dist [k1, k2, p1, p2, k3], R 3x3, t [3], rms_px, n_views,
-               std (optional): {fx, fy, cx, cy, dist [5], rotation_deg [3], translation_mm [3], center_mm [3]}}]
+    cameras: [{name, image_size [w, h], model (optional), K 3x3, dist [n], R 3x3, t [3], rms_px, n_views,
+               std (optional): {fx, fy, cx, cy, dist [n], rotation_deg [3], translation_mm [3], center_mm [3]}}]
     pairs: [{a, b, n_shared, rms_px, mse_px2, enabled}]
     metrics: {rms_px, per_camera_rms_px, method, warnings (optional): [{camera, kind, message}], ...}
 
 ``std`` holds 1-sigma uncertainties (px, deg about the camera axes, mm); ``null`` entries were held
 fixed (or are not determined by the views). Files written before it existed have no ``std``.
+
+``model`` is the lens model (`cellkit.core.lens`): "radtan" (dist k1, k2, p1, p2, k3), "rational"
+(k1, k2, p1, p2, k3, k4, k5, k6) or "fisheye" (k1, k2, k3, k4). Files without it are radtan.
 
 x_cam = R @ x_world + t, millimetres. Numbers that are not known (NaN) are written as ``null``; K, dist,
 R and t must always be finite.
@@ -28,6 +31,7 @@ import numpy as np
 from cellkit.core.calib.board import Board
 from cellkit.core.calib.calibration import Calibration, CameraModel, CameraStd, PairResult
 from cellkit.core.errors import BoardError, CalibrationError, InputError
+from cellkit.core.lens import COEFFICIENT_NAMES, DEFAULT_MODEL, LENS_MODELS, n_coefficients
 from cellkit.io.writing import emit_json, replacing
 
 FORMAT = "cellkit.calibration/1"
@@ -35,7 +39,7 @@ ROTATION_TOLERANCE = 1e-6
 _TOP_LEVEL_KEYS = ("format", "board", "reference", "units", "cameras", "pairs", "metrics")
 _CAMERA_KEYS = ("name", "image_size", "K", "dist", "R", "t", "rms_px", "n_views")
 _STD_SCALARS = ("fx", "fy", "cx", "cy")
-_STD_VECTORS = {"dist": 5, "rotation_deg": 3, "translation_mm": 3, "center_mm": 3}
+_STD_VECTORS = {"dist": 5, "rotation_deg": 3, "translation_mm": 3, "center_mm": 3}  # dist: the model's count
 
 
 def write_calibration(calibration: Calibration, path: str | os.PathLike) -> Path:
@@ -141,6 +145,7 @@ def _camera_to_dict(cam: CameraModel) -> dict:
     entry = {
         "name": cam.name,
         "image_size": [int(v) for v in cam.image_size],
+        "model": cam.model,
         "K": np.asarray(cam.K, dtype=float).tolist(),
         "dist": np.asarray(cam.dist, dtype=float).ravel().tolist(),
         "R": np.asarray(cam.R, dtype=float).tolist(),
@@ -230,12 +235,20 @@ def rotation_matrix(value: object, where: str, source: str) -> np.ndarray:
     return R
 
 
-def camera_intrinsics(K: object, dist: object, where: str, source: str) -> tuple[np.ndarray, np.ndarray]:
-    """Validated (K (3, 3), dist (5,)): finite, positive focal lengths, last row of K = (0, 0, 1)."""
+def camera_intrinsics(K: object, dist: object, where: str, source: str,
+                      model: str = DEFAULT_MODEL) -> tuple[np.ndarray, np.ndarray]:
+    """Validated (K (3, 3), dist (n,)): finite, positive focal lengths, last row of K = (0, 0, 1), and
+    as many coefficients as lens ``model`` has (5 for radtan)."""
     K = finite_array(K, (3, 3), f"{where}.K", source)
     if K[0, 0] <= 0 or K[1, 1] <= 0 or not np.allclose(K[2], [0.0, 0.0, 1.0]):
         raise InputError(f"{source}: {where}.K must have positive fx, fy and last row (0, 0, 1), got {K.tolist()}")
-    return K, finite_array(dist, (5,), f"{where}.dist", source)
+    if model not in LENS_MODELS:
+        raise InputError(f"{source}: {where}.model is {model!r}; expected one of {', '.join(LENS_MODELS)}")
+    n = n_coefficients(model)
+    try:
+        return K, finite_array(dist, (n,), f"{where}.dist", source)
+    except InputError as err:
+        raise InputError(f"{err} (the {model} lens model has {n}: {', '.join(COEFFICIENT_NAMES[model])})") from None
 
 
 def _board_from(value: object, source: str) -> Board | None:
@@ -268,19 +281,23 @@ def _camera_from(entry: object, where: str, source: str) -> CameraModel:
     size = entry["image_size"]
     if not (isinstance(size, list) and len(size) == 2 and all(_is_positive_int(v) for v in size)):
         raise InputError(f"{source}: {where}.image_size must be [width, height] in whole pixels, got {size!r}")
-    K, dist = camera_intrinsics(entry["K"], entry["dist"], where, source)
+    model = entry.get("model", DEFAULT_MODEL)  # files from before lens models are radtan
+    if not isinstance(model, str):
+        raise InputError(f"{source}: {where}.model must be a string, got {model!r}")
+    K, dist = camera_intrinsics(entry["K"], entry["dist"], where, source, model)
     R = rotation_matrix(entry["R"], f"{where}.R", source)
     t = finite_array(entry["t"], (3,), f"{where}.t", source)
     n_views = entry["n_views"]
     if not (isinstance(n_views, int) and not isinstance(n_views, bool) and n_views >= 0):
         raise InputError(f"{source}: {where}.n_views must be a whole number >= 0, got {n_views!r}")
     rms = _optional_float(entry["rms_px"], f"{where}.rms_px", source)
-    std = _std_from(entry["std"], f"{where}.std", source) if entry.get("std") is not None else None
-    return CameraModel(name, (int(size[0]), int(size[1])), K, dist, R, t, rms, n_views, std)
+    std = _std_from(entry["std"], f"{where}.std", source, len(dist)) if entry.get("std") is not None else None
+    return CameraModel(name, (int(size[0]), int(size[1])), K, dist, R, t, rms, n_views, std, model)
 
 
-def _std_from(value: object, where: str, source: str) -> CameraStd:
-    """A camera's ``std`` object: numbers >= 0 or null (-> NaN), vectors of the documented lengths."""
+def _std_from(value: object, where: str, source: str, n_dist: int = 5) -> CameraStd:
+    """A camera's ``std`` object: numbers >= 0 or null (-> NaN), vectors of the documented lengths
+    (``dist``: one per coefficient of the camera's model, ``n_dist``)."""
     if not isinstance(value, dict):
         raise InputError(f"{source}: {where} must be an object {{{', '.join(_STD_SCALARS + tuple(_STD_VECTORS))}}}")
     for key in _STD_SCALARS + tuple(_STD_VECTORS):
@@ -294,7 +311,7 @@ def _std_from(value: object, where: str, source: str) -> CameraStd:
         return x
 
     vectors = {}
-    for key, n in _STD_VECTORS.items():
+    for key, n in {**_STD_VECTORS, "dist": n_dist}.items():
         v = value[key]
         if not isinstance(v, list) or len(v) != n:
             raise InputError(f"{source}: {where}.{key} must be a list of {n} numbers or nulls, got {v!r}")

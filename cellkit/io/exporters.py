@@ -22,6 +22,7 @@ from cellkit.io.calibration_file import calibration_from_dict, calibration_to_di
 from cellkit.io.writing import replacing
 
 FORMATS = ("opencv", "pose2sim", "ros", "kalibr")
+_ROS_MODELS = {"radtan": "plumb_bob", "rational": "rational_polynomial", "fisheye": "equidistant"}
 _DEFAULT_FILE = {"opencv": "calibration.yaml", "pose2sim": "Calib.toml", "kalibr": "camchain.yaml"}
 
 
@@ -33,19 +34,24 @@ def export_calibration(calibration: Calibration, fmt: str, out_path: str | os.Pa
     calibration : Calibration
     fmt : {"opencv", "pose2sim", "ros", "kalibr"}
         - ``opencv``: one ``cv2.FileStorage`` YAML: per camera ``<key>_camera_matrix``,
-          ``<key>_distortion_coefficients`` (5x1), ``<key>_R`` (3x3), ``<key>_T`` (3x1, mm),
+          ``<key>_distortion_coefficients`` (5x1 radtan, 8x1 rational as ``cv2`` takes them, 4x1 fisheye
+          as ``cv2.fisheye`` takes them), ``<key>_distortion_model``, ``<key>_R`` (3x3), ``<key>_T`` (3x1, mm),
           ``<key>_image_width``/``_image_height``, plus ``camera_names``, ``cam_ids`` (comma-joined, as
           OpenCV's multiview calibration sample writes) and ``reference``, ``units``, board size.
           ``<key>`` is the camera name with characters FileStorage keys cannot hold replaced by ``_``.
         - ``pose2sim``: a Pose2Sim/anipose ``Calib.toml`` laid out like Pose2Sim's own files: a table
           per camera (key = camera name) with name, size [w, h], matrix, distortions [k1, k2, p1, p2]
           (k3 appended only when it is non-zero, which OpenCV-based readers accept), Rodrigues rotation,
-          translation in METRES, fisheye = false; then ``[metadata]`` adjusted = false, error = 0.0.
-        - ``ros``: a folder with one ``camera_info`` YAML per camera (``<key>.yaml``), plumb_bob,
-          identity rectification, projection matrix [K | 0]. Intrinsics only, as camera_info holds.
-        - ``kalibr``: ``camchain.yaml``: cam0..camN pinhole/radtan with ``T_cn_cnm1`` (pose of camera n
-          relative to camera n-1, 4x4, METRES; absent for cam0) and ``rostopic /<name>/image_raw``.
-          radtan has no k3: a non-zero k3 is dropped and noted in a comment in the file.
+          translation in METRES, fisheye = false (true with the 4 fisheye coefficients, as anipose
+          reads them; rational cameras carry their 8 coefficients); then ``[metadata]`` adjusted =
+          false, error = 0.0.
+        - ``ros``: a folder with one ``camera_info`` YAML per camera (``<key>.yaml``), distortion_model
+          plumb_bob (radtan), rational_polynomial or equidistant (fisheye), identity rectification,
+          projection matrix [K | 0]. Intrinsics only, as camera_info holds.
+        - ``kalibr``: ``camchain.yaml``: cam0..camN pinhole-radtan or pinhole-equi (fisheye) with
+          ``T_cn_cnm1`` (pose of camera n relative to camera n-1, 4x4, METRES; absent for cam0) and
+          ``rostopic /<name>/image_raw``. Kalibr's radtan has no k3 and Kalibr has no rational model:
+          a camera with a non-zero k3 or a rational lens is refused (nothing is written).
     out_path : str or path-like
         The file to write (for ``ros``: the folder). For the single-file formats an existing folder gets
         ``calibration.yaml``, ``Calib.toml`` or ``camchain.yaml`` inside it.
@@ -60,7 +66,8 @@ def export_calibration(calibration: Calibration, fmt: str, out_path: str | os.Pa
     CellkitError
         Unknown ``fmt``.
     CalibrationError
-        Non-finite K/dist/R/t, R not a rotation or an unknown reference; nothing is written.
+        Non-finite K/dist/R/t, R not a rotation, an unknown reference, or a lens the format cannot
+        hold (named with its camera); nothing is written.
     """
     out_path = Path(out_path)
     if fmt not in FORMATS:
@@ -113,6 +120,7 @@ def write_opencv_yaml(calibration: Calibration, path: Path) -> Path:
                 fs.write(f"{key}_image_height", int(cam.image_size[1]))
                 fs.write(f"{key}_camera_matrix", np.asarray(cam.K, dtype=np.float64))
                 fs.write(f"{key}_distortion_coefficients", np.asarray(cam.dist, dtype=np.float64).reshape(-1, 1))
+                fs.write(f"{key}_distortion_model", cam.model)
                 fs.write(f"{key}_R", np.asarray(cam.R, dtype=np.float64))
                 fs.write(f"{key}_T", np.asarray(cam.t, dtype=np.float64).reshape(3, 1))
                 fs.write(f"{key}_nr_of_frames", int(cam.n_views))
@@ -129,7 +137,8 @@ def write_pose2sim_toml(calibration: Calibration, path: Path) -> Path:
     for cam in calibration.cameras:
         K = np.asarray(cam.K, dtype=np.float64)
         dist = np.asarray(cam.dist, dtype=np.float64).ravel()
-        dist = dist if dist.size > 4 and dist[4] != 0.0 else dist[:4]
+        if cam.model == "radtan":
+            dist = dist if dist[4] != 0.0 else dist[:4]
         lines += [
             f"[{_toml_key(cam.name)}]",
             _toml_line("name", cam.name),
@@ -138,7 +147,7 @@ def write_pose2sim_toml(calibration: Calibration, path: Path) -> Path:
             f"distortions = {_toml_list(dist)}",
             f"rotation = {_toml_list(matrix_to_rotvec(np.asarray(cam.R, dtype=np.float64)))}",
             f"translation = {_toml_list(np.asarray(cam.t, dtype=np.float64) / 1000.0)}",
-            "fisheye = false",
+            f"fisheye = {'true' if cam.model == 'fisheye' else 'false'}",
             "",
         ]
     lines += ["[metadata]", "adjusted = false", "error = 0.0", ""]
@@ -159,7 +168,7 @@ def write_ros_camera_info(calibration: Calibration, folder: Path) -> list[Path]:
                 f"image_height: {int(cam.image_size[1])}",
                 f"camera_name: {json.dumps(cam.name)}",
                 *_ros_matrix("camera_matrix", K),
-                "distortion_model: plumb_bob",
+                f"distortion_model: {_ROS_MODELS[cam.model]}",
                 *_ros_matrix("distortion_coefficients", np.asarray(cam.dist, dtype=np.float64).reshape(1, -1)),
                 *_ros_matrix("rectification_matrix", np.eye(3)),
                 *_ros_matrix("projection_matrix", P),
@@ -172,6 +181,14 @@ def write_ros_camera_info(calibration: Calibration, folder: Path) -> list[Path]:
 
 def write_kalibr_camchain(calibration: Calibration, path: Path) -> Path:
     """The ``kalibr`` format of `export_calibration`."""
+    for cam in calibration.cameras:
+        if cam.model == "rational":
+            raise CalibrationError(f"cannot export camera {cam.name!r} to Kalibr: Kalibr has no rational (8-coefficient) "
+                                   "lens model; recalibrate it with --lens radtan or fisheye, or export to opencv or ros")
+        if cam.model == "radtan" and cam.dist[4] != 0.0:
+            raise CalibrationError(f"cannot export camera {cam.name!r} to Kalibr: its k3 = {cam.dist[4]:.6g} and Kalibr's "
+                                   "radtan model has only k1, k2, p1, p2 (dropping k3 would move the image corners); "
+                                   "export to opencv or ros, which carry k3")
     index = {name: i for i, name in enumerate(calibration.names)}
     overlaps: dict[int, set[int]] = {i: set() for i in index.values()}
     for pair in calibration.pairs:
@@ -191,13 +208,11 @@ def write_kalibr_camchain(calibration: Calibration, path: Path) -> Path:
             f"  cam_overlaps: {_yaml_list(sorted(overlaps[i]))}",
             "  camera_model: pinhole",
             f"  distortion_coeffs: {_yaml_list(dist[:4])}",
-            "  distortion_model: radtan",
+            f"  distortion_model: {'equidistant' if cam.model == 'fisheye' else 'radtan'}",
             f"  intrinsics: {_yaml_list([K[0, 0], K[1, 1], K[0, 2], K[1, 2]])}",
             f"  resolution: {_yaml_list([int(cam.image_size[0]), int(cam.image_size[1])])}",
             f"  rostopic: {json.dumps('/' + cam.name + '/image_raw')}",
         ]
-        if dist.size > 4 and dist[4] != 0.0:
-            lines.append(f"  # k3 = {_yaml_number(dist[4])} dropped: Kalibr's radtan model has 4 coefficients")
         if K[0, 1] != 0.0:
             lines.append(f"  # skew K[0][1] = {_yaml_number(K[0, 1])} dropped: Kalibr's pinhole model has none")
         previous = cam

@@ -59,18 +59,20 @@ def read_pose2sim_toml(path: str | os.PathLike, board: Board | None = None) -> C
         for field in ("size", "matrix", "distortions", "rotation", "translation"):
             if field not in table:
                 raise InputError(f"{path}: missing key '{field}' in table {where}")
-        if table.get("fisheye", False):
-            raise InputError(f"{path}: {where} is a fisheye camera; cellkit models pinhole cameras only")
         name = str(table.get("name", key))
         size = finite_array(table["size"], (2,), f"{where}.size", str(path))
         distortions = table["distortions"]
-        if not (isinstance(distortions, list) and len(distortions) in (4, 5)):
-            raise InputError(f"{path}: {where}.distortions must be a list of 4 or 5 numbers, got {distortions!r}")
-        dist = list(distortions) + [0.0] * (5 - len(distortions))  # k3 = 0 when absent
-        K, dist = camera_intrinsics(table["matrix"], dist, where, str(path))
+        model = "fisheye" if table.get("fisheye", False) else "rational" if isinstance(distortions, list) and len(distortions) == 8 else "radtan"
+        counts = (4,) if model == "fisheye" else (4, 5, 8)
+        if not (isinstance(distortions, list) and len(distortions) in counts):
+            raise InputError(f"{path}: {where}.distortions must be a list of {' or '.join(map(str, counts))} numbers, "
+                             f"got {distortions!r}")
+        dist = list(distortions) + [0.0] * (5 - len(distortions)) if model == "radtan" else distortions  # k3 = 0 when absent
+        K, dist = camera_intrinsics(table["matrix"], dist, where, str(path), model)
         rotvec = finite_array(table["rotation"], (3,), f"{where}.rotation", str(path))
         t_m = finite_array(table["translation"], (3,), f"{where}.translation", str(path))
-        cameras.append(CameraModel(name, _image_size(size, where, path), K, dist, rotvec_to_matrix(rotvec), t_m * 1000.0))
+        cameras.append(CameraModel(name, _image_size(size, where, path), K, dist, rotvec_to_matrix(rotvec), t_m * 1000.0,
+                                   model=model))
     if not cameras:
         raise InputError(f"{path}: no camera tables (tables with a 'matrix' key) found")
     metrics = {}
@@ -184,16 +186,18 @@ def read_opencv_yaml(path: str | os.PathLike) -> Calibration:
                      ("camera_matrix", "distortion_coefficients", "R", "T", "image_width", "image_height")}
             where = f"camera {name!r}"
             dist = np.asarray(field["distortion_coefficients"], dtype=np.float64).ravel()
-            if dist.size == 4:
+            model_node = fs.getNode(f"{key}_distortion_model")
+            model = model_node.string() if not model_node.empty() else "rational" if dist.size == 8 else "radtan"
+            if dist.size == 4 and model == "radtan":
                 dist = np.append(dist, 0.0)
-            K, dist = camera_intrinsics(field["camera_matrix"], dist, where, str(path))
+            K, dist = camera_intrinsics(field["camera_matrix"], dist, where, str(path), model)
             R = rotation_matrix(field["R"], f"{key}_R", str(path))
             t = finite_array(np.asarray(field["T"], dtype=np.float64).ravel(), (3,), f"{key}_T", str(path))
             size = _image_size(np.array([field["image_width"], field["image_height"]]), where, path)
             rms = fs.getNode(f"{key}_avg_reprojection_error")
             n_views = fs.getNode(f"{key}_nr_of_frames")
             cameras.append(CameraModel(name, size, K, dist, R, t, rms.real() if not rms.empty() else float("nan"),
-                                       int(n_views.real()) if not n_views.empty() else 0))
+                                       int(n_views.real()) if not n_views.empty() else 0, model=model))
         board = None
         if not fs.getNode("board_width").empty():
             try:

@@ -76,7 +76,7 @@ def test_file_is_strict_json_with_the_documented_layout(tmp_path):
     assert document["format"] == "cellkit.calibration/1" and document["units"] == "mm"
     assert document["board"] == {"inner_cols": 7, "inner_rows": 4, "square_mm": 25.0}
     cam = document["cameras"][1]
-    assert set(cam) == {"name", "image_size", "K", "dist", "R", "t", "rms_px", "n_views"}
+    assert set(cam) == {"name", "image_size", "model", "K", "dist", "R", "t", "rms_px", "n_views"}
     assert cam["image_size"] == [1280, 720] and len(cam["dist"]) == 5 and len(cam["t"]) == 3
     assert set(document["pairs"][0]) == {"a", "b", "n_shared", "rms_px", "mse_px2", "enabled"}
     assert document["pairs"][1]["rms_px"] is None

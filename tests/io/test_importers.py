@@ -99,15 +99,15 @@ def test_bad_pose2sim_toml_is_an_input_error(tmp_path, text, message):
     assert str(path) in str(info.value)
 
 
-def test_pose2sim_toml_with_nan_or_fisheye_is_refused(tmp_path):
+def test_pose2sim_toml_with_nan_is_refused_and_fisheye_is_read_as_fisheye(tmp_path):
     original = (SAMPLE / "Calib_scene.toml").read_text()
     nan_path, fisheye_path = tmp_path / "nan.toml", tmp_path / "fisheye.toml"
     nan_path.write_text(original.replace("translation = [ 0.2609476905995074", "translation = [ nan", 1))
     fisheye_path.write_text(original.replace("fisheye = false", "fisheye = true", 1))
     with pytest.raises(InputError, match=r"nan\.toml: \[int_cam01_img\]\.translation contains NaN or inf"):
         read_pose2sim_toml(nan_path)
-    with pytest.raises(InputError, match=r"fisheye\.toml: \[int_cam01_img\] is a fisheye camera"):
-        read_pose2sim_toml(fisheye_path)
+    fisheye = read_pose2sim_toml(fisheye_path).cameras
+    assert fisheye[0].model == "fisheye" and fisheye[0].dist.size == 4 and fisheye[1].model == "radtan"
     assert tomllib.loads(nan_path.read_text())  # the file itself is valid TOML: the check is ours
 
 
