@@ -65,6 +65,52 @@ def _require_cameras(args, session) -> frozenset:
     return frozenset(disabled)
 
 
+def lens_choices(specs: list[str] | None, session) -> dict[str, str]:
+    """Lens model per camera: ``[lens]`` of cellkit.toml ({camera = model}), then ``--lens MODEL`` (every
+    camera not named there) and ``--lens CAM=MODEL`` (that camera); radtan for the rest."""
+    from cellkit.core.lens import LENS_MODELS
+    from cellkit.io.calib.session import CONFIG_NAME, read_config
+
+    path = session.root / CONFIG_NAME
+    table = read_config(session.root, []).get("lens") or {}
+    if not isinstance(table, dict):
+        raise InputError(f"{path}: [lens] must be a table of camera = \"{'|'.join(LENS_MODELS)}\"")
+    choices, default = {}, None
+    for cam, model in table.items():
+        _check_lens(model, cam, session, f"{path}: [lens] {cam}")
+        choices[cam] = model
+    for spec in specs or []:
+        cam, _, model = spec.rpartition("=")
+        _check_lens(model, cam or None, session, f"--lens {spec}")
+        if cam:
+            choices[cam] = model
+        else:
+            default = model
+    return {cam: choices.get(cam, default or "radtan") for cam in session.cameras}
+
+
+def _check_lens(model, cam, session, where: str) -> None:
+    from cellkit.core.lens import LENS_MODELS
+
+    if model not in LENS_MODELS:
+        raise InputError(f"{where}: unknown lens model {model!r}; choose one of {', '.join(LENS_MODELS)}")
+    if cam is not None and cam not in session.cameras:
+        raise InputError(f"{where}: no camera {cam!r} in {session.root} (cameras: {', '.join(session.cameras)})")
+
+
+def _held_cameras(fix: str | bool, session) -> bool | list[str]:
+    """``--fix-intrinsics``: True (every camera with factory values), False, or the cameras named in
+    ``--fix-intrinsics CAM,...`` (each must have factory values)."""
+    if not isinstance(fix, str):
+        return bool(fix)
+    names = [n for n in fix.split(",") if n]
+    missing = [n for n in names if n not in session.factory]
+    if missing:
+        raise InputError(f"--fix-intrinsics {fix}: no factory values for {', '.join(missing)} in "
+                         f"{session.root / 'cellkit.toml'} ([factory.<camera>] K, dist); only those can be held")
+    return names
+
+
 def _print_unreadable(detections) -> None:
     """The views that were flagged and left out, so a calibration that goes on says what it skipped."""
     for message in list(detections.errors.values()) + list(detections.closeup_errors.values()):
@@ -141,11 +187,13 @@ def calibrate_session(args, session, board):
     require_overlap(detections.sets, session.cameras, times, session.sync_tolerance_ms)
     _require_synchronised(session, detections)
     observations = build_observations(detections)
+    lens = lens_choices(getattr(args, "lens", None), session)
     bar = StageBar(f"calibrating ({args.method})")
     try:
         return calibrate_rig(observations, board, method=args.method,
                              reference=args.reference or session.reference, disabled_pairs=disabled,
-                             factory=session.factory, fix_intrinsics=args.fix_intrinsics, progress=bar)
+                             factory=session.factory, fix_intrinsics=_held_cameras(args.fix_intrinsics, session),
+                             progress=bar, lens=lens)
     finally:
         bar.close()
 
@@ -266,7 +314,12 @@ def register(subparsers) -> None:
     p.add_argument("--method", choices=("ba", "pso"), default="ba",
                    help="global refinement: joint bundle adjustment (default) or the seed's particle swarm")
     p.add_argument("--disable", action="append", metavar="A-B", help="disable a camera pair, e.g. cam1-cam4")
-    p.add_argument("--fix-intrinsics", action="store_true", help="hold the factory intrinsics of cellkit.toml fixed")
+    p.add_argument("--fix-intrinsics", nargs="?", const=True, default=False, metavar="CAM,...",
+                   help="hold the factory intrinsics of cellkit.toml fixed (of every camera that has them, or of "
+                        "the cameras named)")
+    p.add_argument("--lens", action="append", metavar="MODEL|CAM=MODEL",
+                   help="lens model: radtan (default), rational or fisheye, for every camera or one "
+                        "(repeatable; [lens] cam = \"fisheye\" in cellkit.toml per camera)")
     p.add_argument("--out", help="calibration file (default SESSION/calibration.json)")
     p.set_defaults(func=run_calibrate)
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,7 +17,7 @@ from cellkit.core.calib.lens_fit import (fold_warnings, lens_fit_metrics, lens_w
 from cellkit.core.calib.metrics import cross_camera_mse, per_camera_rms, per_set_rms, rms
 from cellkit.core.calib.observations import Observations
 from cellkit.core.calib.uncertainty import tilt_spread_deg, uncertainty_warnings
-from cellkit.core.lens import DEFAULT_MODEL, require_model
+from cellkit.core.lens import DEFAULT_MODEL, n_coefficients, require_model
 
 METHODS = ("ba", "pso")
 Progress = Callable[[str, float], None]
@@ -92,14 +92,16 @@ def camera_models(names: Sequence[str], lens: str | Mapping[str, str] = DEFAULT_
 
 
 def calibrate_cameras(observations: Observations, board: Board, factory: dict | None = None,
-                      fix_intrinsics: bool = False, models: Sequence[str] | None = None) -> tuple[IntrinsicsResult, ...]:
+                      fix_intrinsics: bool | Sequence[bool] = False,
+                      models: Sequence[str] | None = None) -> tuple[IntrinsicsResult, ...]:
     """Intrinsics of every camera from its close-ups plus its synchronised views.
 
     A camera that never sees the board, or sees it too rarely, is a `CalibrationError` naming it.
-    ``models`` gives each camera's lens model (radtan by default); ``fix_intrinsics`` holds only the
-    cameras that have factory values.
+    ``models`` gives each camera's lens model (radtan by default); ``fix_intrinsics`` (all cameras or
+    one flag per camera) holds only cameras that have factory values.
     """
     models = models or (DEFAULT_MODEL,) * len(observations.cameras)
+    fix = np.broadcast_to(np.asarray(fix_intrinsics, dtype=bool), (len(observations.cameras),))
     corners = _clean_corners(observations.corners)
     results = []
     for c, name in enumerate(observations.cameras):
@@ -111,10 +113,34 @@ def calibrate_cameras(observations: Observations, board: Board, factory: dict | 
         K0, dist0 = (factory or {}).get(name, (None, None))
         try:
             results.append(calibrate_intrinsics(views, board, observations.image_sizes[c], K0=K0, dist0=dist0,
-                                                fix_intrinsics=fix_intrinsics and K0 is not None, model=models[c]))
+                                                fix_intrinsics=bool(fix[c]) and K0 is not None, model=models[c]))
         except CalibrationError as exc:
             raise CalibrationError(f"camera '{name}': {exc}") from None
     return tuple(results)
+
+
+def _held(names, factory: dict, fix_intrinsics) -> np.ndarray:
+    """Which cameras keep their factory intrinsics: never one without factory values (it is calibrated)."""
+    if isinstance(fix_intrinsics, (bool, np.bool_)):
+        return np.array([bool(fix_intrinsics) and n in factory for n in names])
+    wanted = set(fix_intrinsics)
+    missing = sorted(n for n in wanted if n not in factory)
+    if missing:
+        raise CalibrationError(f"fix_intrinsics names camera(s) without factory values: {', '.join(missing)}")
+    return np.array([n in wanted for n in names])
+
+
+def _factory_for(factory: dict, names, models) -> dict:
+    """Factory (K, dist) in each camera's model: the session reads 5 coefficients (k1, k2, p1, p2, k3);
+    a fisheye camera takes its first four (k1..k4), a rational one gets k4..k6 = 0."""
+    out = {}
+    for name, model in zip(names, models):
+        if name in factory:
+            K, dist = factory[name]
+            dist = np.asarray(dist, dtype=np.float64).ravel()
+            n = n_coefficients(model)
+            out[name] = (K, np.concatenate([dist, np.zeros(max(0, n - dist.size))])[:n])
+    return out
 
 
 def _closeup_count(observations: Observations, name: str) -> int:
@@ -130,7 +156,7 @@ def calibrate_rig(
     reference: str | None = None,
     disabled_pairs: frozenset = frozenset(),
     factory: dict | None = None,
-    fix_intrinsics: bool = False,
+    fix_intrinsics: bool | Collection[str] = False,
     progress: Progress | None = None,
     lens: str | Mapping[str, str] = DEFAULT_MODEL,
 ) -> CalibrationRun:
@@ -151,8 +177,9 @@ def calibrate_rig(
     factory : dict of str -> (K (3, 3), dist (n,)), optional
         Factory intrinsics (in the camera's lens model), used as the initial guess (or held fixed with
         ``fix_intrinsics``).
-    fix_intrinsics : bool
-        Hold the intrinsics of the cameras that have factory values; the others are calibrated.
+    fix_intrinsics : bool or collection of str
+        Hold the intrinsics of every camera that has factory values (True) or of the cameras named
+        (each must have factory values); the others are calibrated.
     progress : callable(stage: str, fraction: float), optional
     lens : str or dict of str -> str
         Lens model of every camera ("radtan", "rational", "fisheye"), or per camera (radtan where
@@ -183,19 +210,19 @@ def calibrate_rig(
     reference = reference or names[0]
     ref = observations.index(reference)
     models = camera_models(names, lens)
+    held = _held(names, factory or {}, fix_intrinsics)
     if method == "pso" and set(models) != {DEFAULT_MODEL}:
         raise CalibrationError("--method pso models radtan lenses only; use --method ba for rational or fisheye cameras")
     corners = _clean_corners(observations.corners)
     obs = Observations(names, observations.image_sizes, corners, observations.set_times_ms, observations.closeups)
 
     report("intrinsics", 0.0)
-    intrinsics = calibrate_cameras(obs, board, factory, fix_intrinsics, models)
+    intrinsics = calibrate_cameras(obs, board, _factory_for(factory or {}, names, models), held, models)
     report("pair graph", 0.3)
     pin_obs, pin_intrinsics = pinhole_view(obs, intrinsics)
     rig = initial_rig(pin_obs, board, list(pin_intrinsics), reference, frozenset(disabled_pairs))
     K0 = np.stack([r.K for r in intrinsics])
     dist0 = [r.dist for r in intrinsics]
-    held = np.array([fix_intrinsics and n in (factory or {}) for n in names])
     initial_cams = _cameras(obs, K0, dist0, rig.R, rig.t, intrinsics)
     report(f"refinement ({method})", 0.5)
     if method == "ba":
