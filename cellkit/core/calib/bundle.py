@@ -153,7 +153,9 @@ def bundle_adjust(
         Initial camera matrices (skew is ignored and returned as 0).
     dist0 : ndarray, shape (C, n), or sequence of C vectors
         Initial lens coefficients of each camera's model (radtan: k1, k2, p1, p2, k3; k3 stays at its
-        initial value unless ``fit_k3``). rational and fisheye cameras refine all their coefficients.
+        initial value unless ``fit_k3``). fisheye cameras refine all their coefficients, rational ones
+        the numerator and tangential terms (k1, k2, p1, p2, k3; the denominator k4..k6 keeps its
+        initial value, see the code).
     R0, t0 : ndarray, shapes (C, 3, 3) and (C, 3), mm
         Initial world -> camera poses. Any world frame will do: the result is expressed in the frame
         of camera ``reference``, which is held at identity.
@@ -270,6 +272,12 @@ def bundle_adjust(
         intr_free[c, : 4 + n_coefficients(model)] = ~fixed[c]
         if model == "radtan":
             intr_free[c, 8] = ~fixed[c] & fit_k3[c]
+        elif model == "rational":
+            # The denominator (k4, k5, k6) stays at its start (the per-camera fit): with it free,
+            # numerator and denominator can share factors to within the data's noise and LM crawls along
+            # that valley (three-camera wide-angle rig: no convergence in 400 iterations, the cost
+            # changing by 1e-5 px^2 per step; with k6 alone held, still not for one noise draw in two).
+            intr_free[c, 9:12] = False
     pose_free = np.ones((n_cam + 1, 6), dtype=bool)
     pose_free[[reference, n_cam]] = False
     cam_pose = np.concatenate([_pose_vector(R_cam, t_cam), np.zeros((1, 6))])

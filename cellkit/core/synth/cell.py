@@ -297,11 +297,11 @@ def synthesize_cell(seed: int = 0, n_sets: int = 60, n_closeups: int = 12, n_cam
 
 
 def wide_angle_cell(lens: str = "fisheye", seed: int = 0, n_sets: int = 12, n_closeups: int = 9,
-                    n_cameras: int = 3) -> SynthCell:
+                    n_cameras: int = 3, square_mm: float = 60.0) -> SynthCell:
     """A small rig of wide-angle cameras with truth: cameras on an arc facing one volume, every set shared.
 
     ``n_cameras`` cameras 35 deg apart on an arc of radius 1.4 m, 0.5 m above the table, all aimed at a
-    point 300 mm above its centre; the board (7 x 4 inner corners, 60 mm squares) is held in a box
+    point 300 mm above its centre; the board (7 x 4 inner corners, 60 mm squares by default) is held in a box
     around that point, tilted up to 35 deg from facing the rig, so that every camera sees nearly every
     set. Close-ups reach the image corners as in `synthesize_cell`, where a wrong lens model shows.
 
@@ -310,12 +310,15 @@ def wide_angle_cell(lens: str = "fisheye", seed: int = 0, n_sets: int = 12, n_cl
     lens : {"radtan", "rational", "fisheye"}
         The lens of every camera (`default_rig`).
     seed, n_sets, n_closeups, n_cameras : int
+    square_mm : float
+        Close-ups are 0.26-0.52 m away whatever the board: smaller squares let them reach the corners
+        of narrower lenses.
 
     Returns
     -------
     SynthCell
     """
-    board = Board(7, 4, 60.0)
+    board = Board(7, 4, square_mm)
     rng = np.random.default_rng([seed, 3])
     target = np.array([0.0, 0.0, 300.0])
     cameras = []

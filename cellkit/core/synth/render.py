@@ -18,6 +18,7 @@ import numpy as np
 from cellkit.core.calib.board import Board
 from cellkit.core.calib.calibration import CameraModel
 from cellkit.core.geometry import distort_normalized
+from cellkit.core.triangulate import undistort_pixels
 
 # (black, white, back) grey levels of the printed squares, the paper and the board's blank back.
 DEFAULT_LEVELS = (30.0, 210.0, 140.0)
@@ -25,21 +26,27 @@ DEFAULT_LEVELS = (30.0, 210.0, 140.0)
 
 def _camera_key(camera: CameraModel) -> tuple:
     w, h = camera.image_size
-    return (int(w), int(h), tuple(np.asarray(camera.K, float).ravel()), tuple(np.asarray(camera.dist, float).ravel()))
+    return (int(w), int(h), tuple(np.asarray(camera.K, float).ravel()), tuple(np.asarray(camera.dist, float).ravel()),
+            camera.model)
 
 
 @lru_cache(maxsize=16)
 def _rays_cached(key: tuple) -> tuple[np.ndarray, np.ndarray, float]:
-    w, h, K, dist = key
+    w, h, K, dist, model = key
     K = np.array(K).reshape(3, 3)
     dist = np.array(dist)
     ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
     pixels = np.stack([xs, ys], axis=-1).reshape(-1, 1, 2)
-    # OpenCV's iterative inverse of the lens model; 20 steps reach ~1e-15 (1e-12 px) for lens-like models.
-    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-15)
-    xy = cv2.undistortPoints(pixels, K, dist, R=None, P=None, criteria=criteria).reshape(h, w, 2)
+    if model == "radtan":
+        # OpenCV's iterative inverse of the lens model; 20 steps reach ~1e-15 (1e-12 px) for lens-like models.
+        criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 20, 1e-15)
+        xy = cv2.undistortPoints(pixels, K, dist, R=None, P=None, criteria=criteria).reshape(h, w, 2)
+    else:  # wide-angle models: the checked inverse (NaN where no ray reaches the pixel)
+        ideal = undistort_pixels(pixels.reshape(-1, 2), K, dist, model)
+        xy = np.stack([(ideal[:, 0] - K[0, 2] - K[0, 1] * (ideal[:, 1] - K[1, 2]) / K[1, 1]) / K[0, 0],
+                       (ideal[:, 1] - K[1, 2]) / K[1, 1]], axis=1).reshape(h, w, 2)
     corners = xy[[0, 0, -1, -1], [0, -1, 0, -1]]
-    r_max = float(np.sqrt((corners**2).sum(axis=1)).max())
+    r_max = float(np.nanmax(np.sqrt((corners**2).sum(axis=1))))
     rx, ry = xy[..., 0].astype(np.float32), xy[..., 1].astype(np.float32)
     rx.setflags(write=False)
     ry.setflags(write=False)
@@ -108,7 +115,7 @@ def _board_window(camera: CameraModel, board: Board, R: np.ndarray, t: np.ndarra
     _, _, r_max = _rays_cached(_camera_key(camera))
     if (np.hypot(xy[:, 0], xy[:, 1]) > 1.2 * r_max).any():
         return "full"  # beyond the image the distortion polynomial may fold back: shade everything
-    xd = distort_normalized(xy, camera.dist)
+    xd = distort_normalized(xy, camera.dist, camera.model)
     K = camera.K
     px = K[0, 0] * xd[:, 0] + K[0, 1] * xd[:, 1] + K[0, 2]
     py = K[1, 1] * xd[:, 1] + K[1, 2]

@@ -15,8 +15,8 @@ MODELS = {
 MIXED = ("fisheye", "rational", "radtan")
 
 
-@pytest.mark.parametrize("models", [("radtan", "radtan"), ("rational", "rational"), ("fisheye", "fisheye"), MIXED],
-                         ids=["radtan", "rational", "fisheye", "mixed"])
+@pytest.mark.parametrize("models", [("rational", "rational"), ("fisheye", "fisheye"), MIXED],
+                         ids=["rational", "fisheye", "mixed"])  # radtan alone: tests/core/calib/test_bundle.py
 def test_analytic_jacobian_matches_finite_differences(models):
     rng = np.random.default_rng(7)
     n_cam, n_board, n_pts = len(models), 3, 12
