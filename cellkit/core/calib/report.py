@@ -38,9 +38,10 @@ def format_report(calibration: Calibration) -> str:
     rows = []
     for cam in calibration.cameras:
         x, y, z = cam.center
-        rows.append([cam.name, f"{cam.K[0, 0]:.2f}", f"{cam.K[1, 1]:.2f}", f"{cam.K[0, 2]:.2f}", f"{cam.K[1, 2]:.2f}",
+        rows.append([cam.name, cam.model, f"{cam.K[0, 0]:.2f}", f"{cam.K[1, 1]:.2f}", f"{cam.K[0, 2]:.2f}", f"{cam.K[1, 2]:.2f}",
                      f"{cam.dist[0]:+.4f}", f"{finite_or_nan(cam.rms_px):.3f}", str(cam.n_views), f"{x:.1f}", f"{y:.1f}", f"{z:.1f}"])
-    out += _table(["camera", "fx", "fy", "cx", "cy", "k1", "rms px", "views", "X", "Y", "Z"], rows)
+    out += _table(["camera", "lens", "fx", "fy", "cx", "cy", "k1", "rms px", "views", "X", "Y", "Z"], rows)
+    out += _lens_fit(calibration)
     out += _uncertainty(calibration)
     if calibration.pairs:
         out += ["", "camera pairs (cross-camera MSE, px^2: board pose from the first camera, corners into the second)"]
@@ -59,6 +60,22 @@ def format_report(calibration: Calibration) -> str:
                                   else "?" for k in ("fx", "fy", "cx", "cy")])
         out += _table(["camera", "fx", "fy", "cx", "cy"], rows)
     return "\n".join(out)
+
+
+def _lens_fit(calibration: Calibration) -> list[str]:
+    """Residuals by image zone, close-up RMS and rejected close-ups: where a wrong lens model shows."""
+    m = calibration.metrics
+    radial = m.get("radial_residual_px")
+    if not radial:
+        return []
+    rejected = {}
+    for r in m.get("rejected_closeups", []):
+        rejected[r["camera"]] = rejected.get(r["camera"], 0) + 1
+    rows = [[name, *(f"{finite_or_nan(z.get(k)):.3f}" for k in ("inner", "middle", "outer")),
+             f"{finite_or_nan(m.get('closeup_rms_px', {}).get(name)):.3f}", str(rejected.get(name, 0))]
+            for name, z in radial.items()]
+    return ["", "lens fit (median residual px by distance from the centre; close-ups incl. outliers and rejected)",
+            *_table(["camera", "centre", "middle", "edge", "close-up rms", "rejected close-ups"], rows)]
 
 
 def _uncertainty(calibration: Calibration) -> list[str]:
