@@ -68,7 +68,8 @@ def opencv_rig(obs: Observations, board, lens: str) -> Calibration:
         else:
             out = cv2.stereoCalibrate([obj.astype(np.float32)] * len(a), [v.astype(np.float32) for v in a],
                                       [v.astype(np.float32) for v in b], Ka, da, Kb, db, tuple(obs.image_sizes[0]),
-                                      flags=cv2.CALIB_FIX_INTRINSIC, criteria=criteria)
+                                      flags=cv2.CALIB_FIX_INTRINSIC | (cv2.CALIB_RATIONAL_MODEL if lens == "rational" else 0),
+                                      criteria=criteria)
         R, t = out[5], out[6]
         cams.append(CameraModel(obs.cameras[c], tuple(obs.image_sizes[c]), Kb, db, R, np.asarray(t).ravel(), model=lens))
     return Calibration(board, obs.cameras[0], tuple(cams))

@@ -65,39 +65,6 @@ def _require_cameras(args, session) -> frozenset:
     return frozenset(disabled)
 
 
-def lens_choices(specs: list[str] | None, session) -> dict[str, str]:
-    """Lens model per camera: ``[lens]`` of cellkit.toml ({camera = model}), then ``--lens MODEL`` (every
-    camera not named there) and ``--lens CAM=MODEL`` (that camera); radtan for the rest."""
-    from cellkit.core.lens import LENS_MODELS
-    from cellkit.io.calib.session import CONFIG_NAME, read_config
-
-    path = session.root / CONFIG_NAME
-    table = read_config(session.root, []).get("lens") or {}
-    if not isinstance(table, dict):
-        raise InputError(f"{path}: [lens] must be a table of camera = \"{'|'.join(LENS_MODELS)}\"")
-    choices, default = {}, None
-    for cam, model in table.items():
-        _check_lens(model, cam, session, f"{path}: [lens] {cam}")
-        choices[cam] = model
-    for spec in specs or []:
-        cam, _, model = spec.rpartition("=")
-        _check_lens(model, cam or None, session, f"--lens {spec}")
-        if cam:
-            choices[cam] = model
-        else:
-            default = model
-    return {cam: choices.get(cam, default or "radtan") for cam in session.cameras}
-
-
-def _check_lens(model, cam, session, where: str) -> None:
-    from cellkit.core.lens import LENS_MODELS
-
-    if model not in LENS_MODELS:
-        raise InputError(f"{where}: unknown lens model {model!r}; choose one of {', '.join(LENS_MODELS)}")
-    if cam is not None and cam not in session.cameras:
-        raise InputError(f"{where}: no camera {cam!r} in {session.root} (cameras: {', '.join(session.cameras)})")
-
-
 def _held_cameras(fix: str | bool, session) -> bool | list[str]:
     """``--fix-intrinsics``: True (every camera with factory values), False, or the cameras named in
     ``--fix-intrinsics CAM,...`` (each must have factory values)."""
@@ -177,6 +144,7 @@ def calibrate_session(args, session, board):
     """Detection, then the pipeline; the detection cache keeps the work if calibration fails."""
     from cellkit.core.calib.pipeline import calibrate_rig
     from cellkit.core.calib.sync import require_overlap
+    from cellkit.io.calib.lens_config import lens_models
     from cellkit.io.calib.detection import build_observations, require_board_seen
 
     disabled = _require_cameras(args, session)
@@ -187,7 +155,7 @@ def calibrate_session(args, session, board):
     require_overlap(detections.sets, session.cameras, times, session.sync_tolerance_ms)
     _require_synchronised(session, detections)
     observations = build_observations(detections)
-    lens = lens_choices(getattr(args, "lens", None), session)
+    lens = lens_models(session, getattr(args, "lens", None))
     bar = StageBar(f"calibrating ({args.method})")
     try:
         return calibrate_rig(observations, board, method=args.method,

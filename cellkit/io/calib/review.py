@@ -164,13 +164,14 @@ class ReviewSession:
         cellkit.core.calib.pipeline.CalibrationRun
         """
         from cellkit.core.calib.pipeline import calibrate_rig
+        from cellkit.io.calib.lens_config import lens_models
         from cellkit.io.calibration_file import write_calibration
 
         decisions = self.store.decisions() if decisions is None else decisions
         reference = decisions.reference or self.session.reference
         run = calibrate_rig(decisions.apply(self.observations), self.board, method=method, reference=reference,
                             disabled_pairs=frozenset(decisions.disabled_edges), factory=self.session.factory,
-                            progress=progress)
+                            progress=progress, lens=lens_models(self.session))
         metrics = dict(run.calibration.metrics)
         metrics["disabled_pairs"] = sorted(list(p) for p in decisions.disabled_edges)
         metrics["reference"] = run.calibration.reference
