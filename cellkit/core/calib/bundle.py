@@ -19,14 +19,13 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from cellkit.core.calib.board import Board
 from cellkit.core.errors import CalibrationError
 from cellkit.core.geometry import matrix_to_rotvec, rotvec_to_matrix
 from cellkit.core.calib.jacobian import SparseProblem, intrinsics_matrices, intrinsics_vector, intrinsics_width
-from cellkit.core.calib.pose import solve_board_pose
+from cellkit.core.calib.pose import initial_board_poses  # noqa: F401  (its home was this module)
 from cellkit.core.lens import DEFAULT_MODEL, n_coefficients, require_coefficients
 from cellkit.core.calib.solver import solve_levenberg_marquardt
 from cellkit.core.calib.uncertainty import camera_std, covariance
@@ -390,48 +389,3 @@ def _result(res, cam_i, inlier, intr, cam, board, first, final, shape, seen, use
         message=f"robust pass: {first.message}; final pass: {final.message}",
         std=std, sigma_px=sigma_px, robust_converged=first.success, final_converged=final.success, models=models,
     )
-
-
-def initial_board_poses(
-    corners: np.ndarray, board: Board, K: np.ndarray, dist, R: np.ndarray, t: np.ndarray,
-    models: Sequence[str] | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Board -> world pose per set from the camera that sees the board largest.
-
-    Parameters
-    ----------
-    corners : ndarray, shape (C, S, P, 2), pixels, NaN = unseen
-    board : Board
-    K, dist : ndarray, shapes (C, 3, 3), (C, n) (or a sequence of C coefficient vectors)
-    R, t : ndarray, shapes (C, 3, 3), (C, 3), mm
-        World -> camera poses.
-    models : sequence of str, optional
-        Lens model per camera (all radtan by default).
-
-    Returns
-    -------
-    board_R, board_t : ndarray, shapes (S, 3, 3), (S, 3), mm
-        NaN for sets where no camera saw at least 4 corners.
-    """
-    corners = np.asarray(corners, dtype=np.float64)
-    n_cam, n_sets = corners.shape[:2]
-    obj = board.object_points()
-    seen = np.isfinite(corners).all(axis=-1)
-    # Board size in the image: the spread of its seen corners (robust to partial views).
-    lo = np.where(seen[..., None], corners, np.inf).min(axis=2)
-    hi = np.where(seen[..., None], corners, -np.inf).max(axis=2)
-    spread = np.where(seen.sum(axis=2) >= 4, np.sum(hi - lo, axis=-1), -1.0)
-    board_R = np.full((n_sets, 3, 3), np.nan)
-    board_t = np.full((n_sets, 3), np.nan)
-    for s in np.flatnonzero(spread.max(axis=0) > 0):
-        c = int(np.argmax(spread[:, s]))
-        m = seen[c, s]
-        pose = solve_board_pose(obj[m], corners[c, s, m], K[c], dist[c], models[c] if models else DEFAULT_MODEL)
-        if pose is None:
-            continue
-        rvec, tvec = pose
-        R_bc = cv2.Rodrigues(rvec)[0]
-        # board -> world = (world -> camera)^-1 o (board -> camera)
-        board_R[s] = R[c].T @ R_bc
-        board_t[s] = R[c].T @ (tvec.ravel() - t[c])
-    return board_R, board_t

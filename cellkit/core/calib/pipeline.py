@@ -12,12 +12,13 @@ from cellkit.core.calib.calibration import Calibration, CameraModel, PairResult
 from cellkit.core.errors import CalibrationError
 from cellkit.core.calib.intrinsics import (IntrinsicsResult, calibrate_intrinsics, compare_intrinsics,
                                            estimate_board_poses)
+from cellkit.core.calib.camera_choices import camera_models, factory_in_models, held_cameras
 from cellkit.core.calib.lens_fit import (fold_warnings, lens_fit_metrics, lens_warnings, pinhole_corners,
                                          pinhole_view)
 from cellkit.core.calib.metrics import cross_camera_mse, per_camera_rms, per_set_rms, rms
 from cellkit.core.calib.observations import Observations
 from cellkit.core.calib.uncertainty import tilt_spread_deg, uncertainty_warnings
-from cellkit.core.lens import DEFAULT_MODEL, n_coefficients, require_model
+from cellkit.core.lens import DEFAULT_MODEL
 
 METHODS = ("ba", "pso")
 Progress = Callable[[str, float], None]
@@ -78,19 +79,6 @@ def _clean_corners(corners: np.ndarray) -> np.ndarray:
     return np.where(enough[..., None, None], cleaned, np.nan)
 
 
-def camera_models(names: Sequence[str], lens: str | Mapping[str, str] = DEFAULT_MODEL) -> tuple[str, ...]:
-    """The lens model of each camera: ``lens`` is one model for all, or {camera: model} (radtan elsewhere).
-
-    A `CalibrationError` names an unknown model or a camera that is not in ``names``.
-    """
-    if isinstance(lens, str):
-        return tuple(require_model(lens, "--lens") for _ in names)
-    unknown = sorted(set(lens) - set(names))
-    if unknown:
-        raise CalibrationError(f"lens models given for unknown camera(s) {', '.join(unknown)} (cameras: {', '.join(names)})")
-    return tuple(require_model(lens.get(n, DEFAULT_MODEL), f"camera '{n}'") for n in names)
-
-
 def calibrate_cameras(observations: Observations, board: Board, factory: dict | None = None,
                       fix_intrinsics: bool | Sequence[bool] = False,
                       models: Sequence[str] | None = None) -> tuple[IntrinsicsResult, ...]:
@@ -117,30 +105,6 @@ def calibrate_cameras(observations: Observations, board: Board, factory: dict | 
         except CalibrationError as exc:
             raise CalibrationError(f"camera '{name}': {exc}") from None
     return tuple(results)
-
-
-def _held(names, factory: dict, fix_intrinsics) -> np.ndarray:
-    """Which cameras keep their factory intrinsics: never one without factory values (it is calibrated)."""
-    if isinstance(fix_intrinsics, (bool, np.bool_)):
-        return np.array([bool(fix_intrinsics) and n in factory for n in names])
-    wanted = set(fix_intrinsics)
-    missing = sorted(n for n in wanted if n not in factory)
-    if missing:
-        raise CalibrationError(f"fix_intrinsics names camera(s) without factory values: {', '.join(missing)}")
-    return np.array([n in wanted for n in names])
-
-
-def _factory_for(factory: dict, names, models) -> dict:
-    """Factory (K, dist) in each camera's model: the session reads 5 coefficients (k1, k2, p1, p2, k3);
-    a fisheye camera takes its first four (k1..k4), a rational one gets k4..k6 = 0."""
-    out = {}
-    for name, model in zip(names, models):
-        if name in factory:
-            K, dist = factory[name]
-            dist = np.asarray(dist, dtype=np.float64).ravel()
-            n = n_coefficients(model)
-            out[name] = (K, np.concatenate([dist, np.zeros(max(0, n - dist.size))])[:n])
-    return out
 
 
 def _closeup_count(observations: Observations, name: str) -> int:
@@ -210,14 +174,14 @@ def calibrate_rig(
     reference = reference or names[0]
     ref = observations.index(reference)
     models = camera_models(names, lens)
-    held = _held(names, factory or {}, fix_intrinsics)
+    held = held_cameras(names, factory or {}, fix_intrinsics)
     if method == "pso" and set(models) != {DEFAULT_MODEL}:
         raise CalibrationError("--method pso models radtan lenses only; use --method ba for rational or fisheye cameras")
     corners = _clean_corners(observations.corners)
     obs = Observations(names, observations.image_sizes, corners, observations.set_times_ms, observations.closeups)
 
     report("intrinsics", 0.0)
-    intrinsics = calibrate_cameras(obs, board, _factory_for(factory or {}, names, models), held, models)
+    intrinsics = calibrate_cameras(obs, board, factory_in_models(factory or {}, names, models), held, models)
     report("pair graph", 0.3)
     pin_obs, pin_intrinsics = pinhole_view(obs, intrinsics)
     rig = initial_rig(pin_obs, board, list(pin_intrinsics), reference, frozenset(disabled_pairs))

@@ -200,7 +200,8 @@ def write_synth_session(
         "set_spacing_ms": SET_SPACING_MS,
         "jitter_ms": JITTER_MS,
         "cameras": [
-            {"name": c.name, "image_size": list(c.image_size), "K": c.K.tolist(), "dist": c.dist.tolist(), **_pose(c.R, c.t)}
+            {"name": c.name, "image_size": list(c.image_size), "model": c.model, "K": c.K.tolist(), "dist": c.dist.tolist(),
+             **_pose(c.R, c.t)}
             for c in cell.cameras
         ],
         "cameras_in_reference": [{"name": c.name, **_pose(c.R, c.t)} for c in truth_in_reference_frame(cell.cameras, 0)],
@@ -265,7 +266,8 @@ def read_synth_truth(path: str | Path) -> SynthTruth:
     try:
         b = data["board"]
         cameras = tuple(
-            CameraModel(c["name"], tuple(c["image_size"]), np.array(c["K"], float), np.array(c["dist"], float), np.array(c["R"], float), np.array(c["t"], float))
+            CameraModel(c["name"], tuple(c["image_size"]), np.array(c["K"], float), np.array(c["dist"], float), np.array(c["R"], float), np.array(c["t"], float),
+                        model=c.get("model", "radtan"))
             for c in data["cameras"]
         )
         sets = data["sets"]

@@ -7,7 +7,8 @@ import pytest
 from cellkit.core.calib.accuracy import compare_to_truth
 from cellkit.core.calib.observations import Observations
 from cellkit.core.calib.pipeline import calibrate_rig
-from cellkit.core.synth.cell import true_observations, wide_angle_cell
+from cellkit.core.synth.cell import true_observations
+from cellkit.core.synth.wide_angle import wide_angle_cell
 
 NOISE_PX = 0.2
 
