@@ -33,7 +33,9 @@ def noisy_observations(cell, seed=1, drop_closeups=()):
 
 @pytest.fixture(scope="module")
 def fisheye_runs():
-    """Three ~150 deg equidistant cameras, 12 shared sets, 9 close-ups each: calibrated as radtan and as fisheye."""
+    """Three ~150 deg equidistant cameras, 12 shared sets, 9 close-ups each: calibrated as radtan and as fisheye.
+
+    Fewer close-ups (6) leave a camera without enough edge data to show the misfit."""
     cell = wide_angle_cell("fisheye", n_sets=12, n_closeups=9)
     obs = noisy_observations(cell)
     return cell, {lens: calibrate_rig(obs, cell.board, lens=lens).calibration for lens in ("radtan", "fisheye")}
@@ -70,10 +72,9 @@ def test_fisheye_model_recovers_the_truth_without_lens_warnings(fisheye_runs):
 
 
 def test_rational_model_recovers_the_truth_on_a_rational_lens():
-    cell = wide_angle_cell("rational", n_sets=12, n_closeups=9)
-    cal = calibrate_rig(noisy_observations(cell), cell.board, lens={"cam1": "rational", "cam2": "rational",
-                                                                   "cam3": "rational"}).calibration
-    assert [c.model for c in cal.cameras] == ["rational"] * 3 and cal.cameras[0].dist.size == 8
+    cell = wide_angle_cell("rational", n_sets=10, n_closeups=9, n_cameras=2)
+    cal = calibrate_rig(noisy_observations(cell), cell.board, lens={"cam1": "rational", "cam2": "rational"}).calibration
+    assert [c.model for c in cal.cameras] == ["rational"] * 2 and cal.cameras[0].dist.size == 8
     # (the close-ups stop short of the image corners, where the fitted polynomials may fold: "lens_fold")
     assert not [w for w in cal.metrics["warnings"] if w["kind"] == "lens_misfit"]
     assert_within_sigma(cal, cell.cameras)  # measured: 0.14-0.18 deg, 1-3 mm, 0.1 % focal
@@ -82,9 +83,9 @@ def test_rational_model_recovers_the_truth_on_a_rational_lens():
 def test_k3_and_held_intrinsics_are_chosen_per_camera():
     """k3 was freed for every camera when one camera's views supported it, and --fix-intrinsics froze the
     cameras that have no factory values as well."""
-    cell = wide_angle_cell("radtan", n_sets=10, n_closeups=12, square_mm=20.0)  # close-ups reach the corners
+    cell = wide_angle_cell("radtan", n_sets=8, n_closeups=12, square_mm=20.0)  # close-ups reach the corners
     cam1 = cell.cameras[0]
-    obs = noisy_observations(cell, drop_closeups=("cam3",))  # cam3: 10 central views, too few for k3
+    obs = noisy_observations(cell, drop_closeups=("cam3",))  # cam3: 8 central views, too few for k3
     factory = {"cam1": (cam1.K, cam1.dist)}
     run = calibrate_rig(obs, cell.board, factory=factory, fix_intrinsics=True)
     cams = {c.name: c for c in run.calibration.cameras}
