@@ -12,6 +12,11 @@ def frustum_points(camera, depth_mm: float) -> np.ndarray:
     """World coordinates (5, 3), mm, of a camera centre and its image corners pushed to ``depth_mm``."""
     w, h = camera.image_size
     pix = np.array([[-0.5, -0.5], [w - 0.5, -0.5], [w - 0.5, h - 0.5], [-0.5, h - 0.5]])
+    if getattr(camera, "model", "radtan") != "radtan":
+        # a wide-angle lens sees far wider than its K alone says: the corner rays through the lens model
+        # (kept as pinhole where the model cannot be inverted there)
+        ideal = camera.undistort(pix)
+        pix = np.where(np.isfinite(ideal), ideal, pix)
     rays = np.linalg.solve(camera.K, np.c_[pix, np.ones(4)].T).T  # z = 1 in the camera frame
     cam_pts = np.vstack([np.zeros(3), rays * depth_mm])
     return (cam_pts - camera.t) @ camera.R  # R^T (x_cam - t), row-wise

@@ -60,6 +60,16 @@ def test_frustum_apex_is_the_camera_centre_and_corners_project_to_image_corners(
     np.testing.assert_allclose(depth, 100.0)
 
 
+def test_a_fisheye_frustum_spans_what_the_lens_sees(rig):
+    """K alone gives a fisheye camera's 150 deg view as 106 deg: the corner rays go through the lens model."""
+    cam = rig.calibration.cameras[1]
+    fisheye = CameraModel(cam.name, cam.image_size, np.array([[545.0, 0, 640], [0, 545.0, 360], [0, 0, 1]]),
+                          np.array([0.02, -0.005, 0.001, 0.0]), cam.R, cam.t, model="fisheye")
+    w, h = cam.image_size
+    np.testing.assert_allclose(fisheye.project(frustum_points(fisheye, 100.0)[1:]),
+                               [[-0.5, -0.5], [w - 0.5, -0.5], [w - 0.5, h - 0.5], [-0.5, h - 0.5]], atol=1e-6)
+
+
 def test_board_outline_follows_the_pose(rig):
     out = board_outline(rig.board, rig.board_R[0], rig.board_t[0])
     s = rig.board.square_mm
