@@ -107,3 +107,16 @@ def test_lens_choice_names_unknown_models_and_cameras():
         calibrate_rig(obs, cell.board, lens={"cam9": "fisheye"})
     with pytest.raises(Exception, match="pso models radtan lenses only"):
         calibrate_rig(obs, cell.board, lens="fisheye", method="pso")
+
+
+def test_a_model_that_folds_inside_the_image_is_named():
+    from cellkit.core.calib.calibration import CameraModel
+    from cellkit.core.calib.lens_fit import fold_warnings
+
+    K = np.array([[600.0, 0.0, 640.0], [0.0, 600.0, 360.0], [0.0, 0.0, 1.0]])
+    folding = CameraModel("cam7", (1280, 720), K, np.array([-0.35, 0.0, 0.0, 0.0, 0.0]))  # folds at r = 0.98
+    fine = CameraModel("cam8", (1280, 720), K, np.array([-0.05, 0.01, 0.0, 0.0, 0.0]))
+    [warning] = fold_warnings([folding, fine])
+    assert warning["camera"] == "cam7" and warning["kind"] == "lens_fold"
+    assert "camera cam7: the fitted radtan lens model folds back inside the image" in warning["message"]
+    assert "try --lens fisheye" in warning["message"]
