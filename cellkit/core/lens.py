@@ -211,9 +211,8 @@ def undistort(xd: np.ndarray, dist: np.ndarray, model: str = DEFAULT_MODEL, iter
     ok = np.isfinite(xd).all(axis=1)
     target = xd[ok]
     if model == "fisheye":
-        rd = np.hypot(target[:, 0], target[:, 1])
-        with np.errstate(invalid="ignore"):
-            start = np.where(rd[:, None] < np.pi / 2, target * (np.tan(np.minimum(rd, 1.5)) / np.maximum(rd, 1e-300))[:, None], np.nan)
+        rd = np.hypot(target[:, 0], target[:, 1])  # the equidistant ray: theta = rd (capped below 90 deg)
+        start = target * (np.tan(np.minimum(rd, 1.5)) / np.maximum(rd, 1e-300))[:, None]
         start[rd < 1e-12] = target[rd < 1e-12]
     else:
         start = target.copy()
