@@ -46,8 +46,9 @@ def _loaded_cellkit_packages(module: str) -> list[str]:
 
 
 def test_calibration_and_people_halves_do_not_import_each_other():
-    # the halves share only core's own errors, geometry and triangulation; synthetic cells sit above both
-    shared = {"cellkit.core.errors", "cellkit.core.geometry", "cellkit.core.triangulate"}
+    # the halves share only core's own errors, geometry, lens models and triangulation; synthetic cells sit
+    # above both
+    shared = {"cellkit.core.errors", "cellkit.core.geometry", "cellkit.core.lens", "cellkit.core.triangulate"}
     calib = set(_loaded_cellkit_packages("cellkit.core.calib")) - shared
     people = set(_loaded_cellkit_packages("cellkit.core.people")) - shared
     assert calib == {"cellkit.core", "cellkit.core.calib"}
