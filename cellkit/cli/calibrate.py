@@ -65,6 +65,19 @@ def _require_cameras(args, session) -> frozenset:
     return frozenset(disabled)
 
 
+def _held_cameras(fix: str | bool, session) -> bool | list[str]:
+    """``--fix-intrinsics``: True (every camera with factory values), False, or the cameras named in
+    ``--fix-intrinsics CAM,...`` (each must have factory values)."""
+    if not isinstance(fix, str):
+        return bool(fix)
+    names = [n for n in fix.split(",") if n]
+    missing = [n for n in names if n not in session.factory]
+    if missing:
+        raise InputError(f"--fix-intrinsics {fix}: no factory values for {', '.join(missing)} in "
+                         f"{session.root / 'cellkit.toml'} ([factory.<camera>] K, dist); only those can be held")
+    return names
+
+
 def _print_unreadable(detections) -> None:
     """The views that were flagged and left out, so a calibration that goes on says what it skipped."""
     for message in list(detections.errors.values()) + list(detections.closeup_errors.values()):
@@ -131,6 +144,7 @@ def calibrate_session(args, session, board):
     """Detection, then the pipeline; the detection cache keeps the work if calibration fails."""
     from cellkit.core.calib.pipeline import calibrate_rig
     from cellkit.core.calib.sync import require_overlap
+    from cellkit.io.calib.lens_config import lens_models
     from cellkit.io.calib.detection import build_observations, require_board_seen
 
     disabled = _require_cameras(args, session)
@@ -141,11 +155,13 @@ def calibrate_session(args, session, board):
     require_overlap(detections.sets, session.cameras, times, session.sync_tolerance_ms)
     _require_synchronised(session, detections)
     observations = build_observations(detections)
+    lens = lens_models(session, getattr(args, "lens", None))
     bar = StageBar(f"calibrating ({args.method})")
     try:
         return calibrate_rig(observations, board, method=args.method,
                              reference=args.reference or session.reference, disabled_pairs=disabled,
-                             factory=session.factory, fix_intrinsics=args.fix_intrinsics, progress=bar)
+                             factory=session.factory, fix_intrinsics=_held_cameras(args.fix_intrinsics, session),
+                             progress=bar, lens=lens)
     finally:
         bar.close()
 
@@ -266,7 +282,12 @@ def register(subparsers) -> None:
     p.add_argument("--method", choices=("ba", "pso"), default="ba",
                    help="global refinement: joint bundle adjustment (default) or the seed's particle swarm")
     p.add_argument("--disable", action="append", metavar="A-B", help="disable a camera pair, e.g. cam1-cam4")
-    p.add_argument("--fix-intrinsics", action="store_true", help="hold the factory intrinsics of cellkit.toml fixed")
+    p.add_argument("--fix-intrinsics", nargs="?", const=True, default=False, metavar="CAM,...",
+                   help="hold the factory intrinsics of cellkit.toml fixed (of every camera that has them, or of "
+                        "the cameras named)")
+    p.add_argument("--lens", action="append", metavar="MODEL|CAM=MODEL",
+                   help="lens model: radtan (default), rational or fisheye, for every camera or one "
+                        "(repeatable; [lens] cam = \"fisheye\" in cellkit.toml per camera)")
     p.add_argument("--out", help="calibration file (default SESSION/calibration.json)")
     p.set_defaults(func=run_calibrate)
 
