@@ -68,6 +68,10 @@ class BundleResult:
         Per-camera standard deviations from the final pass's covariance (reference pose fixed).
     sigma_px : float
         Residual standard deviation per coordinate at unit weight, px (scales the covariance).
+    noise_px : ndarray, shape (C, 2)
+        Noise per image coordinate of each camera's synchronised views (column 0) and close-ups
+        (column 1), px, from the robust pass's residuals: what the outlier gate and the final
+        pass's weights use (the pooled level where a group has fewer than `MIN_GROUP_CORNERS` corners).
     """
 
     K: np.ndarray
@@ -87,6 +91,7 @@ class BundleResult:
     message: str
     std: tuple = ()
     sigma_px: float = float("nan")
+    noise_px: np.ndarray | None = None
     robust_converged: bool = True
     final_converged: bool = True
 
@@ -165,8 +170,9 @@ def bundle_adjust(
     f_scale_px : float
         Residual length (px) where the robust loss starts to down-weight.
     outlier_sigma : float
-        Observations further than this many robust standard deviations (estimated from the first
-        pass's residuals, at least 0.5 px) are dropped before the final plain least-squares pass.
+        Observations further than this many standard deviations of their own group's noise (per
+        camera, synchronised sets and close-ups apart, estimated from the first pass's residuals;
+        the gate is at least 0.5 px) are dropped before the final plain least-squares pass.
     max_iterations : int
         Iteration cap of each pass; a pass that reaches it is reported as not converged.
     progress : callable(stage, iteration, cost), optional
@@ -262,13 +268,16 @@ def bundle_adjust(
     )
     first = _solve(problem, loss, f_scale_px, progress, "robust", max_iterations)
     err = np.linalg.norm(problem.residuals(first.x).reshape(-1, 2), axis=1)
-    sigma = 1.4826 * np.median(err) / np.sqrt(2.0 * np.log(2.0))  # median length of a 2-D Gaussian
-    inlier = err <= max(outlier_sigma * sigma, 0.5)
+    # One noise level per (camera, synchronised sets or close-ups): a noisy camera gated with the
+    # others' noise loses its good corners (measured: 60 % of a 1 px camera's among 0.15 px ones).
+    group = problem.index[0] * 2 + (np.arange(len(err)) >= int(seen.sum()))
+    noise = _group_noise(err, group, 2 * n_cam)
+    inlier = err <= np.maximum(outlier_sigma * noise[group], 0.5)
     # A view left with fewer than 4 inlier corners cannot hold its board pose: drop it whole.
     view = problem.index[0] * (len(problem.board_pose) + 1) + problem.index[2]
     _, view_of = np.unique(view, return_inverse=True)
     inlier &= np.bincount(view_of, weights=inlier)[view_of] >= 4
-    problem.obs_weight = _noise_weights(err, problem.index[0], n_set_obs=int(seen.sum()), inlier=inlier)
+    problem.obs_weight = _noise_weights(noise, group)
     final_problem = problem.subset(inlier, first.x)
     final = _solve(final_problem, "linear", 1.0, progress, "final", max_iterations)
     intr, cam, board = final_problem.unpack(final.x)
@@ -276,10 +285,31 @@ def bundle_adjust(
     cov, sigma2 = covariance(final_problem, final.x)
     std = camera_std(cov, final_problem.intr_col, final_problem.pose_col[:n_cam], cam[:n_cam])
     return _result(full, problem.index[0], inlier, intr, cam, board, first, final, corners.shape, seen, used,
-                   closeup_slices, std, float(np.sqrt(sigma2)))
+                   closeup_slices, std, float(np.sqrt(sigma2)), noise.reshape(n_cam, 2))
 
 
-def _noise_weights(err: np.ndarray, cam_i: np.ndarray, n_set_obs: int, inlier: np.ndarray) -> np.ndarray:
+#: Fewest corners whose median residual gives a group its own noise level; smaller groups share the pooled one.
+MIN_GROUP_CORNERS = 20
+
+
+def _group_noise(err: np.ndarray, group: np.ndarray, n_groups: int) -> np.ndarray:
+    """Noise per image coordinate of each group, px, shape (n_groups,), from the median residual length.
+
+    The length of a 2-D Gaussian error with per-coordinate sigma follows a Rayleigh law whose median is
+    ``sigma * sqrt(2 ln 2)``. The median keeps gross outliers from inflating the level (5 % of them
+    raise it by 4 %), so it is taken before the gate: after it, the truncation would bias it low.
+    Groups with fewer than `MIN_GROUP_CORNERS` corners get the level pooled over all.
+    """
+    rayleigh = np.sqrt(2.0 * np.log(2.0))
+    noise = np.full(n_groups, float(np.median(err)) / rayleigh)
+    for g in np.unique(group):
+        e = err[group == g]
+        if e.size >= MIN_GROUP_CORNERS:
+            noise[g] = float(np.median(e)) / rayleigh
+    return noise
+
+
+def _noise_weights(noise: np.ndarray, group: np.ndarray) -> np.ndarray:
     """Per-observation weights 1 / sigma_g^2 for the final pass, one noise level per group g.
 
     Groups are (camera, synchronised view or close-up): close-ups (big, sharp boards) are often several
@@ -288,14 +318,7 @@ def _noise_weights(err: np.ndarray, cam_i: np.ndarray, n_set_obs: int, inlier: n
     equal weights, 1.4 mm with intrinsics from the close-ups alone). Weights are normalised to a mean of
     1 and clipped to a factor 30 either way.
     """
-    closeup = np.arange(len(err)) >= n_set_obs
-    group = cam_i * 2 + closeup
-    sigma2 = np.ones(group.max() + 1)
-    for g in np.unique(group):
-        e = err[(group == g) & inlier]
-        if e.size >= 20:  # too few corners give no trustworthy noise level
-            sigma2[g] = (1.4826 * np.median(e) / np.sqrt(2.0 * np.log(2.0))) ** 2
-    weight = 1.0 / np.maximum(sigma2, 1e-12)
+    weight = 1.0 / np.maximum(noise**2, 1e-12)
     weight /= np.exp(np.mean(np.log(weight[np.unique(group)])))
     return np.clip(weight, 1.0 / 30.0, 30.0)[group]
 
@@ -322,7 +345,7 @@ def _solve(problem: SparseProblem, loss: str, f_scale: float, progress, stage: s
 
 
 def _result(res, cam_i, inlier, intr, cam, board, first, final, shape, seen, used, closeup_slices, std,
-            sigma_px) -> BundleResult:
+            sigma_px, noise_px) -> BundleResult:
     n_cam, n_sets, n_pts, _ = shape
     n_set_obs = int(seen.sum())
     residuals = np.full(shape, np.nan)
@@ -351,7 +374,7 @@ def _result(res, cam_i, inlier, intr, cam, board, first, final, shape, seen, use
         n_iterations=first.n_iterations + final.n_iterations, cost=final.cost,
         success=first.success and final.success,
         message=f"robust pass: {first.message}; final pass: {final.message}",
-        std=std, sigma_px=sigma_px, robust_converged=first.success, final_converged=final.success,
+        std=std, sigma_px=sigma_px, noise_px=noise_px, robust_converged=first.success, final_converged=final.success,
     )
 
 

@@ -239,8 +239,9 @@ def compare_intrinsics(result: IntrinsicsResult, K_ref: np.ndarray, dist_ref: np
     return rows
 
 
-def robust_threshold(values: np.ndarray, sigma: float) -> float:
-    """Outlier threshold of non-negative errors: max(median + sigma * 1.4826 MAD, MIN_OUTLIER_RATIO * median).
+def robust_threshold(values: np.ndarray, sigma: float, min_spread: float = 0.0) -> float:
+    """Outlier threshold of non-negative errors: max(median + sigma * spread, MIN_OUTLIER_RATIO * median),
+    spread = max(1.4826 MAD, ``min_spread``).
 
     Parameters
     ----------
@@ -248,6 +249,9 @@ def robust_threshold(values: np.ndarray, sigma: float) -> float:
         E.g. per-view RMS, px (NaN ignored).
     sigma : float
         In robust standard deviations; ``inf`` gives ``inf``.
+    min_spread : float
+        Lowest standard deviation to assume, in the unit of ``values``: the spread the noise alone
+        gives them when it is known (a handful of values can have a MAD far below it).
 
     Returns
     -------
@@ -258,7 +262,7 @@ def robust_threshold(values: np.ndarray, sigma: float) -> float:
     if not np.isfinite(sigma) or values.size == 0:
         return float("inf")
     med = float(np.median(values))
-    spread = 1.4826 * float(np.median(np.abs(values - med)))
+    spread = max(1.4826 * float(np.median(np.abs(values - med))), float(min_spread))
     return max(med + sigma * spread, MIN_OUTLIER_RATIO * med)
 
 

@@ -218,6 +218,8 @@ def calibrate_rig(
     }
     if method == "ba":
         metrics["residual_sigma_px"] = result.sigma_px
+        metrics["noise_px"] = {n: {"sets": float(v[0]), "closeups": float(v[1])}
+                               for n, v in zip(names, result.noise_px)}
     if factory:
         metrics["factory_comparison"] = {
             n: compare_intrinsics(r, *factory[n]) for n, r in zip(names, intrinsics) if n in factory
@@ -230,12 +232,15 @@ def calibrate_rig(
 
 def _bundle_with_view_rejection(corners, board, K0, dist0, rig, closeups, ref, fix_intrinsics, fit_k3,
                                 sigma: float = 5.0, rounds: int = 2):
-    """Bundle adjustment, then drop whole views whose RMS is an outlier among all views and refine again.
+    """Bundle adjustment, then drop whole views whose RMS is an outlier among the camera's views and refine again.
 
     A view can be consistently off by a pixel (a small, oblique board that the detector places with a
     bias) without any single corner looking like an outlier to the robust loss; left in, such views pull
-    the principal points and with them the camera orientations. At most a fifth of a camera's views go
-    per round, so no camera is starved.
+    the principal points and with them the camera orientations. Each camera is judged against its own
+    views and noise (`BundleResult.noise_px` of its synchronised views): one threshold for all cameras
+    took 7 of 20 views from a camera with 1 px noise among 0.15 px ones. The spread assumed is at least
+    what the noise alone gives a view's RMS, sigma / sqrt(2 n) for n corners of per-coordinate noise
+    sigma. At most a fifth of a camera's views go per round, so no camera is starved.
     """
     from cellkit.core.calib.bundle import bundle_adjust
     from cellkit.core.calib.intrinsics import robust_threshold
@@ -248,9 +253,12 @@ def _bundle_with_view_rejection(corners, board, K0, dist0, rig, closeups, ref, f
         if round_ == rounds:
             break
         view_rms = per_set_rms(result.residuals)
-        limit = robust_threshold(view_rms[np.isfinite(view_rms)], sigma)
+        n_corners = np.isfinite(result.residuals).all(axis=-1).sum(axis=-1)
         drop = np.zeros(view_rms.shape, dtype=bool)
         for c in range(view_rms.shape[0]):
+            seen = n_corners[c] > 0
+            floor = result.noise_px[c, 0] / np.sqrt(2.0 * np.median(n_corners[c, seen])) if seen.any() else 0.0
+            limit = robust_threshold(view_rms[c], sigma, min_spread=floor)
             over = np.flatnonzero(np.nan_to_num(view_rms[c], nan=0.0) > limit)
             budget = int(np.isfinite(view_rms[c]).sum()) // 5
             drop[c, over[np.argsort(-view_rms[c, over])][:budget]] = True
