@@ -137,7 +137,8 @@ def calibrate_rig(
     CalibrationRun
         Its calibration's ``metrics["warnings"]`` names cameras whose focal length is poorly
         determined or whose views lack tilt diversity (`cellkit.core.calib.uncertainty`), and says
-        when the bundle adjustment's robust pass did not converge (kind "not_converged").
+        when the bundle adjustment's robust pass or a pair's stereo fit did not converge (kind
+        "not_converged").
 
     Raises
     ------
@@ -194,7 +195,7 @@ def calibrate_rig(
     cams = _cameras(obs, K, dist, R, t, intrinsics, inliers, std)
     held = [fix_intrinsics and n in (factory or {}) for n in names]
     spread = _tilt_spreads(obs, board, K, dist, outliers, held)
-    warnings = uncertainty_warnings(cams, spread)
+    warnings = uncertainty_warnings(cams, spread) + _stereo_warnings(rig, method)
     if method == "ba":
         _require_converged(result, [w["message"] for w in warnings if w["kind"] == "tilt_diversity"])
         if not result.robust_converged:
@@ -286,6 +287,27 @@ def _tilt_spreads(obs, board, K, dist, outliers, held) -> list[float]:
         closeups = obs.closeups.get(name)
         views = kept if closeups is None or len(closeups) == 0 else np.concatenate([closeups, kept])
         out.append(tilt_spread_deg(estimate_board_poses(views, board, K[c], dist[c])[0]))
+    return out
+
+
+def _stereo_warnings(rig, method: str) -> list[dict]:
+    """A "not_converged" warning for every enabled pair whose stereo fit gave up (`PairPose.converged`).
+
+    Not an error: a stereo pose only starts the global refinement, whose own convergence is checked.
+    But its RMS is reported per pair, and a tree edge that gave up starts the refinement off.
+    """
+    tree = {frozenset(edge) for edge in rig.tree_names}
+    out = []
+    for edge in rig.graph.edges:
+        if edge.converged or not edge.pair.enabled:
+            continue
+        a, b = edge.pair.a, edge.pair.b
+        role = (f"its pose started the {'bundle adjustment' if method == 'ba' else 'particle swarm'} "
+                "(spanning-tree edge)" if frozenset((a, b)) in tree else "it is not on the spanning tree")
+        out.append({"camera": b, "kind": "not_converged", "message": (
+            f"cameras {a} and {b}: the stereo fit did not converge ({edge.message}); its pair RMS "
+            f"{edge.pair.rms_px:.3f} px is not a least-squares result and {role}; check the shared sets "
+            "of this pair or disable the edge")})
     return out
 
 

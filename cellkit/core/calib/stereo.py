@@ -29,6 +29,8 @@ from cellkit.core.calib.intrinsics import IntrinsicsResult, estimate_board_poses
 from cellkit.core.calib.jacobian import intrinsics_vector, project_observations
 
 F_SCALE_PX = 1.0
+#: Iteration cap of `refine_stereo` as `estimate_pair` runs it.
+MAX_ITERATIONS = 100
 
 
 @dataclass(frozen=True)
@@ -43,12 +45,18 @@ class PairPose:
     t : ndarray, shape (3,), mm
     n_used : int
         Shared sets kept after dropping outlier sets.
+    converged : bool
+        The last stereo fit converged (`refine_stereo`); False: R, t are where it gave up.
+    message : str
+        What the last fit ended on.
     """
 
     pair: PairResult
     R: np.ndarray
     t: np.ndarray
     n_used: int
+    converged: bool = True
+    message: str = ""
 
 
 def estimate_pair(
@@ -103,8 +111,9 @@ def estimate_pair(
     board_rv, board_t = matrix_to_rotvec(Ra[idx]), ta[idx].copy()
     keep = np.ones(idx.size, dtype=bool)
     for round_ in range(3):
-        rv, t, board_rv[keep], board_t[keep] = refine_stereo(
-            obj, pa[keep], pb[keep], intr, matrix_to_rotvec(R), t, board_rv[keep], board_t[keep])
+        rv, t, board_rv[keep], board_t[keep], converged, message = refine_stereo(
+            obj, pa[keep], pb[keep], intr, matrix_to_rotvec(R), t, board_rv[keep], board_t[keep],
+            max_iter=MAX_ITERATIONS)
         R = rotvec_to_matrix(rv)
         set_rms = _set_rms(obj, pa, pb, intr, rv, t, board_rv, board_t)
         over = keep & (set_rms > robust_threshold(set_rms[keep], 3.0))
@@ -112,7 +121,8 @@ def estimate_pair(
             break
         keep &= ~over
     rms = float(np.sqrt(np.mean(set_rms[keep] ** 2)))
-    return PairPose(PairResult(names[0], names[1], n_shared, rms, enabled=enabled), R, t, int(keep.sum()))
+    return PairPose(PairResult(names[0], names[1], n_shared, rms, enabled=enabled), R, t, int(keep.sum()),
+                    converged, message)
 
 
 def refine_stereo(obj, pa, pb, intr, rv, t, board_rv, board_t, max_iter: int = 100):
@@ -133,6 +143,11 @@ def refine_stereo(obj, pa, pb, intr, rv, t, board_rv, board_t, max_iter: int = 1
     -------
     rv, t, board_rv, board_t
         The refined values, same shapes.
+    converged : bool
+        False when ``max_iter`` is reached, or when the damping blows up (no step lowers the cost)
+        while the undamped step still promises more than 1e-9 of the cost: the values are then where
+        the fit gave up, not a minimum.
+    message : str
     """
     n_sets = len(pa)
     obs = np.concatenate([pa.reshape(-1, 2), pb.reshape(-1, 2)])
@@ -165,12 +180,30 @@ def refine_stereo(obj, pa, pb, intr, rv, t, board_rv, board_t, max_iter: int = 1
                 break
             lam *= 4.0
             if lam > 1e8:
-                return params
+                gain = _predicted_gain(A, B, C, g_rel, g_set)
+                if gain <= 1e-9 * cost or gain <= 1e-20 * len(obs):
+                    return (*params, True, "converged: no step decreases the cost any more")
+                return (*params, False, f"damping blew up: no step decreases the cost {cost:.6g} although the "
+                                        f"model promises {gain:.3g} less")
         converged = cost - new_cost <= 1e-12 * cost or np.abs(d_rel).max() < 1e-10
         params, cost, lam = trial, new_cost, max(lam / 3.0, 1e-9)
         if converged:
-            break
-    return params
+            return (*params, True, "converged")
+    return (*params, False, f"maximum number of iterations ({max_iter}) reached without converging")
+
+
+def _predicted_gain(A, B, C, g_rel, g_set) -> float:
+    """Cost decrease g^T H^-1 g the undamped Gauss-Newton step promises for the cost of `_cost` (twice the
+    usual half sum of squares), H = J^T W J in blocks A, B, C and g = J^T W r."""
+    n = len(C)
+    H = np.zeros((6 + 6 * n, 6 + 6 * n))
+    H[:6, :6] = A
+    H[:6, 6:] = B.transpose(1, 0, 2).reshape(6, -1)
+    H[6:, :6] = H[:6, 6:].T
+    for s in range(n):
+        H[6 + 6 * s : 12 + 6 * s, 6 + 6 * s : 12 + 6 * s] = C[s]
+    g = np.concatenate([g_rel, g_set.ravel()])
+    return float(g @ np.linalg.lstsq(H, g, rcond=None)[0])
 
 
 def fit_board_poses(

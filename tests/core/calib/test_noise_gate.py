@@ -74,6 +74,7 @@ def test_noisy_camera_keeps_its_good_corners_and_views(heterogeneous):
     rejected = run.calibration.metrics["rejected_views"]
     assert [v for v in rejected if v["camera"] == "cam2"] == []
     assert run.calibration.metrics["noise_px"]["cam2"]["sets"] == pytest.approx(1.0, rel=0.15)
+    assert not [w for w in run.calibration.metrics["warnings"] if w["kind"] == "not_converged"]
 
 
 def test_biased_view_of_a_precise_camera_is_still_rejected(heterogeneous):

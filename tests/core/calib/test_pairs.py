@@ -266,3 +266,14 @@ def opencv_stereo(pa, pb, cam_a, cam_b):
         cam_b.K.copy(), cam_b.dist.copy(), cam_a.image_size, flags=cv2.CALIB_FIX_INTRINSIC,
         criteria=(cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 200, 1e-12))
     return R, t.ravel(), rms
+
+
+def test_stereo_fit_reports_whether_it_converged(ring, monkeypatch):
+    rig, _ = ring
+    cams, corners = rig.cameras, rig.observations.corners
+    est = estimate_pair(corners[0], corners[1], BOARD, exact(cams[0]), exact(cams[1]))
+    assert est.converged and est.message.startswith("converged")
+    # a fit stopped by its iteration cap is not a result, and says so
+    monkeypatch.setattr("cellkit.core.calib.stereo.MAX_ITERATIONS", 1)
+    capped = estimate_pair(corners[0], corners[1], BOARD, exact(cams[0]), exact(cams[1]))
+    assert not capped.converged and "maximum number of iterations (1)" in capped.message

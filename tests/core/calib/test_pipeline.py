@@ -110,3 +110,20 @@ def test_ambiguous_board_refused(rig):
 
     with pytest.raises(BoardError, match="half turn"):
         calibrate_rig(rig[1], Board(6, 4, 25.0))
+
+
+def test_stereo_fits_that_did_not_converge_are_loud_warnings(monkeypatch):
+    rng = np.random.default_rng(3)
+    cams = ring_cameras(3, radius=700.0)
+    R, t = board_poses_facing(BOARD, 20, rng, elevation_deg=(50.0, 70.0))
+    obs = synthetic_rig(BOARD, cams, R, t, NOISE, rng).observations
+    closeups = {c.name: closeup_views(BOARD, c.K, c.dist, 6, NOISE, rng)[0] for c in cams}
+    obs = Observations(obs.cameras, obs.image_sizes, obs.corners, obs.set_times_ms, closeups)
+    # (converged fits give no such warning: test_noise_gate's run and the acceptance test have none)
+    monkeypatch.setattr("cellkit.core.calib.stereo.MAX_ITERATIONS", 1)
+    run = calibrate_rig(obs, BOARD)
+    stereo = [w for w in run.calibration.metrics["warnings"] if w["kind"] == "not_converged"]
+    assert len(stereo) == len(run.graph.edges) >= 2
+    assert all("the stereo fit did not converge" in w["message"] for w in stereo)
+    assert any("spanning-tree edge" in w["message"] for w in stereo)
+    assert {w["camera"] for w in stereo} <= set(obs.cameras)
