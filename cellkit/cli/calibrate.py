@@ -94,6 +94,21 @@ def _require_synchronised(session, detections) -> None:
                                "times in ms) or raise sync_tolerance_ms in cellkit.toml")
 
 
+def _clock_offsets(specs) -> dict[str, float]:
+    """``--clock-offset CAM=MS`` options as {camera: ms}; InputError naming a malformed one."""
+    out = {}
+    for spec in specs or ():
+        name, _, value = spec.partition("=")
+        try:
+            ms = float(value)
+        except ValueError:
+            ms = float("nan")
+        if not name.strip() or not np.isfinite(ms):
+            raise InputError(f"--clock-offset {spec}: expected CAMERA=MILLISECONDS, e.g. cam2=30")
+        out[name.strip()] = ms
+    return out
+
+
 def _detect(args, session, board):
     from cellkit.io.calib.detection import detect_session
 
@@ -101,7 +116,8 @@ def _detect(args, session, board):
     bar = ProgressBar("detecting corners")
     try:
         with executor_for(args.jobs, args.scheduler) as executor:
-            return detect_session(session, board, executor=executor, progress=bar)
+            return detect_session(session, board, executor=executor, progress=bar,
+                                  clock_offsets_ms=_clock_offsets(args.clock_offset))
     finally:
         bar.close()
 
@@ -250,6 +266,9 @@ def _calibration_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("session", help="session folder (see docs/design.md for the layout)")
     p.add_argument("--board", help="inner corners COLSxROWS, e.g. 7x4 (default: cellkit.toml)")
     p.add_argument("--square", type=float, help="square size in mm (default: cellkit.toml)")
+    p.add_argument("--clock-offset", action="append", metavar="CAM=MS",
+                   help="a camera's clock offset in ms (its clock ahead: positive), over cellkit.toml's "
+                        "[rig] clock_offsets_ms; repeat per camera")
     add_executor_options(p)
 
 

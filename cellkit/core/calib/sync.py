@@ -7,20 +7,27 @@ import numpy as np
 from cellkit.core.errors import CalibrationError
 
 
-def synchronise(times_ms: list[np.ndarray], tolerance_ms: float = 60.0) -> np.ndarray:
-    """Group captures into synchronised sets.
+def synchronise(times_ms: list[np.ndarray], tolerance_ms: float = 60.0,
+                offsets_ms: np.ndarray | None = None) -> np.ndarray:
+    """Group captures into synchronised sets by matching mutually nearest frames.
 
-    A set holds at most one capture per camera, and all its captures lie within ``tolerance_ms`` of the
-    set's first capture (the seed's rule |t1 - t2| < 60 ms). A sweep over all captures in time order:
-    a capture joins the open set when it is within tolerance of the set's start and its camera is
-    not in the set yet; otherwise it opens a new set.
+    A set holds at most one capture per camera, all within ``tolerance_ms`` of each other (the seed's
+    rule |t1 - t2| < 60 ms) once each camera's clock offset is taken off. Cameras join one after the
+    other: a capture joins the set whose mean time is nearest to it when it is also the capture of its
+    camera nearest to that set (mutual nearest neighbours) and the set stays within the tolerance;
+    other captures open sets of their own. A greedy sweep anchored on each set's first capture
+    instead paired a camera 30 ms late with the other camera's earlier frame although the next one
+    was 3.3 ms away (continuous video at 30 fps).
 
     Parameters
     ----------
     times_ms : list of ndarray, one per camera, shape (n_frames_c,)
-        Capture times in milliseconds.
+        Capture times in milliseconds, each camera on its own clock.
     tolerance_ms : float
         Strict upper bound on the time difference within a set.
+    offsets_ms : ndarray, shape (n_cameras,), optional
+        Clock offset of each camera, ms: its capture at ``t`` happened at ``t - offset`` on the common
+        clock (a camera whose clock runs 30 ms ahead has +30). Default 0.
 
     Returns
     -------
@@ -30,19 +37,53 @@ def synchronise(times_ms: list[np.ndarray], tolerance_ms: float = 60.0) -> np.nd
     """
     if not tolerance_ms > 0:
         raise ValueError(f"tolerance must be positive, got {tolerance_ms}")
-    events = [(float(t), cam, i) for cam, times in enumerate(times_ms) for i, t in enumerate(np.asarray(times))]
-    if any(not np.isfinite(t) for t, _, _ in events):
-        raise ValueError("timestamps must be finite")
-    events.sort()
     n_cams = len(times_ms)
-    sets: list[list[int]] = []
-    start = -np.inf
-    for t, cam, i in events:
-        if not sets or t - start >= tolerance_ms or sets[-1][cam] != -1:
-            sets.append([-1] * n_cams)
-            start = t
-        sets[-1][cam] = i
-    return np.asarray(sets, dtype=np.int64).reshape(-1, n_cams)
+    offsets = np.zeros(n_cams) if offsets_ms is None else np.asarray(offsets_ms, dtype=np.float64)
+    if offsets.shape != (n_cams,) or not np.isfinite(offsets).all():
+        raise ValueError(f"offsets_ms must be {n_cams} finite numbers, got {offsets_ms!r}")
+    times = [np.asarray(t, dtype=np.float64).ravel() - off for t, off in zip(times_ms, offsets)]
+    if any(not np.isfinite(t).all() for t in times):
+        raise ValueError("timestamps must be finite")
+    members = np.zeros((0, n_cams), dtype=np.int64)
+    total, lo, hi = np.zeros(0), np.zeros(0), np.zeros(0)  # per set: sum, min and max of member times
+    for cam, t in enumerate(times):
+        order = np.argsort(t, kind="stable")
+        t_sorted = t[order]
+        matched = np.zeros(len(t), dtype=bool)
+        if len(total) and len(t):
+            count = (members >= 0).sum(axis=1)
+            centre = total / count
+            by_time = np.argsort(centre, kind="stable")
+            nearest_set = by_time[_nearest(centre[by_time], t_sorted)]
+            nearest_frame = _nearest(t_sorted, centre)
+            frames = np.arange(len(t))
+            mutual = nearest_frame[nearest_set] == frames
+            span = np.maximum(hi[nearest_set], t_sorted) - np.minimum(lo[nearest_set], t_sorted)
+            join = mutual & (span < tolerance_ms)
+            s_join, f_join = nearest_set[join], frames[join]
+            members[s_join, cam] = order[f_join]
+            total[s_join] += t_sorted[f_join]
+            lo[s_join] = np.minimum(lo[s_join], t_sorted[f_join])
+            hi[s_join] = np.maximum(hi[s_join], t_sorted[f_join])
+            matched[f_join] = True
+        new = np.flatnonzero(~matched)
+        rows = np.full((len(new), n_cams), -1, dtype=np.int64)
+        rows[:, cam] = order[new]
+        members = np.concatenate([members, rows])
+        total, lo, hi = (np.concatenate([a, t_sorted[new]]) for a in (total, lo, hi))
+    if not len(members):
+        return members
+    return members[np.argsort(total / (members >= 0).sum(axis=1), kind="stable")]
+
+
+def _nearest(sorted_values: np.ndarray, queries: np.ndarray) -> np.ndarray:
+    """Index into ``sorted_values`` of the value nearest each query (the earlier one on a tie)."""
+    right = np.clip(np.searchsorted(sorted_values, queries), 1, len(sorted_values) - 1) if len(sorted_values) > 1 \
+        else np.zeros(len(queries), dtype=np.int64)
+    if len(sorted_values) == 1:
+        return right
+    left = right - 1
+    return np.where(np.abs(queries - sorted_values[left]) <= np.abs(sorted_values[right] - queries), left, right)
 
 
 def set_times(sets: np.ndarray, times_ms: list[np.ndarray]) -> np.ndarray:
@@ -66,3 +107,70 @@ def require_overlap(sets: np.ndarray, cameras: tuple[str, ...], times_ms: list[n
         f"the timestamps of different cameras never match within {tolerance_ms:g} ms ({spans}); "
         "check the camera clocks or raise sync_tolerance_ms in cellkit.toml"
     )
+
+
+def board_motion_px(corners: np.ndarray, times_ms: np.ndarray, window_ms: float) -> np.ndarray:
+    """How far the board moved around each capture of one camera, from its neighbouring frames.
+
+    Parameters
+    ----------
+    corners : ndarray, shape (F, P, 2), px
+        The camera's detected corners per frame in board order, NaN where not found.
+    times_ms : ndarray, shape (F,)
+        Capture times of those frames.
+    window_ms : float
+        Only neighbours (the previous and the next frame in time) captured less than this far away
+        count: stills taken seconds apart say nothing about motion during one exposure.
+
+    Returns
+    -------
+    ndarray, shape (F,), px
+        The largest displacement of a corner seen in both frames between each frame and either
+        neighbour within the window; NaN where no neighbour within the window saw the board.
+    """
+    corners = np.asarray(corners, dtype=np.float64)
+    times = np.asarray(times_ms, dtype=np.float64)
+    out = np.full(len(times), np.nan)
+    if len(times) < 2:
+        return out
+    order = np.argsort(times, kind="stable")
+    c, t = corners[order], times[order]
+    step = np.linalg.norm(np.diff(c, axis=0), axis=-1)  # (F - 1, P), NaN where a corner is missing
+    with np.errstate(all="ignore"):
+        jump = np.where(np.isfinite(step).any(axis=1), np.nanmax(np.where(np.isfinite(step), step, -np.inf), axis=1),
+                        np.nan)
+    jump[np.diff(t) >= window_ms] = np.nan
+    both = np.stack([np.r_[np.nan, jump], np.r_[jump, np.nan]])
+    with np.errstate(all="ignore"):
+        motion = np.where(np.isfinite(both).any(axis=0), np.nanmax(np.where(np.isfinite(both), both, -np.inf), axis=0),
+                          np.nan)
+    out[order] = motion
+    return out
+
+
+def moving_sets(sets: np.ndarray, motion_px: list[np.ndarray], max_motion_px: float = 1.0) -> np.ndarray:
+    """Sets in which some camera's board moved more than ``max_motion_px`` to a neighbouring frame.
+
+    The cameras of a set expose at slightly different times (and a rolling shutter reads the rows at
+    different times): on a moving board their views disagree by about the motion between frames,
+    which no board pose can take up, so such sets are left out of the calibration.
+
+    Parameters
+    ----------
+    sets : ndarray, shape (n_sets, n_cameras), int
+        From `synchronise`.
+    motion_px : list of ndarray, one per camera, shape (n_frames_c,)
+        `board_motion_px` of each camera's frames (NaN: unknown, never rejects).
+    max_motion_px : float
+        Largest corner displacement between neighbouring frames that still counts as standing still.
+
+    Returns
+    -------
+    ndarray of bool, shape (n_sets,)
+    """
+    out = np.zeros(len(sets), dtype=bool)
+    for c, motion in enumerate(motion_px):
+        frames = sets[:, c]
+        has = frames >= 0
+        out[has] |= np.nan_to_num(np.asarray(motion)[frames[has]], nan=0.0) > max_motion_px
+    return out

@@ -10,7 +10,7 @@ import math
 import multiprocessing
 import os
 from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import cv2
@@ -22,13 +22,14 @@ from cellkit.core.calib.detect import (CHEAP_PASSES, CLOSEUP_PASSES, THOROUGH_PA
                                  diagnose_board)
 from cellkit.core.errors import BoardError, InputError
 from cellkit.core.calib.observations import Observations
-from cellkit.core.calib.sync import set_times, synchronise
+from cellkit.core.calib.sync import board_motion_px, moving_sets, set_times, synchronise
+from cellkit.io.calib.clocks import clock_offsets
 from cellkit.io.calib.detection_cache import CACHE_NAME, DetectionCache, frame_key, summarize_detections, write_detections
 from cellkit.io.images import load_gray
 from cellkit.io.paths import refuse_outside
 
 Progress = Callable[[int, int], None]
-__all__ = ["SessionDetections", "detect_session", "build_observations", "require_board_seen",
+__all__ = ["SessionDetections", "clock_offsets", "detect_session", "build_observations", "require_board_seen",
            "summarize_detections", "write_detections"]
 _INLINE_BELOW = 8  # so few captures are detected in this process: starting a pool costs more
 
@@ -55,6 +56,11 @@ class SessionDetections:
     sets : ndarray, shape (n_sets, n_cameras), int
         Frame index of each camera in each synchronised set, -1 = no capture.
     set_times_ms : ndarray, shape (n_sets,)
+    moving : ndarray of bool, shape (n_sets,)
+        Sets in which some camera's board moved more than ``max_motion_px`` to a neighbouring frame
+        (`cellkit.core.calib.sync.moving_sets`); `build_observations` leaves them out.
+    clock_offsets_ms : dict of str -> float
+        The clock offset each camera's times were corrected by before synchronising.
     """
 
     board: Board
@@ -68,6 +74,8 @@ class SessionDetections:
     sets: np.ndarray
     set_times_ms: np.ndarray
     closeup_frames: dict = field(default_factory=dict)
+    moving: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    clock_offsets_ms: dict = field(default_factory=dict)
 
     def n_found(self, camera: str) -> tuple[int, int]:
         """(synchronised captures, close-ups) of ``camera`` in which the board was found."""
@@ -148,7 +156,8 @@ def _run(items: list, board: Board, executor: Executor | None, progress: Progres
 
 
 def detect_session(session, board: Board, *, executor: Executor | None = None, progress: Progress | None = None,
-                   cache: bool = True) -> SessionDetections:
+                   cache: bool = True, clock_offsets_ms: dict | None = None,
+                   max_motion_px: float = 1.0) -> SessionDetections:
     """Detect the board in every capture of a session.
 
     Parameters
@@ -178,6 +187,11 @@ def detect_session(session, board: Board, *, executor: Executor | None = None, p
     InputError
         A camera's images have different sizes (the message names the camera and files); the detections
         are cached before raising, so nothing computed is lost.
+    clock_offsets_ms : dict of str -> float, optional
+        Per-camera clock offsets over those of ``cellkit.toml`` (`clock_offsets`).
+    max_motion_px : float
+        Sets where a camera's board moved more than this to a neighbouring frame captured within the
+        sync tolerance are marked ``moving`` (continuous video; stills have no such neighbours).
     """
     board.require_unambiguous()
     cams = tuple(session.cameras)
@@ -208,7 +222,8 @@ def detect_session(session, board: Board, *, executor: Executor | None = None, p
     done = total
 
     times = [np.array([f.time_ms for f in session.frames[c]], dtype=np.float64) for c in cams]
-    sets = synchronise(times, session.sync_tolerance_ms)
+    offsets = clock_offsets(session, clock_offsets_ms)
+    sets = synchronise(times, session.sync_tolerance_ms, np.array([offsets[c] for c in cams]))
 
     def missed(kind, cam, i):
         det, _, error = results[(kind, cam, i)]
@@ -244,7 +259,16 @@ def detect_session(session, board: Board, *, executor: Executor | None = None, p
         if key is not None:
             store.put(key, *results[view])
     store.save()
-    return _assemble(session, board, cams, results, sets, times)
+    found = _assemble(session, board, cams, results, sets, times)
+    motion = [board_motion_px(_frame_corners(found, cam), t, session.sync_tolerance_ms) for cam, t in zip(cams, times)]
+    return replace(found, moving=moving_sets(sets, motion, max_motion_px), clock_offsets_ms=offsets)
+
+
+def _frame_corners(detections: SessionDetections, camera: str) -> np.ndarray:
+    """Corners (n_frames, P, 2) of every synchronisation capture of ``camera``, NaN where not found."""
+    n_points = detections.board.n_corners
+    return np.array([d.corners if d is not None and d.found else np.full((n_points, 2), np.nan)
+                     for d in detections.detections[camera]]).reshape(-1, n_points, 2)
 
 
 def _assemble(session, board, cams, results, sets, times) -> SessionDetections:
@@ -273,7 +297,8 @@ def _assemble(session, board, cams, results, sets, times) -> SessionDetections:
                              sizes, sets, set_times(sets, times), dict(session.closeups))
 
 
-def build_observations(detections: SessionDetections, sets: np.ndarray | None = None) -> Observations:
+def build_observations(detections: SessionDetections, sets: np.ndarray | None = None,
+                       keep_moving: bool = False) -> Observations:
     """The corner array every calibration step works on.
 
     Parameters
@@ -281,6 +306,9 @@ def build_observations(detections: SessionDetections, sets: np.ndarray | None = 
     detections : SessionDetections
     sets : ndarray, shape (n_sets, n_cameras), int, optional
         Synchronised sets (frame index per camera, -1 = none); default ``detections.sets``.
+    keep_moving : bool
+        Keep the sets marked ``detections.moving`` (only with the default ``sets``); by default they
+        are unseen, since views of a moving board taken at slightly different times disagree.
 
     Returns
     -------
@@ -289,6 +317,7 @@ def build_observations(detections: SessionDetections, sets: np.ndarray | None = 
         of each set, and per-camera close-ups (n_views, n_points, 2) aligned with the session's close-ups
         (NaN rows where the board was not found).
     """
+    moving = detections.moving if sets is None and not keep_moving and len(detections.moving) else None
     sets = np.asarray(detections.sets if sets is None else sets)
     cams = detections.cameras
     n_points = detections.board.n_corners
@@ -296,7 +325,7 @@ def build_observations(detections: SessionDetections, sets: np.ndarray | None = 
     for c, cam in enumerate(cams):
         for s, i in enumerate(sets[:, c]):
             det = detections.detections[cam][i] if i >= 0 else None
-            if det is not None and det.found:
+            if det is not None and det.found and not (moving is not None and moving[s]):
                 corners[c, s] = det.corners
     times = [np.array([f.time_ms for f in detections.frames[c]], dtype=np.float64) for c in cams]
     closeups = {}

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from cellkit.core.errors import CalibrationError
-from cellkit.core.calib.sync import require_overlap, set_times, synchronise
+from cellkit.core.calib.sync import board_motion_px, moving_sets, require_overlap, set_times, synchronise
 
 
 def test_jittered_captures_group_into_sets():
@@ -37,3 +37,50 @@ def test_timestamps_that_never_match_are_a_clear_error():
 def test_nan_times_refused():
     with pytest.raises(ValueError, match="finite"):
         synchronise([np.array([np.nan])], 60.0)
+
+
+PERIOD = 1000.0 / 30.0  # continuous video at 30 fps
+
+
+def test_a_late_camera_is_paired_with_the_nearest_frame_not_the_earlier_one():
+    a = np.arange(60) * PERIOD
+    b = np.arange(60) * PERIOD + 30.0  # 30 ms late: its frame k is 3.3 ms before a's frame k + 1
+    sets = synchronise([a, b], 60.0)
+    both = sets[(sets >= 0).all(axis=1)]
+    assert len(both) == 59
+    np.testing.assert_array_equal(both[:, 0], both[:, 1] + 1)
+    assert np.abs(a[both[:, 0]] - b[both[:, 1]]).max() < 3.4
+    # one-to-one: every frame in exactly one set
+    assert sorted(sets[sets[:, 0] >= 0, 0]) == list(range(60)) and sorted(sets[sets[:, 1] >= 0, 1]) == list(range(60))
+
+
+def test_clock_offsets_align_cameras_whose_clocks_disagree():
+    rng = np.random.default_rng(2)
+    a = np.arange(40) * PERIOD
+    b = a + 517.0 + rng.uniform(-3, 3, a.size)  # b's clock runs 517 ms ahead
+    c = a - 250.0 + rng.uniform(-3, 3, a.size)
+    sets = synchronise([a, b, c], 60.0, offsets_ms=np.array([0.0, 517.0, -250.0]))
+    np.testing.assert_array_equal(sets, np.tile(np.arange(40)[:, None], (1, 3)))
+    wrong = synchronise([a, b, c], 60.0)  # without the offsets frames pair with the wrong moments
+    assert not ((wrong[:, 0] >= 0) & (wrong[:, 0] == wrong[:, 1])).any()
+    with pytest.raises(ValueError, match="offsets_ms"):
+        synchronise([a, b], 60.0, offsets_ms=np.array([0.0]))
+
+
+def test_sets_where_the_board_moved_between_neighbouring_frames_are_found():
+    # a board standing still for 20 frames, moving 3 px per frame for 10, still again; a second camera
+    # 10 ms late; and stills 500 ms apart, whose big jumps say nothing about motion in an exposure
+    grid = np.stack(np.meshgrid(np.arange(7) * 20.0, np.arange(4) * 20.0), axis=-1).reshape(-1, 2) + 100.0
+    shift = np.concatenate([np.zeros(20), 3.0 * np.arange(1, 11), np.full(20, 30.0)])
+    rng = np.random.default_rng(0)
+    corners = grid[None] + shift[:, None, None] * [1.0, 0.5] + rng.normal(0, 0.1, (50, 28, 2))
+    corners[5] = np.nan  # board not found in one frame: its neighbours still have the other one
+    a = np.arange(50) * PERIOD
+    b = a + 10.0
+    motion = [board_motion_px(corners, a, 60.0), board_motion_px(corners, b, 60.0)]
+    assert np.nanmax(motion[0][:19]) < 1.0 and np.isnan(motion[0][5]) and motion[0][4] < 1.0
+    sets = synchronise([a, b], 60.0)
+    moving = moving_sets(sets, motion, max_motion_px=1.0)
+    np.testing.assert_array_equal(np.flatnonzero(moving), np.arange(19, 30))  # 19 borders frame 20, moved
+    stills = board_motion_px(corners, np.arange(50) * 500.0, 60.0)
+    assert np.isnan(stills).all()
