@@ -209,6 +209,8 @@ def test_a_reload_restores_the_last_calibration_on_its_worst_view(app_url, page,
     open_app(page, app_url)
     page.locator(".ck-stage", has_text=f"run {run_id} (restored)").wait_for()
     assert page.get_by_role("button", name="Export").is_enabled()
+    page.locator(".bk-tab", has_text="Uncertainty").click()
+    page.locator(".ck-std-table", has_text="fx std %").filter(has_text="cam3").wait_for()
     page.locator(".bk-tab", has_text="Reprojection").click()
     summary = page.locator(".ck-overlay-summary p")
     summary.filter(has_text="view RMS").wait_for()

@@ -51,6 +51,10 @@ def test_calibrate_feeds_the_views_records_the_run_and_exports(review):
     assert run.calibration.metrics["rms_px"] < 0.5
     np.testing.assert_array_equal(app.overlay.residuals, run.residuals)
     assert app.graph.tree == [list(e) for e in run.tree] and app.graph.pairs
+    std = {r["camera"]: r for r in app.uncertainty.rows}
+    assert std["cam2"]["fx_pct"] == pytest.approx(100 * run.calibration.camera("cam2").std.fx
+                                                  / run.calibration.camera("cam2").K[0, 0])
+    assert std["cam1"]["center_mm"] == 0.0  # the reference camera's pose is held fixed
     runs = review.store.runs()
     assert runs[-1]["method"] == "ba" and runs[-1]["metrics"]["rms_px"] == pytest.approx(run.calibration.metrics["rms_px"])
     assert "| ba |" in app._runs.object

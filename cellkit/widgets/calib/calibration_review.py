@@ -22,6 +22,7 @@ from cellkit.widgets.calib.corner_inspector import CornerInspector
 from cellkit.widgets.calib.frame_curator import FrameCurator
 from cellkit.widgets.calib.pair_graph_editor import PairGraphEditor
 from cellkit.widgets.calib.reprojection_overlay import ReprojectionOverlay
+from cellkit.widgets.calib.uncertainty_table import UncertaintyTable
 
 EXPORT_FORMATS = ("cellkit", "opencv", "pose2sim", "ros", "kalibr")
 
@@ -49,6 +50,7 @@ class CalibrationReview(Viewer):
         self.curator = FrameCurator(images=rv.image, quality=rv.quality, flags=dict(rv.flags), camera=first,
                                     **common)
         self.inspector = CornerInspector(images=rv.image, camera=first, **common)
+        self.uncertainty = UncertaintyTable()
         # The other views are built when their tab first opens: bokeh models take a while to make,
         # and pyvista / VTK seconds to import, so the page shows sooner.
         self._overlay: ReprojectionOverlay | None = None
@@ -79,7 +81,7 @@ class CalibrationReview(Viewer):
         head = pn.pane.Markdown(f"### {rv.root.name} · {len(rv.observations.cameras)} cameras · "
                                 f"{rv.observations.n_sets} sets{flagged}{rig}", css_classes=["ck-title"])
         tabs = [("Curate", pn.Column(self.curator, self.inspector)), ("Reprojection", self._overlay_holder),
-                ("Pair graph", self._graph_holder)]
+                ("Pair graph", self._graph_holder), ("Uncertainty", self.uncertainty)]
         if self.rig_3d:
             tabs.append(("Rig 3D", self._rig_holder))
         tabs.append(("Runs", self._runs))
@@ -299,6 +301,7 @@ class CalibrationReview(Viewer):
         with pn.io.hold():
             self.run = run
             self.inspector.residuals = run.residuals
+            self.uncertainty.calibration = calib
             if self._overlay is not None:
                 self._overlay.residuals = run.residuals
             if self._graph is not None:
@@ -309,8 +312,10 @@ class CalibrationReview(Viewer):
             run_id = getattr(run, "run_id", 0)
             restored = ("" if run_id == 0 else "calibration.json · " if run_id is None
                         else f"run {run_id} (restored) · ")
+            n_warn = len(calib.metrics.get("warnings", ()))
+            warned = f" · ⚠ {n_warn} warning{'s' * (n_warn != 1)} (Uncertainty tab)" if n_warn else ""
             self._stage.object = (f"{restored}**{str(calib.metrics.get('method', self.method)).upper()}: RMS "
-                                  f"{float(calib.metrics.get('rms_px') or np.nan):.3f} px** ({per_cam})")
+                                  f"{float(calib.metrics.get('rms_px') or np.nan):.3f} px** ({per_cam}){warned}")
             self._export.disabled = False
             self._runs.object = self._runs_text()
 
