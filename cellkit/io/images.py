@@ -62,6 +62,92 @@ def read_video_frame(path: Path, index: int, *, color: bool) -> np.ndarray:
     return frame if color else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
 
 
+#: A gap (frames) past which `read_video_frames` seeks instead of decoding its way there.
+SEEK_GAP = 64
+
+
+def read_video_frames(path: Path, indices, *, color: bool):
+    """Frames ``indices`` of one video, decoded in order: one open, at most a seek per long gap.
+
+    Seeking costs a decode from the previous keyframe for every frame (60 ms a frame against 2.7 ms
+    decoding in order, measured on 1080p H.264: ``benchmarks/video_decode.py``); frames up to `SEEK_GAP`
+    apart are reached by grabbing (decoded, not converted) the ones in between.
+
+    Parameters
+    ----------
+    path : Path
+    indices : iterable of int
+        Frame indices in any order; each is yielded once, in increasing order.
+    color : bool
+        BGR (H, W, 3) when True, grey (H, W) otherwise, uint8.
+
+    Yields
+    ------
+    (int, ndarray or InputError)
+        The frame, or the error naming the file and frame where it cannot be decoded (the frames
+        after it are still tried).
+    """
+    wanted = sorted({int(i) for i in indices})
+    capture = cv2.VideoCapture(str(path))
+    try:
+        if not capture.isOpened():
+            error = InputError(f"{path}: the video cannot be opened or decoded")
+            for index in wanted:
+                yield index, error
+            return
+        position = 0  # index of the frame the next read() returns
+        for index in wanted:
+            if index < position or index - position > SEEK_GAP:
+                capture.set(cv2.CAP_PROP_POS_FRAMES, index)
+                position = index
+            ok = True
+            while ok and position < index:
+                ok = capture.grab()
+                position += 1
+            ok, frame = capture.read() if ok else (False, None)
+            position += 1
+            if not ok or frame is None:
+                yield index, InputError(f"{path}: cannot decode frame {index} of the video")
+                capture.set(cv2.CAP_PROP_POS_FRAMES, index + 1)
+                continue
+            yield index, frame if color else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+    finally:
+        capture.release()
+
+
+def load_gray_many(frames):
+    """`load_gray` of every frame of a sequence, video frames decoded in order (`read_video_frames`).
+
+    Parameters
+    ----------
+    frames : sequence of cellkit.io.calib.session.Frame or path-like
+
+    Returns
+    -------
+    list of (ndarray (H, W) uint8 or InputError)
+        In the order of ``frames``.
+    """
+    out: list = [None] * len(frames)
+    videos: dict[Path, list[tuple[int, int]]] = {}
+    for k, frame in enumerate(frames):
+        path, video_index = _source(frame)
+        if video_index is None:
+            try:
+                out[k] = load_gray(frame)
+            except InputError as exc:
+                out[k] = exc
+        else:
+            videos.setdefault(path, []).append((video_index, k))
+    for path, wanted in videos.items():
+        slots: dict[int, list[int]] = {}
+        for index, k in wanted:
+            slots.setdefault(index, []).append(k)
+        for index, image in read_video_frames(path, slots, color=False):
+            for k in slots[index]:
+                out[k] = image
+    return out
+
+
 def _source(frame_or_path) -> tuple[Path, int | None]:
     if isinstance(frame_or_path, (str, Path)):
         return Path(frame_or_path), None

@@ -1,4 +1,5 @@
-"""Detection over videos: clock offsets from cellkit.toml, sets where the board moved between frames."""
+"""Detection over videos: decoded in order, clock offsets from cellkit.toml, sets where the board moved
+between frames left out, and of the still ones only those with a new board pose kept."""
 
 from concurrent.futures import ThreadPoolExecutor
 
@@ -13,6 +14,7 @@ from cellkit.core.geometry import rotvec_to_matrix
 from cellkit.core.synth.render import render_view
 from cellkit.io.calib.detection import build_observations, clock_offsets, detect_session
 from cellkit.io.calib.session import read_session
+from cellkit.io.images import load_gray, load_gray_many, read_video_frames
 
 BOARD = Board(7, 4, 30.0)
 SIZE = (480, 360)
@@ -52,9 +54,23 @@ def test_sets_where_the_board_moved_are_marked_and_left_out(video_session):
     np.testing.assert_array_equal(detections.sets, np.tile(np.arange(12)[:, None], (1, 2)))
     # frame 5 precedes the first move, 9 follows the last: 5-8 saw a board that moved to a neighbour
     np.testing.assert_array_equal(np.flatnonzero(detections.moving), [5, 6, 7, 8])
+    # of the still frames only those showing the board somewhere new are kept: 0, and 9 (27 px on)
+    np.testing.assert_array_equal(np.flatnonzero(detections.redundant), [1, 2, 3, 4, 10, 11])
     seen = np.isfinite(build_observations(detections).corners).all(axis=(-1, -2))
-    np.testing.assert_array_equal(np.flatnonzero(~seen.any(axis=0)), [5, 6, 7, 8])
-    assert np.isfinite(build_observations(detections, keep_moving=True).corners).all()
+    np.testing.assert_array_equal(np.flatnonzero(seen.any(axis=0)), [0, 9])
+    assert np.isfinite(build_observations(detections, keep_all=True).corners).all()
+
+
+def test_video_frames_decoded_in_order_are_the_frames_a_seek_gives(video_session):
+    root, session, _ = video_session
+    frames = session.frames["camA"]
+    wanted = [frames[i] for i in (0, 3, 4, 11, 7)] + [session.root / "missing.png"]
+    images = load_gray_many(wanted)
+    for frame, image in zip(wanted[:-1], images):
+        np.testing.assert_array_equal(image, load_gray(frame))
+    assert isinstance(images[-1], InputError)
+    got = dict(read_video_frames(root / "camA.avi", [2, 40], color=False))
+    assert got[2].shape == SIZE[::-1] and isinstance(got[40], InputError) and "frame 40" in str(got[40])
 
 
 def test_clock_offsets_from_the_toml_and_the_command_line(video_session, tmp_path):

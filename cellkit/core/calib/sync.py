@@ -174,3 +174,40 @@ def moving_sets(sets: np.ndarray, motion_px: list[np.ndarray], max_motion_px: fl
         has = frames >= 0
         out[has] |= np.nan_to_num(np.asarray(motion)[frames[has]], nan=0.0) > max_motion_px
     return out
+
+
+def distinct_sets(corners: np.ndarray, min_change_px: float = 10.0) -> np.ndarray:
+    """Sets that show the board somewhere new: a video's many near-identical frames reduced to the few
+    that add a board pose.
+
+    The rule, in time order: a set is kept when at least one camera sees the whole board in it with
+    its corners on average more than ``min_change_px`` from where they were, in that camera, in every
+    set kept so far (a camera's first view of the board always counts). The image-space displacement
+    stands in for the pose change (no intrinsics are known before calibration): 10 px on a board of
+    ~200 px is a turn of a few degrees or a shift of ~5 % of its size.
+
+    Parameters
+    ----------
+    corners : ndarray, shape (C, S, P, 2), px
+        NaN where a camera did not see the board (views with any NaN corner count as unseen).
+    min_change_px : float
+
+    Returns
+    -------
+    ndarray of bool, shape (S,)
+        True for the sets to keep; sets no camera saw whole are False.
+    """
+    corners = np.asarray(corners, dtype=np.float64)
+    n_cam, n_sets = corners.shape[:2]
+    seen = np.isfinite(corners).all(axis=(-1, -2))
+    keep = np.zeros(n_sets, dtype=bool)
+    kept: list[list[np.ndarray]] = [[] for _ in range(n_cam)]  # per camera, corners of its kept views
+    for s in range(n_sets):
+        cams = np.flatnonzero(seen[:, s])
+        new = [c for c in cams if not kept[c] or
+               np.min(np.linalg.norm(np.stack(kept[c]) - corners[c, s], axis=-1).mean(axis=-1)) > min_change_px]
+        if new:
+            keep[s] = True
+            for c in cams:
+                kept[c].append(corners[c, s])
+    return keep

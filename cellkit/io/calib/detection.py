@@ -22,10 +22,10 @@ from cellkit.core.calib.detect import (CHEAP_PASSES, CLOSEUP_PASSES, THOROUGH_PA
                                  diagnose_board)
 from cellkit.core.errors import BoardError, InputError
 from cellkit.core.calib.observations import Observations
-from cellkit.core.calib.sync import board_motion_px, moving_sets, set_times, synchronise
+from cellkit.core.calib.sync import board_motion_px, distinct_sets, moving_sets, set_times, synchronise
 from cellkit.io.calib.clocks import clock_offsets
 from cellkit.io.calib.detection_cache import CACHE_NAME, DetectionCache, frame_key, summarize_detections, write_detections
-from cellkit.io.images import load_gray
+from cellkit.io.images import load_gray, load_gray_many
 from cellkit.io.paths import refuse_outside
 
 Progress = Callable[[int, int], None]
@@ -61,6 +61,10 @@ class SessionDetections:
         (`cellkit.core.calib.sync.moving_sets`); `build_observations` leaves them out.
     clock_offsets_ms : dict of str -> float
         The clock offset each camera's times were corrected by before synchronising.
+    redundant : ndarray of bool, shape (n_sets,)
+        In sessions with videos, sets that show no board pose new against the sets kept before them
+        (`cellkit.core.calib.sync.distinct_sets`, ``min_change_px``); `build_observations` leaves
+        them out. All False for sessions of stills.
     """
 
     board: Board
@@ -76,6 +80,7 @@ class SessionDetections:
     closeup_frames: dict = field(default_factory=dict)
     moving: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     clock_offsets_ms: dict = field(default_factory=dict)
+    redundant: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
 
     def n_found(self, camera: str) -> tuple[int, int]:
         """(synchronised captures, close-ups) of ``camera`` in which the board was found."""
@@ -102,11 +107,10 @@ def _detect_batch(items: list, board: Board) -> list[tuple]:
     if multiprocessing.parent_process() is not None:
         cv2.setNumThreads(1)  # one process per core already; OpenCV's own threads would oversubscribe
     out = []
-    for frame, passes, boxes in items:
-        try:
-            gray = load_gray(frame)
-        except InputError as exc:
-            out.append((None, None, str(exc), None))
+    images = load_gray_many([frame for frame, _, _ in items])  # a video's frames decoded in order
+    for (frame, passes, boxes), gray in zip(items, images):
+        if isinstance(gray, InputError):
+            out.append((None, None, str(gray), None))
             continue
         size = (int(gray.shape[1]), int(gray.shape[0]))
         try:
@@ -157,7 +161,7 @@ def _run(items: list, board: Board, executor: Executor | None, progress: Progres
 
 def detect_session(session, board: Board, *, executor: Executor | None = None, progress: Progress | None = None,
                    cache: bool = True, clock_offsets_ms: dict | None = None,
-                   max_motion_px: float = 1.0) -> SessionDetections:
+                   max_motion_px: float = 1.0, min_change_px: float = 10.0) -> SessionDetections:
     """Detect the board in every capture of a session.
 
     Parameters
@@ -192,6 +196,9 @@ def detect_session(session, board: Board, *, executor: Executor | None = None, p
     max_motion_px : float
         Sets where a camera's board moved more than this to a neighbouring frame captured within the
         sync tolerance are marked ``moving`` (continuous video; stills have no such neighbours).
+    min_change_px : float
+        In sessions with videos, sets whose board moved less than this (mean corner displacement in
+        every camera) from all sets kept before them are marked ``redundant``.
     """
     board.require_unambiguous()
     cams = tuple(session.cameras)
@@ -261,7 +268,12 @@ def detect_session(session, board: Board, *, executor: Executor | None = None, p
     store.save()
     found = _assemble(session, board, cams, results, sets, times)
     motion = [board_motion_px(_frame_corners(found, cam), t, session.sync_tolerance_ms) for cam, t in zip(cams, times)]
-    return replace(found, moving=moving_sets(sets, motion, max_motion_px), clock_offsets_ms=offsets)
+    moving = moving_sets(sets, motion, max_motion_px)
+    redundant = np.zeros(len(sets), dtype=bool)
+    if any(f.video_index is not None for cam in cams for f in session.frames[cam]):
+        corners = build_observations(replace(found, moving=moving), keep_all=False).corners
+        redundant = ~distinct_sets(corners, min_change_px) & ~moving & np.isfinite(corners).all(axis=(-1, -2)).any(axis=0)
+    return replace(found, moving=moving, redundant=redundant, clock_offsets_ms=offsets)
 
 
 def _frame_corners(detections: SessionDetections, camera: str) -> np.ndarray:
@@ -298,7 +310,7 @@ def _assemble(session, board, cams, results, sets, times) -> SessionDetections:
 
 
 def build_observations(detections: SessionDetections, sets: np.ndarray | None = None,
-                       keep_moving: bool = False) -> Observations:
+                       keep_all: bool = False) -> Observations:
     """The corner array every calibration step works on.
 
     Parameters
@@ -306,9 +318,10 @@ def build_observations(detections: SessionDetections, sets: np.ndarray | None = 
     detections : SessionDetections
     sets : ndarray, shape (n_sets, n_cameras), int, optional
         Synchronised sets (frame index per camera, -1 = none); default ``detections.sets``.
-    keep_moving : bool
-        Keep the sets marked ``detections.moving`` (only with the default ``sets``); by default they
-        are unseen, since views of a moving board taken at slightly different times disagree.
+    keep_all : bool
+        Keep the sets marked ``detections.moving`` or ``detections.redundant`` (only with the default
+        ``sets``); by default they are unseen: views of a moving board taken at slightly different
+        times disagree, and a video's repeats of one board pose add time, not information.
 
     Returns
     -------
@@ -317,7 +330,9 @@ def build_observations(detections: SessionDetections, sets: np.ndarray | None = 
         of each set, and per-camera close-ups (n_views, n_points, 2) aligned with the session's close-ups
         (NaN rows where the board was not found).
     """
-    moving = detections.moving if sets is None and not keep_moving and len(detections.moving) else None
+    moving = None
+    if sets is None and not keep_all and len(detections.moving):
+        moving = detections.moving | (detections.redundant if len(detections.redundant) else False)
     sets = np.asarray(detections.sets if sets is None else sets)
     cams = detections.cameras
     n_points = detections.board.n_corners

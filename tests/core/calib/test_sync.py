@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from cellkit.core.errors import CalibrationError
-from cellkit.core.calib.sync import board_motion_px, moving_sets, require_overlap, set_times, synchronise
+from cellkit.core.calib.sync import board_motion_px, distinct_sets, moving_sets, require_overlap, set_times, synchronise
 
 
 def test_jittered_captures_group_into_sets():
@@ -84,3 +84,14 @@ def test_sets_where_the_board_moved_between_neighbouring_frames_are_found():
     np.testing.assert_array_equal(np.flatnonzero(moving), np.arange(19, 30))  # 19 borders frame 20, moved
     stills = board_motion_px(corners, np.arange(50) * 500.0, 60.0)
     assert np.isnan(stills).all()
+
+
+def test_distinct_sets_keep_a_board_pose_only_once():
+    grid = np.stack(np.meshgrid(np.arange(7) * 20.0, np.arange(4) * 20.0), axis=-1).reshape(-1, 2) + 100.0
+    shift = np.array([0.0, 2.0, 4.0, 12.0, 13.0, 30.0, 1.0])
+    corners = np.stack([grid[None] + shift[:, None, None] * [1.0, 0.0]] * 2)  # (2, 7, 28, 2)
+    corners[1, :, :, 1] += 50.0
+    corners[1, 6] += [0.0, 40.0]  # set 6: old in camera 1, a new pose in camera 2
+    corners[0, 2] = np.nan
+    corners[1, 2] = np.nan  # nobody saw set 2
+    np.testing.assert_array_equal(distinct_sets(corners, 10.0), [True, False, False, True, False, True, True])
