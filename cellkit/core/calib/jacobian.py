@@ -17,6 +17,10 @@ import scipy.sparse
 
 from cellkit.core.geometry import rotvec_to_matrix
 
+#: Observations whose derivatives and normal-equation terms are formed at once (`SparseProblem.normal_equations`):
+#: ~2.5 KB of temporaries each, so 8192 keep an iteration's peak near 20 MB at any problem size.
+CHUNK_ROWS = 8192
+
 #: Order of the nine intrinsic parameters of one camera.
 INTRINSIC_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
 
@@ -226,11 +230,30 @@ class SparseProblem:
         data = np.concatenate([d_intr, d_cam, d_board], axis=2)[self._keep]
         return scipy.sparse.csr_matrix((data, self._indices, self._indptr), shape=(2 * len(self.uv), self.n_params))
 
-    def normal_equations(self, x: np.ndarray, weights: np.ndarray):
-        """Weighted Gauss-Newton system in blocks: see `_BlockLayout.assemble`."""
-        uv, d_intr, d_cam, d_board = self.project(x, with_jacobian=True)
-        e = uv - self.uv
-        return self.blocks.assemble(np.concatenate([d_intr, d_cam], axis=2), d_board, e, weights)
+    def normal_equations(self, x: np.ndarray, weights: np.ndarray, chunk_rows: int = CHUNK_ROWS):
+        """Weighted Gauss-Newton system in blocks: see `_BlockLayout.assemble`.
+
+        Observations are projected and summed ``chunk_rows`` at a time (0: all at once), so the
+        temporaries (derivatives, per-observation 15 x 15 products) stay the size of one chunk: the
+        peak memory no longer grows with the number of observations.
+        """
+        intr, cam, board = self.unpack(x)
+        n = len(self.uv)
+        step = n if chunk_rows <= 0 else int(chunk_rows)
+        total = None
+        for start in range(0, n, max(step, 1)):
+            rows = slice(start, min(start + step, n))
+            uv, d_intr, d_cam, d_board = project_observations(
+                self.points[rows], intr, cam[:, :3], cam[:, 3:], board[:, :3], board[:, 3:],
+                tuple(i[rows] for i in self.index), True)
+            part = self.blocks.assemble(np.concatenate([d_intr, d_cam], axis=2), d_board, uv - self.uv[rows],
+                                        weights[rows], rows)
+            if total is None:
+                total = part
+            else:
+                for acc, add in zip(total, part):
+                    acc += add
+        return total
 
     def subset(self, rows: np.ndarray, x: np.ndarray) -> "SparseProblem":
         """The same problem restricted to observations ``rows``, starting from ``x``."""
@@ -259,11 +282,10 @@ class _BlockLayout:
         # Group space (n_groups * 15) -> global parameters (+ the dump column).
         self.to_global = np.zeros((15 * n_groups, n_global + 1))
         self.to_global[np.arange(15 * n_groups), cols] = 1.0
-        self.to_group = _aggregator(group, n_groups)
         view_keys, view = np.unique(group * n_board + board_i, return_inverse=True)
         self.view_group, self.view_board = view_keys // n_board, view_keys % n_board
-        self.to_view = _aggregator(view, len(view_keys))
-        self.to_board = _aggregator(board_i, n_board)
+        self.n_views = len(view_keys)
+        self._group, self._view, self._board = group, view, np.asarray(board_i)  # per observation
         self.view_to_group = _aggregator(self.view_group, n_groups)
         self.view_to_board = _aggregator(self.view_board, n_board)
         # Every ordered pair of views on the same board (itself included): the Schur complement's terms.
@@ -273,23 +295,26 @@ class _BlockLayout:
                  for a, b in zip(starts[:-1], starts[1:])]
         self.pair_a, self.pair_b = np.concatenate(pairs, axis=1) if pairs else np.zeros((2, 0), int)
         self.pair_to_groups = _aggregator(self.view_group[self.pair_a] * n_groups + self.view_group[self.pair_b],
-                                          n_groups * n_groups)
+                                          n_groups * n_groups).tocsc()  # sliced by columns (pairs) in chunks
 
-    def assemble(self, A, B, e, w):
-        """Blocks of J^T W J and J^T W e.
+    def assemble(self, A, B, e, w, rows=slice(None)):
+        """Blocks of J^T W J and J^T W e over the observations ``rows`` (a slice; default all).
 
-        A (N, 2, 15) global and B (N, 2, 6) board derivatives, e (N, 2) residuals, w (N,) weights.
-        Returns U (n_groups, 15, 15), g_group (n_groups, 15), V (n_board, 6, 6), g_board (n_board, 6),
-        W (n_views, 15, 6).
+        A (n, 2, 15) global and B (n, 2, 6) board derivatives, e (n, 2) residuals, w (n,) weights of
+        those rows. Returns U (n_groups, 15, 15), g_group (n_groups, 15), V (n_board, 6, 6),
+        g_board (n_board, 6), W (n_views, 15, 6): sums over the rows, to be added up over chunks.
         """
         n = len(A)
+        to_group = _aggregator(self._group[rows], self.n_groups)
+        to_board = _aggregator(self._board[rows], self.n_board)
+        to_view = _aggregator(self._view[rows], self.n_views)
         AwT = (A * w[:, None, None]).transpose(0, 2, 1)
         BwT = (B * w[:, None, None]).transpose(0, 2, 1)
-        U = (self.to_group @ (AwT @ A).reshape(n, 225)).reshape(-1, 15, 15)
-        g_group = self.to_group @ (AwT @ e[:, :, None]).reshape(n, 15)
-        V = (self.to_board @ (BwT @ B).reshape(n, 36)).reshape(-1, 6, 6)
-        g_board = self.to_board @ (BwT @ e[:, :, None]).reshape(n, 6)
-        W = (self.to_view @ (AwT @ B).reshape(n, 90)).reshape(-1, 15, 6)
+        U = (to_group @ (AwT @ A).reshape(n, 225)).reshape(-1, 15, 15)
+        g_group = to_group @ (AwT @ e[:, :, None]).reshape(n, 15)
+        V = (to_board @ (BwT @ B).reshape(n, 36)).reshape(-1, 6, 6)
+        g_board = to_board @ (BwT @ e[:, :, None]).reshape(n, 6)
+        W = (to_view @ (AwT @ B).reshape(n, 90)).reshape(-1, 15, 6)
         return U, g_group, V, g_board, W
 
     def reduced(self, parts, lam):
@@ -307,7 +332,11 @@ class _BlockLayout:
         # The tiny ridge keeps a board pose whose observations were all dropped as outliers solvable.
         V_inv = np.linalg.inv(V + (lam * V_diag[:, :, None] + 1e-12) * np.eye(6))
         Y = W @ V_inv[self.view_board]  # (n_views, 15, 6)
-        terms = (self.pair_to_groups @ (Y[self.pair_a] @ W[self.pair_b].transpose(0, 2, 1)).reshape(-1, 225))
+        terms = np.zeros((k * k, 225))
+        for start in range(0, len(self.pair_a), CHUNK_ROWS):  # chunks: a pair's product is 1.8 KB
+            pairs = slice(start, start + CHUNK_ROWS)
+            terms += self.pair_to_groups[:, pairs] @ (
+                Y[self.pair_a[pairs]] @ W[self.pair_b[pairs]].transpose(0, 2, 1)).reshape(-1, 225)
         G = -terms.reshape(k, k, 15, 15).transpose(0, 2, 1, 3).reshape(15 * k, 15 * k)
         for g in range(k):
             G[15 * g : 15 * g + 15, 15 * g : 15 * g + 15] += U[g]
