@@ -197,3 +197,10 @@ def test_installed_entry_point_runs_calibrate(cell, tmp_path):
     assert "Traceback" not in result.stderr
     assert f"wrote {out}" in result.stdout
     assert list(read_calibration(out).names) == CAMERAS
+
+
+@pytest.mark.parametrize("spec, needle", [("cam2=abc", "--clock-offset cam2=abc: expected CAMERA=MILLISECONDS"),
+                                          ("cam9=5", "--clock-offset: clock offset for unknown camera 'cam9'")])
+def test_a_bad_clock_offset_is_a_clear_error(cli, cell, spec, needle):
+    rc, _, err = cli("detect", cell, "--clock-offset", spec)
+    assert rc == 2 and needle in err and "Traceback" not in err, err

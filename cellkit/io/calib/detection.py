@@ -10,7 +10,7 @@ import math
 import multiprocessing
 import os
 from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from typing import Callable
 
 import cv2
@@ -21,9 +21,9 @@ from cellkit.core.calib.board_search import candidate_boxes, looks_like_board
 from cellkit.core.calib.detect import (CHEAP_PASSES, CLOSEUP_PASSES, THOROUGH_PASSES, Detection, detect_corners,
                                  diagnose_board)
 from cellkit.core.errors import BoardError, InputError
-from cellkit.core.calib.observations import Observations
 from cellkit.core.calib.sync import board_motion_px, distinct_sets, moving_sets, set_times, synchronise
 from cellkit.io.calib.clocks import clock_offsets
+from cellkit.io.calib.session_detections import SessionDetections, build_observations, frame_corners
 from cellkit.io.calib.detection_cache import CACHE_NAME, DetectionCache, frame_key, summarize_detections, write_detections
 from cellkit.io.images import load_gray, load_gray_many
 from cellkit.io.paths import refuse_outside
@@ -32,61 +32,6 @@ Progress = Callable[[int, int], None]
 __all__ = ["SessionDetections", "clock_offsets", "detect_session", "build_observations", "require_board_seen",
            "summarize_detections", "write_detections"]
 _INLINE_BELOW = 8  # so few captures are detected in this process: starting a pool costs more
-
-
-@dataclass(frozen=True)
-class SessionDetections:
-    """Detections of every capture of a session.
-
-    Parameters
-    ----------
-    board : Board
-    cameras : tuple of str
-    frames : dict of str -> tuple of Frame
-        The session's synchronisation captures per camera (the order of ``detections``).
-    detections : dict of str -> tuple of (Detection or None)
-        Per camera per frame; None where the image could not be read (see ``errors``).
-    errors : dict of (str, int) -> str
-        (camera, frame index) -> why the capture could not be read; the view is flagged, the run goes on.
-    closeups : dict of str -> tuple of (Detection or None)
-        Per camera, aligned with ``Session.closeups``.
-    closeup_errors : dict of (str, int) -> str
-    image_sizes : dict of str -> (int, int)
-        (width, height) per camera; absent for a camera none of whose images could be read.
-    sets : ndarray, shape (n_sets, n_cameras), int
-        Frame index of each camera in each synchronised set, -1 = no capture.
-    set_times_ms : ndarray, shape (n_sets,)
-    moving : ndarray of bool, shape (n_sets,)
-        Sets in which some camera's board moved more than ``max_motion_px`` to a neighbouring frame
-        (`cellkit.core.calib.sync.moving_sets`); `build_observations` leaves them out.
-    clock_offsets_ms : dict of str -> float
-        The clock offset each camera's times were corrected by before synchronising.
-    redundant : ndarray of bool, shape (n_sets,)
-        In sessions with videos, sets that show no board pose new against the sets kept before them
-        (`cellkit.core.calib.sync.distinct_sets`, ``min_change_px``); `build_observations` leaves
-        them out. All False for sessions of stills.
-    """
-
-    board: Board
-    cameras: tuple[str, ...]
-    frames: dict
-    detections: dict
-    errors: dict
-    closeups: dict
-    closeup_errors: dict
-    image_sizes: dict
-    sets: np.ndarray
-    set_times_ms: np.ndarray
-    closeup_frames: dict = field(default_factory=dict)
-    moving: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
-    clock_offsets_ms: dict = field(default_factory=dict)
-    redundant: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
-
-    def n_found(self, camera: str) -> tuple[int, int]:
-        """(synchronised captures, close-ups) of ``camera`` in which the board was found."""
-        def count(items):
-            return sum(1 for d in items if d is not None and d.found)
-        return count(self.detections[camera]), count(self.closeups.get(camera, ()))
 
 
 def _cheap(gray: np.ndarray, board: Board) -> tuple[Detection, list | None]:
@@ -202,6 +147,7 @@ def detect_session(session, board: Board, *, executor: Executor | None = None, p
     """
     board.require_unambiguous()
     cams = tuple(session.cameras)
+    offsets = clock_offsets(session, clock_offsets_ms)  # a bad offset is refused before any work
     views = [("frames", c, i, f) for c in cams for i, f in enumerate(session.frames[c])]
     views += [("closeups", c, i, f) for c in cams for i, f in enumerate(session.closeups.get(c, ()))]
     cache = cache and refuse_outside(session.state_dir / CACHE_NAME, session.root) is None
@@ -229,7 +175,6 @@ def detect_session(session, board: Board, *, executor: Executor | None = None, p
     done = total
 
     times = [np.array([f.time_ms for f in session.frames[c]], dtype=np.float64) for c in cams]
-    offsets = clock_offsets(session, clock_offsets_ms)
     sets = synchronise(times, session.sync_tolerance_ms, np.array([offsets[c] for c in cams]))
 
     def missed(kind, cam, i):
@@ -267,20 +212,13 @@ def detect_session(session, board: Board, *, executor: Executor | None = None, p
             store.put(key, *results[view])
     store.save()
     found = _assemble(session, board, cams, results, sets, times)
-    motion = [board_motion_px(_frame_corners(found, cam), t, session.sync_tolerance_ms) for cam, t in zip(cams, times)]
+    motion = [board_motion_px(frame_corners(found, cam), t, session.sync_tolerance_ms) for cam, t in zip(cams, times)]
     moving = moving_sets(sets, motion, max_motion_px)
     redundant = np.zeros(len(sets), dtype=bool)
     if any(f.video_index is not None for cam in cams for f in session.frames[cam]):
         corners = build_observations(replace(found, moving=moving), keep_all=False).corners
         redundant = ~distinct_sets(corners, min_change_px) & ~moving & np.isfinite(corners).all(axis=(-1, -2)).any(axis=0)
     return replace(found, moving=moving, redundant=redundant, clock_offsets_ms=offsets)
-
-
-def _frame_corners(detections: SessionDetections, camera: str) -> np.ndarray:
-    """Corners (n_frames, P, 2) of every synchronisation capture of ``camera``, NaN where not found."""
-    n_points = detections.board.n_corners
-    return np.array([d.corners if d is not None and d.found else np.full((n_points, 2), np.nan)
-                     for d in detections.detections[camera]]).reshape(-1, n_points, 2)
 
 
 def _assemble(session, board, cams, results, sets, times) -> SessionDetections:
@@ -307,50 +245,6 @@ def _assemble(session, board, cams, results, sets, times) -> SessionDetections:
             sizes[cam] = next(iter(seen_sizes))
     return SessionDetections(board, cams, dict(session.frames), detections, errors, closeups, closeup_errors,
                              sizes, sets, set_times(sets, times), dict(session.closeups))
-
-
-def build_observations(detections: SessionDetections, sets: np.ndarray | None = None,
-                       keep_all: bool = False) -> Observations:
-    """The corner array every calibration step works on.
-
-    Parameters
-    ----------
-    detections : SessionDetections
-    sets : ndarray, shape (n_sets, n_cameras), int, optional
-        Synchronised sets (frame index per camera, -1 = none); default ``detections.sets``.
-    keep_all : bool
-        Keep the sets marked ``detections.moving`` or ``detections.redundant`` (only with the default
-        ``sets``); by default they are unseen: views of a moving board taken at slightly different
-        times disagree, and a video's repeats of one board pose add time, not information.
-
-    Returns
-    -------
-    Observations
-        corners (n_cameras, n_sets, n_points, 2) with NaN where unseen or unreadable, the mean capture time
-        of each set, and per-camera close-ups (n_views, n_points, 2) aligned with the session's close-ups
-        (NaN rows where the board was not found).
-    """
-    moving = None
-    if sets is None and not keep_all and len(detections.moving):
-        moving = detections.moving | (detections.redundant if len(detections.redundant) else False)
-    sets = np.asarray(detections.sets if sets is None else sets)
-    cams = detections.cameras
-    n_points = detections.board.n_corners
-    corners = np.full((len(cams), len(sets), n_points, 2), np.nan)
-    for c, cam in enumerate(cams):
-        for s, i in enumerate(sets[:, c]):
-            det = detections.detections[cam][i] if i >= 0 else None
-            if det is not None and det.found and not (moving is not None and moving[s]):
-                corners[c, s] = det.corners
-    times = [np.array([f.time_ms for f in detections.frames[c]], dtype=np.float64) for c in cams]
-    closeups = {}
-    for cam in cams:
-        views = detections.closeups.get(cam, ())
-        if views:
-            closeups[cam] = np.stack([d.corners if d is not None and d.found else np.full((n_points, 2), np.nan)
-                                      for d in views])
-    sizes = tuple(tuple(detections.image_sizes.get(cam, (0, 0))) for cam in cams)
-    return Observations(cams, sizes, corners, set_times(sets, times), closeups)
 
 
 def require_board_seen(detections: SessionDetections, board: Board | None = None) -> None:
