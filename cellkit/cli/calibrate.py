@@ -94,11 +94,14 @@ def _require_synchronised(session, detections) -> None:
                                "times in ms) or raise sync_tolerance_ms in cellkit.toml")
 
 
-def _clock_offsets(specs) -> dict[str, float]:
-    """``--clock-offset CAM=MS`` options as {camera: ms}; InputError naming a malformed one."""
+def _clock_offsets(specs) -> dict:
+    """``--clock-offset CAM=MS|estimate`` options as {camera: ms or "estimate"}; InputError naming a malformed one."""
     out = {}
     for spec in specs or ():
         name, _, value = spec.partition("=")
+        if value.strip() == "estimate" and name.strip():
+            out[name.strip()] = "estimate"
+            continue
         try:
             ms = float(value)
         except ValueError:
@@ -267,8 +270,8 @@ def _calibration_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--board", help="inner corners COLSxROWS, e.g. 7x4 (default: cellkit.toml)")
     p.add_argument("--square", type=float, help="square size in mm (default: cellkit.toml)")
     p.add_argument("--clock-offset", action="append", metavar="CAM=MS",
-                   help="a camera's clock offset in ms (its clock ahead: positive), over cellkit.toml's "
-                        "[rig] clock_offsets_ms; repeat per camera")
+                   help="a camera's clock offset in ms (its clock ahead: positive) or 'estimate' (from the "
+                        "board's motion in videos), over cellkit.toml's [rig] clock_offsets_ms; repeat per camera")
     add_executor_options(p)
 
 

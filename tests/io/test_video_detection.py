@@ -88,5 +88,12 @@ def test_clock_offsets_from_the_toml_and_the_command_line(video_session, tmp_pat
         pairs = shifted.sets[(shifted.sets >= 0).all(axis=1)]
         np.testing.assert_array_equal(pairs[:, 0], pairs[:, 1] - 1)
         assert shifted.clock_offsets_ms == {"camA": 0.0, "camB": 33.3}
+        # estimated from the board's motion: both videos saw it move at the same frames
+        with ThreadPoolExecutor(2) as pool:
+            estimated = detect_session(session, BOARD, executor=pool, clock_offsets_ms={"camB": "estimate"})
+        assert estimated.clock_offsets_ms["camB"] == pytest.approx(0.0, abs=5.0)
+        np.testing.assert_array_equal(estimated.sets, detections.sets)
+        with pytest.raises(InputError, match="give one camera a number"):
+            detect_session(session, BOARD, clock_offsets_ms={"camA": "estimate", "camB": "estimate"})
     finally:
         (root / "cellkit.toml").write_text("[board]\ncols = 7\nrows = 4\nsquare_mm = 30\n")

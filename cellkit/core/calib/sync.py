@@ -211,3 +211,77 @@ def distinct_sets(corners: np.ndarray, min_change_px: float = 10.0) -> np.ndarra
             for c in cams:
                 kept[c].append(corners[c, s])
     return keep
+
+
+def board_speed(corners: np.ndarray, times_ms: np.ndarray, window_ms: float) -> tuple[np.ndarray, np.ndarray]:
+    """Board speed of one camera between consecutive frames: (times (n,), mean corner speed px/ms (n,)).
+
+    Times are the midpoints of frame pairs less than ``window_ms`` apart that both saw the board; the
+    speed is the mean corner displacement between them over their time difference.
+    """
+    order = np.argsort(np.asarray(times_ms, dtype=np.float64), kind="stable")
+    c, t = np.asarray(corners, dtype=np.float64)[order], np.asarray(times_ms, dtype=np.float64)[order]
+    dt = np.diff(t)
+    with np.errstate(invalid="ignore"):
+        step = np.nanmean(np.linalg.norm(np.diff(c, axis=0), axis=-1), axis=-1) \
+            if np.isfinite(c).any() else np.full(len(dt), np.nan)
+    ok = np.isfinite(step) & (dt > 0) & (dt < window_ms)
+    return 0.5 * (t[1:] + t[:-1])[ok], step[ok] / dt[ok]
+
+
+def estimate_clock_offset(reference: tuple[np.ndarray, np.ndarray], other: tuple[np.ndarray, np.ndarray],
+                          max_offset_ms: float, resolution_ms: float = 1.0) -> float:
+    """Clock offset of a camera against a reference camera from the board's motion both saw.
+
+    The board starts, moves and stops at the same moments for every camera, though each sees its own
+    image speeds: the offset is the shift that best correlates the two cameras' standardised
+    log-speeds (`board_speed`) over their common time span, searched every 10 ``resolution_ms`` within
+    +-``max_offset_ms``, then every ``resolution_ms`` around the best, refined by a parabola through
+    the best three.
+
+    Parameters
+    ----------
+    reference, other : (times (n,), speed (n,))
+        `board_speed` of the reference camera and of the camera to place, ms and px/ms.
+    max_offset_ms : float
+    resolution_ms : float
+
+    Returns
+    -------
+    float
+        The offset in the convention of `synchronise` (``other``'s clock ahead: positive), ms; NaN
+        when fewer than 10 speeds overlap at every shift or the motion never changes.
+    """
+    t_ref, v_ref = reference
+    t_oth, v_oth = other
+    if len(t_ref) < 10 or len(t_oth) < 10:
+        return float("nan")
+    order = np.argsort(t_oth)
+    t_oth, s_oth = t_oth[order], np.log(v_oth[order] + 1e-4)
+    s_ref = np.log(v_ref + 1e-4)
+    def scores(shifts):
+        out = np.full(len(shifts), -np.inf)
+        for k, d in enumerate(shifts):
+            at = t_ref + d  # the reference's moments on the other camera's clock
+            inside = (at >= t_oth[0]) & (at <= t_oth[-1])
+            if inside.sum() < 10:
+                continue
+            a, b = s_ref[inside], np.interp(at[inside], t_oth, s_oth)
+            if a.std() > 0 and b.std() > 0:
+                out[k] = float(np.mean((a - a.mean()) * (b - b.mean())) / (a.std() * b.std()))
+        return out
+
+    # coarse (10 steps) over the whole range, then every step around the best coarse shift
+    coarse = np.arange(-max_offset_ms, max_offset_ms + 5 * resolution_ms, 10 * resolution_ms)
+    rough = scores(coarse)
+    if not np.isfinite(rough).any():
+        return float("nan")
+    shifts = coarse[np.argmax(rough)] + np.arange(-10, 11) * resolution_ms
+    score = scores(shifts)
+    best = int(np.argmax(score))
+    if 0 < best < len(shifts) - 1 and np.isfinite(score[best - 1 : best + 2]).all():
+        lo, mid, hi = score[best - 1 : best + 2]
+        denom = lo - 2 * mid + hi
+        if denom < 0:
+            return float(shifts[best] + 0.5 * resolution_ms * (lo - hi) / denom)
+    return float(shifts[best])

@@ -21,8 +21,8 @@ from cellkit.core.calib.board_search import candidate_boxes, looks_like_board
 from cellkit.core.calib.detect import (CHEAP_PASSES, CLOSEUP_PASSES, THOROUGH_PASSES, Detection, detect_corners,
                                  diagnose_board)
 from cellkit.core.errors import BoardError, InputError
-from cellkit.core.calib.sync import board_motion_px, distinct_sets, moving_sets, set_times, synchronise
-from cellkit.io.calib.clocks import clock_offsets
+from cellkit.core.calib.sync import board_motion_px, board_speed, distinct_sets, moving_sets, set_times, synchronise
+from cellkit.io.calib.clocks import clock_offsets, estimate_offsets
 from cellkit.io.calib.session_detections import SessionDetections, build_observations, frame_corners
 from cellkit.io.calib.detection_cache import CACHE_NAME, DetectionCache, frame_key, summarize_detections, write_detections
 from cellkit.io.images import load_gray, load_gray_many
@@ -136,8 +136,9 @@ def detect_session(session, board: Board, *, executor: Executor | None = None, p
     InputError
         A camera's images have different sizes (the message names the camera and files); the detections
         are cached before raising, so nothing computed is lost.
-    clock_offsets_ms : dict of str -> float, optional
-        Per-camera clock offsets over those of ``cellkit.toml`` (`clock_offsets`).
+    clock_offsets_ms : dict of str -> float or "estimate", optional
+        Per-camera clock offsets over those of ``cellkit.toml`` (`clock_offsets`); "estimate" ones
+        are found from the board's motion in the cheap pass (`estimate_offsets`).
     max_motion_px : float
         Sets where a camera's board moved more than this to a neighbouring frame captured within the
         sync tolerance are marked ``moving`` (continuous video; stills have no such neighbours).
@@ -175,6 +176,14 @@ def detect_session(session, board: Board, *, executor: Executor | None = None, p
     done = total
 
     times = [np.array([f.time_ms for f in session.frames[c]], dtype=np.float64) for c in cams]
+    if not all(np.isfinite(list(offsets.values()))):  # "estimate": from the board's motion in the cheap pass
+        speeds = {}
+        for cam, t in zip(cams, times):
+            dets = [results[("frames", cam, i)][0] for i in range(len(t))]
+            corners = np.array([d.corners if d is not None and d.found else np.full((board.n_corners, 2), np.nan)
+                                for d in dets]).reshape(-1, board.n_corners, 2)
+            speeds[cam] = board_speed(corners, t, session.sync_tolerance_ms)
+        offsets = estimate_offsets(offsets, speeds, str(session.root / "cellkit.toml"))
     sets = synchronise(times, session.sync_tolerance_ms, np.array([offsets[c] for c in cams]))
 
     def missed(kind, cam, i):

@@ -2,7 +2,8 @@ import numpy as np
 import pytest
 
 from cellkit.core.errors import CalibrationError
-from cellkit.core.calib.sync import board_motion_px, distinct_sets, moving_sets, require_overlap, set_times, synchronise
+from cellkit.core.calib.sync import (board_motion_px, board_speed, distinct_sets, estimate_clock_offset,
+                                     moving_sets, require_overlap, set_times, synchronise)
 
 
 def test_jittered_captures_group_into_sets():
@@ -95,3 +96,24 @@ def test_distinct_sets_keep_a_board_pose_only_once():
     corners[0, 2] = np.nan
     corners[1, 2] = np.nan  # nobody saw set 2
     np.testing.assert_array_equal(distinct_sets(corners, 10.0), [True, False, False, True, False, True, True])
+
+
+def test_clock_offset_estimated_from_the_board_motion_both_cameras_saw():
+    # the board moves and stops at random for 20 s; camera b sees it smaller and turned, its clock
+    # 517.4 ms ahead and its frames not aligned with a's
+    rng = np.random.default_rng(4)
+    knots = np.arange(0, 20_001, 400.0)
+    path = np.cumsum(rng.normal(0, 30, (len(knots), 2)) * (rng.random((len(knots), 1)) < 0.5), axis=0)
+    grid = np.stack(np.meshgrid(np.arange(7) * 20.0, np.arange(4) * 20.0), axis=-1).reshape(-1, 2)
+
+    def view(true_ms, scale, angle):
+        R = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+        where = np.stack([np.interp(true_ms, knots, path[:, i]) for i in (0, 1)], axis=1)
+        return ((grid[None] + where[:, None]) @ R.T) * scale + 300 + rng.normal(0, 0.1, (len(true_ms), 28, 2))
+
+    true_a = np.arange(0, 20_000, PERIOD)
+    true_b = np.arange(11.0, 20_000, PERIOD)
+    speed_a = board_speed(view(true_a, 1.0, 0.0), true_a, 60.0)
+    speed_b = board_speed(view(true_b, 0.6, 0.7), true_b + 517.4, 60.0)
+    assert estimate_clock_offset(speed_a, speed_b, 1000.0) == pytest.approx(517.4, abs=3.0)
+    assert np.isnan(estimate_clock_offset(speed_a, (speed_b[0][:5], speed_b[1][:5]), 1000.0))
