@@ -9,9 +9,10 @@ they constrain only that camera's intrinsics.
 The solver is Levenberg-Marquardt with the analytic Jacobian of `cellkit.core.calib.jacobian`, eliminating
 the 6 x 6 board-pose blocks by Schur complement (scipy's ``least_squares`` with the same sparse
 Jacobian converged to the same optimum but 20-50x slower). Two passes: a robust one (``soft_l1`` by
-default, applied to each corner's residual length), then, after dropping
-observations further than ``outlier_sigma`` robust standard deviations from their prediction, a plain
-least-squares pass on the inliers, which is the maximum-likelihood estimate under Gaussian noise.
+default, applied to each corner's residual length), then, after dropping observations further than
+``outlier_sigma`` standard deviations of their group's noise (per camera, synchronised views and
+close-ups apart), a least-squares pass on the inliers weighted by those noise levels, which is the
+maximum-likelihood estimate under Gaussian noise.
 """
 
 from __future__ import annotations
