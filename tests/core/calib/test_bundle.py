@@ -251,25 +251,25 @@ def test_unusable_views_are_left_out_and_blind_cameras_refused(rig):
 def test_normal_equations_in_chunks_are_the_same_and_their_memory_does_not_grow(rig):
     import tracemalloc
 
-    from cellkit.core.calib.jacobian import CHUNK_ROWS, SparseProblem
+    from cellkit.core.calib.jacobian import SparseProblem
     from cellkit.core.geometry import matrix_to_rotvec
 
-    # rig's 4 cameras and 60 sets x 54 corners, repeated 8 times: ~50 000 observations
-    seen = np.isfinite(rig["corners"]).all(axis=-1)
-    c_i, s_i, p_i = np.nonzero(np.tile(seen, (1, 8, 1)))
-    board_R, board_t = np.tile(rig["board_R"], (8, 1, 1)), np.tile(rig["board_t"], (8, 1))
+    # rig's 4 cameras and 60 sets x 54 corners: ~12 000 observations, in chunks of 1024
+    c_i, s_i, p_i = np.nonzero(np.isfinite(rig["corners"]).all(axis=-1))
+    board_R, board_t = rig["board_R"], rig["board_t"]
     n_cam = len(rig["K"])
     intr = np.stack([rig["K"][:, 0, 0], rig["K"][:, 1, 1], rig["K"][:, 0, 2], rig["K"][:, 1, 2], *rig["dist"].T], axis=1)
     free = np.ones((n_cam, 9), dtype=bool)
     pose_free = np.ones((n_cam, 6), dtype=bool)
     pose_free[0] = False
-    problem = SparseProblem(BOARD.object_points()[p_i], np.tile(rig["corners"], (1, 8, 1, 1))[c_i, s_i, p_i] + 0.3,
+    problem = SparseProblem(BOARD.object_points()[p_i], rig["corners"][c_i, s_i, p_i] + 0.3,
                             (c_i, c_i, s_i), intr, np.c_[matrix_to_rotvec(rig["R"]), rig["t"]],
                             np.c_[matrix_to_rotvec(board_R), board_t], free, pose_free)
-    assert len(problem.uv) > 5 * CHUNK_ROWS
+    chunk = 1024
+    assert len(problem.uv) > 5 * chunk
     x, w = problem.pack(), np.linspace(0.5, 2.0, len(problem.uv))
     tracemalloc.start()
-    chunked = problem.normal_equations(x, w)
+    chunked = problem.normal_equations(x, w, chunk_rows=chunk)
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
     whole = problem.normal_equations(x, w, chunk_rows=0)
