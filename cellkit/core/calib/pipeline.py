@@ -155,7 +155,8 @@ def calibrate_rig(
         Its calibration's ``metrics["warnings"]`` names cameras whose focal length is poorly
         determined or whose views lack tilt diversity (`cellkit.core.calib.uncertainty`), whose lens
         model misfits the lens or folds inside the image (`cellkit.core.calib.lens_fit`), and says
-        when the bundle adjustment's robust pass did not converge (kind "not_converged").
+        when the bundle adjustment's robust pass or a pair's stereo fit did not converge (kind
+        "not_converged").
 
     Raises
     ------
@@ -216,7 +217,7 @@ def calibrate_rig(
     inliers = np.where(outliers[..., None], np.nan, residuals)
     cams = _cameras(obs, K, dist, R, t, intrinsics, inliers, std)
     spread = _tilt_spreads(obs, board, K, dist, outliers, held, models)
-    warnings = uncertainty_warnings(cams, spread)
+    warnings = uncertainty_warnings(cams, spread) + _stereo_warnings(rig, method)
     lens_metrics = lens_fit_metrics(obs, board, cams, intrinsics, residuals, outliers,
                                     result.closeup_residuals if method == "ba" else {})
     warnings += lens_warnings(cams, [lens_metrics["radial_residual_px"][n] for n in names],
@@ -246,6 +247,8 @@ def calibrate_rig(
     }
     if method == "ba":
         metrics["residual_sigma_px"] = result.sigma_px
+        metrics["noise_px"] = {n: {"sets": float(v[0]), "closeups": float(v[1])}
+                               for n, v in zip(names, result.noise_px)}
     if factory:
         metrics["factory_comparison"] = {
             n: compare_intrinsics(r, *factory[n]) for n, r in zip(names, intrinsics) if n in factory
@@ -258,12 +261,15 @@ def calibrate_rig(
 
 def _bundle_with_view_rejection(corners, board, K0, dist0, rig, closeups, ref, fix_intrinsics, fit_k3,
                                 sigma: float = 5.0, rounds: int = 2, models=None):
-    """Bundle adjustment, then drop whole views whose RMS is an outlier among all views and refine again.
+    """Bundle adjustment, then drop whole views whose RMS is an outlier among the camera's views and refine again.
 
     A view can be consistently off by a pixel (a small, oblique board that the detector places with a
     bias) without any single corner looking like an outlier to the robust loss; left in, such views pull
-    the principal points and with them the camera orientations. At most a fifth of a camera's views go
-    per round, so no camera is starved.
+    the principal points and with them the camera orientations. Each camera is judged against its own
+    views and noise (`BundleResult.noise_px` of its synchronised views): one threshold for all cameras
+    took 7 of 20 views from a camera with 1 px noise among 0.15 px ones. The spread assumed is at least
+    what the noise alone gives a view's RMS, sigma / sqrt(2 n) for n corners of per-coordinate noise
+    sigma. At most a fifth of a camera's views go per round, so no camera is starved.
     """
     from cellkit.core.calib.bundle import bundle_adjust
     from cellkit.core.calib.intrinsics import robust_threshold
@@ -276,9 +282,12 @@ def _bundle_with_view_rejection(corners, board, K0, dist0, rig, closeups, ref, f
         if round_ == rounds:
             break
         view_rms = per_set_rms(result.residuals)
-        limit = robust_threshold(view_rms[np.isfinite(view_rms)], sigma)
+        n_corners = np.isfinite(result.residuals).all(axis=-1).sum(axis=-1)
         drop = np.zeros(view_rms.shape, dtype=bool)
         for c in range(view_rms.shape[0]):
+            seen = n_corners[c] > 0
+            floor = result.noise_px[c, 0] / np.sqrt(2.0 * np.median(n_corners[c, seen])) if seen.any() else 0.0
+            limit = robust_threshold(view_rms[c], sigma, min_spread=floor)
             over = np.flatnonzero(np.nan_to_num(view_rms[c], nan=0.0) > limit)
             budget = int(np.isfinite(view_rms[c]).sum()) // 5
             drop[c, over[np.argsort(-view_rms[c, over])][:budget]] = True
@@ -306,6 +315,27 @@ def _tilt_spreads(obs, board, K, dist, outliers, held, models) -> list[float]:
         closeups = obs.closeups.get(name)
         views = kept if closeups is None or len(closeups) == 0 else np.concatenate([closeups, kept])
         out.append(tilt_spread_deg(estimate_board_poses(views, board, K[c], dist[c], models[c])[0]))
+    return out
+
+
+def _stereo_warnings(rig, method: str) -> list[dict]:
+    """A "not_converged" warning for every enabled pair whose stereo fit gave up (`PairPose.converged`).
+
+    Not an error: a stereo pose only starts the global refinement, whose own convergence is checked.
+    But its RMS is reported per pair, and a tree edge that gave up starts the refinement off.
+    """
+    tree = {frozenset(edge) for edge in rig.tree_names}
+    out = []
+    for edge in rig.graph.edges:
+        if edge.converged or not edge.pair.enabled:
+            continue
+        a, b = edge.pair.a, edge.pair.b
+        role = (f"its pose started the {'bundle adjustment' if method == 'ba' else 'particle swarm'} "
+                "(spanning-tree edge)" if frozenset((a, b)) in tree else "it is not on the spanning tree")
+        out.append({"camera": b, "kind": "not_converged", "message": (
+            f"cameras {a} and {b}: the stereo fit did not converge ({edge.message}); its pair RMS "
+            f"{edge.pair.rms_px:.3f} px is not a least-squares result and {role}; check the shared sets "
+            "of this pair or disable the edge")})
     return out
 
 

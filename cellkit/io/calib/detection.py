@@ -10,7 +10,7 @@ import math
 import multiprocessing
 import os
 from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
-from dataclasses import dataclass, field
+from dataclasses import replace
 from typing import Callable
 
 import cv2
@@ -21,59 +21,17 @@ from cellkit.core.calib.board_search import candidate_boxes, looks_like_board
 from cellkit.core.calib.detect import (CHEAP_PASSES, CLOSEUP_PASSES, THOROUGH_PASSES, Detection, detect_corners,
                                  diagnose_board)
 from cellkit.core.errors import BoardError, InputError
-from cellkit.core.calib.observations import Observations
-from cellkit.core.calib.sync import set_times, synchronise
+from cellkit.core.calib.sync import board_motion_px, board_speed, distinct_sets, moving_sets, set_times, synchronise
+from cellkit.io.calib.clocks import clock_offsets, estimate_offsets
+from cellkit.io.calib.session_detections import SessionDetections, build_observations, frame_corners
 from cellkit.io.calib.detection_cache import CACHE_NAME, DetectionCache, frame_key, summarize_detections, write_detections
-from cellkit.io.images import load_gray
+from cellkit.io.images import load_gray, load_gray_many
 from cellkit.io.paths import refuse_outside
 
 Progress = Callable[[int, int], None]
-__all__ = ["SessionDetections", "detect_session", "build_observations", "require_board_seen",
+__all__ = ["SessionDetections", "clock_offsets", "detect_session", "build_observations", "require_board_seen",
            "summarize_detections", "write_detections"]
 _INLINE_BELOW = 8  # so few captures are detected in this process: starting a pool costs more
-
-
-@dataclass(frozen=True)
-class SessionDetections:
-    """Detections of every capture of a session.
-
-    Parameters
-    ----------
-    board : Board
-    cameras : tuple of str
-    frames : dict of str -> tuple of Frame
-        The session's synchronisation captures per camera (the order of ``detections``).
-    detections : dict of str -> tuple of (Detection or None)
-        Per camera per frame; None where the image could not be read (see ``errors``).
-    errors : dict of (str, int) -> str
-        (camera, frame index) -> why the capture could not be read; the view is flagged, the run goes on.
-    closeups : dict of str -> tuple of (Detection or None)
-        Per camera, aligned with ``Session.closeups``.
-    closeup_errors : dict of (str, int) -> str
-    image_sizes : dict of str -> (int, int)
-        (width, height) per camera; absent for a camera none of whose images could be read.
-    sets : ndarray, shape (n_sets, n_cameras), int
-        Frame index of each camera in each synchronised set, -1 = no capture.
-    set_times_ms : ndarray, shape (n_sets,)
-    """
-
-    board: Board
-    cameras: tuple[str, ...]
-    frames: dict
-    detections: dict
-    errors: dict
-    closeups: dict
-    closeup_errors: dict
-    image_sizes: dict
-    sets: np.ndarray
-    set_times_ms: np.ndarray
-    closeup_frames: dict = field(default_factory=dict)
-
-    def n_found(self, camera: str) -> tuple[int, int]:
-        """(synchronised captures, close-ups) of ``camera`` in which the board was found."""
-        def count(items):
-            return sum(1 for d in items if d is not None and d.found)
-        return count(self.detections[camera]), count(self.closeups.get(camera, ()))
 
 
 def _cheap(gray: np.ndarray, board: Board) -> tuple[Detection, list | None]:
@@ -94,11 +52,10 @@ def _detect_batch(items: list, board: Board) -> list[tuple]:
     if multiprocessing.parent_process() is not None:
         cv2.setNumThreads(1)  # one process per core already; OpenCV's own threads would oversubscribe
     out = []
-    for frame, passes, boxes in items:
-        try:
-            gray = load_gray(frame)
-        except InputError as exc:
-            out.append((None, None, str(exc), None))
+    images = load_gray_many([frame for frame, _, _ in items])  # a video's frames decoded in order
+    for (frame, passes, boxes), gray in zip(items, images):
+        if isinstance(gray, InputError):
+            out.append((None, None, str(gray), None))
             continue
         size = (int(gray.shape[1]), int(gray.shape[0]))
         try:
@@ -148,7 +105,8 @@ def _run(items: list, board: Board, executor: Executor | None, progress: Progres
 
 
 def detect_session(session, board: Board, *, executor: Executor | None = None, progress: Progress | None = None,
-                   cache: bool = True) -> SessionDetections:
+                   cache: bool = True, clock_offsets_ms: dict | None = None,
+                   max_motion_px: float = 1.0, min_change_px: float = 10.0) -> SessionDetections:
     """Detect the board in every capture of a session.
 
     Parameters
@@ -178,9 +136,19 @@ def detect_session(session, board: Board, *, executor: Executor | None = None, p
     InputError
         A camera's images have different sizes (the message names the camera and files); the detections
         are cached before raising, so nothing computed is lost.
+    clock_offsets_ms : dict of str -> float or "estimate", optional
+        Per-camera clock offsets over those of ``cellkit.toml`` (`clock_offsets`); "estimate" ones
+        are found from the board's motion in the cheap pass (`estimate_offsets`).
+    max_motion_px : float
+        Sets where a camera's board moved more than this to a neighbouring frame captured within the
+        sync tolerance are marked ``moving`` (continuous video; stills have no such neighbours).
+    min_change_px : float
+        In sessions with videos, sets whose board moved less than this (mean corner displacement in
+        every camera) from all sets kept before them are marked ``redundant``.
     """
     board.require_unambiguous()
     cams = tuple(session.cameras)
+    offsets = clock_offsets(session, clock_offsets_ms)  # a bad offset is refused before any work
     views = [("frames", c, i, f) for c in cams for i, f in enumerate(session.frames[c])]
     views += [("closeups", c, i, f) for c in cams for i, f in enumerate(session.closeups.get(c, ()))]
     cache = cache and refuse_outside(session.state_dir / CACHE_NAME, session.root) is None
@@ -208,7 +176,15 @@ def detect_session(session, board: Board, *, executor: Executor | None = None, p
     done = total
 
     times = [np.array([f.time_ms for f in session.frames[c]], dtype=np.float64) for c in cams]
-    sets = synchronise(times, session.sync_tolerance_ms)
+    if not all(np.isfinite(list(offsets.values()))):  # "estimate": from the board's motion in the cheap pass
+        speeds = {}
+        for cam, t in zip(cams, times):
+            dets = [results[("frames", cam, i)][0] for i in range(len(t))]
+            corners = np.array([d.corners if d is not None and d.found else np.full((board.n_corners, 2), np.nan)
+                                for d in dets]).reshape(-1, board.n_corners, 2)
+            speeds[cam] = board_speed(corners, t, session.sync_tolerance_ms)
+        offsets = estimate_offsets(offsets, speeds, str(session.root / "cellkit.toml"))
+    sets = synchronise(times, session.sync_tolerance_ms, np.array([offsets[c] for c in cams]))
 
     def missed(kind, cam, i):
         det, _, error = results[(kind, cam, i)]
@@ -244,7 +220,14 @@ def detect_session(session, board: Board, *, executor: Executor | None = None, p
         if key is not None:
             store.put(key, *results[view])
     store.save()
-    return _assemble(session, board, cams, results, sets, times)
+    found = _assemble(session, board, cams, results, sets, times)
+    motion = [board_motion_px(frame_corners(found, cam), t, session.sync_tolerance_ms) for cam, t in zip(cams, times)]
+    moving = moving_sets(sets, motion, max_motion_px)
+    redundant = np.zeros(len(sets), dtype=bool)
+    if any(f.video_index is not None for cam in cams for f in session.frames[cam]):
+        corners = build_observations(replace(found, moving=moving), keep_all=False).corners
+        redundant = ~distinct_sets(corners, min_change_px) & ~moving & np.isfinite(corners).all(axis=(-1, -2)).any(axis=0)
+    return replace(found, moving=moving, redundant=redundant, clock_offsets_ms=offsets)
 
 
 def _assemble(session, board, cams, results, sets, times) -> SessionDetections:
@@ -271,42 +254,6 @@ def _assemble(session, board, cams, results, sets, times) -> SessionDetections:
             sizes[cam] = next(iter(seen_sizes))
     return SessionDetections(board, cams, dict(session.frames), detections, errors, closeups, closeup_errors,
                              sizes, sets, set_times(sets, times), dict(session.closeups))
-
-
-def build_observations(detections: SessionDetections, sets: np.ndarray | None = None) -> Observations:
-    """The corner array every calibration step works on.
-
-    Parameters
-    ----------
-    detections : SessionDetections
-    sets : ndarray, shape (n_sets, n_cameras), int, optional
-        Synchronised sets (frame index per camera, -1 = none); default ``detections.sets``.
-
-    Returns
-    -------
-    Observations
-        corners (n_cameras, n_sets, n_points, 2) with NaN where unseen or unreadable, the mean capture time
-        of each set, and per-camera close-ups (n_views, n_points, 2) aligned with the session's close-ups
-        (NaN rows where the board was not found).
-    """
-    sets = np.asarray(detections.sets if sets is None else sets)
-    cams = detections.cameras
-    n_points = detections.board.n_corners
-    corners = np.full((len(cams), len(sets), n_points, 2), np.nan)
-    for c, cam in enumerate(cams):
-        for s, i in enumerate(sets[:, c]):
-            det = detections.detections[cam][i] if i >= 0 else None
-            if det is not None and det.found:
-                corners[c, s] = det.corners
-    times = [np.array([f.time_ms for f in detections.frames[c]], dtype=np.float64) for c in cams]
-    closeups = {}
-    for cam in cams:
-        views = detections.closeups.get(cam, ())
-        if views:
-            closeups[cam] = np.stack([d.corners if d is not None and d.found else np.full((n_points, 2), np.nan)
-                                      for d in views])
-    sizes = tuple(tuple(detections.image_sizes.get(cam, (0, 0))) for cam in cams)
-    return Observations(cams, sizes, corners, set_times(sets, times), closeups)
 
 
 def require_board_seen(detections: SessionDetections, board: Board | None = None) -> None:
