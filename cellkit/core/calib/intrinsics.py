@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from cellkit.core.calib.board import Board
+from cellkit.core.calib.board import Board, usable_corners
 from cellkit.core.errors import CalibrationError
 
 K3_MIN_VIEWS = 15
@@ -108,7 +108,7 @@ def estimate_board_poses(
     obj = board.object_points()
     K = np.asarray(K, dtype=np.float64)
     dist = np.asarray(dist, dtype=np.float64)
-    for v in np.flatnonzero(usable_views(views)):
+    for v in np.flatnonzero(usable_views(views) & usable_corners(views, board)):
         ok_pts = np.isfinite(views[v]).all(axis=-1)
         o, p = obj[ok_pts], views[v][ok_pts]
         ok, rvec, tvec = cv2.solvePnP(o, p, K, dist, flags=cv2.SOLVEPNP_IPPE)
@@ -178,7 +178,7 @@ def calibrate_intrinsics(
         )
     if fix_intrinsics and K0 is None:
         raise CalibrationError("fixed intrinsics need factory values (K0)")
-    available = usable_views(views)
+    available = usable_views(views) & usable_corners(views, board)  # collinear subsets fix no pose
     n_avail = int(available.sum())
     if n_avail < min_views:
         raise CalibrationError(f"only {n_avail} usable views (need {min_views})")

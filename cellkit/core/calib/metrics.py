@@ -5,7 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from cellkit.core.calib.board import Board
+from cellkit.core.calib.board import Board, usable_corners
 from cellkit.core.calib.calibration import CameraModel
 from cellkit.core.geometry import invert, rotvec_to_matrix
 
@@ -43,8 +43,12 @@ def per_set_rms(residuals: np.ndarray) -> np.ndarray:
 
 
 def board_pose_in_camera(corners: np.ndarray, board: Board, camera: CameraModel) -> tuple[np.ndarray, np.ndarray] | None:
-    """Board -> camera pose from one view by PnP, or None when it fails. corners: (P, 2) px."""
-    ok, rvec, tvec = cv2.solvePnP(board.object_points(), corners.reshape(-1, 1, 2), camera.K, camera.dist,
+    """Board -> camera pose from one view by PnP, or None when it fails or its corners cannot fix a pose
+    (fewer than 4, or collinear). corners: (P, 2) px, NaN = unseen (a partial view uses the rest)."""
+    seen = np.isfinite(corners).all(axis=-1)
+    if not usable_corners(corners, board):
+        return None
+    ok, rvec, tvec = cv2.solvePnP(board.object_points()[seen], corners[seen].reshape(-1, 1, 2), camera.K, camera.dist,
                                   flags=cv2.SOLVEPNP_ITERATIVE)
     if not ok:
         return None
@@ -54,7 +58,7 @@ def board_pose_in_camera(corners: np.ndarray, board: Board, camera: CameraModel)
 def cross_camera_mse(corners_a: np.ndarray, corners_b: np.ndarray, board: Board, cam_a: CameraModel, cam_b: CameraModel) -> float:
     """The seed's cross-camera MSE (Table 5.1), px^2.
 
-    For every set both cameras saw, the board pose is estimated from camera ``a`` alone (PnP), its
+    For every set both cameras saw (each with any subset of the corners), the board pose is estimated from camera ``a`` alone (PnP), its
     corners are carried through the rig's extrinsics into camera ``b`` and compared with ``b``'s
     detections: it measures how well the two cameras agree, not how well each fits on its own.
 
@@ -67,9 +71,9 @@ def cross_camera_mse(corners_a: np.ndarray, corners_b: np.ndarray, board: Board,
     Returns
     -------
     float
-        Mean squared distance over all corners of all shared sets; NaN when they share none.
+        Mean squared distance over the corners ``b`` saw in all shared sets; NaN when they share none.
     """
-    shared = np.isfinite(corners_a).all(axis=(1, 2)) & np.isfinite(corners_b).all(axis=(1, 2))
+    shared = usable_corners(corners_a, board) & np.isfinite(corners_b).all(axis=-1).any(axis=-1)
     errors = []
     R_wa, t_wa = invert(cam_a.R, cam_a.t)  # camera a -> world
     for s in np.flatnonzero(shared):
@@ -78,7 +82,8 @@ def cross_camera_mse(corners_a: np.ndarray, corners_b: np.ndarray, board: Board,
             continue
         R_ab, t_ab = pose
         world = (board.object_points() @ R_ab.T + t_ab) @ R_wa.T + t_wa
-        errors.append(np.sum((cam_b.project(world) - corners_b[s]) ** 2, axis=1))
+        seen_b = np.isfinite(corners_b[s]).all(axis=1)
+        errors.append(np.sum((cam_b.project(world[seen_b]) - corners_b[s][seen_b]) ** 2, axis=1))
     return float(np.mean(np.concatenate(errors))) if errors else float("nan")
 
 

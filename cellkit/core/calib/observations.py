@@ -7,6 +7,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 
+MIN_SEEN_CORNERS = 4  # fewest corners that fix a board pose (PnP)
+
+
 @dataclass(frozen=True)
 class Observations:
     """Detected board corners of every camera in every synchronised set.
@@ -18,8 +21,8 @@ class Observations:
     image_sizes : tuple of (int, int)
         (width, height) per camera.
     corners : ndarray, shape (n_cameras, n_sets, n_points, 2), float64
-        Pixel (x, y) of each board corner in board order; NaN where the camera did not see the board.
-        A view is either complete (all points finite) or absent.
+        Pixel (x, y) of each board corner in board order; NaN where the camera did not see that corner.
+        A view may hold any subset of the corners (ChArUco boards, corners dropped by hand).
     set_times_ms : ndarray, shape (n_sets,)
         Capture time of each synchronised set (the mean over its cameras), ms.
     closeups : dict of str -> ndarray, shape (n_views, n_points, 2)
@@ -41,7 +44,13 @@ class Observations:
 
     @property
     def seen(self) -> np.ndarray:
-        """Boolean (n_cameras, n_sets): the camera saw the whole board in that set."""
+        """Boolean (n_cameras, n_sets): the camera has a view of the board in that set (at least
+        `MIN_SEEN_CORNERS` corners; the calibration drops views with fewer than 6 before it starts)."""
+        return np.isfinite(self.corners).all(axis=-1).sum(axis=-1) >= MIN_SEEN_CORNERS
+
+    @property
+    def complete(self) -> np.ndarray:
+        """Boolean (n_cameras, n_sets): the camera saw every corner of the board in that set."""
         return np.isfinite(self.corners).all(axis=(-1, -2))
 
     @property

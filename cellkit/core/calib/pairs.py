@@ -37,7 +37,7 @@ class PairGraph:
     ----------
     cameras : tuple of str
     shared : ndarray, shape (C, C), int
-        Sets in which both cameras saw the whole board (diagonal: sets each camera saw).
+        Sets in which both cameras saw the board, whole or in part (diagonal: sets each camera saw).
     edges : tuple of PairPose
         One per pair with at least ``min_shared`` shared sets, ``a`` before ``b`` in camera order;
         disabled edges are estimated too (for display) and marked ``enabled=False``.
@@ -104,7 +104,8 @@ def shared_views(seen: np.ndarray) -> np.ndarray:
     Parameters
     ----------
     seen : ndarray, shape (C, S), bool
-        Camera c saw the whole board in set s.
+        Camera c has a view of the board in set s, whole or partial (`Observations.seen`: at least 4
+        corners); a partial view counts as much as a whole one.
 
     Returns
     -------
@@ -302,7 +303,7 @@ def initial_rig(
     seen = observations.seen
     blind = [n for n, s in zip(names, seen) if not s.any()]
     if blind:
-        raise CalibrationError(f"camera {', '.join(repr(n) for n in blind)} never saw the whole board in a synchronised set")
+        raise CalibrationError(f"camera {', '.join(repr(n) for n in blind)} never saw the board in a synchronised set")
     graph = pair_graph(observations, board, intrinsics, disabled_pairs, min_shared)
     tree = spanning_tree(graph, reference)
     R, t = chain_poses(tree, graph.pair_poses(), reference, names)
@@ -314,12 +315,11 @@ def _board_world_poses(observations, board, intrinsics, R, t):
     corners = observations.corners
     n_sets = corners.shape[1]
     x, y = corners[..., 0], corners[..., 1]
-    # board area in px^2 per view (shoelace over the outer corners), NaN when unseen
-    c, r = board.cols, board.rows
-    ring = [0, c - 1, c * r - 1, c * (r - 1)]
-    area = 0.5 * np.abs(sum(x[..., ring[k]] * y[..., ring[(k + 1) % 4]] - x[..., ring[(k + 1) % 4]] * y[..., ring[k]]
-                            for k in range(4)))
-    area = np.where(observations.seen, area, -1.0)
+    # board size in px^2 per view: the bounding box of the corners it saw (partial views too)
+    with np.errstate(invalid="ignore"):
+        area = (np.nanmax(np.where(np.isfinite(x), x, -np.inf), axis=-1) - np.nanmin(np.where(np.isfinite(x), x, np.inf), axis=-1)) \
+            * (np.nanmax(np.where(np.isfinite(y), y, -np.inf), axis=-1) - np.nanmin(np.where(np.isfinite(y), y, np.inf), axis=-1))
+    area = np.where(observations.seen & np.isfinite(area), area, -1.0)
     best = np.argmax(area, axis=0)
     board_R = np.full((n_sets, 3, 3), np.nan)
     board_t = np.full((n_sets, 3), np.nan)

@@ -89,7 +89,8 @@ def estimate_pair(
     Ka, da, Kb, db = intrinsics_a.K, intrinsics_a.dist, intrinsics_b.K, intrinsics_b.dist
     Ra, ta = poses_a if poses_a is not None else estimate_board_poses(corners_a, board, Ka, da)[:2]
     Rb, tb = poses_b if poses_b is not None else estimate_board_poses(corners_b, board, Kb, db)[:2]
-    both = np.isfinite(corners_a).all(axis=(1, 2)) & np.isfinite(corners_b).all(axis=(1, 2))
+    # shared sets: both cameras hold a view, whole or partial (the fit below uses the corners each saw)
+    both = _has_view(corners_a) & _has_view(corners_b)
     n_shared = int(both.sum())
     idx = np.flatnonzero(both & np.isfinite(Ra).all(axis=(1, 2)) & np.isfinite(Rb).all(axis=(1, 2)))
     if idx.size < 2:
@@ -202,15 +203,15 @@ def fit_board_poses(
     board_R : ndarray, shape (S, 3, 3)
     board_t : ndarray, shape (S, 3), mm
     """
-    seen = np.isfinite(corners).all(axis=(-1, -2)) & np.isfinite(board_t).all(axis=-1)[None]
-    set_i, cam_i = np.nonzero(seen.T)  # set-major, so each set's rows are contiguous
-    n_pts = board.n_corners
-    cam_i, set_i = np.repeat(cam_i, n_pts), np.repeat(set_i, n_pts)
-    points = np.tile(board.object_points(), (int(seen.sum()), 1))
-    obs = np.transpose(corners, (1, 0, 2, 3))[seen.T].reshape(-1, 2)
+    # every corner seen in a view with enough corners, of a set with a start pose (partial views too)
+    seen = (np.isfinite(corners).all(axis=-1) & (np.isfinite(corners).all(axis=-1).sum(axis=-1) >= 4)[..., None]
+            & np.isfinite(board_t).all(axis=-1)[None, :, None])
+    set_i, cam_i, pt_i = np.nonzero(np.transpose(seen, (1, 0, 2)))  # set-major: each set's rows are contiguous
+    points = board.object_points()[pt_i]
+    obs = corners[cam_i, set_i, pt_i]
     intr = intrinsics_vector(K, dist)
     cam_rv = matrix_to_rotvec(R)
-    sets = np.flatnonzero(seen.any(axis=0))
+    sets = np.flatnonzero(seen.any(axis=(0, 2)))
     rv = np.zeros((len(board_t), 3))
     tv = np.zeros((len(board_t), 3))
     rv[sets], tv[sets] = matrix_to_rotvec(board_R[sets]), board_t[sets]
@@ -247,6 +248,11 @@ def fit_board_poses(
     return out_R, out_t
 
 
+def _has_view(corners: np.ndarray) -> np.ndarray:
+    """(S,) bool: at least 4 finite corners in each (S, P, 2) view."""
+    return np.isfinite(corners).all(axis=-1).sum(axis=-1) >= 4
+
+
 def _cost(obj, obs, intr, params, n_sets, jacobian=False):
     rv, t, board_rv, board_t = params
     n_pts = len(obj)
@@ -257,19 +263,21 @@ def _cost(obj, obs, intr, params, n_sets, jacobian=False):
     cam_t = np.stack([np.zeros(3), t])
     out = project_observations(points, intr, cam_rv, cam_t, board_rv, board_t, (cam, cam, board_i), jacobian)
     uv = out[0] if jacobian else out
-    res = uv - obs
+    seen = np.isfinite(obs).all(axis=1)  # corners a partial view did not see weigh nothing
+    res = np.where(seen[:, None], uv - np.nan_to_num(obs), 0.0)
     z = np.sum(res**2, axis=1) / F_SCALE_PX**2
     cost = float(np.sum(2.0 * (np.sqrt(1.0 + z) - 1.0)))
     if not jacobian:
-        return cost, res
+        return cost, np.where(seen[:, None], res, np.nan)
     d_cam = out[2] * (cam == 1)[:, None, None]  # camera a is the frame origin: no pose of its own
-    return cost, res, 1.0 / np.sqrt(1.0 + z), d_cam, out[3]
+    return cost, res, seen / np.sqrt(1.0 + z), d_cam, out[3]
 
 
 def _set_rms(obj, pa, pb, intr, rv, t, board_rv, board_t):
     obs = np.concatenate([pa.reshape(-1, 2), pb.reshape(-1, 2)])
     res = _cost(obj, obs, intr, (rv, t, board_rv, board_t), len(pa))[1]
-    return np.sqrt(np.mean(np.sum(res**2, axis=1).reshape(2, len(pa), -1), axis=(0, 2)))
+    return np.sqrt(np.nanmean(np.sum(res**2, axis=1).reshape(2, len(pa), -1).transpose(1, 0, 2).reshape(len(pa), -1),
+                              axis=1))
 
 
 def _robust_mean_pose(R_rel, t_rel):

@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 
 from cellkit.core.calib.board import Board
+from cellkit.core.calib.charuco import detect_charuco, diagnose_charuco
 from cellkit.core.calib.board_search import candidate_boxes, looks_like_board
 from cellkit.core.calib.detect import (CHEAP_PASSES, CLOSEUP_PASSES, THOROUGH_PASSES, Detection, detect_corners,
                                  diagnose_board)
@@ -77,7 +78,12 @@ class SessionDetections:
 
 
 def _cheap(gray: np.ndarray, board: Board) -> tuple[Detection, list | None]:
-    """The cheap cascade, also returning the ROI candidates it computed (None when it did not need them)."""
+    """The cheap cascade, also returning the ROI candidates it computed (None when it did not need them).
+
+    A ChArUco board runs its whole cascade here (`cellkit.core.calib.charuco`): it has no costly misses to defer.
+    """
+    if board.is_charuco:
+        return detect_charuco(gray, board), None
     det = detect_corners(gray, board, passes=CHEAP_PASSES[:1])  # the pyramid pass needs no candidates
     if det.found:
         return det, None
@@ -328,13 +334,15 @@ def require_board_seen(detections: SessionDetections, board: Board | None = None
         hint = None
         for frame in readable[:: max(len(readable) // 3, 1)][:3]:  # a few images spread over the capture
             try:
-                hint = diagnose_board(load_gray(frame), board)
+                gray = load_gray(frame)
+                hint = diagnose_charuco(gray, board) if board.is_charuco else diagnose_board(gray, board)
             except InputError:
                 continue
             if hint:
                 break
         where = frames[0].path.parent if frames else "(no images)"
-        problems.append(f"camera {cam}: the {board.cols} x {board.rows} board was never found in its "
+        what = board.describe() if board.is_charuco else f"{board.cols} x {board.rows}"
+        problems.append(f"camera {cam}: the {what} board was never found in its "
                         f"{len(frames)} images ({where})" + (f"; {hint}" if hint else ""))
     if problems:
         raise BoardError("; ".join(problems))

@@ -24,7 +24,8 @@ def frame_key(frame, board: Board) -> str | None:
         st = os.stat(frame.path)
     except OSError:
         return None
-    return (f"{board.cols}x{board.rows}|{Path(frame.path).resolve()}|{frame.video_index}|"
+    spec = f"{board.cols}x{board.rows}" if not board.is_charuco else board.describe()
+    return (f"{spec}|{Path(frame.path).resolve()}|{frame.video_index}|"
             f"{st.st_size}|{st.st_mtime_ns}")
 
 
@@ -47,7 +48,7 @@ def _decode(entry: dict, n_points: int) -> tuple:
     quality = entry.get("quality")
     if corners is not None:
         corners = np.asarray(corners, dtype=np.float64)
-        if corners.shape != (n_points, 2) or not np.isfinite(corners).all() or quality is None:
+        if corners.shape != (n_points, 2) or not np.isfinite(corners).any() or quality is None:
             raise ValueError("bad corners")
         q = dict(quality)
         q["coverage_cell"] = tuple(int(v) for v in q["coverage_cell"])

@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 
 from cellkit.core.calib.board import Board
-from cellkit.core.errors import InputError
+from cellkit.core.errors import BoardError, InputError
 from cellkit.io.images import IMAGE_SUFFIXES, VIDEO_SUFFIXES
 from cellkit.io.paths import refuse_outside
 
@@ -112,13 +112,32 @@ def read_config(root: Path, warnings: list[str] | None = None) -> dict:
 
 
 def _board_from(config: dict, path: Path) -> Board | None:
+    """``[board]``: ``type = "checkerboard"`` (default; cols, rows = inner corners, square_mm) or
+    ``type = "charuco"`` (columns, rows = squares, square_mm, marker_mm or marker_ratio, dictionary,
+    legacy_pattern, inverted)."""
     spec = config.get("board")
     if not spec:
         return None
+    kind = spec.get("type", "checkerboard")
     try:
+        if kind == "charuco":
+            ratio = spec.get("marker_ratio")
+            marker = spec.get("marker_mm")
+            return Board.charuco(int(spec["columns"]), int(spec["rows"]), float(spec["square_mm"]),
+                                 marker_mm=None if marker is None else float(marker),
+                                 marker_ratio=None if ratio is None else float(ratio),
+                                 dictionary=str(spec.get("dictionary", "DICT_4X4_50")),
+                                 legacy_pattern=bool(spec.get("legacy_pattern", False)),
+                                 inverted=bool(spec.get("inverted", False)))
+        if kind != "checkerboard":
+            raise InputError(f"{path}: [board] type must be \"checkerboard\" or \"charuco\", got {kind!r}")
         return Board(int(spec["cols"]), int(spec["rows"]), float(spec["square_mm"]))
+    except BoardError as exc:
+        raise InputError(f"{path}: [board] {exc}") from None
     except (KeyError, TypeError, ValueError) as exc:
-        raise InputError(f"{path}: [board] needs integer cols, rows and a number square_mm ({exc})") from None
+        need = ("integer columns, rows (squares) and a number square_mm" if kind == "charuco"
+                else "integer cols, rows and a number square_mm")
+        raise InputError(f"{path}: [board] needs {need} ({exc})") from None
 
 
 def _factory_from(config: dict, path: Path) -> dict:
@@ -188,7 +207,34 @@ def _image_frames(camera: str, folder: Path, root: Path, warnings: list[str]) ->
     return tuple(sorted(frames, key=lambda f: f.time_ms))
 
 
-def _video_frames(camera: str, path: Path) -> tuple[Frame, ...]:
+VIDEO_TIMES_NAME = "timestamps.csv"
+
+
+def _video_times(root: Path, warnings: list[str]) -> dict[str, dict[int, float]]:
+    """Per-frame capture times of the videos from ``SESSION/timestamps.csv`` (columns camera,frame,time_ms;
+    frame = index in the camera's video), {camera: {frame: time_ms}}; empty when there is no such file."""
+    path = root / VIDEO_TIMES_NAME
+    problem = refuse_outside(path, root)
+    if problem:
+        warnings.append(problem)
+        return {}
+    if not path.is_file():
+        return {}
+    times: dict[str, dict[int, float]] = {}
+    with path.open(newline="") as handle:
+        for line, row in enumerate(csv.DictReader(handle), start=2):
+            try:
+                time_ms = float(row["time_ms"])
+                times.setdefault(str(row["camera"]), {})[int(row["frame"])] = time_ms
+            except (KeyError, TypeError, ValueError):
+                raise InputError(f"{path}: line {line}: needs columns camera,frame,time_ms with an integer frame "
+                                 "and a numeric time") from None
+            if not math.isfinite(time_ms):
+                raise InputError(f"{path}: line {line}: time_ms is not a finite number")
+    return times
+
+
+def _video_frames(camera: str, path: Path, times: dict[int, float] | None = None) -> tuple[Frame, ...]:
     capture = cv2.VideoCapture(str(path))
     try:
         if not capture.isOpened():
@@ -199,7 +245,14 @@ def _video_frames(camera: str, path: Path) -> tuple[Frame, ...]:
         capture.release()
     if count <= 0:
         raise InputError(f"{path}: the video of camera '{camera}' has no frames")
-    # Videos are synchronised by frame index: time = index * period.
+    if times:
+        # per-frame times from timestamps.csv: webcams drift and drop frames, a constant rate does not hold
+        beyond = sorted(i for i in times if not 0 <= i < count)
+        if beyond:
+            raise InputError(f"{path.parent / VIDEO_TIMES_NAME}: camera '{camera}' lists frames {beyond[:5]} but "
+                             f"its video {path.name} has {count} frames")
+        return tuple(sorted((Frame(camera, t, path, i) for i, t in times.items()), key=lambda f: f.time_ms))
+    # Without timestamps.csv videos are synchronised by frame index: time = index * period.
     period = 1000.0 / fps if math.isfinite(fps) and fps > 0 else 1000.0 / 30.0
     return tuple(Frame(camera, i * period, path, i) for i in range(count))
 
@@ -258,6 +311,7 @@ def read_session(root: str | Path) -> Session:
         raise InputError(f"{root}: no camera folders with images and no videos found"
                          + "".join(f"; {why}" for why in refused.values()))
     frames = {}
+    video_times = _video_times(root, warnings)
     for name in names:
         source = discovered.get(name)
         if source is None:
@@ -267,7 +321,7 @@ def read_session(root: str | Path) -> Session:
             if folder.is_dir():
                 raise InputError(f"{folder}: camera folder '{name}' holds no images")
             raise InputError(f"{config_path}: camera '{name}' is listed but {folder} does not exist")
-        frames[name] = (_video_frames(name, source) if source.is_file()
+        frames[name] = (_video_frames(name, source, video_times.get(name)) if source.is_file()
                         else _image_frames(name, source, root, warnings))
     for path in sorted(root.iterdir()):
         if (path.is_dir() and path.name not in discovered and path.name not in names and path.name not in refused

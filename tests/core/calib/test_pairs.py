@@ -188,7 +188,7 @@ def test_blind_camera_and_unknown_names_are_clear_errors(ring):
     corners = obs.corners.copy()
     corners[4] = np.nan
     blind = Observations(obs.cameras, obs.image_sizes, corners, obs.set_times_ms)
-    with pytest.raises(CalibrationError, match="'cam5' never saw the whole board"):
+    with pytest.raises(CalibrationError, match="'cam5' never saw the board"):
         initial_rig(blind, BOARD, intrinsics, "cam1")
     with pytest.raises(CalibrationError, match="reference camera 'cam9'"):
         initial_rig(obs, BOARD, intrinsics, "cam9")
