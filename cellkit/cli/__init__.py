@@ -20,6 +20,8 @@ COMMAND_MODULES = {
     "views": "cellkit.cli.pose",
     "lift": "cellkit.cli.pose",
     "serve": "cellkit.cli.serve",
+    "import": "cellkit.cli.caliscope",
+    "evaluate": "cellkit.cli.caliscope",
 }
 
 

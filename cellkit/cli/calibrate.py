@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -14,7 +15,7 @@ from cellkit.cli._progress import ProgressBar, StageBar, add_executor_options, e
 from cellkit.core.calib.board import Board
 from cellkit.core.errors import CalibrationError, InputError
 
-EXPORT_FORMATS = ("opencv", "pose2sim", "ros", "kalibr")
+EXPORT_FORMATS = ("opencv", "pose2sim", "ros", "kalibr", "caliscope")
 SAMPLE_ROOT = Path(__file__).resolve().parents[2] / "sample_data"
 DEMO_SETS, DEMO_CLOSEUPS = 60, 16  # the rendered sample: ~460 images, ~2 minutes on two cores
 
@@ -28,7 +29,8 @@ def _board(args, session) -> Board:
     if session.board is None:
         raise InputError(f"{session.root / 'cellkit.toml'}: no [board] given; pass --board COLSxROWS --square MM")
     if args.square is not None:
-        return Board(session.board.cols, session.board.rows, args.square)
+        return dataclasses.replace(session.board, square_mm=args.square, marker_mm=None if session.board.marker_mm is None
+                                   else session.board.marker_mm * args.square / session.board.square_mm)
     return session.board
 
 

@@ -18,11 +18,13 @@ import tomli_w
 from cellkit.core.calib.calibration import Calibration, CameraModel
 from cellkit.core.errors import CalibrationError, CellkitError, InputError
 from cellkit.core.geometry import matrix_to_rotvec
+from cellkit.io.calib.caliscope import write_camera_array
 from cellkit.io.calibration_file import calibration_from_dict, calibration_to_dict
 from cellkit.io.writing import replacing
 
-FORMATS = ("opencv", "pose2sim", "ros", "kalibr")
-_DEFAULT_FILE = {"opencv": "calibration.yaml", "pose2sim": "Calib.toml", "kalibr": "camchain.yaml"}
+FORMATS = ("opencv", "pose2sim", "ros", "kalibr", "caliscope")
+_DEFAULT_FILE = {"opencv": "calibration.yaml", "pose2sim": "Calib.toml", "kalibr": "camchain.yaml",
+                 "caliscope": "camera_array.toml"}
 
 
 def export_calibration(calibration: Calibration, fmt: str, out_path: str | os.PathLike) -> list[Path]:
@@ -46,6 +48,7 @@ def export_calibration(calibration: Calibration, fmt: str, out_path: str | os.Pa
         - ``kalibr``: ``camchain.yaml``: cam0..camN pinhole/radtan with ``T_cn_cnm1`` (pose of camera n
           relative to camera n-1, 4x4, METRES; absent for cam0) and ``rostopic /<name>/image_raw``.
           radtan has no k3: a non-zero k3 is dropped and noted in a comment in the file.
+        - ``caliscope``: caliscope's ``camera_array.toml`` (`cellkit.io.calib.caliscope.write_camera_array`).
     out_path : str or path-like
         The file to write (for ``ros``: the folder). For the single-file formats an existing folder gets
         ``calibration.yaml``, ``Calib.toml`` or ``camchain.yaml`` inside it.
@@ -73,7 +76,8 @@ def export_calibration(calibration: Calibration, fmt: str, out_path: str | os.Pa
         return write_ros_camera_info(calibration, out_path)
     if out_path.is_dir():
         out_path = out_path / _DEFAULT_FILE[fmt]
-    writer = {"opencv": write_opencv_yaml, "pose2sim": write_pose2sim_toml, "kalibr": write_kalibr_camchain}[fmt]
+    writer = {"opencv": write_opencv_yaml, "pose2sim": write_pose2sim_toml, "kalibr": write_kalibr_camchain,
+              "caliscope": write_camera_array}[fmt]
     return [writer(calibration, out_path)]
 
 

@@ -14,6 +14,7 @@ from cellkit.core.calib.intrinsics import (IntrinsicsResult, calibrate_intrinsic
                                            estimate_board_poses)
 from cellkit.core.calib.metrics import cross_camera_mse, per_camera_rms, per_set_rms, rms
 from cellkit.core.calib.observations import Observations
+from cellkit.core.calib.rigidity import board_rigidity
 from cellkit.core.calib.uncertainty import tilt_spread_deg, uncertainty_warnings
 
 METHODS = ("ba", "pso")
@@ -215,6 +216,8 @@ def calibrate_rig(
         "rejected_views": [{"camera": names[c], "set": int(k), "rms_px": float(v)} for c, k, v in rejected],
         "tilt_spread_deg": {n: v for n, v in zip(names, spread)},
         "warnings": warnings,
+        # caliscope's score: corners triangulated from every camera that saw them against the board's shape
+        "board_rigidity": board_rigidity(corners, board, cams).summary(),
     }
     if method == "ba":
         metrics["residual_sigma_px"] = result.sigma_px

@@ -26,12 +26,13 @@ def format_report(calibration: Calibration) -> str:
     """
     m = calibration.metrics
     b = calibration.board
-    board = f"board {b.cols} x {b.rows} inner corners, {b.square_mm:g} mm squares" if b else "no board"
+    board = ("board " + b.describe() if b.is_charuco else f"board {b.cols} x {b.rows} inner corners, {b.square_mm:g} mm squares") if b else "no board"
     out = [
         f"cellkit calibration: {len(calibration.cameras)} cameras, {board}, "
         f"method {m.get('method', '?')}, reference {calibration.reference}",
         f"overall reprojection RMS {finite_or_nan(m.get('rms_px')):.3f} px",
     ]
+    out += rigidity_lines(m)
     # First, where nobody scrolls past them: a low RMS does not make a well-determined camera.
     out += [f"WARNING: {w}" for w in calibration.warnings]
     out += ["", "cameras (camera centre in the world frame, mm)"]
@@ -59,6 +60,24 @@ def format_report(calibration: Calibration) -> str:
                                   else "?" for k in ("fx", "fy", "cx", "cy")])
         out += _table(["camera", "fx", "fy", "cx", "cy"], rows)
     return "\n".join(out)
+
+
+def rigidity_lines(metrics: dict) -> list[str]:
+    """Board rigidity (`cellkit.core.calib.rigidity`) and the held-out scores of ``metrics``, when present."""
+    out = []
+    r = metrics.get("board_rigidity")
+    if r:
+        out.append(f"board rigidity (corner distances, {r['n_pairs']} pairs in {r['n_sets']} sets): RMSE "
+                   f"{finite_or_nan(r['rmse_mm']):.3f} mm, median {finite_or_nan(r['median_mm']):.3f} mm, "
+                   f"bias {finite_or_nan(r['bias_mm']):+.3f} mm")
+    held = metrics.get("held_out")
+    if held:
+        r = held["rigidity"]
+        out.append(f"held-out sets ({held['n_sets']}, seed {held.get('seed', '?')}): reprojection RMS "
+                   f"{finite_or_nan(held['rms_px']):.3f} px, rigidity RMSE {finite_or_nan(r['rmse_mm']):.3f} mm, "
+                   f"bias {finite_or_nan(r['bias_mm']):+.3f} mm; per camera " + ", ".join(
+                       f"{n} {finite_or_nan(v):.3f} px" for n, v in held["per_camera_rms_px"].items()))
+    return out
 
 
 def _uncertainty(calibration: Calibration) -> list[str]:
