@@ -15,8 +15,9 @@ says they must be):
     both see it; corner ids then name the same physical corners from either side).  An ordinary marker
     does not decode mirrored, so this pass cannot find a front side twice.
 ``charuco_upscaled``
-    Contrast-limited histogram equalisation and a 2x upscale, spec polarity, both sides: boards whose
-    marker cells are 3-4 px wide or blurred.
+    A 2x upscale (bicubic), then the same after contrast-limited histogram equalisation, spec polarity,
+    both sides: boards whose marker cells are 3-4 px wide or blurred (the corner refinement window and
+    the marker contour filters have more pixels to work with).
 
 A pass is accepted with at least `MIN_CORNERS` corners that are not all on one line. Rotation needs no
 pass of its own: markers decode in any orientation (the rotated cameras of the caliscope session).
@@ -66,8 +67,9 @@ def _views(gray: np.ndarray, board: Board, name: str):
     if name == "charuco_back":
         return [(cv2.flip(spec, 1), True, 1.0), (cv2.flip(other, 1), True, 1.0)]
     if name == "charuco_upscaled":
-        big = cv2.resize(_CLAHE.apply(spec), None, fx=2.0, fy=2.0, interpolation=cv2.INTER_CUBIC)
-        return [(big, False, 2.0), (cv2.flip(big, 1), True, 2.0)]
+        big = cv2.resize(spec, None, fx=2.0, fy=2.0, interpolation=cv2.INTER_CUBIC)
+        flat = cv2.resize(_CLAHE.apply(spec), None, fx=2.0, fy=2.0, interpolation=cv2.INTER_CUBIC)
+        return [(big, False, 2.0), (flat, False, 2.0), (cv2.flip(big, 1), True, 2.0), (cv2.flip(flat, 1), True, 2.0)]
     raise ValueError(f"unknown ChArUco pass {name!r} (passes: {', '.join(CHARUCO_PASSES)})")
 
 

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cellkit.core.calib.board import Board
+from cellkit.core.calib.board import Board, usable_corners
 from cellkit.core.calib.calibration import Calibration, CameraModel, PairResult
 from cellkit.core.errors import CalibrationError
 from cellkit.core.calib.intrinsics import (IntrinsicsResult, calibrate_intrinsics, compare_intrinsics,
@@ -66,13 +66,13 @@ class CalibrationRun:
 MIN_VIEW_CORNERS = 6
 
 
-def _clean_corners(corners: np.ndarray) -> np.ndarray:
+def _clean_corners(corners: np.ndarray, board: Board) -> np.ndarray:
     """NaN/inf never reach the solvers: a corner with a non-finite coordinate becomes unseen, and a view
-    left with fewer than `MIN_VIEW_CORNERS` corners becomes unseen as a whole. Views with a few dropped
-    corners (e.g. removed by hand in the review app) keep the rest."""
+    left with fewer than `MIN_VIEW_CORNERS` corners, or with its corners on one line (no board pose),
+    becomes unseen as a whole. Partial views (ChArUco boards, corners removed by hand) keep the rest."""
     finite = np.isfinite(corners).all(axis=-1, keepdims=True)
     cleaned = np.where(finite, corners, np.nan)
-    enough = finite[..., 0].sum(axis=-1) >= MIN_VIEW_CORNERS
+    enough = usable_corners(cleaned, board, MIN_VIEW_CORNERS)
     return np.where(enough[..., None, None], cleaned, np.nan)
 
 
@@ -82,14 +82,15 @@ def calibrate_cameras(observations: Observations, board: Board, factory: dict | 
 
     A camera that never sees the board, or sees it too rarely, is a `CalibrationError` naming it.
     """
-    corners = _clean_corners(observations.corners)
+    corners = _clean_corners(observations.corners, board)
     results = []
     for c, name in enumerate(observations.cameras):
         closeups = observations.closeups.get(name)
         views = corners[c] if closeups is None or len(closeups) == 0 else np.concatenate([closeups, corners[c]])
         n_seen = int(np.isfinite(views).all(axis=-1).any(axis=-1).sum())
         if n_seen == 0:
-            raise CalibrationError(f"camera '{name}' never sees the whole board in any capture")
+            raise CalibrationError(f"camera '{name}' never sees the board (at least {MIN_VIEW_CORNERS} corners, not on one "
+                                   "line) in any capture")
         K0, dist0 = (factory or {}).get(name, (None, None))
         try:
             results.append(calibrate_intrinsics(views, board, observations.image_sizes[c], K0=K0, dist0=dist0,
@@ -156,7 +157,7 @@ def calibrate_rig(
         raise CalibrationError(f"only one camera ({', '.join(names) or 'none'}): a rig calibration needs at least two")
     reference = reference or names[0]
     ref = observations.index(reference)
-    corners = _clean_corners(observations.corners)
+    corners = _clean_corners(observations.corners, board)
     obs = Observations(names, observations.image_sizes, corners, observations.set_times_ms, observations.closeups)
 
     report("intrinsics", 0.0)

@@ -93,7 +93,7 @@ def test_camera_that_never_sees_the_board_is_named(rig):
     corners = obs.corners.copy()
     corners[2] = np.nan
     blind = Observations(obs.cameras, obs.image_sizes, corners, obs.set_times_ms)
-    with pytest.raises(CalibrationError, match="camera 'cam3' never sees the whole board"):
+    with pytest.raises(CalibrationError, match="camera 'cam3' never sees the board"):
         calibrate_rig(blind, BOARD)
 
 
