@@ -17,7 +17,8 @@ says they must be):
 ``charuco_upscaled``
     A 2x upscale (bicubic), then the same after contrast-limited histogram equalisation, spec polarity,
     both sides: boards whose marker cells are 3-4 px wide or blurred (the corner refinement window and
-    the marker contour filters have more pixels to work with).
+    the marker contour filters have more pixels to work with).  Tried only when an earlier pass found a
+    marker (of any polarity or side) but too few corners: a frame without the board does not pay for it.
 
 A pass is accepted with at least `MIN_CORNERS` corners that are not all on one line. Rotation needs no
 pass of its own: markers decode in any orientation (the rotated cameras of the caliscope session).
@@ -73,12 +74,15 @@ def _views(gray: np.ndarray, board: Board, name: str):
     raise ValueError(f"unknown ChArUco pass {name!r} (passes: {', '.join(CHARUCO_PASSES)})")
 
 
-def _corners(detector, image: np.ndarray, mirrored: bool, scale: float, board: Board, width: int) -> np.ndarray:
-    """(P, 2) corners in board order of one image variant, NaN where unseen, in original pixels."""
+def _corners(detector, image: np.ndarray, mirrored: bool, scale: float, board: Board,
+             width: int) -> tuple[np.ndarray, int]:
+    """(P, 2) corners in board order of one image variant, NaN where unseen, in original pixels; and the
+    number of markers found."""
     out = np.full((board.n_corners, 2), np.nan)
-    corners, ids, _, _ = detector.detectBoard(image)
+    corners, ids, _, marker_ids = detector.detectBoard(image)
+    n_markers = 0 if marker_ids is None else len(marker_ids)
     if ids is None or len(ids) == 0:
-        return out
+        return out, n_markers
     ids = ids.ravel()
     keep = (ids >= 0) & (ids < board.n_corners)
     # pixel centres: x_orig = (x_scaled + 0.5) / scale - 0.5, then mirrored about the image centre
@@ -86,7 +90,7 @@ def _corners(detector, image: np.ndarray, mirrored: bool, scale: float, board: B
     if mirrored:
         pts[:, 0] = (width - 1) - pts[:, 0]
     out[ids[keep]] = pts[keep]
-    return out
+    return out, n_markers
 
 
 def detect_charuco(gray: np.ndarray, board: Board, *, passes: tuple[str, ...] = CHARUCO_PASSES) -> Detection:
@@ -113,9 +117,13 @@ def detect_charuco(gray: np.ndarray, board: Board, *, passes: tuple[str, ...] = 
         raise ValueError(f"detect_charuco needs a 2-D uint8 image, got {gray.dtype} {gray.shape}")
     detector = _detector(board)
     width = gray.shape[1]
+    markers = 0
     for name in passes:
+        if name == "charuco_upscaled" and markers == 0 and name != passes[0]:
+            continue  # no marker at full size: frames without the board would pay 4 upscaled looks for nothing
         for image, mirrored, scale in _views(gray, board, name):
-            pts = _corners(detector, image, mirrored, scale, board, width)
+            pts, n_markers = _corners(detector, image, mirrored, scale, board, width)
+            markers += n_markers
             if usable_corners(pts, board, MIN_CORNERS):
                 return Detection(pts, partial_quality(gray, pts, board), name, True)
     return Detection(None, None, "", True)
