@@ -281,6 +281,9 @@ class FrameCurator(Viewer):
                     status = "kept" if (s in d.kept_sets or (cam, s) in d.kept_views) else ""
                     sharp = self._sharpness(cam, s)
                     note = f"sharp {sharp:.0f}" if np.isfinite(sharp) else "detected"
+                    n_seen = int(np.isfinite(obs.corners[ci, s]).all(axis=-1).sum())
+                    if n_seen < obs.corners.shape[2]:  # a partial view (ChArUco, occlusion): say how much
+                        note += f" · {n_seen}/{obs.corners.shape[2]} corners"
                 tiles.append(dict(src=url, label=f"{cam} · set {s} · {note}", status=status, title=message or "",
                                   selected=bool(s == self.set_index and cam == self.camera), key=[s, cam]))
         n_flagged = len(self.flags) + len(errors)
