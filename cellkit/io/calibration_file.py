@@ -118,7 +118,10 @@ def calibration_to_dict(calibration: Calibration) -> dict:
         "format": FORMAT,
         "board": None
         if board is None
-        else {"inner_cols": int(board.cols), "inner_rows": int(board.rows), "square_mm": float(board.square_mm)},
+        else {"inner_cols": int(board.cols), "inner_rows": int(board.rows), "square_mm": float(board.square_mm),
+              **({"type": "charuco", "marker_mm": float(board.marker_mm), "dictionary": board.dictionary,
+                  "legacy_pattern": bool(board.legacy_pattern), "inverted": bool(board.inverted)}
+                 if board.is_charuco else {})},
         "reference": calibration.reference,
         "units": "mm",
         "cameras": [_camera_to_dict(cam) for cam in calibration.cameras],
@@ -250,7 +253,13 @@ def _board_from(value: object, source: str) -> Board | None:
     if not all(isinstance(v, int) and not isinstance(v, bool) for v in (cols, rows)):
         raise InputError(f"{source}: board.inner_cols and board.inner_rows must be integers")
     try:
+        if value.get("type", "checkerboard") == "charuco":  # ChArUco: the same inner corners plus the markers
+            return Board(cols, rows, float(value["square_mm"]), "charuco", float(value["marker_mm"]),
+                         str(value["dictionary"]), bool(value.get("legacy_pattern", False)),
+                         bool(value.get("inverted", False)))
         return Board(cols, rows, float(value["square_mm"]))
+    except KeyError as err:
+        raise InputError(f"{source}: missing key 'board.{err.args[0]}' of a ChArUco board") from None
     except (BoardError, TypeError, ValueError) as err:
         raise InputError(f"{source}: invalid 'board': {err}") from None
 

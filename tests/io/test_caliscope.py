@@ -149,3 +149,33 @@ def test_wrong_board_spec_names_the_camera_and_what_it_found(tmp_path):
     with pytest.raises(BoardError, match=r"camera cam_2: the ChArUco 5 x 4 squares.*markers of the board.*"
                                          r"4 x 5 squares \(rows and columns swapped\)"):
         require_board_seen(detections)
+
+
+def test_calibration_file_keeps_a_charuco_board(tmp_path):
+    from cellkit.io.calibration_file import write_calibration
+
+    board = read_caliscope_board(SAMPLE / "charuco.toml")
+    calibration = read_camera_array(SAMPLE / "camera_array.toml", board)
+    back = read_calibration(write_calibration(calibration, tmp_path / "c.json"))
+    assert back.board == board and back.reference == "cam_1"
+
+
+def test_partial_detections_survive_the_cache(tmp_path):
+    from cellkit.core.calib.detect import Detection
+    from cellkit.core.calib.quality import ViewQuality
+    from cellkit.io.calib.detection_cache import DetectionCache, frame_key
+    from cellkit.io.calib.session import Frame
+
+    board = read_caliscope_board(SAMPLE / "charuco.toml")
+    frame = Frame("cam_0", 0.0, SAMPLE / "cam_0.mp4", 3)
+    corners = np.arange(24, dtype=float).reshape(12, 2)
+    corners[5:] = np.nan
+    det = Detection(corners, ViewQuality(1.0, 0.1, 10.0, (1, 1), 20.0), "charuco", True)
+    cache = DetectionCache.open(tmp_path)
+    key = frame_key(frame, board)
+    assert key != frame_key(frame, Board(3, 4, 54.0))  # a checkerboard of the same size is another entry
+    cache.put(key, det, (1280, 720), None)
+    cache.save()
+    back, size, error = DetectionCache.open(tmp_path).get(key)
+    np.testing.assert_array_equal(back.corners, corners)
+    assert size == (1280, 720) and back.pass_name == "charuco"

@@ -24,7 +24,8 @@ def frame_key(frame, board: Board) -> str | None:
         st = os.stat(frame.path)
     except OSError:
         return None
-    spec = f"{board.cols}x{board.rows}" if not board.is_charuco else board.describe()
+    spec = f"{board.cols}x{board.rows}" + (f"|charuco:{board.dictionary}:{board.marker_mm:g}:{board.legacy_pattern:d}:"
+                                           f"{board.inverted:d}" if board.is_charuco else "")
     return (f"{spec}|{Path(frame.path).resolve()}|{frame.video_index}|"
             f"{st.st_size}|{st.st_mtime_ns}")
 
