@@ -285,6 +285,8 @@ def read_session(root: str | Path) -> Session:
     root : path-like
         ``SESSION/`` with optional ``cellkit.toml``, optional ``intrinsics/<cam>/*``, and per camera
         either a folder ``<cam>/`` of images named by capture time (ms) or a video ``<cam>.mp4``.
+        Video frames take their capture times from ``SESSION/timestamps.csv`` (camera,frame,time_ms)
+        when it exists (only the frames it lists are used), else index / frame rate.
 
     Returns
     -------
