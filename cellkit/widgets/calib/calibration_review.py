@@ -310,7 +310,8 @@ class CalibrationReview(Viewer):
             restored = ("" if run_id == 0 else "calibration.json · " if run_id is None
                         else f"run {run_id} (restored) · ")
             self._stage.object = (f"{restored}**{str(calib.metrics.get('method', self.method)).upper()}: RMS "
-                                  f"{float(calib.metrics.get('rms_px') or np.nan):.3f} px** ({per_cam})")
+                                  f"{float(calib.metrics.get('rms_px') or np.nan):.3f} px** ({per_cam})"
+                                  + _rigidity_text(calib.metrics.get("board_rigidity")))
             self._export.disabled = False
             self._runs.object = self._runs_text()
 
@@ -340,3 +341,10 @@ class CalibrationReview(Viewer):
         where = ", ".join(str(p.relative_to(self.review.root)) for p in paths)
         self._alert.param.update(object=f"Exported {fmt}: {where}", alert_type="success", visible=True)
         return paths
+
+
+def _rigidity_text(rigidity: dict | None) -> str:
+    """Board rigidity (`cellkit.core.calib.rigidity`) for the stage line; nothing for older calibrations."""
+    if not rigidity or rigidity.get("rmse_mm") is None or not np.isfinite(rigidity["rmse_mm"]):
+        return ""
+    return f" · board rigidity RMSE {rigidity['rmse_mm']:.2f} mm, bias {rigidity['bias_mm']:+.2f} mm"
