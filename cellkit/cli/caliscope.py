@@ -82,6 +82,11 @@ def run_evaluate(args) -> int:
     widths = [max(len(h), *(len(row[i]) for row in rows)) for i, h in enumerate(header)]
     for line in [header, *rows]:
         print("  ".join(c.rjust(w) for c, w in zip(line, widths)))
+    print("\nheld-out rigidity RMSE per camera pair, mm (triangulated from those two cameras only)")
+    pairs = list(next(iter(scores.values())).per_pair_rigidity)
+    for label, score in scores.items():
+        print(f"  {label}: " + ", ".join(f"{p} {score.per_pair_rigidity[p]['rmse_mm']:.2f}" for p in pairs
+                                        if p in score.per_pair_rigidity))
     if args.out:
         with _writing(args.out):
             write_calibration(calibration, args.out)
