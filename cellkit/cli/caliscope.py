@@ -4,10 +4,7 @@ calibrations scored on data they never saw."""
 from __future__ import annotations
 
 import json
-import sys
-from pathlib import Path
 
-import numpy as np
 
 from cellkit.cli._progress import StageBar, add_executor_options
 from cellkit.core.errors import InputError
