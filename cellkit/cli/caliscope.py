@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 
-
 from cellkit.cli._progress import StageBar, add_executor_options
 from cellkit.core.errors import InputError
 
