@@ -21,6 +21,8 @@ COMMAND_MODULES = {
     "lift": "cellkit.cli.pose",
     "serve": "cellkit.cli.serve",
     "handeye": "cellkit.cli.handeye",
+    "import": "cellkit.cli.caliscope",
+    "evaluate": "cellkit.cli.caliscope",
 }
 
 

@@ -18,13 +18,15 @@ import tomli_w
 from cellkit.core.calib.calibration import Calibration, CameraModel
 from cellkit.core.errors import CalibrationError, CellkitError, InputError
 from cellkit.core.geometry import matrix_to_rotvec
+from cellkit.io.calib.caliscope import write_camera_array
 from cellkit.io.calib.ros import write_ros_transforms
 from cellkit.io.calibration_file import calibration_from_dict, calibration_to_dict
 from cellkit.io.writing import replacing
 
-FORMATS = ("opencv", "pose2sim", "ros", "kalibr")
+FORMATS = ("opencv", "pose2sim", "ros", "kalibr", "caliscope")
 _ROS_MODELS = {"radtan": "plumb_bob", "rational": "rational_polynomial", "fisheye": "equidistant"}
-_DEFAULT_FILE = {"opencv": "calibration.yaml", "pose2sim": "Calib.toml", "kalibr": "camchain.yaml"}
+_DEFAULT_FILE = {"opencv": "calibration.yaml", "pose2sim": "Calib.toml", "kalibr": "camchain.yaml",
+                 "caliscope": "camera_array.toml"}
 
 
 def export_calibration(calibration: Calibration, fmt: str, out_path: str | os.PathLike) -> list[Path]:
@@ -54,6 +56,7 @@ def export_calibration(calibration: Calibration, fmt: str, out_path: str | os.Pa
           ``T_cn_cnm1`` (pose of camera n relative to camera n-1, 4x4, METRES; absent for cam0) and
           ``rostopic /<name>/image_raw``. Kalibr's radtan has no k3 and Kalibr has no rational model:
           a camera with a non-zero k3 or a rational lens is refused (nothing is written).
+        - ``caliscope``: caliscope's ``camera_array.toml`` (`cellkit.io.calib.caliscope.write_camera_array`).
     out_path : str or path-like
         The file to write (for ``ros``: the folder). For the single-file formats an existing folder gets
         ``calibration.yaml``, ``Calib.toml`` or ``camchain.yaml`` inside it.
@@ -82,7 +85,8 @@ def export_calibration(calibration: Calibration, fmt: str, out_path: str | os.Pa
         return write_ros_camera_info(calibration, out_path) + write_ros_transforms(calibration, out_path)
     if out_path.is_dir():
         out_path = out_path / _DEFAULT_FILE[fmt]
-    writer = {"opencv": write_opencv_yaml, "pose2sim": write_pose2sim_toml, "kalibr": write_kalibr_camchain}[fmt]
+    writer = {"opencv": write_opencv_yaml, "pose2sim": write_pose2sim_toml, "kalibr": write_kalibr_camchain,
+              "caliscope": write_camera_array}[fmt]
     return [writer(calibration, out_path)]
 
 

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cellkit.core.calib.board import Board
+from cellkit.core.calib.board import Board, usable_corners
 from cellkit.core.calib.calibration import Calibration, CameraModel, PairResult
 from cellkit.core.errors import CalibrationError
 from cellkit.core.calib.intrinsics import (IntrinsicsResult, calibrate_intrinsics, compare_intrinsics,
@@ -17,6 +17,7 @@ from cellkit.core.calib.lens_fit import (fold_warnings, lens_fit_metrics, lens_w
                                          pinhole_view)
 from cellkit.core.calib.metrics import cross_camera_mse, per_camera_rms, per_set_rms, rms
 from cellkit.core.calib.observations import Observations
+from cellkit.core.calib.rigidity import board_rigidity
 from cellkit.core.calib.uncertainty import tilt_spread_deg, uncertainty_warnings
 from cellkit.core.lens import DEFAULT_MODEL
 
@@ -69,13 +70,13 @@ class CalibrationRun:
 MIN_VIEW_CORNERS = 6
 
 
-def _clean_corners(corners: np.ndarray) -> np.ndarray:
+def _clean_corners(corners: np.ndarray, board: Board) -> np.ndarray:
     """NaN/inf never reach the solvers: a corner with a non-finite coordinate becomes unseen, and a view
-    left with fewer than `MIN_VIEW_CORNERS` corners becomes unseen as a whole. Views with a few dropped
-    corners (e.g. removed by hand in the review app) keep the rest."""
+    left with fewer than `MIN_VIEW_CORNERS` corners, or with its corners on one line (no board pose),
+    becomes unseen as a whole. Partial views (ChArUco boards, corners removed by hand) keep the rest."""
     finite = np.isfinite(corners).all(axis=-1, keepdims=True)
     cleaned = np.where(finite, corners, np.nan)
-    enough = finite[..., 0].sum(axis=-1) >= MIN_VIEW_CORNERS
+    enough = usable_corners(cleaned, board, MIN_VIEW_CORNERS)
     return np.where(enough[..., None, None], cleaned, np.nan)
 
 
@@ -90,14 +91,15 @@ def calibrate_cameras(observations: Observations, board: Board, factory: dict | 
     """
     models = models or (DEFAULT_MODEL,) * len(observations.cameras)
     fix = np.broadcast_to(np.asarray(fix_intrinsics, dtype=bool), (len(observations.cameras),))
-    corners = _clean_corners(observations.corners)
+    corners = _clean_corners(observations.corners, board)
     results = []
     for c, name in enumerate(observations.cameras):
         closeups = observations.closeups.get(name)
         views = corners[c] if closeups is None or len(closeups) == 0 else np.concatenate([closeups, corners[c]])
         n_seen = int(np.isfinite(views).all(axis=-1).any(axis=-1).sum())
         if n_seen == 0:
-            raise CalibrationError(f"camera '{name}' never sees the whole board in any capture")
+            raise CalibrationError(f"camera '{name}' never sees the board (at least {MIN_VIEW_CORNERS} corners, not on one "
+                                   "line) in any capture")
         K0, dist0 = (factory or {}).get(name, (None, None))
         try:
             results.append(calibrate_intrinsics(views, board, observations.image_sizes[c], K0=K0, dist0=dist0,
@@ -178,7 +180,7 @@ def calibrate_rig(
     held = held_cameras(names, factory or {}, fix_intrinsics)
     if method == "pso" and set(models) != {DEFAULT_MODEL}:
         raise CalibrationError("--method pso models radtan lenses only; use --method ba for rational or fisheye cameras")
-    corners = _clean_corners(observations.corners)
+    corners = _clean_corners(observations.corners, board)
     obs = Observations(names, observations.image_sizes, corners, observations.set_times_ms, observations.closeups)
 
     report("intrinsics", 0.0)
@@ -244,6 +246,8 @@ def calibrate_rig(
         "lens_models": dict(zip(names, models)),
         **lens_metrics,
         "warnings": warnings,
+        # caliscope's score: corners triangulated from every camera that saw them against the board's shape
+        "board_rigidity": board_rigidity(corners, board, cams).summary(),
     }
     if method == "ba":
         metrics["residual_sigma_px"] = result.sigma_px

@@ -315,7 +315,8 @@ class CalibrationReview(Viewer):
             n_warn = len(calib.metrics.get("warnings", ()))
             warned = f" · ⚠ {n_warn} warning{'s' * (n_warn != 1)} (Uncertainty tab)" if n_warn else ""
             self._stage.object = (f"{restored}**{str(calib.metrics.get('method', self.method)).upper()}: RMS "
-                                  f"{float(calib.metrics.get('rms_px') or np.nan):.3f} px** ({per_cam}){warned}")
+                                  f"{float(calib.metrics.get('rms_px') or np.nan):.3f} px** ({per_cam})"
+                                  + _rigidity_text(calib.metrics.get("board_rigidity")) + warned)
             self._export.disabled = False
             self._runs.object = self._runs_text()
 
@@ -345,3 +346,10 @@ class CalibrationReview(Viewer):
         where = ", ".join(str(p.relative_to(self.review.root)) for p in paths)
         self._alert.param.update(object=f"Exported {fmt}: {where}", alert_type="success", visible=True)
         return paths
+
+
+def _rigidity_text(rigidity: dict | None) -> str:
+    """Board rigidity (`cellkit.core.calib.rigidity`) for the stage line; nothing for older calibrations."""
+    if not rigidity or rigidity.get("rmse_mm") is None or not np.isfinite(rigidity["rmse_mm"]):
+        return ""
+    return f" · board rigidity RMSE {rigidity['rmse_mm']:.2f} mm, bias {rigidity['bias_mm']:+.2f} mm"
