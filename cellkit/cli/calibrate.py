@@ -135,7 +135,7 @@ def _detect(args, session, board):
     try:
         with executor_for(args.jobs, args.scheduler) as executor:
             return detect_session(session, board, executor=executor, progress=bar,
-                                  clock_offsets_ms=_clock_offsets(args.clock_offset))
+                                  clock_offsets_ms=_clock_offsets(getattr(args, "clock_offset", None)))
     finally:
         bar.close()
 

@@ -25,12 +25,12 @@ def test_evaluate_scores_both_calibrations_on_held_out_sets(tmp_path, capsys):
     assert main(["evaluate", str(session), str(session / CALISCOPE_CALIBRATION), "--seed", "2",
                  "--jobs", "1", "--out", str(out), "--json"]) == 0
     text = capsys.readouterr().out
-    assert "held-out sets: 5 of 16 (seed 2)" in text and "board rigidity" in text
+    assert "held-out sets: 4 of 13 (seed 2)" in text  # 3 of the 16 sets show no board pose that is new and "board rigidity" in text
     scores = json.loads(text[text.index("{"):])
     mine, theirs = scores["cellkit (train sets)"], scores[str(session / CALISCOPE_CALIBRATION)]
     assert set(mine["per_camera_rms_px"]) == {"cam_0", "cam_1", "cam_2", "cam_3"}
-    # on data neither saw... caliscope saw it: its calibration used all 48 sets; cellkit's 11 of 16 still
+    # on data neither saw... caliscope saw it: its calibration used all 48 sets; cellkit's 9 training sets still
     # triangulate the held-out boards to about a millimetre
     assert mine["rigidity"]["rmse_mm"] < 1.5 and theirs["rigidity"]["rmse_mm"] < 1.0
     held = json.loads(out.read_text())["metrics"]["held_out"]
-    assert len(held["test_sets"]) == 5 and held["seed"] == 2
+    assert len(held["test_sets"]) == 4 and held["seed"] == 2

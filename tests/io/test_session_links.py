@@ -152,12 +152,13 @@ def test_detection_never_opens_a_capture_outside_the_session(layout, monkeypatch
     # a Session made by hand (or a file swapped for a link after reading) must not reach outside either
     frames = dict(session.frames, a=session.frames["a"] + (Frame("a", 2000.0, link),))
     opened = []
+    load_gray_many = detection.load_gray_many
 
-    def load_gray(frame):
-        opened.append(Path(frame.path))
-        return cv2.imread(str(frame.path), cv2.IMREAD_GRAYSCALE)
+    def recording(frames):
+        opened.extend(Path(frame.path) for frame in frames)
+        return load_gray_many(frames)
 
-    monkeypatch.setattr(detection, "load_gray", load_gray)
+    monkeypatch.setattr(detection, "load_gray_many", recording)
     det = detect_session(replace(session, frames=frames), BOARD, cache=False)
     assert link not in opened and root / "a" / "1000.png" in opened
     assert det.detections["a"][2] is None

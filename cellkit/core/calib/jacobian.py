@@ -278,7 +278,7 @@ class SparseProblem:
             rows = slice(start, min(start + step, n))
             uv, d_intr, d_cam, d_board = project_observations(
                 self.points[rows], intr, cam[:, :3], cam[:, 3:], board[:, :3], board[:, 3:],
-                tuple(i[rows] for i in self.index), True)
+                tuple(i[rows] for i in self.index), True, self.models)
             part = self.blocks.assemble(np.concatenate([d_intr, d_cam], axis=2), d_board, uv - self.uv[rows],
                                         weights[rows], rows)
             if total is None:

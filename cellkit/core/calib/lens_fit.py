@@ -181,8 +181,8 @@ def pinhole_view(obs: Observations, intrinsics: Sequence[IntrinsicsResult]) -> t
         if name in closeups and len(closeups[name]):
             closeups[name] = pinhole_corners(closeups[name], cam)[0]
         out.append(replace(r, dist=np.zeros(n_coefficients(DEFAULT_MODEL)), model=DEFAULT_MODEL))
-    # a corner no ray reaches makes its view unusable, as a corner the detector missed would
-    corners = np.where(np.isfinite(corners).all(axis=(-1, -2), keepdims=True), corners, np.nan)
+    # a corner no ray reaches is unseen, as a corner the detector missed is (partial views keep the rest)
+    corners = np.where(np.isfinite(corners).all(axis=-1, keepdims=True), corners, np.nan)
     return Observations(obs.cameras, obs.image_sizes, corners, obs.set_times_ms, closeups), tuple(out)
 
 

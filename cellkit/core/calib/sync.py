@@ -176,36 +176,52 @@ def moving_sets(sets: np.ndarray, motion_px: list[np.ndarray], max_motion_px: fl
     return out
 
 
+#: Fewest corners a view must show, and share with a kept view, for `distinct_sets` to compare them.
+MIN_DISTINCT_CORNERS = 4
+
+
+def _least_change_px(kept: list[np.ndarray], view: np.ndarray) -> float:
+    """Smallest mean displacement of ``view``'s corners (P, 2) from any kept view's same corners; inf if none
+    shares `MIN_DISTINCT_CORNERS` corners with it."""
+    if not kept:
+        return np.inf
+    moved = np.linalg.norm(np.stack(kept) - view, axis=-1)  # (K, P), NaN where either missed the corner
+    shared = np.isfinite(moved).sum(axis=-1)
+    mean = np.where(shared >= MIN_DISTINCT_CORNERS, np.nansum(moved, axis=-1) / np.maximum(shared, 1), np.inf)
+    return float(mean.min())
+
+
 def distinct_sets(corners: np.ndarray, min_change_px: float = 10.0) -> np.ndarray:
     """Sets that show the board somewhere new: a video's many near-identical frames reduced to the few
     that add a board pose.
 
-    The rule, in time order: a set is kept when at least one camera sees the whole board in it with
-    its corners on average more than ``min_change_px`` from where they were, in that camera, in every
-    set kept so far (a camera's first view of the board always counts). The image-space displacement
+    The rule, in time order: a set is kept when at least one camera sees the board in it (at least
+    `MIN_DISTINCT_CORNERS` corners; partial views count) with its corners on average more than
+    ``min_change_px`` from where the same corners were, in that camera, in every set kept so far (a view
+    sharing fewer than `MIN_DISTINCT_CORNERS` corners with a kept one, and a camera's first view of the
+    board, always count). The image-space displacement
     stands in for the pose change (no intrinsics are known before calibration): 10 px on a board of
     ~200 px is a turn of a few degrees or a shift of ~5 % of its size.
 
     Parameters
     ----------
     corners : ndarray, shape (C, S, P, 2), px
-        NaN where a camera did not see the board (views with any NaN corner count as unseen).
+        NaN where a camera did not see a corner.
     min_change_px : float
 
     Returns
     -------
     ndarray of bool, shape (S,)
-        True for the sets to keep; sets no camera saw whole are False.
+        True for the sets to keep; sets no camera saw are False.
     """
     corners = np.asarray(corners, dtype=np.float64)
     n_cam, n_sets = corners.shape[:2]
-    seen = np.isfinite(corners).all(axis=(-1, -2))
+    seen = np.isfinite(corners).all(axis=-1).sum(axis=-1) >= MIN_DISTINCT_CORNERS
     keep = np.zeros(n_sets, dtype=bool)
     kept: list[list[np.ndarray]] = [[] for _ in range(n_cam)]  # per camera, corners of its kept views
     for s in range(n_sets):
         cams = np.flatnonzero(seen[:, s])
-        new = [c for c in cams if not kept[c] or
-               np.min(np.linalg.norm(np.stack(kept[c]) - corners[c, s], axis=-1).mean(axis=-1)) > min_change_px]
+        new = [c for c in cams if _least_change_px(kept[c], corners[c, s]) > min_change_px]
         if new:
             keep[s] = True
             for c in cams:

@@ -22,7 +22,8 @@ from cellkit.core.calib.board_search import candidate_boxes, looks_like_board
 from cellkit.core.calib.detect import (CHEAP_PASSES, CLOSEUP_PASSES, THOROUGH_PASSES, Detection, detect_corners,
                                  diagnose_board)
 from cellkit.core.errors import BoardError, InputError
-from cellkit.core.calib.sync import board_motion_px, board_speed, distinct_sets, moving_sets, set_times, synchronise
+from cellkit.core.calib.sync import (MIN_DISTINCT_CORNERS, board_motion_px, board_speed, distinct_sets, moving_sets,
+                                     set_times, synchronise)
 from cellkit.io.calib.clocks import clock_offsets, estimate_offsets
 from cellkit.io.calib.session_detections import SessionDetections, build_observations, frame_corners
 from cellkit.io.calib.detection_cache import CACHE_NAME, DetectionCache, frame_key, summarize_detections, write_detections
@@ -232,7 +233,8 @@ def detect_session(session, board: Board, *, executor: Executor | None = None, p
     redundant = np.zeros(len(sets), dtype=bool)
     if any(f.video_index is not None for cam in cams for f in session.frames[cam]):
         corners = build_observations(replace(found, moving=moving), keep_all=False).corners
-        redundant = ~distinct_sets(corners, min_change_px) & ~moving & np.isfinite(corners).all(axis=(-1, -2)).any(axis=0)
+        seen = (np.isfinite(corners).all(axis=-1).sum(axis=-1) >= MIN_DISTINCT_CORNERS).any(axis=0)
+        redundant = ~distinct_sets(corners, min_change_px) & ~moving & seen
     return replace(found, moving=moving, redundant=redundant, clock_offsets_ms=offsets)
 
 

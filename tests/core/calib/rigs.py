@@ -177,3 +177,18 @@ def opencv_stereo_views() -> tuple[np.ndarray, np.ndarray, dict]:
         if np.dot(left[i, -1] - left[i, 0], right[i, -1] - right[i, 0]) < 0:
             right[i] = right[i, ::-1]
     return left, right, reference
+
+
+def jacobian_mismatch(problem, x: np.ndarray) -> float:
+    """Largest difference between a problem's analytic Jacobian and central differences at ``x``,
+    relative to each column's largest entry (a correct Jacobian gives ~1e-8)."""
+    analytic = problem.jacobian(x).toarray()
+    numeric = np.empty_like(analytic)
+    for k in range(len(x)):
+        step = 1e-6 * max(1.0, abs(x[k]))
+        up, down = x.copy(), x.copy()
+        up[k] += step
+        down[k] -= step
+        numeric[:, k] = (problem.residuals(up) - problem.residuals(down)) / (2 * step)
+    column_scale = np.abs(numeric).max(axis=0, keepdims=True) + 1e-12
+    return float((np.abs(analytic - numeric) / column_scale).max())

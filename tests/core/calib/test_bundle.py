@@ -8,6 +8,8 @@ from cellkit.core.calib.bundle import bundle_adjust, initial_board_poses
 from cellkit.core.errors import CalibrationError
 from cellkit.core.geometry import project_points, rotation_angle_deg, rotvec_to_matrix
 
+from rigs import jacobian_mismatch
+
 BOARD = Board(9, 6, 40.0)  # bigger than the seed's 7 x 4 x 25 mm so that a test-sized rig pins every parameter
 SIZE = (1280, 720)
 
@@ -188,16 +190,8 @@ def test_analytic_jacobian_matches_finite_differences():
     finally:
         bundle_module.solve_levenberg_marquardt = original
     problem, x = captured["problem"], captured["x"]
+    assert jacobian_mismatch(problem, x) < 1e-5
     analytic = problem.jacobian(x).toarray()
-    numeric = np.empty_like(analytic)
-    for k in range(len(x)):
-        step = 1e-6 * max(1.0, abs(x[k]))
-        up, down = x.copy(), x.copy()
-        up[k] += step
-        down[k] -= step
-        numeric[:, k] = (problem.residuals(up) - problem.residuals(down)) / (2 * step)
-    column_scale = np.abs(numeric).max(axis=0, keepdims=True) + 1e-12
-    assert (np.abs(analytic - numeric) / column_scale).max() < 1e-5
     # The Schur-complement step equals the dense Gauss-Newton step.
     weights = np.ones(len(problem.uv))
     step = problem.blocks.solve(problem.normal_equations(x, weights), 0.0)

@@ -5,6 +5,8 @@ import pytest
 
 from cellkit.core.calib.jacobian import SparseProblem, intrinsics_vector, intrinsics_width
 
+from rigs import jacobian_mismatch
+
 # Wide-angle coefficients of each model (as in tests/core/test_lens.py).
 MODELS = {
     "radtan": np.array([-0.11, 0.024, 8e-4, -5e-4, 0.003]),
@@ -37,16 +39,8 @@ def test_analytic_jacobian_matches_finite_differences(models):
                             intr_free, pose_free, models=models)
     problem.uv = problem.project(problem.pack()) + rng.normal(0, 0.5, (len(points), 2))
     x = problem.pack()
+    assert jacobian_mismatch(problem, x) < 1e-5
     analytic = problem.jacobian(x).toarray()
-    numeric = np.empty_like(analytic)
-    for k in range(len(x)):
-        step = 1e-6 * max(1.0, abs(x[k]))
-        up, down = x.copy(), x.copy()
-        up[k] += step
-        down[k] -= step
-        numeric[:, k] = (problem.residuals(up) - problem.residuals(down)) / (2 * step)
-    column_scale = np.abs(numeric).max(axis=0, keepdims=True) + 1e-12
-    assert (np.abs(analytic - numeric) / column_scale).max() < 1e-5
     # The Schur-complement step of the wider (rational: 4 + 8 intrinsics) blocks is the dense damped
     # Gauss-Newton step. Damped: the six rational radial terms are nearly degenerate (cond(J) ~ 1e8), so
     # the undamped normal equations are singular in double precision, for any solver.

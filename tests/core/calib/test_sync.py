@@ -87,6 +87,16 @@ def test_sets_where_the_board_moved_between_neighbouring_frames_are_found():
     assert np.isnan(stills).all()
 
 
+def test_distinct_sets_compare_partial_views_on_the_corners_they_share():
+    base = np.stack(np.meshgrid(np.arange(4.0), np.arange(3.0)), -1).reshape(-1, 2) * 40 + 100
+    views = np.repeat(base[None, None], 4, axis=1)  # (1 camera, 4 sets, 12 corners, 2)
+    views[0, 1, :6] = np.nan          # the same pose with half the board hidden: nothing new
+    views[0, 2, 6:] = np.nan
+    views[0, 2, :6] += 25.0           # half the board, moved: new
+    views[0, 3, 3:] = np.nan          # three corners: too few to tell
+    np.testing.assert_array_equal(distinct_sets(views, 10.0), [True, False, True, False])
+
+
 def test_distinct_sets_keep_a_board_pose_only_once():
     grid = np.stack(np.meshgrid(np.arange(7) * 20.0, np.arange(4) * 20.0), axis=-1).reshape(-1, 2) + 100.0
     shift = np.array([0.0, 2.0, 4.0, 12.0, 13.0, 30.0, 1.0])
