@@ -19,6 +19,8 @@ COMMAND_MODULES = {
     "pose": "cellkit.cli.pose",
     "views": "cellkit.cli.pose",
     "lift": "cellkit.cli.pose",
+    "drift": "cellkit.cli.drift",
+    "refine": "cellkit.cli.drift",
     "serve": "cellkit.cli.serve",
 }
 

@@ -1,0 +1,107 @@
+"""`cellkit drift | refine`: is every camera still where its calibration says, and where it is now."""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+from pathlib import Path
+
+from cellkit.core.errors import InputError
+
+
+def _clip(args):
+    """(frames, keypoint camera names, calibration, camera models, operator keypoints (C, F, J, 3), schema)."""
+    from cellkit.cli.pose import _match_cameras, _operator, _read_any_calibration
+
+    folder, names, frames, kp = _operator(args, openpose18=False)
+    calibration = _read_any_calibration(args.calibration)
+    models = _match_cameras(names, calibration, args.camera_map)
+    return frames, names, calibration, models, kp, folder.schema
+
+
+def _check(args, models, kp, names):
+    from cellkit.core.people.drift import DriftError, detect_drift
+
+    try:
+        return detect_drift(models, kp, window=args.window, reference=args.reference, min_shift_px=args.min_shift)
+    except DriftError as exc:
+        raise InputError(f"{args.keypoints} with {args.calibration}: {exc}") from None
+
+
+def run_drift(args) -> int:
+    from cellkit.io.people.drift_report import write_drift_report
+
+    if args.window < 4:
+        raise InputError(f"--window must be at least 4 frames, got {args.window}")
+    frames, names, _, models, kp, _ = _clip(args)
+    report = _check(args, models, kp, names)
+    print(f"{len(frames)} frames, window {args.window}, compared with the "
+          f"{'clip start' if args.reference == 'start' else 'calibration'}; {int(report.bystander.sum())} bystander frames")
+    for cam in report.cameras:
+        first = "" if cam.first_flagged is None else f" from frame {frames[cam.first_flagged]}"
+        print(f"  {cam.name:<12} {cam.status.upper()}{first}: {cam.reason}")
+    if args.out:
+        print(f"wrote {write_drift_report(args.out, report, frames, [m.name for m in models])}")
+    return 0
+
+
+def run_refine(args) -> int:
+    from cellkit.core.people.refinement import RefinementError, refine_extrinsics
+    from cellkit.io.calibration_file import write_calibration
+
+    frames, names, calibration, models, kp, schema = _clip(args)
+    if args.cameras:
+        wanted = [c.strip() for c in args.cameras.split(",") if c.strip()]
+        by_kp = dict(zip(names, [m.name for m in models]))
+        refine = [by_kp.get(c, c) for c in wanted]
+    else:
+        report = _check(args, models, kp, names)
+        refine = [m.name for m, cam in zip(models, report.cameras) if cam.moved]
+        if not refine:
+            raise InputError("the drift check flags no camera as moved; name the cameras to refine with --cameras")
+        print(f"refining the camera(s) the drift check flags: {', '.join(refine)}")
+    try:
+        result = refine_extrinsics(models, kp, refine, bones=schema.bones, max_frames=args.max_frames)
+    except RefinementError as exc:
+        raise InputError(f"{args.calibration}: {exc}") from None
+    before, after = result.rms_px
+    print(f"{result.n_frames} frames; reprojection RMS {before:.2f} -> {after:.2f} px ({result.message})")
+    for name in result.refined:
+        print(f"  {name}: moved {result.rotation_deg[name]:.3f} deg, {result.translation_mm[name]:.1f} mm")
+    new = {m.name: m for m in result.cameras}
+    cameras = tuple(new.get(c.name, c) for c in calibration.cameras)
+    metrics = {**calibration.metrics, "refined_from_people": list(result.refined)}
+    out = write_calibration(replace(calibration, cameras=cameras, metrics=metrics), Path(args.out))
+    print(f"wrote {out}")
+    return 0
+
+
+def _options(p) -> None:
+    from cellkit.cli.pose import _keypoint_options
+
+    _keypoint_options(p)
+    p.add_argument("--calibration", required=True, help="cellkit calibration JSON, Pose2Sim .toml or Qualisys .qca.txt")
+    p.add_argument("--camera-map", default=None, metavar="KP_NAME=CALIB_NAME,...",
+                   help="which calibration camera each keypoint camera is (default: by name, else sorted order)")
+    p.add_argument("--window", type=int, default=30, help="frames per sliding window (default 30)")
+    p.add_argument("--reference", choices=("start", "calibration"), default="start",
+                   help="compare with the clip's first window (a move during the clip, default) or with the "
+                        "calibration itself (a move since calibrating)")
+    p.add_argument("--min-shift", type=float, default=None, metavar="PX",
+                   help="smallest displacement that counts as a move (default: the larger of 0.25%% of the image "
+                        "diagonal and the keypoint noise)")
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``drift`` and ``refine`` commands."""
+    p = subparsers.add_parser("drift", help="which cameras moved, from the operator's keypoints")
+    _options(p)
+    p.add_argument("--out", default=None, metavar="REPORT.json", help="write the report as JSON")
+    p.set_defaults(func=run_drift)
+    r = subparsers.add_parser("refine", help="refine extrinsics by bundle adjustment over the operator's joints")
+    _options(r)
+    r.add_argument("--cameras", default=None, metavar="CAM,...",
+                   help="cameras to refine (default: those the drift check flags as moved); the others stay fixed")
+    r.add_argument("--max-frames", type=int, default=1000, help="use at most this many frames (default 1000)")
+    r.add_argument("--out", required=True, metavar="NEW", help="the refined calibration (cellkit JSON)")
+    r.set_defaults(func=run_refine)

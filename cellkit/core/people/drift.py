@@ -1,0 +1,447 @@
+"""Has a camera moved since it was calibrated? The operator's joints, seen by the other cameras, say.
+
+Per camera: leave it out, triangulate the operator's joints from the others, project them into it and
+look at the residual field frame by frame. A camera that moved shows a field that a small correction of
+its pose explains (the same over many frames); noisy or occluded joints do not (robust weights, spread
+over frames), nor does a wrong operator pick (a frame whose skeleton is far from the projection, or of
+another shape, is set aside as a mismatch). Over a sliding window of frames the correction is fitted by
+weighted least squares; it counts when it is significant against its frame-to-frame spread (a sandwich
+covariance with frames as the independent units) and large enough to matter (``min_shift_px`` of
+displacement). A camera is `moved` once ``persist`` consecutive windows count; its move is then estimated
+robustly from every usable frame after that.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from cellkit.core.errors import CellkitError
+from cellkit.core.people.keypoints import normalise_missing
+from cellkit.core.people.pose_correction import (CAUCHY_SIGMAS, correction_jacobian, correction_size, fit_correction,
+                                                 frame_normal_equations,
+                                                 project_pinhole, robust_sigma)
+from cellkit.core.triangulate import REJECT_THRESHOLD_PX, triangulate_rejecting, undistort_pixels
+
+MOVED, STEADY, NO_EVIDENCE = "moved", "steady", "not enough evidence"
+
+
+class DriftError(CellkitError):
+    """The keypoints cannot say whether a camera moved (wrong rig, too few frames, nobody in the cell)."""
+
+
+@dataclass(frozen=True)
+class CameraDrift:
+    """The verdict on one camera.
+
+    Parameters
+    ----------
+    name : str
+    status : {"moved", "steady", "not enough evidence"}
+    first_flagged : int or None
+        Index (into the clip's frames) of the frame at which the move was first known: the last frame of
+        the first window of the ``persist`` consecutive windows that counted.
+    delta : ndarray (6,)
+        Estimated pose correction (w rad in the camera frame, tau mm) over the frames after
+        ``first_flagged`` (moved) or over the whole clip (steady); NaN without evidence.
+    rotation_deg, translation_mm : float
+        Size of the move: rotation angle and displacement of the camera centre.
+    shift_px : float
+        RMS displacement the correction causes on the camera's detections, px.
+    statistic : float
+        Largest window statistic (chi-square, 6 degrees of freedom under no move).
+    n_frames : int
+        Frames usable for this camera (its operator and the others' triangulation both there).
+    n_mismatched : int
+        Frames set aside because this camera's operator skeleton did not match the others' (wrong pick).
+    residual_px : float
+        Median residual length over the usable frames before any correction, px.
+    residual_direction : ndarray (2,)
+        Median residual vector (detection minus projection) over the usable frames, px.
+    sigma_px : float
+        Robust noise per coordinate after the correction, px.
+    baseline : ndarray (6,)
+        The correction of the clip's first frames against the calibration (zero with
+        ``reference="calibration"``): how far calibration and detections disagree before any move.
+    reason : str
+        Why ``not enough evidence``, or a short summary.
+    """
+
+    name: str
+    status: str
+    first_flagged: int | None
+    delta: np.ndarray
+    rotation_deg: float
+    translation_mm: float
+    shift_px: float
+    statistic: float
+    n_frames: int
+    n_mismatched: int
+    residual_px: float
+    residual_direction: np.ndarray
+    sigma_px: float
+    baseline: np.ndarray
+    reason: str
+
+    @property
+    def moved(self) -> bool | None:
+        """True / False, or None when there is not enough evidence to say."""
+        return None if self.status == NO_EVIDENCE else self.status == MOVED
+
+
+@dataclass(frozen=True)
+class DriftReport:
+    """The drift check of a clip.
+
+    Parameters
+    ----------
+    cameras : tuple of CameraDrift
+    window : int
+        Frames per window.
+    residual_px : ndarray (C, F)
+        Median residual length per camera and frame, px (NaN where the frame is not usable).
+    shift_px : ndarray (C, F)
+        Displacement of the window correction ending at each frame, px (NaN where no window).
+    statistic : ndarray (C, F)
+        The window's significance statistic (NaN where no window).
+    flagged : ndarray (C, F) bool
+        Windows that counted (significant and large).
+    mismatch : ndarray (C, F) bool
+        Frames whose operator pick disagreed with the other cameras.
+    bystander : ndarray (F,) bool
+        Frames whose operator stands outside the ring of cameras (a bystander, not the operator).
+    """
+
+    cameras: tuple[CameraDrift, ...]
+    window: int
+    residual_px: np.ndarray
+    shift_px: np.ndarray
+    statistic: np.ndarray
+    flagged: np.ndarray
+    mismatch: np.ndarray
+    bystander: np.ndarray
+
+    @property
+    def names(self) -> list[str]:
+        return [c.name for c in self.cameras]
+
+    def camera(self, name: str) -> CameraDrift:
+        return self.cameras[self.names.index(name)]
+
+
+@dataclass(frozen=True)
+class _Field:
+    """One camera's leave-one-out residual field (F frames, J joints)."""
+
+    points: np.ndarray      # (F, J, 3) mm in the camera's frame, placed by the other cameras
+    observed: np.ndarray    # (F, J, 2) undistorted px
+    weights: np.ndarray     # (F, J) confidence, 0 = unused
+    usable: np.ndarray      # (F,) bool
+    mismatch: np.ndarray    # (F,) bool
+    residual: np.ndarray    # (F,) median residual length px
+
+
+def check_keypoints(cameras, keypoints: np.ndarray) -> np.ndarray:
+    """Validate (C, F, J, 3) operator keypoints against the cameras; returns them with missing joints normalised.
+
+    Raises
+    ------
+    DriftError
+        A shape that does not fit, or detections outside a camera's image (keypoints of another rig).
+    """
+    kp = normalise_missing(keypoints)
+    if kp.ndim != 4 or kp.shape[0] != len(cameras) or kp.shape[-1] != 3:
+        raise DriftError(f"keypoints must be (n_cameras={len(cameras)}, n_frames, n_joints, 3), got {kp.shape}")
+    for c, cam in enumerate(cameras):
+        xy = kp[c, ..., :2][kp[c, ..., 2] > 0]
+        if not len(xy):
+            continue
+        w, h = cam.image_size
+        far = max(w, h) * 0.05  # joints a little outside the image (extrapolated) are normal
+        outside = (xy[:, 0] < -far) | (xy[:, 0] > w + far) | (xy[:, 1] < -far) | (xy[:, 1] > h + far)
+        if outside.mean() > 0.01:
+            raise DriftError(f"camera {cam.name}: {100 * outside.mean():.0f}% of the keypoints lie outside its "
+                             f"{w} x {h} image (up to x = {np.max(xy[:, 0]):.0f}, y = {np.max(xy[:, 1]):.0f} px): "
+                             "keypoints of another rig or camera?")
+    return kp
+
+
+def outside_ring(cameras, joints: np.ndarray) -> np.ndarray:
+    """Frames (F,) whose person (joints (F, J, 3) mm) stands outside the ring of cameras.
+
+    The ring: a sphere around the cameras' centroid through the farthest camera. Someone beyond it is
+    a bystander walking past the cell, not the operator inside it. Frames without joints are False.
+    """
+    centers = np.stack([c.center for c in cameras])
+    mid = centers.mean(0)
+    radius = np.linalg.norm(centers - mid, axis=1).max()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)   # frames without joints give NaN: not outside
+        root = np.nanmedian(joints, axis=1)
+    return np.linalg.norm(root - mid, axis=1) > radius
+
+
+def _undistorted(cameras, kp, min_confidence):
+    C, F, J = kp.shape[:3]
+    und = np.stack([undistort_pixels(kp[c, ..., :2].reshape(-1, 2), cam.K, cam.dist).reshape(F, J, 2)
+                    for c, cam in enumerate(cameras)])
+    conf = np.where((kp[..., 2] >= min_confidence) & np.isfinite(und).all(-1), kp[..., 2], 0.0)
+    return und, conf
+
+
+def _triangulate(cameras, und, conf, use, threshold):
+    """Joints (F, J, 3) from the cameras flagged in ``use`` (C,) bool."""
+    idx = np.flatnonzero(use)
+    F, J = und.shape[1:3]
+    P = np.stack([cameras[i].projection_matrix for i in idx])
+    X, _ = triangulate_rejecting(P, und[idx].reshape(len(idx), -1, 2), conf[idx].reshape(len(idx), -1), threshold)
+    return X.reshape(F, J, 3)
+
+
+def _field(camera, joints, observed, conf, min_joints) -> _Field:
+    points = joints @ camera.R.T + camera.t
+    ok = np.isfinite(points).all(-1) & (conf > 0) & (points[..., 2] > 0)
+    proj = project_pinhole(points, camera.K)
+    r = np.where(ok[..., None], observed - proj, np.nan)
+    count = ok.sum(1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)   # frames with no joint give NaN, as wanted
+        shift = np.nanmedian(r, axis=1)
+        spread = np.nanmedian(np.linalg.norm(r - shift[:, None], axis=-1), axis=1)
+        lo, hi = np.nanmin(np.where(ok[..., None], proj, np.nan), 1), np.nanmax(np.where(ok[..., None], proj, np.nan), 1)
+        residual = np.nanmedian(np.linalg.norm(r, axis=-1), axis=1)
+    size = np.maximum(np.linalg.norm(hi - lo, axis=-1), 1.0)
+    seen = count >= min_joints
+    # another person (or a lost track): far from the projection, or of another shape
+    mismatch = seen & ((np.linalg.norm(shift, axis=-1) > 0.5 * size) | (spread > 0.15 * size))
+    usable = seen & ~mismatch
+    weights = np.where(ok & usable[:, None], conf, 0.0)
+    return _Field(points, observed, weights, usable, mismatch, np.where(usable, residual, np.nan))
+
+
+REFERENCES = ("start", "calibration")
+DETECTION_DOF = 3
+
+
+def _window_scan(camera, field: _Field, window: int, min_frames: int, reference: str):
+    """Window corrections ending at every frame: (shift px (F,), statistic (F,), baseline end or -1, noise px).
+
+    Linearised at the calibration (the moves looked for are small): every frame adds its normal
+    equations, the window's correction is their sum's solution, and its covariance comes from the
+    spread of the frames' scores. Robust weights come from each frame's residuals about their median
+    shift (a move shifts a frame's joints together, an outlier alone). With ``reference="start"`` a
+    window is compared with the correction of the clip's first ``window`` usable frames (the baseline:
+    how far the calibration and the detector disagree anyway), and only windows after it are scored.
+    """
+    F = len(field.usable)
+    ok = field.weights > 0
+    P = np.where(ok[..., None], field.points, 1.0)
+    r = np.where(ok[..., None], field.observed - project_pinhole(P, camera.K), 0.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        shift = np.nanmedian(np.where(ok[..., None], r, np.nan), axis=1)
+    about = np.where(ok[..., None], r - np.nan_to_num(shift)[:, None], np.nan)
+    sigma = max(robust_sigma(about[ok]), 1.0) if ok.any() else 1.0
+    w = np.where(ok, field.weights / (1.0 + np.nansum(about * about, -1) / (CAUCHY_SIGMAS * sigma) ** 2), 0.0)
+    A = np.where(ok[..., None, None], correction_jacobian(P, camera.K), 0.0)[..., :DETECTION_DOF]
+    H_f, g_f = frame_normal_equations(A, r, w)
+    cH, cg, cW = (np.concatenate([np.zeros((1,) + a.shape[1:]), np.cumsum(a, 0)]) for a in (H_f, g_f, w.sum(1)))
+    cU = np.concatenate([[0], np.cumsum(field.usable)])
+
+    def solve(start, end):
+        n = cU[end + 1] - cU[start]
+        H = cH[end + 1] - cH[start] + 1e-9 * np.eye(DETECTION_DOF)
+        delta = np.linalg.solve(H, cg[end + 1] - cg[start])
+        scores = g_f[start:end + 1] - H_f[start:end + 1] @ delta
+        H_inv = np.linalg.inv(H)
+        return delta, H_inv @ (scores.T @ scores * n / max(n - 1, 1)) @ H_inv, H, cW[end + 1] - cW[start]
+
+    out_shift, out_stat = np.full(F, np.nan), np.full(F, np.nan)
+    base_end, base, base_cov = -1, np.zeros(DETECTION_DOF), np.zeros((DETECTION_DOF, DETECTION_DOF))
+    if reference == "start":
+        if cU[-1] < window:
+            return out_shift, out_stat, -1, sigma
+        base_end = int(np.searchsorted(cU, window) - 1)
+        base, base_cov, _, _ = solve(0, base_end)
+    for end in range(base_end + 1, F):
+        start = max(base_end + 1, end + 1 - window)
+        if not field.usable[end] or cU[end + 1] - cU[start] < min_frames:
+            continue
+        delta, cov, H, weight = solve(start, end)
+        change = delta - base
+        try:
+            out_stat[end] = float(change @ np.linalg.solve(cov + base_cov, change))
+        except np.linalg.LinAlgError:
+            continue
+        out_shift[end] = float(np.sqrt(max(change @ H @ change, 0.0) / max(weight, 1e-12)))
+    return out_shift, out_stat, base_end, sigma
+
+
+def _first_run(flags: np.ndarray, persist: int) -> int | None:
+    """Index where ``persist`` consecutive True (over the frames that have a window) first complete."""
+    run = 0
+    for i, f in enumerate(flags):
+        run = run + 1 if f else 0
+        if run >= persist:
+            return i - persist + 1
+    return None
+
+
+def detect_drift(cameras, keypoints: np.ndarray, window: int = 30, min_confidence: float = 0.3,
+                 critical: float = 40.0, min_shift_px: float | None = None, persist: int = 5,
+                 min_frames: int | None = None, min_joints: int = 6,
+                 reproj_threshold_px: float = REJECT_THRESHOLD_PX, reference: str = "start") -> DriftReport:
+    """Check every camera of a clip against the others with the operator's keypoints.
+
+    Parameters
+    ----------
+    cameras : sequence of CameraModel (C >= 3)
+    keypoints : ndarray (C, F, J, 3)
+        The operator's skeleton per camera and frame (distorted px, confidence); (NaN, NaN, 0) = missing.
+    window : int
+        Frames per sliding window.
+    min_confidence : float
+        Detections below it are not used.
+    critical : float
+        Window statistic (chi-square, 6 degrees of freedom under no move) above which a correction is
+        significant; high, since consecutive frames are not independent.
+    min_shift_px : float, optional
+        Smallest displacement (px, RMS over the window's detections) of a correction that counts as a
+        move; default `threshold_px`: the larger of 0.25% of the image diagonal (3.7 px at 1280 x 720)
+        and the camera's keypoint noise.
+    persist : int
+        Consecutive counting windows that make a camera `moved`.
+    min_frames : int, optional
+        Usable frames a window needs (default half the window); a camera with fewer usable frames
+        than ``window`` in the clip is `not enough evidence`.
+    min_joints : int
+        Joints a frame needs in the camera (and placed by the others) to be usable.
+    reference : {"start", "calibration"}
+        What a window is compared with: the correction of the clip's first ``window`` usable frames
+        (default: a move during the clip, whatever calibration and detector disagree on anyway), or the
+        calibration itself (a move since calibrating; only where the calibration fits the detections to
+        within ``min_shift_px``, e.g. the synthetic cell).
+    reproj_threshold_px : float
+        View rejection of the other cameras' triangulation (`cellkit.core.triangulate.triangulate_rejecting`).
+
+    Returns
+    -------
+    DriftReport
+
+    Raises
+    ------
+    DriftError
+        Fewer than 3 cameras, keypoints that do not fit the cameras, fewer than ``window`` frames with the
+        operator in at least 3 cameras, or an operator outside the ring of cameras in every such frame.
+    """
+    if reference not in REFERENCES:
+        raise ValueError(f"reference must be one of {REFERENCES}, got {reference!r}")
+    if len(cameras) < 3:
+        raise DriftError(f"the drift check needs at least 3 cameras (one left out, two to triangulate), got {len(cameras)}")
+    kp = check_keypoints(cameras, keypoints)
+    C, F = kp.shape[:2]
+    min_frames = max(window // 2, 2) if min_frames is None else int(min_frames)
+    und, conf = _undistorted(cameras, kp, min_confidence)
+    in_view = (conf > 0).sum(2) >= min_joints                 # (C, F)
+    three = in_view.sum(0) >= 3
+    if three.sum() < window:
+        raise DriftError(f"only {int(three.sum())} of {F} frames show the operator (>= {min_joints} joints) in at "
+                         f"least 3 cameras; the drift check needs at least one window ({window} frames)")
+    everyone = _triangulate(cameras, und, conf, np.ones(C, bool), reproj_threshold_px)
+    bystander = outside_ring(cameras, everyone) & three
+    if not (three & ~bystander).any() or (three & ~bystander).sum() < window:
+        raise DriftError(f"the person seen in {int(three.sum())} frames by >= 3 cameras stands outside the ring "
+                         f"of cameras in {int(bystander.sum())} of them: everyone is a bystander, nobody operates "
+                         "in the cell")
+    conf = np.where(bystander[None, :, None], 0.0, conf)
+    # a camera found moved leaves the others' triangulations from a window before it was flagged on
+    left_out_from = np.full(C, F)
+    verdicts: dict[int, tuple] = {}
+    while True:
+        trusted = conf * (np.arange(F)[None, :] < left_out_from[:, None])[..., None]
+        for c in range(C):
+            use = np.ones(C, bool)
+            use[c] = False
+            others = np.where(use[:, None, None], trusted, 0.0)
+            joints = _triangulate(cameras, und, others, use, reproj_threshold_px)
+            field = _field(cameras[c], joints, und[c], conf[c], min_joints)
+            scan = _window_scan(cameras[c], field, window, min_frames, reference)
+            verdicts[c] = (_verdict(cameras[c], field, scan, window, critical, min_shift_px, persist), field, scan)
+        found = [c for c in range(C) if verdicts[c][0].status == MOVED and left_out_from[c] == F]
+        if not found or (left_out_from < F).sum() >= C - 3:   # two cameras must be left to triangulate
+            break
+        # the camera with the strongest evidence leaves the others' triangulations, then all are checked again
+        worst = max(found, key=lambda c: verdicts[c][0].statistic)
+        left_out_from[worst] = max(0, verdicts[worst][0].first_flagged - window - persist)
+    results = tuple(verdicts[c][0] for c in range(C))
+    fields = [verdicts[c][1] for c in range(C)]
+    scans = [verdicts[c][2] for c in range(C)]
+    shift = np.stack([s[0] for s in scans])
+    stat = np.stack([s[1] for s in scans])
+    return DriftReport(results, window, np.stack([f.residual for f in fields]), shift, stat,
+                       _counting([threshold_px(cam, s[3], min_shift_px) for cam, s in zip(cameras, scans)], shift, stat,
+                                 critical), np.stack([f.mismatch for f in fields]),
+                       bystander)
+
+
+def threshold_px(camera, sigma_px: float, min_shift_px: float | None = None) -> float:
+    """Smallest window displacement (px) that counts as a move: ``min_shift_px`` when given, else the larger
+    of 0.25% of the image diagonal and the camera's robust keypoint noise ``sigma_px`` (a correction
+    smaller than one noise sigma wanders with the pose on real detections: 5-12 px on Pose2Sim's trial)."""
+    if min_shift_px is not None:
+        return float(min_shift_px)
+    return max(0.0025 * float(np.hypot(*camera.image_size)), float(np.nan_to_num(sigma_px)))
+
+
+def _counting(limits, shift, stat, critical):
+    return (np.nan_to_num(stat) > critical) & (np.nan_to_num(shift) > np.asarray(limits)[:, None])
+
+
+def _verdict(camera, field: _Field, scan, window, critical, min_shift_px, persist) -> CameraDrift:
+    shift, stat, base_end, noise = scan
+    n = int(field.usable.sum())
+    n_mis = int(field.mismatch.sum())
+    ok = field.weights > 0
+    P = np.where(ok[..., None], field.points, 1.0)
+    r = np.where(ok[..., None], field.observed - project_pinhole(P, camera.K), np.nan)
+    direction = np.nanmedian(r[ok], axis=0) if ok.any() else np.full(2, np.nan)
+    residual = float(np.nanmedian(field.residual)) if n else float("nan")
+    nothing = np.full(6, np.nan)
+
+    def no_evidence(why):
+        return CameraDrift(camera.name, NO_EVIDENCE, None, nothing, np.nan, np.nan, np.nan, np.nan, n, n_mis,
+                           residual, direction, np.nan, nothing, why)
+
+    if not np.isfinite(stat).any():
+        need = window if base_end < 0 else 2 * window
+        return no_evidence(f"{n} usable frames (operator seen here with enough joints and placed by the other "
+                           f"cameras), at least {need} needed" + (f"; {n_mis} frames with another person picked"
+                                                                  if n_mis else ""))
+    counting = _counting([threshold_px(camera, noise, min_shift_px)], shift[None], stat[None], critical)[0]
+    idx = np.flatnonzero(np.isfinite(stat))
+    start = _first_run(counting[idx], persist)
+    first = None if start is None else int(idx[start + persist - 1])
+    frames = np.arange(len(field.usable))
+    baseline = np.zeros(6)
+    if base_end >= 0:
+        # every frame surely before the move (it happened within the window before it was known)
+        before = max(base_end, first - window - persist) if first is not None else base_end
+        fit0 = fit_correction(field.points, field.observed, np.where((frames <= before)[:, None], field.weights, 0.0),
+                              camera.K)
+        baseline = np.zeros(6) if fit0 is None else fit0.delta
+    # the move: from the frames after it was known (surely moved); no move: every frame after the baseline
+    span = frames >= (first if first is not None else base_end + 1)
+    fit = fit_correction(field.points, field.observed, np.where(span[:, None], field.weights, 0.0), camera.K)
+    if fit is None:
+        return no_evidence("too few joints after the baseline to fit a correction")
+    rot, move = correction_size(camera, fit.delta, baseline)
+    change = fit.delta - baseline
+    shift_px = float(np.sqrt(np.nanmean(np.sum((correction_jacobian(P, camera.K)[ok] @ change) ** 2, -1))))
+    status = MOVED if first is not None else STEADY
+    summary = (f"{status}: apparent change {rot:.2f} deg / {move:.1f} mm ({shift_px:.1f} px) over {fit.n_frames} frames"
+               + (" against the clip's first frames" if base_end >= 0 else " against the calibration")
+               + f"; largest window statistic {np.nanmax(stat):.0f}")
+    return CameraDrift(camera.name, status, first, change, rot, move, shift_px, float(np.nanmax(stat)), n, n_mis,
+                       residual, direction, fit.sigma_px, baseline, summary)
