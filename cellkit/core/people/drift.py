@@ -191,13 +191,18 @@ def _undistorted(cameras, kp, min_confidence):
     return und, conf
 
 
-def _triangulate(cameras, und, conf, use, threshold):
-    """Joints (F, J, 3) from the cameras flagged in ``use`` (C,) bool."""
+def _triangulate(cameras, und, conf, use, threshold, needed=None):
+    """Joints (F, J, 3) from the cameras flagged in ``use`` (C,) bool, at the (F, J) ``needed`` only."""
     idx = np.flatnonzero(use)
     F, J = und.shape[1:3]
-    P = np.stack([cameras[i].projection_matrix for i in idx])
-    X, _ = triangulate_rejecting(P, und[idx].reshape(len(idx), -1, 2), conf[idx].reshape(len(idx), -1), threshold)
-    return X.reshape(F, J, 3)
+    needed = np.ones((F, J), bool) if needed is None else needed
+    needed = needed & ((conf[idx] > 0).sum(0) >= 2)
+    out = np.full((F, J, 3), np.nan)
+    if needed.any():
+        P = np.stack([cameras[i].projection_matrix for i in idx])
+        X, _ = triangulate_rejecting(P, und[idx][:, needed], conf[idx][:, needed], threshold)
+        out[needed] = X
+    return out
 
 
 def _field(camera, joints, observed, conf, min_joints) -> _Field:
@@ -249,14 +254,22 @@ def _window_scan(camera, field: _Field, window: int, min_frames: int, reference:
     H_f, g_f = frame_normal_equations(A, r, w)
     cH, cg, cW = (np.concatenate([np.zeros((1,) + a.shape[1:]), np.cumsum(a, 0)]) for a in (H_f, g_f, w.sum(1)))
     cU = np.concatenate([[0], np.cumsum(field.usable)])
+    # window sums of g g^T, g (x) H and H (x) H give every window's score spread without a loop
+    cGG, cGH, cHH = (np.concatenate([np.zeros((1,) + a.shape[1:]), np.cumsum(a, 0)]) for a in (
+        np.einsum("fi,fj->fij", g_f, g_f), np.einsum("fi,fjk->fijk", g_f, H_f), np.einsum("fik,fjl->fijkl", H_f, H_f)))
+    eye = 1e-9 * np.eye(DETECTION_DOF)
 
     def solve(start, end):
-        n = cU[end + 1] - cU[start]
-        H = cH[end + 1] - cH[start] + 1e-9 * np.eye(DETECTION_DOF)
-        delta = np.linalg.solve(H, cg[end + 1] - cg[start])
-        scores = g_f[start:end + 1] - H_f[start:end + 1] @ delta
+        """Corrections and sandwich covariances of windows [start, end] (arrays of equal length)."""
+        n = (cU[end + 1] - cU[start]).astype(float)
+        H = cH[end + 1] - cH[start] + eye
+        delta = np.linalg.solve(H, (cg[end + 1] - cg[start])[..., None])[..., 0]
+        T = np.einsum("nijk,nk->nij", cGH[end + 1] - cGH[start], delta)
+        meat = (cGG[end + 1] - cGG[start]) - T - T.transpose(0, 2, 1) + np.einsum(
+            "nijkl,nk,nl->nij", cHH[end + 1] - cHH[start], delta, delta)
         H_inv = np.linalg.inv(H)
-        return delta, H_inv @ (scores.T @ scores * n / max(n - 1, 1)) @ H_inv, H, cW[end + 1] - cW[start]
+        cov = H_inv @ (meat * (n / np.maximum(n - 1, 1))[:, None, None]) @ H_inv
+        return delta, cov, H, cW[end + 1] - cW[start]
 
     out_shift, out_stat = np.full(F, np.nan), np.full(F, np.nan)
     base_end, base, base_cov = -1, np.zeros(DETECTION_DOF), np.zeros((DETECTION_DOF, DETECTION_DOF))
@@ -264,18 +277,19 @@ def _window_scan(camera, field: _Field, window: int, min_frames: int, reference:
         if cU[-1] < window:
             return out_shift, out_stat, -1, sigma
         base_end = int(np.searchsorted(cU, window) - 1)
-        base, base_cov, _, _ = solve(0, base_end)
-    for end in range(base_end + 1, F):
-        start = max(base_end + 1, end + 1 - window)
-        if not field.usable[end] or cU[end + 1] - cU[start] < min_frames:
-            continue
-        delta, cov, H, weight = solve(start, end)
+        base, base_cov, _, _ = (v[0] for v in solve(np.array([0]), np.array([base_end])))
+    ends = np.arange(base_end + 1, F)
+    starts = np.maximum(base_end + 1, ends + 1 - window)
+    keep = field.usable[ends] & (cU[ends + 1] - cU[starts] >= min_frames)
+    ends, starts = ends[keep], starts[keep]
+    if len(ends):
+        delta, cov, H, weight = solve(starts, ends)
         change = delta - base
-        try:
-            out_stat[end] = float(change @ np.linalg.solve(cov + base_cov, change))
-        except np.linalg.LinAlgError:
-            continue
-        out_shift[end] = float(np.sqrt(max(change @ H @ change, 0.0) / max(weight, 1e-12)))
+        total = cov + base_cov
+        good = np.linalg.cond(total) < 1e12
+        ends, change, total, H, weight = ends[good], change[good], total[good], H[good], weight[good]
+        out_stat[ends] = np.einsum("ni,ni->n", change, np.linalg.solve(total, change[..., None])[..., 0])
+        out_shift[ends] = np.sqrt(np.maximum(np.einsum("ni,nij,nj->n", change, H, change), 0.0) / np.maximum(weight, 1e-12))
     return out_shift, out_stat, base_end, sigma
 
 
@@ -349,32 +363,30 @@ def detect_drift(cameras, keypoints: np.ndarray, window: int = 30, min_confidenc
     if three.sum() < window:
         raise DriftError(f"only {int(three.sum())} of {F} frames show the operator (>= {min_joints} joints) in at "
                          f"least 3 cameras; the drift check needs at least one window ({window} frames)")
-    everyone = _triangulate(cameras, und, conf, np.ones(C, bool), reproj_threshold_px)
+    everyone = _triangulate(cameras, und, conf, np.ones(C, bool), None, three[:, None] & np.ones(kp.shape[2], bool))
     bystander = outside_ring(cameras, everyone) & three
     if not (three & ~bystander).any() or (three & ~bystander).sum() < window:
         raise DriftError(f"the person seen in {int(three.sum())} frames by >= 3 cameras stands outside the ring "
                          f"of cameras in {int(bystander.sum())} of them: everyone is a bystander, nobody operates "
                          "in the cell")
     conf = np.where(bystander[None, :, None], 0.0, conf)
-    # a camera found moved leaves the others' triangulations from a window before it was flagged on
-    left_out_from = np.full(C, F)
+    # a camera found moved leaves the others' triangulations (the whole clip: their baseline must be
+    # triangulated by the same cameras as the windows after it)
+    left_out = np.zeros(C, bool)
     verdicts: dict[int, tuple] = {}
     while True:
-        trusted = conf * (np.arange(F)[None, :] < left_out_from[:, None])[..., None]
         for c in range(C):
-            use = np.ones(C, bool)
+            use = ~left_out
             use[c] = False
-            others = np.where(use[:, None, None], trusted, 0.0)
-            joints = _triangulate(cameras, und, others, use, reproj_threshold_px)
+            joints = _triangulate(cameras, und, conf, use, reproj_threshold_px, conf[c] > 0)
             field = _field(cameras[c], joints, und[c], conf[c], min_joints)
             scan = _window_scan(cameras[c], field, window, min_frames, reference)
             verdicts[c] = (_verdict(cameras[c], field, scan, window, critical, min_shift_px, persist), field, scan)
-        found = [c for c in range(C) if verdicts[c][0].status == MOVED and left_out_from[c] == F]
-        if not found or (left_out_from < F).sum() >= C - 3:   # two cameras must be left to triangulate
+        found = [c for c in range(C) if verdicts[c][0].status == MOVED and not left_out[c]]
+        if not found or left_out.sum() >= C - 3:   # two cameras must be left to triangulate
             break
         # the camera with the strongest evidence leaves the others' triangulations, then all are checked again
-        worst = max(found, key=lambda c: verdicts[c][0].statistic)
-        left_out_from[worst] = max(0, verdicts[worst][0].first_flagged - window - persist)
+        left_out[max(found, key=lambda c: verdicts[c][0].statistic)] = True
     results = tuple(verdicts[c][0] for c in range(C))
     fields = [verdicts[c][1] for c in range(C)]
     scans = [verdicts[c][2] for c in range(C)]

@@ -138,7 +138,7 @@ def robust_sigma(residuals: np.ndarray) -> float:
 
 
 def fit_correction(points_cam: np.ndarray, observed: np.ndarray, weights: np.ndarray, K: np.ndarray,
-                   iterations: int = 8, sigma_floor_px: float = 1.0) -> CorrectionFit | None:
+                   iterations: int = 6, sigma_floor_px: float = 1.0) -> CorrectionFit | None:
     """Fit the pose correction that brings joints placed by other cameras onto this camera's detections.
 
     Parameters
@@ -179,7 +179,7 @@ def fit_correction(points_cam: np.ndarray, observed: np.ndarray, weights: np.nda
         H = H_f.sum(0) + 1e-9 * np.eye(6)
         step = np.linalg.solve(H, g_f.sum(0))
         delta = compose_corrections(step, delta)
-        if np.linalg.norm(step[:3]) < 1e-9 and np.linalg.norm(step[3:]) < 1e-6:
+        if np.linalg.norm(step[:3]) < 1e-7 and np.linalg.norm(step[3:]) < 1e-4:
             break
     Pc = corrected_points(P, delta)
     r = np.where(ok[..., None], uv - project_pinhole(Pc, K), 0.0)

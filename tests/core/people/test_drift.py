@@ -1,0 +1,103 @@
+"""The drift check against the synthetic people cell's truth: a bumped camera, an unmoved clip, bad picks."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from cellkit.core.people.drift import MOVED, NO_EVIDENCE, STEADY, DriftError, detect_drift
+from cellkit.core.people.pose_correction import (correction_size, corrected_camera, corrected_points, fit_correction,
+                                                 project_pinhole)
+from cellkit.core.synth.drift import bump_camera
+from cellkit.core.synth.people import observe, people_rig, robot_arm, synthesize_people
+
+BUMP_AT = 60
+
+
+@pytest.fixture(scope="module")
+def cell():
+    return synthesize_people(seed=3, n_users=1, frames_per_zone=30)   # 120 frames
+
+
+@pytest.fixture(scope="module")
+def bumped(cell):
+    """cam4 turned by 2 deg and moved by 50 mm at frame 60; cam2 picks someone else in frames 20-44; cam6
+    loses the operator after 10 frames."""
+    data, truth = bump_camera(cell, "cam4", 2.0, 50.0, from_frame=BUMP_AT, seed=1)
+    kp = data.keypoints.copy()
+    kp[1, 20:45] = cell.keypoints[1, 90:115]            # another person (the operator elsewhere, later)
+    kp[5, 10:] = (np.nan, np.nan, 0.0)
+    return detect_drift(cell.cameras, kp, window=30), truth
+
+
+def test_fit_correction_recovers_an_exact_pose_correction():
+    rng = np.random.default_rng(0)
+    cam = people_rig()[0]
+    X = rng.uniform([-600, -400, -800], [600, 400, 1000], (40, 18, 3))
+    truth = np.r_[np.radians([0.8, -0.5, 0.3]), 12.0, -20.0, 8.0]
+    points = X @ cam.R.T + cam.t
+    seen = project_pinhole(corrected_points(points, truth), cam.K)
+    fit = fit_correction(points, seen, np.ones((40, 18)), cam.K, sigma_floor_px=1e-6, iterations=20)
+    np.testing.assert_allclose(fit.delta, truth, atol=1e-6)
+    rot, move = correction_size(cam, fit.delta)
+    assert rot == pytest.approx(np.degrees(np.linalg.norm(truth[:3])), abs=1e-6)
+    assert move == pytest.approx(np.linalg.norm(corrected_camera(cam, truth).center - cam.center), abs=1e-6)
+
+
+def test_unmoved_clip_is_steady_on_every_camera(cell):
+    report = detect_drift(cell.cameras, cell.keypoints, window=30)
+    assert [c.status for c in report.cameras] == [STEADY] * 6
+    assert all(c.moved is False and c.first_flagged is None for c in report.cameras)
+    assert not report.flagged.any() and not report.bystander.any()
+
+
+def test_bumped_camera_is_flagged_within_30_frames_with_its_move(bumped):
+    report, truth = bumped
+    cam = report.camera("cam4")
+    assert cam.status == MOVED and cam.moved is True
+    assert BUMP_AT <= cam.first_flagged <= BUMP_AT + 30
+    assert cam.rotation_deg == pytest.approx(2.0, abs=0.4)
+    # from 60 frames on either side, translation and rotation are told apart only roughly (30 frames of a
+    # person 2.5 m away); benchmarks/drift.py measures longer clips
+    assert cam.translation_mm == pytest.approx(50.0, abs=40.0)
+    assert cam.shift_px > 10 and cam.residual_direction.shape == (2,)
+    assert [c.name for c in report.cameras if c.moved] == ["cam4"]
+    assert [c.status for c in report.cameras if c.name not in ("cam4", "cam6")] == [STEADY] * 4
+
+
+def test_wrong_operator_pick_is_a_mismatch_not_a_move(bumped):
+    report, _ = bumped
+    cam2 = report.camera("cam2")
+    # most wrong picks stand far from the projection; the rest (the operator at a similar place) are outvoted
+    assert cam2.status == STEADY and cam2.n_mismatched >= 15
+    assert report.mismatch[1, 20:45].mean() > 0.6 and not report.mismatch[1, 50:].any()
+
+
+def test_camera_without_the_operator_is_not_enough_evidence(bumped):
+    cam6 = bumped[0].camera("cam6")
+    assert cam6.status == NO_EVIDENCE and cam6.moved is None
+    assert "usable frames" in cam6.reason and np.isnan(cam6.rotation_deg)
+
+
+def test_keypoints_of_another_rig_are_refused(cell):
+    small = tuple(replace(c, image_size=(640, 360)) for c in cell.cameras)
+    with pytest.raises(DriftError, match="cam1.*outside its 640 x 360 image"):
+        detect_drift(small, cell.keypoints)
+    with pytest.raises(DriftError, match="n_cameras=5"):
+        detect_drift(cell.cameras[:5], cell.keypoints)
+    with pytest.raises(DriftError, match="at least 3 cameras"):
+        detect_drift(cell.cameras[:2], cell.keypoints[:2])
+
+
+def test_too_few_frames_with_three_cameras_is_an_error(cell):
+    with pytest.raises(DriftError, match="only 20 of 20 frames|needs at least one window"):
+        detect_drift(cell.cameras, cell.keypoints[:, :20], window=30)
+
+
+def test_a_clip_of_bystanders_only_is_an_error(cell):
+    """Someone walking past 4.2 m from the table (outside the ring of cameras), seen by three cameras."""
+    F, a = 40, np.radians(30.0)
+    joints = cell.joints[:F] + np.r_[4200 * np.cos(a), 4200 * np.sin(a), 0] - cell.joints[:F, 8].mean(0) * [1, 1, 0]
+    kp, _ = observe(cell.cameras, joints, np.full(F, a + np.pi), robot_arm(F, 30.0), 0.85, np.random.default_rng(0))
+    with pytest.raises(DriftError, match="everyone is a bystander"):
+        detect_drift(cell.cameras, kp, window=30)
