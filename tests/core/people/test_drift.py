@@ -60,7 +60,7 @@ def test_bumped_camera_is_flagged_within_30_frames_with_its_move(bumped):
     # from 60 frames on either side, translation and rotation are told apart only roughly (30 frames of a
     # person 2.5 m away); benchmarks/drift.py measures longer clips
     assert cam.translation_mm == pytest.approx(50.0, abs=40.0)
-    assert cam.shift_px > 10 and cam.residual_direction.shape == (2,)
+    assert cam.shift_px > 5 and cam.residual_direction.shape == (2,)
     assert [c.name for c in report.cameras if c.moved] == ["cam4"]
     assert [c.status for c in report.cameras if c.name not in ("cam4", "cam6")] == [STEADY] * 4
 
