@@ -9,15 +9,14 @@ its world frame and scale, so at least two must stay fixed.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
+import cv2
 import numpy as np
-from scipy.optimize import least_squares
-from scipy.sparse import lil_matrix
 
 from cellkit.core.errors import CellkitError
 from cellkit.core.people.lifting import triangulate_clip
-from cellkit.core.people.pose_correction import corrected_camera, correction_size
+from cellkit.core.geometry import rotation_angle_deg
 from cellkit.core.triangulate import undistort_pixels
 
 
@@ -62,7 +61,7 @@ def _cauchy(r: np.ndarray, scale: float) -> np.ndarray:
 
 def refine_extrinsics(cameras, keypoints: np.ndarray, refine: list[str], bones=(),
                       min_confidence: float = 0.3, loss_scale_px: float = 8.0, bone_weight: float = 1.0,
-                      max_frames: int | None = None, max_nfev: int = 40) -> Refinement:
+                      max_frames: int | None = None, max_iterations: int = 30) -> Refinement:
     """Bundle-adjust the poses of cameras ``refine`` over the operator's joints.
 
     Parameters
@@ -82,8 +81,8 @@ def refine_extrinsics(cameras, keypoints: np.ndarray, refine: list[str], bones=(
         Weight of 1 mm of bone-length deviation against 1 px of reprojection error.
     max_frames : int, optional
         Use at most this many frames, evenly spread over the clip.
-    max_nfev : int
-        Function evaluations of the trust-region solver.
+    max_iterations : int
+        Levenberg-Marquardt iterations (each eliminates the joints frame by frame, a Schur complement).
 
     Returns
     -------
@@ -137,57 +136,155 @@ def refine_extrinsics(cameras, keypoints: np.ndarray, refine: list[str], bones=(
     n_cam = 6 * len(free)
     slot = {c: i for i, c in enumerate(free)}
     sw = np.sqrt(bone_weight)
+    n_obs, n_b = len(oc), len(bk)
+    obs_rows = np.arange(n_obs)
 
     def posed(x):
-        return [corrected_camera(cam, x[6 * slot[c]: 6 * slot[c] + 6]) if c in slot else cam
-                for c, cam in enumerate(cameras)]
+        """Every camera with the free ones at the (Rodrigues vector, t) of ``x``, and dR/d(rvec) (3, 3, 3) of each."""
+        out, jacs = [], {}
+        for c, cam in enumerate(cameras):
+            if c in slot:
+                v = x[6 * slot[c]: 6 * slot[c] + 6]
+                R, jac = cv2.Rodrigues(v[:3])
+                out.append(replace(cam, R=R, t=v[3:].copy()))
+                jacs[c] = jac.reshape(3, 3, 3)        # [k] = dR / d rvec_k
+            else:
+                out.append(cam)
+        return out, jacs
 
     def project(x):
         X = x[n_cam: n_cam + 3 * n_pts].reshape(-1, 3)
-        proj = np.empty((len(oc), 2))
-        for c, cam in enumerate(posed(x)):
+        cams, jacs = posed(x)
+        proj, P_all = np.empty((n_obs, 2)), np.empty((n_obs, 3))
+        for c, cam in enumerate(cams):
             m = oc == c
             P = X[pidx[of[m], oj[m]]] @ cam.R.T + cam.t
+            P_all[m] = P
             proj[m] = (P[:, :2] / P[:, 2:3]) @ cam.K[:2, :2].T + cam.K[:2, 2]
-        return X, proj
+        return X, proj, P_all, cams, jacs
 
     def residuals(x):
-        X, proj = project(x)
+        X, proj, _, _, _ = project(x)
         r = np.nan_to_num((w_obs[:, None] * (proj - uv_obs)).ravel(), nan=0.0)
         L = x[n_cam + 3 * n_pts:]
-        r_b = sw * (np.linalg.norm(X[pidx[bf, ba]] - X[pidx[bf, bb]], axis=-1) - L[bk]) if len(bk) else np.zeros(0)
+        r_b = sw * (np.linalg.norm(X[pidx[bf, ba]] - X[pidx[bf, bb]], axis=-1) - L[bk]) if n_b else np.zeros(0)
         return np.concatenate([_cauchy(r, loss_scale_px), r_b])
 
-    n_var = n_cam + 3 * n_pts + len(bones)
-    sparsity = lil_matrix((2 * len(oc) + len(bk), n_var), dtype=np.int8)
-    rows = np.arange(len(oc))
-    for c in free:
-        m = rows[oc == c]
-        for d in range(2):
-            for p in range(6):
-                sparsity[2 * m + d, 6 * slot[c] + p] = 1
-    cols = n_cam + 3 * pidx[of, oj]
-    for d in range(2):
-        for a in range(3):
-            sparsity[2 * rows + d, cols + a] = 1
-    brow = 2 * len(oc) + np.arange(len(bk))
-    for a in range(3):
-        sparsity[brow, n_cam + 3 * pidx[bf, ba] + a] = 1
-        sparsity[brow, n_cam + 3 * pidx[bf, bb] + a] = 1
-    sparsity[brow, n_cam + 3 * n_pts + bk] = 1
-    x0 = np.concatenate([np.zeros(n_cam), start[placed].ravel(), lengths0])
+    G = n_cam + len(bones)                                  # global unknowns: free poses, bone lengths
+    by_camera = [np.flatnonzero(oc == c) for c in range(C)]
+    by_bone = [np.flatnonzero(bk == k) for k in range(len(bones))]
+
+    def linearised(x):
+        """Residuals and the Jacobian's blocks: per frame (points) and global (poses, lengths), accumulated
+        into the normal equations U (F, 3J, 3J), W (F, 3J, G), V (G, G), b (F, 3J), c (G)."""
+        X, proj, P, cams, jacs = project(x)
+        r = np.nan_to_num(w_obs[:, None] * (proj - uv_obs), nan=0.0)
+        u = r / loss_scale_px
+        with np.errstate(divide="ignore", invalid="ignore"):
+            d_loss = np.where(np.abs(u) > 1e-6, np.abs(u) / ((1.0 + u * u) * np.sqrt(np.log1p(u * u))), 1.0)
+        r = _cauchy(r, loss_scale_px)
+        Ks, Rs = np.stack([c.K for c in cams])[oc], np.stack([c.R for c in cams])[oc]
+        iz = 1.0 / P[:, 2]
+        d_pi = np.zeros((n_obs, 2, 3))                       # d pixel / d camera-frame point
+        d_pi[:, 0, 0], d_pi[:, 0, 1] = Ks[:, 0, 0] * iz, Ks[:, 0, 1] * iz
+        d_pi[:, 0, 2] = -(Ks[:, 0, 0] * P[:, 0] + Ks[:, 0, 1] * P[:, 1]) * iz * iz
+        d_pi[:, 1, 1], d_pi[:, 1, 2] = Ks[:, 1, 1] * iz, -Ks[:, 1, 1] * P[:, 1] * iz * iz
+        d_pi *= (w_obs[:, None] * d_loss)[:, :, None]
+        d_X = d_pi @ Rs                                      # (n_obs, 2, 3)
+        d_g = np.zeros((n_obs, 2, G))
+        Xo = X[pidx[of, oj]]
+        for c in free:
+            m = obs_rows[oc == c]
+            dP_dr = np.einsum("kij,nj->nik", jacs[c], Xo[m])   # (n, 3, 3): d P / d rvec_k
+            d_g[m, :, 6 * slot[c]: 6 * slot[c] + 6] = np.concatenate([d_pi[m] @ dP_dr, d_pi[m]], axis=-1)
+        U = np.zeros((F, J, J, 3, 3))
+        W = np.zeros((F, J, 3, G))
+        bvec = np.zeros((F, J, 3))
+        d_Xt = d_X.transpose(0, 2, 1)
+        uu, wu, bu = d_Xt @ d_X, d_Xt @ d_g, (d_Xt @ r[..., None])[..., 0]
+        for m in by_camera:                                   # a camera sees each joint of a frame once
+            U[of[m], oj[m], oj[m]] += uu[m]
+            W[of[m], oj[m]] += wu[m]
+            bvec[of[m], oj[m]] += bu[m]
+        flat_g = d_g.reshape(-1, G)
+        V = flat_g.T @ flat_g
+        cvec = flat_g.T @ r.ravel()
+        X_now = X
+        r_b = np.zeros(0)
+        if n_b:
+            L = x[n_cam + 3 * n_pts:]
+            diff = X_now[pidx[bf, ba]] - X_now[pidx[bf, bb]]
+            length = np.linalg.norm(diff, axis=-1)
+            r_b = sw * (length - L[bk])
+            e = sw * diff / np.maximum(length, 1e-9)[:, None]
+            ee = e[:, :, None] * e[:, None, :]
+            for k, m in enumerate(by_bone):                   # one bone joins a frame's two joints once
+                f, a, b, g = bf[m], ba[m], bb[m], n_cam + k
+                U[f, a, a] += ee[m]
+                U[f, b, b] += ee[m]
+                U[f, a, b] -= ee[m]
+                U[f, b, a] -= ee[m]
+                W[f, a, :, g] -= sw * e[m]
+                W[f, b, :, g] += sw * e[m]
+                bvec[f, a] += e[m] * r_b[m, None]
+                bvec[f, b] -= e[m] * r_b[m, None]
+                V[g, g] += sw * sw * len(m)
+                cvec[g] -= sw * r_b[m].sum()
+        U = U.transpose(0, 1, 3, 2, 4).reshape(F, 3 * J, 3 * J)
+        cost = 0.5 * (float(np.sum(r * r)) + float(np.sum(r_b * r_b)))
+        return cost, U, W.reshape(F, 3 * J, G), V, bvec.reshape(F, 3 * J), cvec
+
+    def cost_of(x):
+        res = residuals(x)
+        return 0.5 * float(res @ res)
+
+    def step(x, parts, lam):
+        _, U, W, V, bvec, cvec = parts
+        Ud = U + (lam * np.einsum("fii->fi", U) + 1e-6)[..., None] * np.eye(3 * J)
+        UW = np.linalg.solve(Ud, np.concatenate([W, bvec[..., None]], axis=-1))
+        Wf = W.reshape(-1, G)
+        S = V + lam * np.diag(np.diag(V)) + 1e-9 * np.eye(G) - Wf.T @ UW[..., :G].reshape(-1, G)
+        rhs = -cvec + Wf.T @ UW[..., G].ravel()
+        dg = np.linalg.solve(S, rhs) if G else np.zeros(0)
+        dp = -UW[..., G] - UW[..., :G] @ dg                    # (F, 3J)
+        new = x.copy()
+        new[:n_cam] += dg[:n_cam]
+        new[n_cam + 3 * n_pts:] += dg[n_cam:]
+        new[n_cam: n_cam + 3 * n_pts] += dp.reshape(F, J, 3)[placed].ravel()
+        return new
+
+    x0 = np.concatenate([np.concatenate([np.r_[cv2.Rodrigues(cameras[c].R)[0].ravel(), cameras[c].t] for c in free])
+                         if free else np.zeros(0), start[placed].ravel(), lengths0])
 
     def rms(x):
-        _, proj = project(x)
+        _, proj, _, _, _ = project(x)
         e = np.linalg.norm(proj - uv_obs, axis=-1)
         inlier = e < 3 * loss_scale_px
         return float(np.sqrt(np.mean(e[inlier] ** 2))) if inlier.any() else float("nan")
 
-    result = least_squares(residuals, x0, jac_sparsity=sparsity.tocsr(), method="trf", x_scale="jac",
-                           max_nfev=max_nfev, tr_solver="lsmr")
-    new = posed(result.x)
+    x, lam, message, success = x0, 1e-3, f"maximum number of iterations ({max_iterations}) reached", False
+    parts = linearised(x)
+    for _ in range(max_iterations):
+        while True:
+            trial = step(x, parts, lam)
+            trial_cost = cost_of(trial)
+            if np.isfinite(trial_cost) and trial_cost <= parts[0]:
+                break
+            lam *= 10.0
+            if lam > 1e8:
+                break
+        if lam > 1e8:
+            message, success = "converged: no step decreases the cost", True
+            break
+        gain = parts[0] - trial_cost
+        x, lam = trial, max(lam / 10.0, 1e-9)
+        parts = linearised(x)
+        if gain <= 1e-8 * parts[0]:
+            message, success = "converged: cost change below 1e-8", True
+            break
+    new, _ = posed(x)
     rot, move = {}, {}
     for c in free:
-        rot[names[c]], move[names[c]] = correction_size(cameras[c], result.x[6 * slot[c]: 6 * slot[c] + 6])
-    return Refinement(tuple(new), tuple(refine), rot, move, (rms(x0), rms(result.x)), F, bool(result.success),
-                      str(result.message))
+        rot[names[c]] = float(rotation_angle_deg(new[c].R, cameras[c].R))
+        move[names[c]] = float(np.linalg.norm(new[c].center - cameras[c].center))
+    return Refinement(tuple(new), tuple(refine), rot, move, (rms(x0), rms(x)), F, success, message)
