@@ -50,16 +50,21 @@ def run_refine(args) -> int:
     from cellkit.io.calibration_file import write_calibration
 
     frames, names, calibration, models, kp, schema = _clip(args)
+    start = 0 if args.from_frame is None else int(sum(f < args.from_frame for f in frames))
     if args.cameras:
         wanted = [c.strip() for c in args.cameras.split(",") if c.strip()]
         by_kp = dict(zip(names, [m.name for m in models]))
         refine = [by_kp.get(c, c) for c in wanted]
     else:
         report = _check(args, models, kp, names)
-        refine = [m.name for m, cam in zip(models, report.cameras) if cam.moved]
-        if not refine:
+        moved = [(m.name, cam.first_flagged) for m, cam in zip(models, report.cameras) if cam.moved]
+        if not moved:
             raise InputError("the drift check flags no camera as moved; name the cameras to refine with --cameras")
-        print(f"refining the camera(s) the drift check flags: {', '.join(refine)}")
+        if args.from_frame is None:   # the frames after the move, where the camera is where it now is
+            start = min(first for _, first in moved)
+        refine = [name for name, _ in moved]
+        print(f"refining the camera(s) the drift check flags: {', '.join(refine)}, from frame {frames[start]}")
+    kp = kp[:, start:]
     try:
         result = refine_extrinsics(models, kp, refine, bones=schema.bones, max_frames=args.max_frames)
     except RefinementError as exc:
@@ -102,6 +107,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     _options(r)
     r.add_argument("--cameras", default=None, metavar="CAM,...",
                    help="cameras to refine (default: those the drift check flags as moved); the others stay fixed")
+    r.add_argument("--from-frame", type=int, default=None, metavar="N",
+                   help="use the frames from N on (default: all with --cameras; after the first flagged move without)")
     r.add_argument("--max-frames", type=int, default=1000, help="use at most this many frames (default 1000)")
     r.add_argument("--out", required=True, metavar="NEW", help="the refined calibration (cellkit JSON)")
     r.set_defaults(func=run_refine)

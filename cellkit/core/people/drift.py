@@ -191,16 +191,15 @@ def _undistorted(cameras, kp, min_confidence):
     return und, conf
 
 
-def _triangulate(cameras, und, conf, use, threshold, needed=None):
-    """Joints (F, J, 3) from the cameras flagged in ``use`` (C,) bool, at the (F, J) ``needed`` only."""
-    idx = np.flatnonzero(use)
-    F, J = und.shape[1:3]
-    needed = np.ones((F, J), bool) if needed is None else needed
-    needed = needed & ((conf[idx] > 0).sum(0) >= 2)
-    out = np.full((F, J, 3), np.nan)
+def _triangulate(views, threshold, needed):
+    """Joints (F, J, 3) at the (F, J) ``needed`` from views [(P (3, 4), undistorted px (F, J, 2), conf (F, J))]."""
+    P = np.stack([v[0] for v in views])
+    und = np.stack([v[1] for v in views])
+    conf = np.stack([v[2] for v in views])
+    needed = needed & ((conf > 0).sum(0) >= 2)
+    out = np.full(needed.shape + (3,), np.nan)
     if needed.any():
-        P = np.stack([cameras[i].projection_matrix for i in idx])
-        X, _ = triangulate_rejecting(P, und[idx][:, needed], conf[idx][:, needed], threshold)
+        X, _ = triangulate_rejecting(P, und[:, needed], conf[:, needed], threshold)
         out[needed] = X
     return out
 
@@ -227,7 +226,8 @@ def _field(camera, joints, observed, conf, min_joints) -> _Field:
 
 
 REFERENCES = ("start", "calibration")
-DETECTION_DOF = 3
+DETECTION_DOF = 3   # detection fits a rotation only: a small move of a camera 2-4 m away looks like one
+NOISE_SHARE = 1.0
 
 
 def _window_scan(camera, field: _Field, window: int, min_frames: int, reference: str):
@@ -363,30 +363,45 @@ def detect_drift(cameras, keypoints: np.ndarray, window: int = 30, min_confidenc
     if three.sum() < window:
         raise DriftError(f"only {int(three.sum())} of {F} frames show the operator (>= {min_joints} joints) in at "
                          f"least 3 cameras; the drift check needs at least one window ({window} frames)")
-    everyone = _triangulate(cameras, und, conf, np.ones(C, bool), None, three[:, None] & np.ones(kp.shape[2], bool))
+    everyone = _triangulate([(cam.projection_matrix, und[c], conf[c]) for c, cam in enumerate(cameras)], None,
+                            three[:, None] & np.ones(kp.shape[2], bool))
     bystander = outside_ring(cameras, everyone) & three
     if not (three & ~bystander).any() or (three & ~bystander).sum() < window:
         raise DriftError(f"the person seen in {int(three.sum())} frames by >= 3 cameras stands outside the ring "
                          f"of cameras in {int(bystander.sum())} of them: everyone is a bystander, nobody operates "
                          "in the cell")
     conf = np.where(bystander[None, :, None], 0.0, conf)
-    # a camera found moved leaves the others' triangulations (the whole clip: their baseline must be
-    # triangulated by the same cameras as the windows after it)
-    left_out = np.zeros(C, bool)
-    verdicts: dict[int, tuple] = {}
-    while True:
+    def check(left_out):
+        """Verdict, field and window scan of every camera, the cameras ``left_out`` out of the others' joints."""
+        out = {}
         for c in range(C):
             use = ~left_out
             use[c] = False
-            joints = _triangulate(cameras, und, conf, use, reproj_threshold_px, conf[c] > 0)
-            field = _field(cameras[c], joints, und[c], conf[c], min_joints)
+            views = [(cameras[e].projection_matrix, und[e], conf[e]) for e in np.flatnonzero(use)]
+            field = _field(cameras[c], _triangulate(views, reproj_threshold_px, conf[c] > 0), und[c], conf[c], min_joints)
             scan = _window_scan(cameras[c], field, window, min_frames, reference)
-            verdicts[c] = (_verdict(cameras[c], field, scan, window, critical, min_shift_px, persist), field, scan)
+            out[c] = (_verdict(cameras[c], field, scan, window, critical, min_shift_px, persist), field, scan)
+        return out
+
+    # A moved camera shows in the others too (diluted among their views). Which of the flagged cameras
+    # moved: the one whose leaving the others' triangulations (for the whole clip, so that their baseline
+    # and windows are triangulated alike) explains the most, i.e. leaves the fewest others flagged.
+    left_out = np.zeros(C, bool)
+    verdicts = check(left_out)
+    while True:
         found = [c for c in range(C) if verdicts[c][0].status == MOVED and not left_out[c]]
         if not found or left_out.sum() >= C - 3:   # two cameras must be left to triangulate
             break
-        # the camera with the strongest evidence leaves the others' triangulations, then all are checked again
-        left_out[max(found, key=lambda c: verdicts[c][0].statistic)] = True
+        trials = []
+        for c in found:
+            trial = left_out.copy()
+            trial[c] = True
+            result = check(trial) if len(found) > 1 else None
+            still = 0 if result is None else sum(result[d][0].status == MOVED for d in range(C) if not trial[d])
+            ratio = verdicts[c][0].shift_px / threshold_px(cameras[c], verdicts[c][2][3], min_shift_px)
+            trials.append((still, -ratio, c, trial, result))
+        _, _, c, left_out, result = min(trials, key=lambda t: t[:3])
+        verdicts = check(left_out) if result is None else result
     results = tuple(verdicts[c][0] for c in range(C))
     fields = [verdicts[c][1] for c in range(C)]
     scans = [verdicts[c][2] for c in range(C)]
@@ -400,11 +415,13 @@ def detect_drift(cameras, keypoints: np.ndarray, window: int = 30, min_confidenc
 
 def threshold_px(camera, sigma_px: float, min_shift_px: float | None = None) -> float:
     """Smallest window displacement (px) that counts as a move: ``min_shift_px`` when given, else the larger
-    of 0.25% of the image diagonal and the camera's robust keypoint noise ``sigma_px`` (a correction
-    smaller than one noise sigma wanders with the pose on real detections: 5-12 px on Pose2Sim's trial)."""
+    of 0.25% of the image diagonal and `NOISE_SHARE` of the camera's robust keypoint noise ``sigma_px``
+    (on real detections the correction of an unmoved camera wanders with the pose: up to half a noise
+    sigma, 5-7 px, on Pose2Sim's trial, more where a moved camera is left out and two views remain;
+    0.4 sigma on the synthetic cell)."""
     if min_shift_px is not None:
         return float(min_shift_px)
-    return max(0.0025 * float(np.hypot(*camera.image_size)), float(np.nan_to_num(sigma_px)))
+    return max(0.0025 * float(np.hypot(*camera.image_size)), NOISE_SHARE * float(np.nan_to_num(sigma_px)))
 
 
 def _counting(limits, shift, stat, critical):

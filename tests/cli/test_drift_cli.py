@@ -1,0 +1,75 @@
+"""`cellkit drift` and `cellkit refine` end to end on a written synthetic people session with a bumped camera."""
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from cellkit.cli import main
+from cellkit.core.calib.calibration import Calibration
+from cellkit.core.geometry import rotation_angle_deg
+from cellkit.core.synth.drift import bump_camera
+from cellkit.core.synth.people import synthesize_people
+from cellkit.io.calibration_file import read_calibration, write_calibration
+from cellkit.io.synth.people import write_people_dataset
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory):
+    """120 frames; cam4 turned by 2 deg and moved by 50 mm at frame 60. calibration.json: the poses before."""
+    cell = synthesize_people(seed=3, n_users=1, frames_per_zone=30)
+    data, truth = bump_camera(cell, "cam4", 2.0, 50.0, from_frame=60, seed=1)
+    return write_people_dataset(tmp_path_factory.mktemp("drift"), data), truth
+
+
+def args(root, *more):
+    return ["--keypoints", str(root / "KP"), "--calibration", str(root / "calibration.json"), *more]
+
+
+def test_drift_reports_the_bumped_camera(session, tmp_path, capsys):
+    root, _ = session
+    out = tmp_path / "report.json"
+    assert main(["drift", *args(root), "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "cam4         MOVED from frame" in text and "STEADY" in text
+    doc = json.loads(out.read_text())
+    cam4 = doc["cameras"]["cam4"]
+    assert cam4["moved"] is True and 60 <= cam4["first_flagged_frame"] <= 90
+    assert cam4["rotation_deg"] == pytest.approx(2.0, abs=0.5) and cam4["evidence"]["usable_frames"] > 60
+    assert [n for n, c in doc["cameras"].items() if c["moved"]] == ["cam4"]
+    assert len(cam4["per_frame"]["residual_px"]) == len(doc["frames"]) == 120
+
+
+def test_refine_restores_the_flagged_camera(session, tmp_path, capsys):
+    root, truth = session
+    out = tmp_path / "refined.json"
+    assert main(["refine", *args(root), "--max-frames", "60", "--out", str(out)]) == 0
+    assert "refining the camera(s) the drift check flags: cam4, from frame" in capsys.readouterr().out
+    refined, given = read_calibration(out), read_calibration(root / "calibration.json")
+    cam4 = refined.camera("cam4")
+    assert rotation_angle_deg(cam4.R, truth.R) < 0.5 and np.linalg.norm(cam4.center - truth.center) < 20.0
+    assert rotation_angle_deg(given.camera("cam4").R, truth.R) > 1.9
+    np.testing.assert_allclose(refined.camera("cam1").t, given.camera("cam1").t)
+    assert refined.metrics["refined_from_people"] == ["cam4"]
+
+
+def test_keypoints_of_another_rig_are_a_clear_error(session, tmp_path, capsys):
+    root, _ = session
+    given = read_calibration(root / "calibration.json")
+    small = tmp_path / "small.json"
+    write_calibration(replace(given, cameras=tuple(replace(c, image_size=(640, 360)) for c in given.cameras)), small)
+    assert main(["drift", "--keypoints", str(root / "KP"), "--calibration", str(small)]) == 2
+    assert "outside its 640 x 360 image" in capsys.readouterr().err
+    three = tmp_path / "three.json"
+    write_calibration(Calibration(None, "a", tuple(replace(c, name=n) for c, n in zip(given.cameras[:3], "abc"))), three)
+    assert main(["drift", "--keypoints", str(root / "KP"), "--calibration", str(three)]) == 2
+    assert "error" in capsys.readouterr().err
+
+
+def test_too_short_a_clip_is_a_clear_error(session, tmp_path, capsys):
+    root, _ = session
+    assert main(["drift", *args(root), "--window", "200"]) == 2
+    assert "needs at least one window (200 frames)" in capsys.readouterr().err
+    assert main(["refine", *args(root), "--cameras", "cam1,cam2,cam3,cam4,cam5", "--out", str(tmp_path / "x.json")]) == 2
+    assert "fewer than two fixed" in capsys.readouterr().err
