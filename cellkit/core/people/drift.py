@@ -371,16 +371,22 @@ def detect_drift(cameras, keypoints: np.ndarray, window: int = 30, min_confidenc
                          f"of cameras in {int(bystander.sum())} of them: everyone is a bystander, nobody operates "
                          "in the cell")
     conf = np.where(bystander[None, :, None], 0.0, conf)
+    cache: dict[tuple, tuple] = {}
+
     def check(left_out):
         """Verdict, field and window scan of every camera, the cameras ``left_out`` out of the others' joints."""
         out = {}
         for c in range(C):
             use = ~left_out
             use[c] = False
-            views = [(cameras[e].projection_matrix, und[e], conf[e]) for e in np.flatnonzero(use)]
-            field = _field(cameras[c], _triangulate(views, reproj_threshold_px, conf[c] > 0), und[c], conf[c], min_joints)
-            scan = _window_scan(cameras[c], field, window, min_frames, reference)
-            out[c] = (_verdict(cameras[c], field, scan, window, critical, min_shift_px, persist), field, scan)
+            key = (c,) + tuple(np.flatnonzero(use))
+            if key not in cache:
+                views = [(cameras[e].projection_matrix, und[e], conf[e]) for e in np.flatnonzero(use)]
+                field = _field(cameras[c], _triangulate(views, reproj_threshold_px, conf[c] > 0), und[c], conf[c],
+                               min_joints)
+                scan = _window_scan(cameras[c], field, window, min_frames, reference)
+                cache[key] = (_verdict(cameras[c], field, scan, window, critical, min_shift_px, persist), field, scan)
+            out[c] = cache[key]
         return out
 
     # A moved camera shows in the others too (diluted among their views). Which of the flagged cameras
@@ -396,12 +402,11 @@ def detect_drift(cameras, keypoints: np.ndarray, window: int = 30, min_confidenc
         for c in found:
             trial = left_out.copy()
             trial[c] = True
-            result = check(trial) if len(found) > 1 else None
-            still = 0 if result is None else sum(result[d][0].status == MOVED for d in range(C) if not trial[d])
+            result = check(trial)
+            still = sum(result[d][0].status == MOVED for d in range(C) if not trial[d])
             ratio = verdicts[c][0].shift_px / threshold_px(cameras[c], verdicts[c][2][3], min_shift_px)
             trials.append((still, -ratio, c, trial, result))
-        _, _, c, left_out, result = min(trials, key=lambda t: t[:3])
-        verdicts = check(left_out) if result is None else result
+        _, _, c, left_out, verdicts = min(trials, key=lambda t: t[:3])
     results = tuple(verdicts[c][0] for c in range(C))
     fields = [verdicts[c][1] for c in range(C)]
     scans = [verdicts[c][2] for c in range(C)]

@@ -41,7 +41,7 @@ class ViewsJob:
     stage: str = "reading the keypoints"
     done: int = 0
     total: int = 0
-    result: tuple | None = None  # (session, operator keypoints, scores)
+    result: tuple | None = None  # (session, operator keypoints, scores, (drift report or None, why not))
     error: Exception | None = None
     finished: threading.Event = field(default_factory=threading.Event)
 
@@ -66,7 +66,10 @@ class ViewsJob:
             labelled, has_label, users = session.labelled()
             scores = score_views(kp, session.cameras, labelled, has_label, [u or "?" for u in users], model=model,
                                  n_folds=o.n_folds, n_estimators=o.n_estimators, progress=self._progress)
-            self.result = (session, kp, scores)
+            from cellkit.widgets.people.camera_health import health_report
+
+            self.stage = "checking the cameras (drift)"
+            self.result = (session, kp, scores, health_report(session, kp))
         except CellkitError as exc:
             self.error = exc
         except Exception as exc:  # shown on the page rather than lost in a thread
@@ -104,6 +107,7 @@ def views_app(root, *, model=None, calibration=None, n_folds: int = 3, n_estimat
     time in this process), then the `ViewSelectionInspector`, or the error that stopped it."""
     from panel.io.state import set_curdoc
 
+    from cellkit.widgets.people.camera_health import CameraHealthMonitor
     from cellkit.widgets.people.view_selection_inspector import ViewSelectionInspector
 
     job = views_job(ViewsOptions(str(root), model and str(model), calibration and str(calibration), n_folds,
@@ -117,8 +121,9 @@ def views_app(root, *, model=None, calibration=None, n_folds: int = 3, n_estimat
             page.objects = [pn.pane.Alert(f"Cannot open the people session: {job.error}", alert_type="danger",
                                           css_classes=["ck-alert"])]
             return
-        session, kp, scores = job.result
-        page.objects = [ViewSelectionInspector(session=session, keypoints=kp, scores=scores)]
+        session, kp, scores, (health, why) = job.result
+        page.objects = [ViewSelectionInspector(session=session, keypoints=kp, scores=scores),
+                        CameraHealthMonitor(report=health, message=why, frames=list(session.frames))]
 
     doc = pn.state.curdoc
     if job.finished.is_set() or doc is None or doc.session_context is None:
