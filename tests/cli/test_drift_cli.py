@@ -16,11 +16,25 @@ from cellkit.io.synth.people import write_people_dataset
 
 
 @pytest.fixture(scope="module")
-def session(tmp_path_factory):
-    """120 frames; cam4 turned by 2 deg and moved by 50 mm at frame 60. calibration.json: the poses before."""
-    cell = synthesize_people(seed=3, n_users=1, frames_per_zone=30)
-    data, truth = bump_camera(cell, "cam4", 2.0, 50.0, from_frame=60, seed=1)
+def cell():
+    return synthesize_people(seed=3, n_users=1, frames_per_zone=25)
+
+
+@pytest.fixture(scope="module")
+def session(cell, tmp_path_factory):
+    """100 frames; cam4 turned by 2 deg and moved by 50 mm at frame 50. calibration.json: the poses before."""
+    data, truth = bump_camera(cell, "cam4", 2.0, 50.0, from_frame=50, seed=1)
     return write_people_dataset(tmp_path_factory.mktemp("drift"), data), truth
+
+
+@pytest.fixture(scope="module")
+def short(cell, tmp_path_factory):
+    """The first 10 frames only."""
+    from dataclasses import replace as copy
+
+    few = copy(cell, frames=cell.frames[:10], users=cell.users[:10], zones=cell.zones[:10], joints=cell.joints[:10],
+               keypoints=cell.keypoints[:, :10], occluded=cell.occluded[:, :10])
+    return write_people_dataset(tmp_path_factory.mktemp("short"), few)
 
 
 def args(root, *more):
@@ -35,27 +49,29 @@ def test_drift_reports_the_bumped_camera(session, tmp_path, capsys):
     assert "cam4         MOVED from frame" in text and "STEADY" in text
     doc = json.loads(out.read_text())
     cam4 = doc["cameras"]["cam4"]
-    assert cam4["moved"] is True and 60 <= cam4["first_flagged_frame"] <= 90
-    assert cam4["rotation_deg"] == pytest.approx(2.0, abs=0.5) and cam4["evidence"]["usable_frames"] > 60
+    assert cam4["moved"] is True and 50 <= cam4["first_flagged_frame"] <= 80
+    # the size of the move: tests/core/people/test_drift.py (50 frames after it tell rotation from translation
+    # only roughly); here that the report carries it and its evidence
+    assert cam4["rotation_deg"] > 1.0 and cam4["evidence"]["shift_px"] > 5 and cam4["evidence"]["usable_frames"] > 60
     assert [n for n, c in doc["cameras"].items() if c["moved"]] == ["cam4"]
-    assert len(cam4["per_frame"]["residual_px"]) == len(doc["frames"]) == 120
+    assert len(cam4["per_frame"]["residual_px"]) == len(doc["frames"]) == 100
 
 
 def test_refine_restores_the_flagged_camera(session, tmp_path, capsys):
     root, truth = session
     out = tmp_path / "refined.json"
-    assert main(["refine", *args(root), "--max-frames", "60", "--out", str(out)]) == 0
-    assert "refining the camera(s) the drift check flags: cam4, from frame" in capsys.readouterr().out
+    assert main(["refine", *args(root), "--cameras", "cam4", "--from-frame", "50", "--out", str(out)]) == 0
+    assert "cam4: moved 2." in capsys.readouterr().out
     refined, given = read_calibration(out), read_calibration(root / "calibration.json")
     cam4 = refined.camera("cam4")
-    assert rotation_angle_deg(cam4.R, truth.R) < 0.5 and np.linalg.norm(cam4.center - truth.center) < 20.0
+    assert rotation_angle_deg(cam4.R, truth.R) < 0.3 and np.linalg.norm(cam4.center - truth.center) < 15.0
     assert rotation_angle_deg(given.camera("cam4").R, truth.R) > 1.9
     np.testing.assert_allclose(refined.camera("cam1").t, given.camera("cam1").t)
     assert refined.metrics["refined_from_people"] == ["cam4"]
 
 
-def test_keypoints_of_another_rig_are_a_clear_error(session, tmp_path, capsys):
-    root, _ = session
+def test_keypoints_of_another_rig_are_a_clear_error(short, tmp_path, capsys):
+    root = short
     given = read_calibration(root / "calibration.json")
     small = tmp_path / "small.json"
     write_calibration(replace(given, cameras=tuple(replace(c, image_size=(640, 360)) for c in given.cameras)), small)
@@ -67,9 +83,9 @@ def test_keypoints_of_another_rig_are_a_clear_error(session, tmp_path, capsys):
     assert "error" in capsys.readouterr().err
 
 
-def test_too_short_a_clip_is_a_clear_error(session, tmp_path, capsys):
-    root, _ = session
-    assert main(["drift", *args(root), "--window", "200"]) == 2
-    assert "needs at least one window (200 frames)" in capsys.readouterr().err
+def test_too_short_a_clip_is_a_clear_error(short, tmp_path, capsys):
+    root = short
+    assert main(["drift", *args(root)]) == 2
+    assert "only 10 of 10 frames" in capsys.readouterr().err
     assert main(["refine", *args(root), "--cameras", "cam1,cam2,cam3,cam4,cam5", "--out", str(tmp_path / "x.json")]) == 2
     assert "fewer than two fixed" in capsys.readouterr().err

@@ -11,13 +11,13 @@ from cellkit.widgets.people.camera_health import CameraHealthMonitor
 
 @pytest.fixture(scope="module")
 def report():
-    cell = synthesize_people(seed=3, n_users=1, frames_per_zone=20)        # 80 frames
-    data, _ = bump_camera(cell, "cam2", 2.0, 50.0, from_frame=40, seed=2)
-    return detect_drift(cell.cameras, data.keypoints, window=20)
+    cell = synthesize_people(seed=3, n_users=1, frames_per_zone=15)        # 60 frames
+    data, _ = bump_camera(cell, "cam2", 2.0, 50.0, from_frame=30, seed=2)
+    return detect_drift(cell.cameras, data.keypoints, window=15)
 
 
 def test_strips_and_table_show_the_moved_camera(report):
-    frames = list(range(100, 180))
+    frames = list(range(100, 160))
     monitor = CameraHealthMonitor(report=report, frames=frames)
     fig = monitor._plot.object
     assert fig.name == "ck-camera-health"
@@ -37,5 +37,6 @@ def test_without_a_report_only_the_reason_shows(report):
     monitor = CameraHealthMonitor(message="No calibration paired with the keypoint cameras: no camera health.")
     assert monitor._plot.object is None and monitor._table.object == ""
     assert "No calibration" in monitor._note.object
-    monitor.param.update(report=report, frames=list(range(80)), message="")
+    monitor.param.update(report=report, frames=list(range(60)), message="")
     assert monitor._plot.object is not None and ">moved<" in monitor._table.object
+

@@ -61,7 +61,7 @@ def _cauchy(r: np.ndarray, scale: float) -> np.ndarray:
 
 def refine_extrinsics(cameras, keypoints: np.ndarray, refine: list[str], bones=(),
                       min_confidence: float = 0.3, loss_scale_px: float = 8.0, bone_weight: float = 1.0,
-                      max_frames: int | None = None, max_iterations: int = 30) -> Refinement:
+                      max_frames: int | None = None, max_iterations: int = 100) -> Refinement:
     """Bundle-adjust the poses of cameras ``refine`` over the operator's joints.
 
     Parameters

@@ -1,0 +1,154 @@
+"""The drift check's evidence: one camera's leave-one-out residual field and its sliding-window scan.
+
+For camera c, the operator's joints triangulated by the other cameras are put in c's frame and compared
+with c's detections (undistorted px). `window_scan` fits a small rotation of c over every window of frames
+(linearised at the calibration, so every frame adds its normal equations and a window is a difference of
+running sums) and scores it against the frames' spread.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from cellkit.core.people.pose_correction import (CAUCHY_SIGMAS, correction_jacobian, frame_normal_equations,
+                                                 project_pinhole, robust_sigma)
+from cellkit.core.triangulate import triangulate_rejecting, undistort_pixels
+
+@dataclass(frozen=True)
+class ResidualField:
+    """One camera's leave-one-out residual field (F frames, J joints), from `residual_field`."""
+
+    points: np.ndarray      # (F, J, 3) mm in the camera's frame, placed by the other cameras
+    observed: np.ndarray    # (F, J, 2) undistorted px
+    weights: np.ndarray     # (F, J) confidence, 0 = unused
+    usable: np.ndarray      # (F,) bool
+    mismatch: np.ndarray    # (F,) bool
+    residual: np.ndarray    # (F,) median residual length px
+
+
+def outside_ring(cameras, joints: np.ndarray) -> np.ndarray:
+    """Frames (F,) whose person (joints (F, J, 3) mm) stands outside the ring of cameras.
+
+    The ring: a sphere around the cameras' centroid through the farthest camera. Someone beyond it is
+    a bystander walking past the cell, not the operator inside it. Frames without joints are False.
+    """
+    centers = np.stack([c.center for c in cameras])
+    mid = centers.mean(0)
+    radius = np.linalg.norm(centers - mid, axis=1).max()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)   # frames without joints give NaN: not outside
+        root = np.nanmedian(joints, axis=1)
+    return np.linalg.norm(root - mid, axis=1) > radius
+
+
+def undistorted_detections(cameras, kp, min_confidence):
+    C, F, J = kp.shape[:3]
+    und = np.stack([undistort_pixels(kp[c, ..., :2].reshape(-1, 2), cam.K, cam.dist).reshape(F, J, 2)
+                    for c, cam in enumerate(cameras)])
+    conf = np.where((kp[..., 2] >= min_confidence) & np.isfinite(und).all(-1), kp[..., 2], 0.0)
+    return und, conf
+
+
+def triangulate_views(views, threshold, needed):
+    """Joints (F, J, 3) at the (F, J) ``needed`` from views [(P (3, 4), undistorted px (F, J, 2), conf (F, J))]."""
+    P = np.stack([v[0] for v in views])
+    und = np.stack([v[1] for v in views])
+    conf = np.stack([v[2] for v in views])
+    needed = needed & ((conf > 0).sum(0) >= 2)
+    out = np.full(needed.shape + (3,), np.nan)
+    if needed.any():
+        X, _ = triangulate_rejecting(P, und[:, needed], conf[:, needed], threshold)
+        out[needed] = X
+    return out
+
+
+def residual_field(camera, joints, observed, conf, min_joints) -> ResidualField:
+    points = joints @ camera.R.T + camera.t
+    ok = np.isfinite(points).all(-1) & (conf > 0) & (points[..., 2] > 0)
+    proj = project_pinhole(points, camera.K)
+    r = np.where(ok[..., None], observed - proj, np.nan)
+    count = ok.sum(1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)   # frames with no joint give NaN, as wanted
+        shift = np.nanmedian(r, axis=1)
+        spread = np.nanmedian(np.linalg.norm(r - shift[:, None], axis=-1), axis=1)
+        lo, hi = np.nanmin(np.where(ok[..., None], proj, np.nan), 1), np.nanmax(np.where(ok[..., None], proj, np.nan), 1)
+        residual = np.nanmedian(np.linalg.norm(r, axis=-1), axis=1)
+    size = np.maximum(np.linalg.norm(hi - lo, axis=-1), 1.0)
+    seen = count >= min_joints
+    # another person (or a lost track): far from the projection, or of another shape
+    mismatch = seen & ((np.linalg.norm(shift, axis=-1) > 0.5 * size) | (spread > 0.15 * size))
+    usable = seen & ~mismatch
+    weights = np.where(ok & usable[:, None], conf, 0.0)
+    return ResidualField(points, observed, weights, usable, mismatch, np.where(usable, residual, np.nan))
+
+
+REFERENCES = ("start", "calibration")
+DETECTION_DOF = 3   # detection fits a rotation only: a small move of a camera 2-4 m away looks like one
+NOISE_SHARE = 1.0
+
+
+def window_scan(camera, field: ResidualField, window: int, min_frames: int, reference: str):
+    """Window corrections ending at every frame: (shift px (F,), statistic (F,), baseline end or -1, noise px).
+
+    Linearised at the calibration (the moves looked for are small): every frame adds its normal
+    equations, the window's correction is their sum's solution, and its covariance comes from the
+    spread of the frames' scores. Robust weights come from each frame's residuals about their median
+    shift (a move shifts a frame's joints together, an outlier alone). With ``reference="start"`` a
+    window is compared with the correction of the clip's first ``window`` usable frames (the baseline:
+    how far the calibration and the detector disagree anyway), and only windows after it are scored.
+    """
+    F = len(field.usable)
+    ok = field.weights > 0
+    P = np.where(ok[..., None], field.points, 1.0)
+    r = np.where(ok[..., None], field.observed - project_pinhole(P, camera.K), 0.0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        shift = np.nanmedian(np.where(ok[..., None], r, np.nan), axis=1)
+    about = np.where(ok[..., None], r - np.nan_to_num(shift)[:, None], np.nan)
+    sigma = max(robust_sigma(about[ok]), 1.0) if ok.any() else 1.0
+    w = np.where(ok, field.weights / (1.0 + np.nansum(about * about, -1) / (CAUCHY_SIGMAS * sigma) ** 2), 0.0)
+    A = np.where(ok[..., None, None], correction_jacobian(P, camera.K), 0.0)[..., :DETECTION_DOF]
+    H_f, g_f = frame_normal_equations(A, r, w)
+    cH, cg, cW = (np.concatenate([np.zeros((1,) + a.shape[1:]), np.cumsum(a, 0)]) for a in (H_f, g_f, w.sum(1)))
+    cU = np.concatenate([[0], np.cumsum(field.usable)])
+    # window sums of g g^T, g (x) H and H (x) H give every window's score spread without a loop
+    cGG, cGH, cHH = (np.concatenate([np.zeros((1,) + a.shape[1:]), np.cumsum(a, 0)]) for a in (
+        np.einsum("fi,fj->fij", g_f, g_f), np.einsum("fi,fjk->fijk", g_f, H_f), np.einsum("fik,fjl->fijkl", H_f, H_f)))
+    eye = 1e-9 * np.eye(DETECTION_DOF)
+
+    def solve(start, end):
+        """Corrections and sandwich covariances of windows [start, end] (arrays of equal length)."""
+        n = (cU[end + 1] - cU[start]).astype(float)
+        H = cH[end + 1] - cH[start] + eye
+        delta = np.linalg.solve(H, (cg[end + 1] - cg[start])[..., None])[..., 0]
+        T = np.einsum("nijk,nk->nij", cGH[end + 1] - cGH[start], delta)
+        meat = (cGG[end + 1] - cGG[start]) - T - T.transpose(0, 2, 1) + np.einsum(
+            "nijkl,nk,nl->nij", cHH[end + 1] - cHH[start], delta, delta)
+        H_inv = np.linalg.inv(H)
+        cov = H_inv @ (meat * (n / np.maximum(n - 1, 1))[:, None, None]) @ H_inv
+        return delta, cov, H, cW[end + 1] - cW[start]
+
+    out_shift, out_stat = np.full(F, np.nan), np.full(F, np.nan)
+    base_end, base, base_cov = -1, np.zeros(DETECTION_DOF), np.zeros((DETECTION_DOF, DETECTION_DOF))
+    if reference == "start":
+        if cU[-1] < window:
+            return out_shift, out_stat, -1, sigma
+        base_end = int(np.searchsorted(cU, window) - 1)
+        base, base_cov, _, _ = (v[0] for v in solve(np.array([0]), np.array([base_end])))
+    ends = np.arange(base_end + 1, F)
+    starts = np.maximum(base_end + 1, ends + 1 - window)
+    keep = field.usable[ends] & (cU[ends + 1] - cU[starts] >= min_frames)
+    ends, starts = ends[keep], starts[keep]
+    if len(ends):
+        delta, cov, H, weight = solve(starts, ends)
+        change = delta - base
+        total = cov + base_cov
+        good = np.linalg.cond(total) < 1e12
+        ends, change, total, H, weight = ends[good], change[good], total[good], H[good], weight[good]
+        out_stat[ends] = np.einsum("ni,ni->n", change, np.linalg.solve(total, change[..., None])[..., 0])
+        out_shift[ends] = np.sqrt(np.maximum(np.einsum("ni,nij,nj->n", change, H, change), 0.0) / np.maximum(weight, 1e-12))
+    return out_shift, out_stat, base_end, sigma
