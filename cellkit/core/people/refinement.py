@@ -279,8 +279,8 @@ def refine_extrinsics(cameras, keypoints: np.ndarray, refine: list[str], bones=(
         gain = parts[0] - trial_cost
         x, lam = trial, max(lam / 10.0, 1e-9)
         parts = linearised(x)
-        if gain <= 1e-8 * parts[0]:
-            message, success = "converged: cost change below 1e-8", True
+        if gain <= 1e-7 * parts[0]:
+            message, success = "converged: cost change below 1e-7", True
             break
     new, _ = posed(x)
     rot, move = {}, {}
