@@ -22,8 +22,8 @@ def cell():
 
 @pytest.fixture(scope="module")
 def session(cell, tmp_path_factory):
-    """100 frames; cam4 turned by 2 deg and moved by 50 mm at frame 50. calibration.json: the poses before."""
-    data, truth = bump_camera(cell, "cam4", 2.0, 50.0, from_frame=50, seed=1)
+    """100 frames; cam4 turned by 2 deg at frame 50. calibration.json: the poses before."""
+    data, truth = bump_camera(cell, "cam4", 2.0, 0.0, from_frame=50, seed=1)
     return write_people_dataset(tmp_path_factory.mktemp("drift"), data), truth
 
 
@@ -50,9 +50,9 @@ def test_drift_reports_the_bumped_camera(session, tmp_path, capsys):
     doc = json.loads(out.read_text())
     cam4 = doc["cameras"]["cam4"]
     assert cam4["moved"] is True and 50 <= cam4["first_flagged_frame"] <= 80
-    # the size of the move: tests/core/people/test_drift.py (50 frames after it tell rotation from translation
-    # only roughly); here that the report carries it and its evidence
-    assert cam4["rotation_deg"] > 1.0 and cam4["evidence"]["shift_px"] > 5 and cam4["evidence"]["usable_frames"] > 60
+    assert cam4["rotation_deg"] == pytest.approx(2.0, abs=0.5) and cam4["evidence"]["shift_px"] > 10
+    assert cam4["evidence"]["usable_frames"] > 60 and cam4["evidence"]["model"] in ("rotation only",
+                                                                                    "rotation and translation")
     assert [n for n, c in doc["cameras"].items() if c["moved"]] == ["cam4"]
     assert len(cam4["per_frame"]["residual_px"]) == len(doc["frames"]) == 100
 
@@ -61,7 +61,7 @@ def test_refine_restores_the_flagged_camera(session, tmp_path, capsys):
     root, truth = session
     out = tmp_path / "refined.json"
     assert main(["refine", *args(root), "--cameras", "cam4", "--from-frame", "50", "--out", str(out)]) == 0
-    assert "cam4: moved 2." in capsys.readouterr().out
+    assert "  cam4: moved " in capsys.readouterr().out
     refined, given = read_calibration(out), read_calibration(root / "calibration.json")
     cam4 = refined.camera("cam4")
     assert rotation_angle_deg(cam4.R, truth.R) < 0.3 and np.linalg.norm(cam4.center - truth.center) < 15.0

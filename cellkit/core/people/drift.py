@@ -26,6 +26,8 @@ from cellkit.core.people.residual_field import (REFERENCES, NOISE_SHARE, Residua
 from cellkit.core.triangulate import REJECT_THRESHOLD_PX
 
 MOVED, STEADY, NO_EVIDENCE = "moved", "steady", "not enough evidence"
+#: Largest standard deviation (mm) of a move's translation for it to be reported; beyond, rotation only.
+TRANSLATION_STD_MM = 15.0
 
 
 class DriftError(CellkitError):
@@ -47,7 +49,9 @@ class CameraDrift:
         Estimated pose correction (w rad in the camera frame, tau mm) over the frames after
         ``first_flagged`` (moved) or over the whole clip (steady); NaN without evidence.
     rotation_deg, translation_mm : float
-        Size of the move: rotation angle and displacement of the camera centre.
+        Size of the move: rotation angle and displacement of the camera centre. Where the translation's
+        standard deviation exceeds `TRANSLATION_STD_MM` (the operator too far away, too few frames) the
+        move is fitted as a rotation only and ``translation_mm`` is NaN.
     shift_px : float
         RMS displacement the correction causes on the camera's detections, px.
     statistic : float
@@ -63,8 +67,8 @@ class CameraDrift:
     sigma_px : float
         Robust noise per coordinate after the correction, px.
     baseline : ndarray (6,)
-        The correction of the clip's first frames against the calibration (zero with
-        ``reference="calibration"``): how far calibration and detections disagree before any move.
+        The correction of the frames before the move (or the clip's first window) against the calibration
+        (zero with ``reference="calibration"``): how far calibration and detections disagree anyway.
     reason : str
         Why ``not enough evidence``, or a short summary.
     """
@@ -84,6 +88,8 @@ class CameraDrift:
     sigma_px: float
     baseline: np.ndarray
     reason: str
+    model: str = ""
+    """How the move was fitted: ``rotation and translation`` or ``rotation only`` ('' without evidence)."""
 
     @property
     def moved(self) -> bool | None:
@@ -321,24 +327,38 @@ def _verdict(camera, field: ResidualField, scan, window, critical, min_shift_px,
     start = _first_run(counting[idx], persist)
     first = None if start is None else int(idx[start + persist - 1])
     frames = np.arange(len(field.usable))
-    baseline = np.zeros(6)
+    before = np.zeros(len(frames), bool)
     if base_end >= 0:
         # every frame surely before the move (it happened within the window before it was known)
-        before = max(base_end, first - window - persist) if first is not None else base_end
-        fit0 = fit_correction(field.points, field.observed, np.where((frames <= before)[:, None], field.weights, 0.0),
-                              camera.K)
-        baseline = np.zeros(6) if fit0 is None else fit0.delta
+        before = frames <= (max(base_end, first - window - persist) if first is not None else base_end)
     # the move: from the frames after it was known (surely moved); no move: every frame after the baseline
-    span = frames >= (first if first is not None else base_end + 1)
-    fit = fit_correction(field.points, field.observed, np.where(span[:, None], field.weights, 0.0), camera.K)
+    after = frames >= (first if first is not None else base_end + 1)
+    fits = {}
+    for dof in (6, 3):
+        fit0 = fit_correction(field.points, field.observed, np.where(before[:, None], field.weights, 0.0), camera.K,
+                              dof=dof) if before.any() else None
+        fit = fit_correction(field.points, field.observed, np.where(after[:, None], field.weights, 0.0), camera.K,
+                             dof=dof)
+        fits[dof] = (fit0, fit)
+    fit0, fit = fits[6]
     if fit is None:
         return no_evidence("too few joints after the baseline to fit a correction")
+    cov = fit.covariance + (0.0 if fit0 is None else fit0.covariance)
+    model = "rotation and translation"
+    if np.sqrt(np.trace(cov[3:, 3:])) > TRANSLATION_STD_MM:
+        # the operator too far from the camera (or too few frames) to tell a translation from a rotation
+        fit0, fit = fits[3]
+        model = "rotation only"
+    baseline = np.zeros(6) if fit0 is None else fit0.delta
     rot, move = correction_size(camera, fit.delta, baseline)
+    if model == "rotation only":
+        move = float("nan")
     change = fit.delta - baseline
     shift_px = float(np.sqrt(np.nanmean(np.sum((correction_jacobian(P, camera.K)[ok] @ change) ** 2, -1))))
     status = MOVED if first is not None else STEADY
-    summary = (f"{status}: apparent change {rot:.2f} deg / {move:.1f} mm ({shift_px:.1f} px) over {fit.n_frames} frames"
-               + (" against the clip's first frames" if base_end >= 0 else " against the calibration")
+    summary = (f"{status}: apparent change {rot:.2f} deg / {move:.1f} mm ({model}; {shift_px:.1f} px) over "
+               f"{fit.n_frames} frames" + (" against the clip's first frames" if base_end >= 0 else
+                                           " against the calibration")
                + f"; largest window statistic {np.nanmax(stat):.0f}")
     return CameraDrift(camera.name, status, first, change, rot, move, shift_px, float(np.nanmax(stat)), n, n_mis,
-                       residual, direction, fit.sigma_px, baseline, summary)
+                       residual, direction, fit.sigma_px, baseline, summary, model)

@@ -87,7 +87,7 @@ class CorrectionFit:
     delta : ndarray (6,)
         w (rad, axis-angle in the camera frame) and tau (mm).
     covariance : ndarray (6, 6)
-        Sandwich covariance with frames as independent units (joints of a frame share the errors of the
+        Sandwich covariance (zero rows and columns for what ``dof`` left out) with frames as independent units (joints of a frame share the errors of the
         other cameras' triangulation, so they are not independent).
     statistic : float
         ``delta^T covariance^-1 delta``: chi-square with 6 degrees of freedom for a camera that did not move
@@ -138,7 +138,7 @@ def robust_sigma(residuals: np.ndarray) -> float:
 
 
 def fit_correction(points_cam: np.ndarray, observed: np.ndarray, weights: np.ndarray, K: np.ndarray,
-                   iterations: int = 6, sigma_floor_px: float = 1.0) -> CorrectionFit | None:
+                   iterations: int = 6, sigma_floor_px: float = 1.0, dof: int = 6) -> CorrectionFit | None:
     """Fit the pose correction that brings joints placed by other cameras onto this camera's detections.
 
     Parameters
@@ -154,6 +154,9 @@ def fit_correction(points_cam: np.ndarray, observed: np.ndarray, weights: np.nda
         Gauss-Newton steps, each reweighting with a Cauchy loss at `CAUCHY_SIGMAS` robust sigmas.
     sigma_floor_px : float
         Smallest robust sigma, px (noise-free data would otherwise weigh by rounding).
+    dof : {6, 3}
+        6: rotation and translation; 3: rotation only (tau = 0), for a camera so far from the joints that
+        the two cannot be told apart.
 
     Returns
     -------
@@ -174,29 +177,30 @@ def fit_correction(points_cam: np.ndarray, observed: np.ndarray, weights: np.nda
         r = np.where(ok[..., None], uv - project_pinhole(Pc, K), 0.0)
         sigma = max(robust_sigma(r[ok]), sigma_floor_px)
         w = w0 / (1.0 + np.sum(r * r, -1) / (CAUCHY_SIGMAS * sigma) ** 2)
-        A = correction_jacobian(Pc, K)
+        A = correction_jacobian(Pc, K)[..., :dof]
         H_f, g_f = frame_normal_equations(A, r, w)
-        H = H_f.sum(0) + 1e-9 * np.eye(6)
-        step = np.linalg.solve(H, g_f.sum(0))
+        H = H_f.sum(0) + 1e-9 * np.eye(dof)
+        step = np.r_[np.linalg.solve(H, g_f.sum(0)), np.zeros(6 - dof)]
         delta = compose_corrections(step, delta)
         if np.linalg.norm(step[:3]) < 1e-7 and np.linalg.norm(step[3:]) < 1e-4:
             break
     Pc = corrected_points(P, delta)
     r = np.where(ok[..., None], uv - project_pinhole(Pc, K), 0.0)
-    A = correction_jacobian(Pc, K)
+    A = correction_jacobian(Pc, K)[..., :dof]
     H_f, _ = frame_normal_equations(A, r, w)
-    H_inv = np.linalg.inv(H_f.sum(0) + 1e-9 * np.eye(6))
+    H_inv = np.linalg.inv(H_f.sum(0) + 1e-9 * np.eye(dof))
     n = len(frames)
     # scores at the zero correction, frame by frame: their spread is the noise of the estimate
     A0 = correction_jacobian(P, K)
     r0 = np.where(ok[..., None], uv - project_pinhole(P, K), 0.0)
     shift = A0 @ delta
-    _, scores = frame_normal_equations(A0, r0 - shift, w)
+    _, scores = frame_normal_equations(A0[..., :dof], r0 - shift, w)
     meat = scores.T @ scores * n / max(n - 1, 1)
-    cov = H_inv @ meat @ H_inv
+    cov = np.zeros((6, 6))
+    cov[:dof, :dof] = H_inv @ meat @ H_inv
     shift_px = float(np.sqrt(np.sum(w * np.sum(shift * shift, -1)) / max(np.sum(w), 1e-12)))
     try:
-        statistic = float(delta @ np.linalg.solve(cov, delta))
+        statistic = float(delta[:dof] @ np.linalg.solve(cov[:dof, :dof], delta[:dof]))
     except np.linalg.LinAlgError:
         statistic = float("nan")
     return CorrectionFit(delta, cov, statistic, shift_px, max(robust_sigma(r[ok]), 0.0), n, int(ok.sum()))

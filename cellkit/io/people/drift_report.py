@@ -28,7 +28,7 @@ def drift_document(report: DriftReport, frames: list[int], calibration_names: li
             "moved": cam.moved, "status": cam.status, "first_flagged_frame": first,
             "rotation_deg": _number(cam.rotation_deg), "translation_mm": _number(cam.translation_mm),
             "evidence": {
-                "shift_px": _number(cam.shift_px), "largest_window_statistic": _number(cam.statistic),
+                "model": cam.model, "shift_px": _number(cam.shift_px), "largest_window_statistic": _number(cam.statistic),
                 "usable_frames": cam.n_frames, "mismatched_frames": cam.n_mismatched,
                 "median_residual_px": _number(cam.residual_px),
                 "median_residual_direction_px": [_number(v) for v in cam.residual_direction],
