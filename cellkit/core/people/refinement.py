@@ -20,6 +20,9 @@ from cellkit.core.geometry import rotation_angle_deg
 from cellkit.core.triangulate import undistort_pixels
 
 
+PRIOR_LEVER_MM = 2000.0
+
+
 class RefinementError(CellkitError):
     """The refinement cannot run with the cameras and keypoints it was given."""
 
@@ -61,7 +64,8 @@ def _cauchy(r: np.ndarray, scale: float) -> np.ndarray:
 
 def refine_extrinsics(cameras, keypoints: np.ndarray, refine: list[str], bones=(),
                       min_confidence: float = 0.3, loss_scale_px: float = 8.0, bone_weight: float = 1.0,
-                      max_frames: int | None = None, max_iterations: int = 100) -> Refinement:
+                      max_frames: int | None = None, max_iterations: int = 100, prior_weight: float = 10.0,
+                      prior_scale_mm: float = 2.0) -> Refinement:
     """Bundle-adjust the poses of cameras ``refine`` over the operator's joints.
 
     Parameters
@@ -81,6 +85,11 @@ def refine_extrinsics(cameras, keypoints: np.ndarray, refine: list[str], bones=(
         Weight of 1 mm of bone-length deviation against 1 px of reprojection error.
     max_frames : int, optional
         Use at most this many frames, evenly spread over the clip.
+    prior_weight, prior_scale_mm : float
+        A robust prior holds every refined camera at its given pose: its centre's move and its turn (as
+        the move of a point `PRIOR_LEVER_MM` away), px of cost per mm, under a Cauchy loss at
+        ``prior_scale_mm``. A camera that moved pays almost nothing for leaving it (the loss flattens);
+        one that did not stays put instead of wandering within what two fixed cameras hold.
     max_iterations : int
         Levenberg-Marquardt iterations (each eliminates the joints frame by frame, a Schur complement).
 
@@ -163,12 +172,30 @@ def refine_extrinsics(cameras, keypoints: np.ndarray, refine: list[str], bones=(
             proj[m] = (P[:, :2] / P[:, 2:3]) @ cam.K[:2, :2].T + cam.K[:2, 2]
         return X, proj, P_all, cams, jacs
 
+    centers0 = {c: cameras[c].center for c in free}
+    rvec0 = {c: cv2.Rodrigues(cameras[c].R)[0].ravel() for c in free}
+
+    def prior(x, cams, jacs):
+        """Per free camera: its turn (rad x PRIOR_LEVER_MM) and the move of its centre (t + R c0 = -R (c - c0),
+        mm) from the given pose, times ``prior_weight``, and their Jacobian (6, 6) per camera."""
+        out, jac = [], []
+        for c in free:
+            v = x[6 * slot[c]: 6 * slot[c] + 6]
+            e = np.r_[PRIOR_LEVER_MM * (v[:3] - rvec0[c]), v[3:] + cams[c].R @ centers0[c]]
+            d = np.zeros((6, 6))
+            d[:3, :3] = PRIOR_LEVER_MM * np.eye(3)
+            d[3:, :3] = np.einsum("kij,j->ik", jacs[c], centers0[c])
+            d[3:, 3:] = np.eye(3)
+            out.append(prior_weight * e)
+            jac.append(prior_weight * d)
+        return (np.concatenate(out) if out else np.zeros(0)), jac
+
     def residuals(x):
-        X, proj, _, _, _ = project(x)
+        X, proj, _, cams, jacs = project(x)
         r = np.nan_to_num((w_obs[:, None] * (proj - uv_obs)).ravel(), nan=0.0)
         L = x[n_cam + 3 * n_pts:]
         r_b = sw * (np.linalg.norm(X[pidx[bf, ba]] - X[pidx[bf, bb]], axis=-1) - L[bk]) if n_b else np.zeros(0)
-        return np.concatenate([_cauchy(r, loss_scale_px), r_b])
+        return np.concatenate([_cauchy(r, loss_scale_px), r_b, _cauchy(prior(x, cams, jacs)[0], prior_scale_mm)])
 
     G = n_cam + len(bones)                                  # global unknowns: free poses, bone lengths
     by_camera = [np.flatnonzero(oc == c) for c in range(C)]
@@ -230,8 +257,19 @@ def refine_extrinsics(cameras, keypoints: np.ndarray, refine: list[str], bones=(
                 bvec[f, b] -= e[m] * r_b[m, None]
                 V[g, g] += sw * sw * len(m)
                 cvec[g] -= sw * r_b[m].sum()
+        e, d_e = prior(x, cams, jacs)
+        if len(e):
+            u = e / prior_scale_mm
+            with np.errstate(divide="ignore", invalid="ignore"):
+                d_loss_p = np.where(np.abs(u) > 1e-6, np.abs(u) / ((1.0 + u * u) * np.sqrt(np.log1p(u * u))), 1.0)
+            e = _cauchy(e, prior_scale_mm)
+            for i, c in enumerate(free):
+                block = slice(6 * slot[c], 6 * slot[c] + 6)
+                Jp = d_loss_p[6 * i: 6 * i + 6, None] * d_e[i]
+                V[block, block] += Jp.T @ Jp
+                cvec[block] += Jp.T @ e[6 * i: 6 * i + 6]
         U = U.transpose(0, 1, 3, 2, 4).reshape(F, 3 * J, 3 * J)
-        cost = 0.5 * (float(np.sum(r * r)) + float(np.sum(r_b * r_b)))
+        cost = 0.5 * (float(np.sum(r * r)) + float(np.sum(r_b * r_b)) + float(np.sum(e * e)))
         return cost, U, W.reshape(F, 3 * J, G), V, bvec.reshape(F, 3 * J), cvec
 
     def cost_of(x):
