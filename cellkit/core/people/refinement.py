@@ -64,7 +64,7 @@ def _cauchy(r: np.ndarray, scale: float) -> np.ndarray:
 
 def refine_extrinsics(cameras, keypoints: np.ndarray, refine: list[str], bones=(),
                       min_confidence: float = 0.3, loss_scale_px: float = 8.0, bone_weight: float = 1.0,
-                      max_frames: int | None = None, max_iterations: int = 100, prior_weight: float = 10.0,
+                      max_frames: int | None = None, max_iterations: int = 100, prior_weight: float | None = None,
                       prior_scale_mm: float = 2.0) -> Refinement:
     """Bundle-adjust the poses of cameras ``refine`` over the operator's joints.
 
@@ -89,7 +89,9 @@ def refine_extrinsics(cameras, keypoints: np.ndarray, refine: list[str], bones=(
         A robust prior holds every refined camera at its given pose: its centre's move and its turn (as
         the move of a point `PRIOR_LEVER_MM` away), px of cost per mm, under a Cauchy loss at
         ``prior_scale_mm``. A camera that moved pays almost nothing for leaving it (the loss flattens);
-        one that did not stays put instead of wandering within what two fixed cameras hold.
+        one that did not stays put instead of wandering within what two fixed cameras hold. Default: 10
+        when more than one camera is refined, else 0 (the fixed cameras hold a single one; the prior's pull,
+        slight as it is, would cost a camera restored from a short clip 0.1 deg).
     max_iterations : int
         Levenberg-Marquardt iterations (each eliminates the joints frame by frame, a Schur complement).
 
@@ -108,6 +110,7 @@ def refine_extrinsics(cameras, keypoints: np.ndarray, refine: list[str], bones=(
     if unknown:
         raise RefinementError(f"no camera {', '.join(unknown)} in the calibration (cameras: {', '.join(names)})")
     free = [names.index(n) for n in refine]
+    prior_weight = (10.0 if len(free) > 1 else 0.0) if prior_weight is None else float(prior_weight)
     if len(cameras) - len(free) < 2:
         raise RefinementError(f"refining {len(free)} of {len(cameras)} cameras leaves fewer than two fixed: the fixed "
                               "cameras keep the calibration's world frame and scale, two at least are needed")
