@@ -69,22 +69,22 @@ class Tally:
         return 1e4 * self.false / max(self.checked, 1)
 
 
-def synthetic(seeds, users):
+def synthetic(seeds, users, reference="start"):
     tally, t0 = Tally(), time.perf_counter()
     found = {}
     for seed in range(seeds):
         ds = synthesize_people(seed=seed, n_users=users)
         F = ds.keypoints.shape[1]
-        tally.add(f"synthetic seed {seed}", detect_drift(ds.cameras, ds.keypoints), None, 0, F)
+        tally.add(f"synthetic seed {seed}", detect_drift(ds.cameras, ds.keypoints, reference=reference), None, 0, F)
         for k, (rot, tr) in enumerate(MOVES):
             cam = ds.names[(seed + k) % len(ds.names)]
             moved, _ = bump_camera(ds, cam, rot, tr, from_frame=200, seed=seed * 10 + k)
-            report = detect_drift(ds.cameras, moved.keypoints)
+            report = detect_drift(ds.cameras, moved.keypoints, reference=reference)
             c = ds.names.index(cam)
             tally.add(f"synthetic seed {seed}, {rot} deg {tr:g} mm", report, c, 200, F)
             found.setdefault((rot, tr), []).append(report.cameras[c].first_flagged is not None
                                                    and report.cameras[c].first_flagged - 200 <= 30)
-    print(f"\nsynthetic cell ({time.perf_counter() - t0:.0f} s)")
+    print(f"\nsynthetic cell, compared with the {reference} ({time.perf_counter() - t0:.0f} s)")
     print("\n".join(tally.rows))
     print(f"false alarms: {tally.false} in {tally.checked} camera-frames = {tally.rate():.1f} per 10,000")
     print("flagged within 30 frames: " + ", ".join(f"{r} deg {t:g} mm {sum(v)}/{len(v)}" for (r, t), v in found.items()))
@@ -166,11 +166,13 @@ def main():
     p.add_argument("--skip-refine", action="store_true")
     p.add_argument("--skip-drift", action="store_true")
     p.add_argument("--skip-real", action="store_true")
+    p.add_argument("--reference", choices=("start", "calibration"), default="start",
+                   help="what the synthetic clips are compared with (the real one: both are printed)")
     args = p.parse_args()
     if not args.skip_drift:
         if not args.skip_real:
             real()
-        synthetic(args.seeds, args.users)
+        synthetic(args.seeds, args.users, args.reference)
     if not args.skip_refine:
         refinement(args.refine_frames)
 

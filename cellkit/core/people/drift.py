@@ -4,11 +4,14 @@ Per camera: leave it out, triangulate the operator's joints from the others, pro
 look at the residual field frame by frame. A camera that moved shows a field that a small correction of
 its pose explains (the same over many frames); noisy or occluded joints do not (robust weights, spread
 over frames), nor does a wrong operator pick (a frame whose skeleton is far from the projection, or of
-another shape, is set aside as a mismatch). Over a sliding window of frames the correction is fitted by
-weighted least squares; it counts when it is significant against its frame-to-frame spread (a sandwich
-covariance with frames as the independent units) and large enough to matter (``min_shift_px`` of
-displacement). A camera is `moved` once ``persist`` consecutive windows count; its move is then estimated
-robustly from every usable frame after that.
+another shape, is set aside as a mismatch). Over a sliding window of frames a small rotation of the camera
+is fitted by weighted least squares (`cellkit.core.people.residual_field`; a small move of a camera 2-4 m
+from the operator looks like one) and compared with the clip's first window (or the calibration); it
+counts when it is significant against its frame-to-frame spread (a sandwich covariance with frames as the
+independent units) and large enough to matter (``min_shift_px`` of displacement). A camera is `moved` once
+``persist`` consecutive windows count; its move is then estimated robustly (rotation and translation, or a
+rotation only where the clip cannot tell them apart) from every usable frame after that, against the
+frames before it.
 """
 
 from __future__ import annotations
@@ -55,7 +58,7 @@ class CameraDrift:
     shift_px : float
         RMS displacement the correction causes on the camera's detections, px.
     statistic : float
-        Largest window statistic (chi-square, 6 degrees of freedom under no move).
+        Largest window statistic (chi-square, 3 degrees of freedom under no move: the window fits a rotation).
     n_frames : int
         Frames usable for this camera (its operator and the others' triangulation both there).
     n_mismatched : int
@@ -188,7 +191,7 @@ def detect_drift(cameras, keypoints: np.ndarray, window: int = 30, min_confidenc
     min_confidence : float
         Detections below it are not used.
     critical : float
-        Window statistic (chi-square, 6 degrees of freedom under no move) above which a correction is
+        Window statistic (chi-square, 3 degrees of freedom under no move) above which a correction is
         significant; high, since consecutive frames are not independent.
     min_shift_px : float, optional
         Smallest displacement (px, RMS over the window's detections) of a correction that counts as a
