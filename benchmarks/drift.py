@@ -16,6 +16,32 @@ Refinement (`cellkit.core.people.refinement.refine_extrinsics`): a camera bumped
 whole clip, restored from ``--refine-frames`` frames, against the naive answer (OpenCV's iterative PnP of
 the bumped camera against the joints DLT-triangulated by the other cameras). Printed: the error against the
 true bumped pose, and (refining all cameras but two) what the unmoved refined cameras do.
+
+Measured (2 shared cores, 2026-12-15; drift ~100 s real + ~200 s synthetic, refinement ~110 s):
+
+    Pose2Sim, 100 frames, bump at 50     delay (frames) per camera cam_01 / 02 / 03 / 04
+      unmoved                            none flagged (compared with the start; with the calibration
+                                         itself 3 of 4 are flagged: it disagrees with the detections)
+      0.5 deg 10 mm                      missed / 31 / 33 / 32
+      1 deg                              missed / 14 / 20 / 22   (estimates 1.21-1.38 deg, rotation only)
+      20 mm                              missed on all four
+      1 deg 20 mm                        missed / 17 / 19 / 20
+      2 deg 50 mm                        missed / 10 / 14 / 20
+      false alarms                       0 in 6,400 camera-frames (cam_01's keypoint noise, 12-22 px,
+                                         sets its threshold above a 1 deg move of it)
+    synthetic, 2 seeds x 400 frames, bump at 200 (compared with the start; with the calibration: the same
+    within a few frames)
+      0.5 deg 10 mm                      missed, 23
+      1 deg                              16, 27      (estimates 1.08-1.10 deg)
+      20 mm                              120, 100    (estimates 21.3, 20.6 mm)
+      1 deg 20 mm                        18, 16
+      2 deg 50 mm                        8, 12       (estimates 2.09 deg 51.1 mm, 1.96 deg 47.6 mm)
+      false alarms                       0 in 24,800 camera-frames
+    refinement, cam3 bumped 2 deg 50 mm, 1000 frames      deg     mm
+      naive PnP against the others' DLT                   0.052   5.0
+      bundle adjustment of cam3 (89 s)                    0.049   3.7
+      all but cam1, cam2 refined (300 frames): cam3 0.052 deg 3.9 mm; unmoved cam4 0.183 deg 0.1 mm,
+      cam5 0.008 deg 0.1 mm, cam6 0.154 deg 5.3 mm (worse: refine only the moved camera)
 """
 
 from __future__ import annotations
