@@ -1,0 +1,91 @@
+"""`cellkit drift` and `cellkit refine` end to end on a written synthetic people session with a bumped camera."""
+
+import json
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from cellkit.cli import main
+from cellkit.core.calib.calibration import Calibration
+from cellkit.core.geometry import rotation_angle_deg
+from cellkit.core.synth.drift import bump_camera
+from cellkit.core.synth.people import synthesize_people
+from cellkit.io.calibration_file import read_calibration, write_calibration
+from cellkit.io.synth.people import write_people_dataset
+
+
+@pytest.fixture(scope="module")
+def cell():
+    return synthesize_people(seed=3, n_users=1, frames_per_zone=25)
+
+
+@pytest.fixture(scope="module")
+def session(cell, tmp_path_factory):
+    """100 frames; cam4 turned by 2 deg at frame 50. calibration.json: the poses before."""
+    data, truth = bump_camera(cell, "cam4", 2.0, 0.0, from_frame=50, seed=1)
+    return write_people_dataset(tmp_path_factory.mktemp("drift"), data), truth
+
+
+@pytest.fixture(scope="module")
+def short(cell, tmp_path_factory):
+    """The first 10 frames only."""
+    from dataclasses import replace as copy
+
+    few = copy(cell, frames=cell.frames[:10], users=cell.users[:10], zones=cell.zones[:10], joints=cell.joints[:10],
+               keypoints=cell.keypoints[:, :10], occluded=cell.occluded[:, :10])
+    return write_people_dataset(tmp_path_factory.mktemp("short"), few)
+
+
+def args(root, *more):
+    return ["--keypoints", str(root / "KP"), "--calibration", str(root / "calibration.json"), *more]
+
+
+def test_drift_reports_the_bumped_camera(session, tmp_path, capsys):
+    root, _ = session
+    out = tmp_path / "report.json"
+    assert main(["drift", *args(root), "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "cam4         MOVED from frame" in text and "STEADY" in text
+    doc = json.loads(out.read_text())
+    cam4 = doc["cameras"]["cam4"]
+    assert cam4["moved"] is True and 50 <= cam4["first_flagged_frame"] <= 80
+    assert cam4["rotation_deg"] == pytest.approx(2.0, abs=0.5) and cam4["evidence"]["shift_px"] > 10
+    assert cam4["evidence"]["usable_frames"] > 60 and cam4["evidence"]["model"] in ("rotation only",
+                                                                                    "rotation and translation")
+    assert [n for n, c in doc["cameras"].items() if c["moved"]] == ["cam4"]
+    assert len(cam4["per_frame"]["residual_px"]) == len(doc["frames"]) == 100
+
+
+def test_refine_restores_the_flagged_camera(session, tmp_path, capsys):
+    root, truth = session
+    out = tmp_path / "refined.json"
+    assert main(["refine", *args(root), "--cameras", "cam4", "--from-frame", "50", "--out", str(out)]) == 0
+    assert "  cam4: moved " in capsys.readouterr().out
+    refined, given = read_calibration(out), read_calibration(root / "calibration.json")
+    cam4 = refined.camera("cam4")
+    assert rotation_angle_deg(cam4.R, truth.R) < 0.3 and np.linalg.norm(cam4.center - truth.center) < 15.0
+    assert rotation_angle_deg(given.camera("cam4").R, truth.R) > 1.9
+    np.testing.assert_allclose(refined.camera("cam1").t, given.camera("cam1").t)
+    assert refined.metrics["refined_from_people"] == ["cam4"]
+
+
+def test_keypoints_of_another_rig_are_a_clear_error(short, tmp_path, capsys):
+    root = short
+    given = read_calibration(root / "calibration.json")
+    small = tmp_path / "small.json"
+    write_calibration(replace(given, cameras=tuple(replace(c, image_size=(640, 360)) for c in given.cameras)), small)
+    assert main(["drift", "--keypoints", str(root / "KP"), "--calibration", str(small)]) == 2
+    assert "outside its 640 x 360 image" in capsys.readouterr().err
+    three = tmp_path / "three.json"
+    write_calibration(Calibration(None, "a", tuple(replace(c, name=n) for c, n in zip(given.cameras[:3], "abc"))), three)
+    assert main(["drift", "--keypoints", str(root / "KP"), "--calibration", str(three)]) == 2
+    assert "error" in capsys.readouterr().err
+
+
+def test_too_short_a_clip_is_a_clear_error(short, tmp_path, capsys):
+    root = short
+    assert main(["drift", *args(root)]) == 2
+    assert "only 10 of 10 frames" in capsys.readouterr().err
+    assert main(["refine", *args(root), "--cameras", "cam1,cam2,cam3,cam4,cam5", "--out", str(tmp_path / "x.json")]) == 2
+    assert "fewer than two fixed" in capsys.readouterr().err
