@@ -71,7 +71,8 @@ def make_session(root: Path, frames_per_zone: int, pictures: bool) -> Path:
 
 def stats(ms: list[float]) -> str:
     ms = sorted(ms)
-    return f"median {statistics.median(ms):6.1f} ms   p90 {ms[int(0.9 * (len(ms) - 1))]:6.1f} ms   max {ms[-1]:6.1f} ms"
+    p95 = ms[min(len(ms) - 1, int(round(0.95 * (len(ms) - 1))))]
+    return f"p50 {statistics.median(ms):6.1f} ms   p95 {p95:6.1f} ms   max {ms[-1]:6.1f} ms"
 
 
 def python_steps(session, scores, steps: int, prefetch: bool, pause: float) -> list[float]:

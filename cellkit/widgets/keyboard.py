@@ -9,6 +9,10 @@ committed); the badge shows "…" until then, and the browser keeps each press' 
 (``{seq, status, ms}``) for tests and benchmarks. A press number the browser reuses after a reload
 (it counts from 1 again) is acknowledged just the same.
 
+The badge has a fixed size (``width`` x ``height``, text cut with an ellipsis, the whole text as its
+tooltip): a badge that grew with its text would make the browser lay out the whole page again on every
+press (Bokeh's layout follows a ResizeObserver), ~100 ms on a page with plots.
+
 Usage::
 
     keys = KeyListener(keys=["1", "2", "ArrowLeft"])
@@ -18,6 +22,7 @@ Usage::
 
 from __future__ import annotations
 
+import panel as pn
 import param
 from panel.custom import JSComponent
 
@@ -28,8 +33,8 @@ class KeyListener(JSComponent):
     keys = param.List(default=[], item_type=str, doc="KeyboardEvent.key values to capture ('1', 'ArrowLeft', "
                       "' ', 'z' ...); the browser's default action of a captured key is prevented. Empty: every key.")
     key = param.String(default="", doc="The last key pressed (KeyboardEvent.key).")
-    modifiers = param.List(default=[], item_type=str, doc="Modifiers held with the last key: 'shift', 'ctrl', "
-                           "'alt', 'meta'.")
+    modifiers = param.List(default=[], item_type=str, doc="Modifiers held with the last key: "
+                           "'shift', 'ctrl', 'alt', 'meta'.")
     seq = param.Integer(default=0, doc="Number of the last press (the browser counts from 1 per page).")
     presses = param.Integer(default=0, doc="Presses received; watch it to act on every press.")
     status = param.String(default="", doc="Text of the badge (what the last acknowledged press did).")
@@ -37,17 +42,24 @@ class KeyListener(JSComponent):
     leaving = param.Event(doc="Fires when the browser closes or reloads the page (pagehide); the websocket may "
                           "not carry it every time, so keep a slower fallback (the session's end).")
 
+    # What the last press was stays on the server (never sent back to the browser, which knows), so a
+    # press costs one message back: the acknowledgement, with the changes of the work it asked for.
+    _rename = {"key": None, "modifiers": None, "seq": None, "presses": None}
+
     _esm = """
     export function render({ model, el }) {
       const badge = document.createElement('span');
       badge.className = 'ck-keys';
-      badge.style.cssText = 'font:13px sans-serif;padding:2px 8px;border-radius:10px;background:#eef2f7;color:#234';
+      badge.style.cssText = 'font:13px sans-serif;padding:2px 8px;border-radius:10px;background:#eef2f7;color:#234;' +
+        'display:inline-block;box-sizing:border-box;max-width:100%;white-space:nowrap;overflow:hidden;' +
+        'text-overflow:ellipsis;vertical-align:top';
       let seq = 0, acked = 0;
       const sent = new Map();
       window.cellkitKeyLatencies = window.cellkitKeyLatencies || [];
       window.cellkitKeyAcks = window.cellkitKeyAcks || [];
       function show() {
         badge.textContent = (seq > acked ? '… ' : '') + (model.status || 'keys ready');
+        badge.title = model.status || '';
         badge.dataset.pending = String(seq - acked);
       }
       function typing(e) {
@@ -97,6 +109,11 @@ class KeyListener(JSComponent):
     }
     """
 
+    def __init__(self, **params):
+        params.setdefault("width", 320)  # fixed: see the module docstring
+        params.setdefault("height", 26)
+        super().__init__(**params)
+
     def _handle_msg(self, msg) -> None:
         if isinstance(msg, dict) and msg.get("leaving") is True:
             self.param.trigger("leaving")
@@ -104,8 +121,9 @@ class KeyListener(JSComponent):
         if not isinstance(msg, dict) or not isinstance(msg.get("key"), str):
             return
         mods = [m for m in msg.get("modifiers") or [] if m in ("shift", "ctrl", "alt", "meta")]
-        self.param.update(key=msg["key"][:32], modifiers=mods, seq=int(msg.get("seq") or 0))
-        self.presses += 1
+        with pn.io.hold():  # what the watchers change and the acknowledgement leave in one message
+            self.param.update(key=msg["key"][:32], modifiers=mods, seq=int(msg.get("seq") or 0))
+            self.presses += 1
 
     def acknowledge(self, seq: int, status: str | None = None) -> None:
         """Tell the page press ``seq`` is done (call it after the work is committed), with a new badge text."""

@@ -117,11 +117,13 @@ def test_arrow_keys_step_and_space_plays(app_url, page):
 def test_clicking_the_timeline_jumps_to_the_frame(app_url, page):
     open_app(page, app_url)
     wait_for(lambda: status(page).startswith("frame 0 "), what="frame 0")
-    for index in (37, 5, 44):
+    for index in (37, 5, 44):  # one click after the other: Bokeh calls a click within 300 ms a double tap
         xy = page.evaluate(TIMELINE_XY, index)
-        time.sleep(0.35)  # Bokeh takes two clicks within 300 ms for a double tap, which selects nothing
         page.mouse.click(xy["x"], xy["y"])
         wait_for(lambda: status(page).startswith(f"frame {index} ({index + 1} of 48)"), what=f"a jump to frame {index}")
+    xy = page.evaluate(TIMELINE_XY, 20)
+    page.mouse.dblclick(xy["x"], xy["y"])
+    wait_for(lambda: status(page).startswith("frame 20 (21 of 48)"), what="a double click to jump to frame 20")
     page.keyboard.press("n")  # the next frame whose selection disagrees with its labels, if any
     time.sleep(0.5)
     assert status(page).startswith("frame ")

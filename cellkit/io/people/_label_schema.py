@@ -61,7 +61,13 @@ TOUCH = (update(ANNOTATORS).where(ANNOTATORS.c.session == _B("ss"), ANNOTATORS.c
 
 def sqlite_transactions(engine) -> None:
     """SQLite in WAL mode, with cellkit (not the sqlite3 module) issuing BEGIN: ``BEGIN IMMEDIATE`` for
-    writes, so two writers queue on the lock instead of failing to upgrade a read lock."""
+    writes, so two writers queue on the lock instead of failing to upgrade a read lock.
+
+    ``synchronous=NORMAL``: a commit has written its transaction to the write-ahead log when it returns, so
+    it survives the server process dying at any moment (SIGKILL included); the log is flushed to the disk
+    at checkpoints rather than at every commit (~12 ms per label here), so a power cut or a crash of the
+    machine itself may lose the latest labels, never the database's consistency.
+    """
 
     @event.listens_for(engine, "connect")
     def connect(dbapi_connection, record) -> None:
@@ -69,7 +75,7 @@ def sqlite_transactions(engine) -> None:
         cur = dbapi_connection.cursor()
         cur.execute("PRAGMA busy_timeout=30000")
         cur.execute("PRAGMA journal_mode=WAL")
-        cur.execute("PRAGMA synchronous=FULL")
+        cur.execute("PRAGMA synchronous=NORMAL")
         cur.close()
 
     @event.listens_for(engine, "begin")

@@ -6,8 +6,10 @@ can share one database: every row carries the session's key (the session folder'
 Every change is one short transaction that first bumps the session's revision counter. That row update
 serialises the writers of a session (a row lock in PostgreSQL; SQLite writes with ``BEGIN IMMEDIATE``), so
 handing out frames is race-free across threads, processes and machines, and a page knows when to re-read
-(`LabelStore.revision`). A method returns only after its transaction committed: what it acknowledges is
-on disk (SQLite ``synchronous=FULL``; PostgreSQL's default synchronous commit).
+(`LabelStore.revision`). A method returns only after its transaction committed: what it acknowledges
+survives the server process being killed (SQLite: in the write-ahead log, ``synchronous=NORMAL``, which
+a power cut of the machine may roll back to the last checkpoint; PostgreSQL: its default synchronous
+commit, on disk).
 
 Frames are handed out in leases: an annotator holds a block of consecutive frames until they label them,
 leave (`LabelStore.leave`) or go idle (every lease expires ``lease_s`` after the holder's last action),

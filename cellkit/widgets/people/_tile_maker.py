@@ -24,6 +24,7 @@ class TileMaker:
         self._lock = threading.Lock()
         self._wanted: list[int] = []
         self._worker: threading.Thread | None = None
+        self._also = None
         self.errors: dict = {}
 
     def others(self, c: int, f: int) -> list[np.ndarray]:
@@ -68,14 +69,14 @@ class TileMaker:
         with self._lock:
             return (c, f) in self._cache
 
-    def prefetch(self, frames: list[int]) -> None:
-        """Prepare the tiles of frame indices ``frames`` in a background thread (decoding and resizing
-        release the GIL), so that stepping forward finds them ready. Only sessions with pictures need it."""
-        if not self.session.media:
-            return
+    def prefetch(self, frames: list[int], also=None) -> None:
+        """Prepare the tiles of frame indices ``frames`` in a background thread (decoding, resizing, drawing
+        and encoding release the GIL), so that stepping on finds them ready; ``also(f)`` is called for
+        each frame after its tiles (e.g. to lift its skeleton)."""
         n = len(self.session.frames)
         with self._lock:
             self._wanted = [f % n for f in frames]
+            self._also = also
             if self._worker is not None and self._worker.is_alive():
                 return
             self._worker = threading.Thread(target=self._work, daemon=True, name="cellkit-views-prefetch")
@@ -87,7 +88,9 @@ class TileMaker:
                 if not self._wanted:
                     self._worker = None
                     return
-                f = self._wanted.pop(0)
+                f, also = self._wanted.pop(0), self._also
             for c in range(len(self.session.cameras)):
                 if not self.has(c, f):
                     self.url(c, f)
+            if also is not None:
+                also(f)

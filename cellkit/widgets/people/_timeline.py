@@ -1,12 +1,14 @@
 """The clip at a glance for the view-selection inspector, in one Bokeh figure (one canvas to repaint per
 step): per frame and camera whether it was selected (and whether the labels agree), a row of the frames
 where selection and labels disagree, a band with the per-frame nDCG, and the current frame; a click
-anywhere jumps to that frame."""
+anywhere jumps to that frame (a tap or a double tap: Bokeh reports a second click within 300 ms as a
+double tap, which a TapTool's selection misses)."""
 
 from __future__ import annotations
 
 import numpy as np
-from bokeh.models import ColumnDataSource, FixedTicker, Range1d, Span, TapTool
+from bokeh.events import DoubleTap, Tap
+from bokeh.models import ColumnDataSource, FixedTicker, Range1d, Span
 from bokeh.plotting import figure
 
 # RGB of a cell: selected and labelled, selected only, labelled only, neither (labelled frame),
@@ -45,7 +47,7 @@ class Timeline:
         legend = ("green selected and labelled, orange selected only, red labelled only · top row: frames that "
                   "disagree · bottom: nDCG" if labels else "blue: selected")
         self.figure = fig = figure(width=width, height=int(40 + 21 * (top - bottom)),
-                                   tools="xpan,xwheel_zoom,reset,tap", active_scroll="xwheel_zoom",
+                                   tools="xpan,xwheel_zoom,reset", active_scroll="xwheel_zoom",
                                    x_range=Range1d(-0.5, F - 0.5, bounds=(-0.5, F - 0.5)), y_range=Range1d(bottom, top),
                                    title=f"timeline · click to jump · {legend}")
         fig.name = "ck-timeline"  # browser tests find its view by this name
@@ -67,13 +69,8 @@ class Timeline:
             for level in (NDCG_LOW, NDCG_HIGH):
                 fig.add_layout(Span(location=level, dimension="width", line_color="#cccccc", line_width=1))
             fig.line("x", "y", source=self._ndcg, line_color="#4a7bd0", line_width=1.5)
-        hits = ColumnDataSource(dict(x=list(range(F))))
-        hit = fig.vbar(x="x", width=1, top=top, bottom=bottom, source=hits, fill_alpha=0, line_alpha=0,
-                       selection_fill_alpha=0, selection_line_alpha=0, nonselection_fill_alpha=0,
-                       nonselection_line_alpha=0)
-        fig.select_one(TapTool).renderers = [hit]
-        self._hits = hits
-        hits.selected.on_change("indices", self._on_tap)
+        fig.on_event(Tap, self._on_tap)  # the event's data x is the frame index, no hit glyph needed
+        fig.on_event(DoubleTap, self._on_tap)
         self._cursor = Span(location=0, dimension="height", line_color="#111111", line_width=2)
         fig.add_layout(self._cursor)
 
@@ -95,9 +92,14 @@ class Timeline:
         """Frame indices the disagreement row shows, as drawn."""
         return [int(x) for x in self._marks.data["x"]]
 
-    def _on_tap(self, attr, old, new) -> None:
-        if not new:
-            return
-        index = int(self._hits.data["x"][new[0]])
-        self._hits.selected.indices = []
-        self._on_jump(index)
+    def index_at(self, x: float) -> int | None:
+        """The frame index under data x (None outside the clip)."""
+        if x is None or not np.isfinite(x):
+            return None
+        index = int(np.floor(float(x) + 0.5))
+        return index if 0 <= index < self.n_frames else None
+
+    def _on_tap(self, event) -> None:
+        index = self.index_at(event.x)
+        if index is not None:
+            self._on_jump(index)

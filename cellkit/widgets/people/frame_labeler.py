@@ -4,19 +4,16 @@ committed to the label store before the page calls it saved."""
 from __future__ import annotations
 
 import html
-import threading
-from collections import OrderedDict
 
-import numpy as np
 import panel as pn
 import param
 from panel.viewable import Viewer
 
 from cellkit.core.errors import CellkitError
 from cellkit.core.people.zones import Zone, key_for_zone, zone_for_key
-from cellkit.widgets._images import jpeg_data_url
 from cellkit.widgets._tile_grid import TileGrid
-from cellkit.widgets.people._zone_tiles import view_tile, zone_hex
+from cellkit.widgets.people._labeler_tiles import LabelerTiles
+from cellkit.widgets.people._zone_tiles import zone_hex
 
 KEYS = [*"123456789", "ArrowLeft", "ArrowRight", " ", "z", "Z", "Backspace", "Enter"]
 HELP = ("<b>1–9</b> label the zone · <b>←/→</b> step (Shift: 10) · <b>Space</b> same zone as the frame before · "
@@ -46,8 +43,6 @@ class FrameLabeler(Viewer):
     error = param.String(default="", constant=True, doc="Why the last action failed ('' when it did not).")
 
     def __init__(self, **params):
-        self._cache: OrderedDict = OrderedDict()
-        self._lock = threading.Lock()
         self._holders: dict = {}
         self._labelled: set[int] = set()  # frames anyone labelled, as of the last refresh and this page's labels
         self._grid = TileGrid(sizing_mode="stretch_width", css_classes=["ck-views"])
@@ -68,9 +63,10 @@ class FrameLabeler(Viewer):
         self._layout = pn.Column(
             pn.Row(self._prev, self._next, self._mine, self._undo, self._help),
             self._legend, self._status, self._grid, sizing_mode="stretch_width")
-        self._pending = False
+        self._pending = self._waiting = False
         self._own_revisions: set[int] = set()
-        self._with_images = any(map(self.session.has_images, self.session.cameras))
+        self._tiles = LabelerTiles(self.session)
+        self._tiles.forget(self.zones)
         self.refresh()
         if self.frame not in self._index:
             self.frame = self._frames[0] if self._frames else 0
@@ -224,8 +220,7 @@ class FrameLabeler(Viewer):
     # ---- drawing ----
     @param.depends("zones", watch=True)
     def _on_zones(self) -> None:
-        with self._lock:
-            self._cache.clear()
+        self._tiles.forget(self.zones)
         self._schedule()
 
     @param.depends("frame", "tile_width", "n_cols", watch=True)
@@ -234,59 +229,43 @@ class FrameLabeler(Viewer):
 
     def _draw(self) -> None:
         self._pending = False
-        frame = self.frame
+        frame, width = self.frame, self.tile_width
+        tiles = self._tiles.future(frame, width)
+        doc = pn.state.curdoc
+        served = doc is not None and doc.session_context is not None
+        if served and not tiles.done():  # drawn by the worker: keys keep being answered meanwhile
+            self._show_status()
+            if not self._waiting:
+                self._waiting = True
+                tiles.add_done_callback(lambda _: self._redraw_later(doc))
+            return
         label = self.labels.get(frame)
         chosen = next((z for z in self.zones if z.name == label), None)
-        tiles = []
-        for cam, src in zip(self.session.cameras, self._images(frame)):
+        out = []
+        for cam, src in zip(self.session.cameras, tiles.result()):
             in_views = chosen is not None and cam in chosen.cameras
-            tiles.append(dict(src=src, label=f"{cam}" + (f" · zone {label} view" if in_views else ""),
-                              status="kept" if in_views else "", selected=False, key=[frame, cam],
-                              title=f"{cam} at frame {frame}"))
-        self._grid.param.update(tiles=tiles, n_cols=min(self.n_cols, max(1, len(tiles))), tile_width=self.tile_width)
+            out.append(dict(src=src, label=f"{cam}" + (f" · zone {label} view" if in_views else ""),
+                            status="kept" if in_views else "", selected=False, key=[frame, cam],
+                            title=f"{cam} at frame {frame}"))
+        self._grid.param.update(tiles=out, n_cols=min(self.n_cols, max(1, len(out))), tile_width=width)
         self._show_status()
-        self._prefetch(frame)
-
-    def _images(self, frame: int) -> list[str]:
-        key = (frame, self.tile_width)
-        with self._lock:
-            if key in self._cache:
-                self._cache.move_to_end(key)
-                return self._cache[key]
-        urls = [self._tile(cam, frame) for cam in self.session.cameras]
-        with self._lock:
-            self._cache[key] = urls
-            while len(self._cache) > 40:
-                self._cache.popitem(last=False)
-        return urls
-
-    def _tile(self, cam: str, frame: int) -> str:
-        s = self.session
-        note, image = "", None
-        try:
-            people = s.people(cam, frame)
-        except CellkitError:
-            people, note = np.zeros((0, 0, 3)), "keypoint file unreadable"
-        try:
-            image = s.image(cam, frame)
-        except CellkitError:
-            note = "image unreadable"
-        polygons = [(i, z.images[cam]) for i, z in enumerate(self.zones) if cam in z.images]
-        bones = s.schema.bones if s.schema is not None else ()
-        if image is None and not len(people) and not note:
-            note = "nobody detected"
-        tile = view_tile(image, s.image_size(cam), self.tile_width, people, bones, polygons, note=note)
-        return jpeg_data_url(tile, 80)
-
-    def _prefetch(self, frame: int) -> None:
-        """Prepare the next frames' tiles in the background when they need images read (drawing skeletons
-        alone is quicker than a thread competing with the next key press)."""
         i = self._index.get(frame)
-        if i is None or pn.state.curdoc is None or not self._with_images:
-            return
-        ahead = [f for f in self._frames[i + 1:i + 3] if (f, self.tile_width) not in self._cache]
-        if ahead:
-            threading.Thread(target=lambda: [self._images(f) for f in ahead], daemon=True).start()
+        if served and i is not None:  # the frames a label or an arrow moves on to, drawn ahead
+            for ahead in self._frames[i + 1:i + 3]:
+                self._tiles.future(ahead, width)
+
+    def close(self) -> None:
+        """Stop drawing tiles ahead (the page closed)."""
+        self._tiles.close()
+
+    def _redraw_later(self, doc) -> None:
+        def redraw() -> None:
+            self._waiting = False
+            self._draw()
+        try:
+            doc.add_next_tick_callback(redraw)
+        except Exception:  # the page closed meanwhile: nothing to draw on
+            self._tiles.close()
 
     def _show_status(self) -> None:
         frame, esc = self.frame, html.escape

@@ -253,8 +253,9 @@ class ViewSelectionInspector(Viewer):
             to_rig = dict(self.session.pairing.pairs) if self.session.pairing is not None else {}
             self._view3d.param.update(joints=self._lift(f, sel), selected=[to_rig.get(n, n) for n in names[sel]],
                                       camera=to_rig.get(self.camera, self.camera))
-        if self.prefetch:
-            self._tiles.prefetch([f + 1, f + 2, f - 1])
+        if self.prefetch:  # the frames one may step to next: tiles and lifted skeleton ready before the key
+            n = len(self._frames)
+            self._tiles.prefetch([f + 1, f + 2, f - 1], also=lambda i: self._lift(i % n, self.selected[i % n]))
 
     def _tile(self, c: int, f: int, sel: bool, lab: bool, has: bool) -> dict:
         state = ("both" if sel and lab else "extra" if sel else "missed" if lab else "none") if has \
@@ -271,12 +272,14 @@ class ViewSelectionInspector(Viewer):
         if not models:
             return None
         key = (f, sel.tobytes())
-        if key not in self._lifted:
+        joints = self._lifted.get(key)  # also called from the prefetch thread: no check-then-read
+        if joints is None:
             if len(self._lifted) > 512:
                 self._lifted.clear()
-            self._lifted[key] = triangulate_clip(models, self._kp[:, f:f + 1], sel[None],
-                                                 min_confidence=self.min_confidence).joints[0]
-        return self._lifted[key]
+            joints = triangulate_clip(models, self._kp[:, f:f + 1], sel[None],
+                                      min_confidence=self.min_confidence).joints[0]
+            self._lifted[key] = joints
+        return joints
 
     def _status_text(self, f: int, sel, lab, has: bool) -> str:
         """The status line (HTML; every name from the session escaped)."""

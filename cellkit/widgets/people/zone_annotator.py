@@ -137,6 +137,7 @@ class ZoneAnnotator(Viewer):
     def _closed(self) -> None:
         """The page went away: give the frames back unless another page of this annotator is still open
         here (a reload opens the new page before the old one is gone)."""
+        self.labeler.close()
         key = (id(self.store), self.annotator)
         with _LIVE_LOCK:
             if self._gone or key not in _LIVE:
