@@ -3,13 +3,15 @@
     python benchmarks/zones_app.py [--presses 100] [--users 4] [--frames-per-zone 25] [--db URL] [--postgres]
 
 Serves ``cellkit serve zones`` on a synthetic people session (``--users`` x 4 zones x
-``--frames-per-zone`` frames, six cameras, skeletons only) as a separate process, opens the page as one
+``--frames-per-zone`` frames, by default enough for every press to label a new frame; six cameras,
+skeletons only) as a separate process, opens the page as one
 annotator and presses zone keys one at a time, the way a person labels: each press waits for its
 acknowledgement before the next (plus a 150 ms pause: the next frame's tiles arrive in the meantime).
 The round trip is measured inside the page (`KeyListener`: performance.now() at keydown -> the
 acknowledgement message, which the server sends only after the label's transaction committed), so it
 includes the websocket both ways, the SQLite (or PostgreSQL) commit with the hand-out of the next frame,
-and the browser's message handling. Afterwards every acknowledged label is checked in the store.
+and the browser's message handling. Afterwards every acknowledged label is checked in the store, and
+the page is reloaded to see that it shows as many labels of the annotator as the store holds.
 ``--postgres`` starts a private PostgreSQL server (tests/postgres_server.py) and measures it too.
 The peer ("floor") is the same `KeyListener` on an otherwise empty page that acknowledges each press at
 once, without a store: what Panel and the websocket cost by themselves on this machine.
@@ -20,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import re
 import shutil
 import signal
 import socket
@@ -83,6 +86,9 @@ def measure(root: Path, db: str | None, presses: int, annotator: str) -> dict:
                 page.wait_for_function(f"(window.cellkitKeyAcks || []).length > {i}", timeout=20_000)
                 time.sleep(0.15)
             acks = page.evaluate("window.cellkitKeyAcks")
+            page.reload()  # what the page shows after a reload: the annotator's count, from the store
+            page.locator(".ck-status-text", has_text="you: ").wait_for(timeout=120_000)
+            shown = int(re.search(r"you: (\d+) labelled", page.locator(".ck-status-text").inner_text()).group(1))
             browser.close()
     finally:
         proc.send_signal(signal.SIGTERM)
@@ -93,7 +99,7 @@ def measure(root: Path, db: str | None, presses: int, annotator: str) -> dict:
     saved = [a["status"] for a in acks if "✓ saved" in a["status"]]
     ms = [a["ms"] for a in acks]
     return {"n": len(ms), "p50": statistics.median(ms), "p95": percentile(ms, 95), "max": max(ms),
-            "saved": len(saved), "in_store": len(stored)}
+            "saved": len(saved), "in_store": len(stored), "after_reload": shown}
 
 
 def floor(presses: int) -> dict:
@@ -133,7 +139,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--presses", type=int, default=100)
     parser.add_argument("--users", type=int, default=4)
-    parser.add_argument("--frames-per-zone", type=int, default=25)
+    parser.add_argument("--frames-per-zone", type=int, default=0,
+                        help="default: enough for every press to label a frame of its own (at least 25)")
     parser.add_argument("--db", default=None, help="measure this database instead of the session's SQLite file")
     parser.add_argument("--postgres", action="store_true", help="also measure a private PostgreSQL server")
     args = parser.parse_args()
@@ -144,7 +151,8 @@ def main() -> None:
     server = None
     try:
         root = folder / "cell"
-        data = synthesize_people(seed=0, n_users=args.users, frames_per_zone=args.frames_per_zone)
+        per_zone = args.frames_per_zone or max(25, -(-args.presses // (4 * args.users)))
+        data = synthesize_people(seed=0, n_users=args.users, frames_per_zone=per_zone)
         write_people_dataset(root, data)
         print(f"session: {len(data.frames)} frames x {len(data.cameras)} cameras; {os.cpu_count()} cores; "
               f"load {os.getloadavg()[0]:.1f}")
@@ -162,7 +170,7 @@ def main() -> None:
             r = measure(root, db, args.presses, f"bench{i}")
             print(f"{name:38s} key -> committed -> acknowledged: p50 {r['p50']:6.1f} ms  p95 {r['p95']:6.1f} ms  "
                   f"max {r['max']:6.1f} ms  ({r['n']} presses; {r['saved']} acknowledged as saved, "
-                  f"{r['in_store']} in the store)")
+                  f"{r['in_store']} in the store, {r['after_reload']} shown after a reload)")
         r = floor(args.presses)
         print(f"{'floor: KeyListener alone, no store':38s} key -> acknowledged:              p50 {r['p50']:6.1f} ms  "
               f"p95 {r['p95']:6.1f} ms  max {r['max']:6.1f} ms  ({r['n']} presses)")

@@ -146,16 +146,7 @@ class PeopleSession:
         InputError
             The image or video frame exists but cannot be decoded (the message names the file).
         """
-        media = self.media.get(camera)
-        if media is None or not media.has(frame):
-            return None
-        if media.video is None:
-            return load_color(media.images[frame])
-        reader = self._readers.get(camera)
-        if reader is None:
-            reader = self._readers.setdefault(camera, _VideoReader(media.video))
-        return reader.frame(frame)
-
+        return read_media(self.media, self._readers, camera, frame)
 
     def picture(self, camera: str, frame: int, width: int) -> tuple[np.ndarray | None, float]:
         """The picture for a view ``width`` px wide: image files decoded at 1/2, 1/4 or 1/8 of their size when
@@ -187,6 +178,26 @@ class PeopleSession:
         return rgb, rgb.shape[1] / full
 
 
+def read_media(media: dict, readers: dict, camera: str, frame: int) -> np.ndarray | None:
+    """The RGB picture (H, W, 3) of ``camera`` at ``frame`` from ``media`` (camera -> `Media`, as
+    `find_media` finds them), None when there is none; ``readers`` keeps one open video per camera.
+
+    Raises
+    ------
+    InputError
+        The image or video frame exists but cannot be decoded (the message names the file).
+    """
+    found = media.get(camera)
+    if found is None or not found.has(frame):
+        return None
+    if found.video is None:
+        return load_color(found.images[frame])
+    reader = readers.get(camera)
+    if reader is None:
+        reader = readers.setdefault(camera, _VideoReader(found.video))
+    return reader.frame(frame)
+
+
 def _keypoint_dir(root: Path, warnings: list[str]) -> Path:
     for name in KEYPOINT_DIRS:
         path = root / name
@@ -212,7 +223,9 @@ def _camera_dirs(kp_root: Path, root: Path, warnings: list[str]) -> list[str] | 
     return keep if refused else None
 
 
-def _find_calibration(root: Path, warnings: list[str]) -> Path | None:
+def find_calibration(root: Path, warnings: list[str]) -> Path | None:
+    """The session's calibration file: ``calibration.json``, else the first Pose2Sim ``.toml`` or Qualisys
+    ``.qca.txt``, in ``root`` or ``root/calibration``; None without one (what was skipped goes to ``warnings``)."""
     for folder in (root, root / "calibration"):
         if not folder.is_dir():
             continue
@@ -263,7 +276,10 @@ def _check_labels(labels: dict, zone_map: dict, cameras: tuple[str, ...], labels
                          f"(zones: {', '.join(map(str, zone_map))})")
 
 
-def _media(root: Path, cameras: tuple[str, ...], warnings: list[str]) -> dict[str, Media]:
+def find_media(root: Path, cameras, warnings: list[str]) -> dict[str, Media]:
+    """Where each camera's pictures are: ``root/<cam>/`` or ``root/images/<cam>/`` image files (frame =
+    the trailing digits), else ``root/<cam>.mp4`` or ``root/videos/<cam>.mp4``; cameras without any are
+    left out, and files outside the session refused (said in ``warnings``)."""
     out = {}
     for cam in cameras:
         folder = next((d for d in (root / cam, root / "images" / cam) if d.is_dir()), root / cam)
@@ -351,7 +367,7 @@ def read_people_session(root: str | Path, calibration: str | Path | None = None)
     kp_root = _keypoint_dir(root, warnings)
     folder = read_keypoint_folder(kp_root, cameras=_camera_dirs(kp_root, root, warnings), strict=True)
     warnings.extend(folder.problems)
-    cal_path = Path(calibration) if calibration is not None else _find_calibration(root, warnings)
+    cal_path = Path(calibration) if calibration is not None else find_calibration(root, warnings)
     calib, pairing = None, None
     if cal_path is not None:
         calib = read_any_calibration(cal_path)
@@ -368,7 +384,7 @@ def read_people_session(root: str | Path, calibration: str | Path | None = None)
         warnings.append(f"{labels_path}: no zones.json beside it, so the labels name no cameras (not used)")
     if labels is not None and zone_map is not None:
         _check_labels(labels, zone_map, folder.cameras, labels_path, zones_path)
-    media = _media(root, folder.cameras, warnings)
+    media = find_media(root, folder.cameras, warnings)
     models = None if pairing is None else [calib.camera(n) for n in pairing.calibration_names]
     sizes = _sizes(media, folder.cameras, models, folder, warnings)
     return PeopleSession(root, folder, calib, cal_path if calib is not None else None, pairing, zone_map, labels,

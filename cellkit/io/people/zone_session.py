@@ -1,15 +1,20 @@
 """A people session opened for zone annotation: frames, cameras, keypoints, images, calibration, subjects.
 
-Layout read (everything optional but the keypoints or the images)::
+The layout is the people session's (`cellkit.io.people.people_session`, whose finders of pictures and
+calibration this uses); what differs is that nothing is read up front but the file names (a labeling
+team opens long sessions), and the subjects::
 
-    SESSION/KP/<camera>/<frame>.json      OpenPose JSON per camera and frame (or SESSION/pose/<camera>_json/)
-    SESSION/images/<camera>/<frame>.jpg   images per camera and frame (or SESSION/<camera>/..., or <camera>.mp4)
+    SESSION/KP/<camera>/<frame>.json      OpenPose JSON per camera and frame (or SESSION/pose-associated/,
+                                          SESSION/pose/<camera>_json/)
+    SESSION/<camera>/<frame>.jpg          images per camera and frame (or SESSION/images/<camera>/...), or
+                                          SESSION/<camera>.mp4 (or SESSION/videos/<camera>.mp4)
     SESSION/calibration.json              cellkit.calibration/1; else a Pose2Sim Calib*.toml or a Qualisys
                                           .qca.txt in SESSION/ or SESSION/calibration/
     SESSION/zones.json, zone_polygons.json  (`cellkit.io.people.zones_file`)
     SESSION/users.csv                     frame,user: who was recorded in each frame; else the user column
                                           of SESSION/labels.csv
 
+Without keypoints the cameras are the folders of SESSION/images/ (and the videos of SESSION/videos/).
 The subject ("user") of a frame is the person recorded, which ``cellkit views evaluate --folds users``
 needs; annotators are the people labelling. Nothing outside the session folder is read.
 """
@@ -24,12 +29,12 @@ import numpy as np
 
 from cellkit.core.errors import CellkitError, InputError
 from cellkit.core.people.keypoints import Schema, detect_schema
-from cellkit.io.people.keypoints import camera_name, frame_number, read_labels, read_openpose_json
+from cellkit.io.images import VIDEO_SUFFIXES
 from cellkit.io.paths import refuse_outside
-from cellkit.io.people.pose_inference import IMAGE_SUFFIXES, VIDEO_SUFFIXES
+from cellkit.io.people.keypoints import camera_name, frame_number, read_labels, read_openpose_json
+from cellkit.io.people.people_session import (KEYPOINT_DIRS, find_calibration, find_media, read_any_calibration,
+                                              read_media)
 
-KEYPOINT_FOLDERS = ("KP", "pose")
-IMAGE_FOLDERS = ("images", "videos", ".")
 UNKNOWN_USER = "unknown"
 
 
@@ -45,8 +50,8 @@ class ZoneSession:
     frames : tuple of int
         Frame numbers, sorted.
     keypoint_files : dict (camera, frame) -> Path
-    image_files : dict (camera, frame) -> Path
-    videos : dict camera -> Path
+    media : dict camera -> `cellkit.io.people.people_session.Media`
+        Cameras with images or a video.
     calibration : Calibration or None
     calibration_cameras : dict keypoint camera -> calibration camera name
     users : dict frame -> str
@@ -59,13 +64,13 @@ class ZoneSession:
     cameras: tuple[str, ...]
     frames: tuple[int, ...]
     keypoint_files: dict = field(repr=False, default_factory=dict)
-    image_files: dict = field(repr=False, default_factory=dict)
-    videos: dict = field(default_factory=dict)
+    media: dict = field(repr=False, default_factory=dict)
     calibration: object = None
     calibration_cameras: dict = field(default_factory=dict)
     users: dict = field(repr=False, default_factory=dict)
     schema: Schema | None = None
     problems: list = field(default_factory=list)
+    _readers: dict = field(default_factory=dict, repr=False, compare=False)
 
     @classmethod
     def open(cls, root: str | Path) -> "ZoneSession":
@@ -81,16 +86,15 @@ class ZoneSession:
             raise InputError(f"{root}: the session folder does not exist")
         problems: list[str] = []
         kp = _index_keypoints(root, problems)
-        kp_cameras = sorted({c for c, _ in kp})
-        images, videos = _index_images(root, kp_cameras, problems)
-        cameras = tuple(kp_cameras or sorted({c for c, _ in images} | set(videos)))
-        frames = tuple(sorted({f for _, f in kp} | {f for _, f in images}))
-        if not frames and not videos:
+        cameras = tuple(sorted({c for c, _ in kp}) or _picture_cameras(root))
+        media = find_media(root, cameras, problems)
+        frames = tuple(sorted({f for _, f in kp} | {f for m in media.values() for f in m.images}))
+        if not frames and not any(m.video is not None for m in media.values()):
             raise InputError(f"{root}: no keypoints (KP/<camera>/<frame>.json) and no images "
-                             f"(images/<camera>/<frame>.jpg) to annotate")
-        calibration, pairs = _find_calibration(root, cameras, problems)
-        session = cls(root, cameras, frames, kp, images, videos, calibration, pairs, _read_users(root, problems),
-                      None, problems)
+                             f"(<camera>/<frame>.jpg or images/<camera>/<frame>.jpg) to annotate")
+        calibration, pairs = _calibration(root, cameras, problems)
+        session = cls(root, cameras, frames, kp, media, calibration, pairs, _read_users(root, problems), None,
+                      problems)
         session.schema = session._detect_schema()
         return session
 
@@ -103,20 +107,11 @@ class ZoneSession:
 
     def image(self, camera: str, frame: int) -> np.ndarray | None:
         """RGB image of ``camera`` at ``frame``, None when the session has none; InputError when unreadable."""
-        from cellkit.io.images import load_color, read_video_frame
-
-        path = self.image_files.get((camera, int(frame)))
-        if path is not None:
-            return load_color(path)
-        if camera in self.videos:
-            import cv2
-
-            return cv2.cvtColor(read_video_frame(self.videos[camera], int(frame), color=True), cv2.COLOR_BGR2RGB)
-        return None
+        return read_media(self.media, self._readers, camera, int(frame))
 
     def has_images(self, camera: str) -> bool:
         """Whether ``camera`` has images or a video."""
-        return camera in self.videos or camera in {c for c, _ in self.image_files}
+        return camera in self.media
 
     def image_size(self, camera: str) -> tuple[int, int]:
         """(width, height) px of ``camera``: from the calibration, else 1280 x 720."""
@@ -160,7 +155,7 @@ def _inside(path: Path, root: Path, problems: list[str]) -> bool:
 
 def _index_keypoints(root: Path, problems: list[str]) -> dict:
     out: dict = {}
-    for name in KEYPOINT_FOLDERS:
+    for name in KEYPOINT_DIRS:
         folder = root / name
         if not folder.is_dir() or not _inside(folder, root, problems):
             continue
@@ -180,63 +175,34 @@ def _index_keypoints(root: Path, problems: list[str]) -> dict:
     return out
 
 
-def _index_images(root: Path, cameras: list[str], problems: list[str]) -> tuple[dict, dict]:
-    images: dict = {}
-    videos: dict = {}
-    for name in IMAGE_FOLDERS:
-        folder = root / name if name != "." else root
-        if not folder.is_dir() or (name != "." and not _inside(folder, root, problems)):
-            continue
-        for entry in sorted(folder.iterdir()):
-            cam = entry.stem if entry.is_file() else entry.name
-            if cameras and cam not in cameras or entry.name in KEYPOINT_FOLDERS or entry.name.startswith("."):
-                continue
-            if not _inside(entry, root, problems):
-                continue
-            if entry.is_file() and entry.suffix.lower() in VIDEO_SUFFIXES:
-                videos[cam] = entry
-            elif entry.is_dir():
-                for file in sorted(entry.iterdir()):
-                    if file.suffix.lower() in IMAGE_SUFFIXES and _inside(file, root, problems):
-                        try:
-                            images[(cam, frame_number(file))] = file
-                        except InputError:
-                            pass  # not a frame (a stray file)
-        if images or videos:
-            break
-    return images, videos
+def _picture_cameras(root: Path) -> list[str]:
+    """Cameras of a session without keypoints: the folders of images/ and the videos of videos/."""
+    names = set()
+    for folder in (root / "images", root / "videos"):
+        if folder.is_dir() and refuse_outside(folder, root) is None:
+            names |= {e.name for e in folder.iterdir() if e.is_dir()}
+            names |= {e.stem for e in folder.iterdir() if e.is_file() and e.suffix.lower() in VIDEO_SUFFIXES}
+    return sorted(names)
 
 
-def _find_calibration(root: Path, cameras: tuple, problems: list[str]):
+def _calibration(root: Path, cameras: tuple, problems: list[str]):
+    """The session's calibration (`find_calibration`) and keypoint camera -> calibration camera."""
     from cellkit.core.people.camera_pairing import CameraPairingError, pair_cameras
-    from cellkit.io.calibration_file import read_calibration
-    from cellkit.io.importers import read_pose2sim_toml, read_qualisys_qca
 
-    candidates = [root / "calibration.json"]
-    for folder in (root, root / "calibration"):
-        if folder.is_dir():
-            candidates += sorted(folder.glob("*.toml")) + sorted(folder.glob("*.qca.txt")) + sorted(folder.glob("*.qca"))
-    for path in candidates:
-        if not path.is_file() or not _inside(path, root, problems):
-            continue
-        try:
-            if path.suffix == ".toml":
-                calibration = read_pose2sim_toml(path)
-            elif path.suffix in (".txt", ".qca"):
-                calibration = read_qualisys_qca(path)
-            else:
-                calibration = read_calibration(path)
-        except CellkitError as exc:
-            problems.append(f"calibration not used: {exc}")
-            continue
-        try:
-            pairing = pair_cameras(list(cameras), list(calibration.names))
-            pairs = dict(pairing.pairs)
-        except CameraPairingError as exc:
-            problems.append(f"{path.name}: cameras not paired with the keypoint cameras ({exc})")
-            pairs = {}
-        return calibration, pairs
-    return None, {}
+    path = find_calibration(root, problems)
+    if path is None:
+        return None, {}
+    try:
+        calibration = read_any_calibration(path)
+    except CellkitError as exc:
+        problems.append(f"calibration not used: {exc}")
+        return None, {}
+    try:
+        pairs = dict(pair_cameras(list(cameras), list(calibration.names)).pairs)
+    except CameraPairingError as exc:
+        problems.append(f"{path.name}: cameras not paired with the keypoint cameras ({exc})")
+        pairs = {}
+    return calibration, pairs
 
 
 def _read_users(root: Path, problems: list[str]) -> dict:
