@@ -71,7 +71,8 @@ class Timeline:
             fig.line("x", "y", source=self._ndcg, line_color="#4a7bd0", line_width=1.5)
         fig.on_event(Tap, self._on_tap)  # the event's data x is the frame index, no hit glyph needed
         fig.on_event(DoubleTap, self._on_tap)
-        self._cursor = Span(location=0, dimension="height", line_color="#111111", line_width=2)
+        # on the overlay layer: moving it repaints that layer only, not the grid under it (every step)
+        self._cursor = Span(location=0, dimension="height", line_color="#111111", line_width=2, level="overlay")
         fig.add_layout(self._cursor)
 
     def update(self, selected: np.ndarray, labelled: np.ndarray, has_label: np.ndarray, disagree: np.ndarray,
