@@ -46,6 +46,21 @@ def test_images_are_found_and_links_out_of_the_session_are_refused(cell, tmp_pat
     assert any("outside the session folder" in p for p in s.problems)
 
 
+def test_the_zone_annotator_and_the_views_read_a_session_alike(cell):
+    from cellkit.io.people.people_session import read_people_session
+
+    (cell / "cam3").mkdir()
+    picture = np.zeros((36, 64, 3), np.uint8)
+    picture[:, :, 2] = 255  # red in RGB
+    cv2.imwrite(str(cell / "cam3" / "frame_000002.png"), picture)
+    zones, views = ZoneSession.open(cell), read_people_session(cell)
+    assert zones.cameras == views.cameras and zones.frames == views.frames
+    assert zones.has_images("cam3") and not zones.has_images("cam1") and set(views.media) == {"cam3"}
+    np.testing.assert_array_equal(zones.image("cam3", 2), views.image("cam3", 2))
+    assert zones.image("cam3", 2)[0, 0].tolist() == [255, 0, 0] and zones.image("cam3", 1) is None
+    assert zones.calibration.names == views.calibration.names
+
+
 def test_missing_or_empty_sessions_are_input_errors(tmp_path):
     with pytest.raises(InputError, match="does not exist"):
         ZoneSession.open(tmp_path / "nope")

@@ -149,3 +149,16 @@ def test_the_page_opens_a_session_or_says_why_not(drawn_session, tmp_path):
     (tmp_path / "bad" / "KP" / "A" / "000000.json").write_text(json.dumps({"persons": []}))
     alert = views_app(tmp_path / "bad").objects[0]
     assert "Cannot open the people session" in alert.object and "000000.json" in alert.object
+
+
+def test_a_tap_or_a_double_tap_on_the_timeline_jumps_to_the_frame_under_it(cell):
+    from bokeh.events import DoubleTap, Tap
+
+    insp = ViewSelectionInspector(session=cell, scores=fixed_scores(cell), hotkeys=False)
+    fig = insp._timeline.figure
+    fig._trigger_event(Tap(fig, x=12.4, y=1.0))
+    assert insp.frame_index == 12
+    fig._trigger_event(DoubleTap(fig, x=26.6, y=0.0))  # a second click within 300 ms
+    assert insp.frame_index == 27
+    fig._trigger_event(Tap(fig, x=40.0, y=0.0))  # right of the last frame: nothing
+    assert insp.frame_index == 27

@@ -101,6 +101,13 @@ def test_key_listener_sets_its_parameters_from_a_press_and_ignores_junk():
     assert keys.presses == 1
 
 
+def test_key_listener_sends_the_browser_only_the_acknowledgement_in_a_badge_of_fixed_size():
+    model = KeyListener(keys=["1"]).get_root()
+    synced = set(model.data.properties())
+    assert {"acked", "status"} <= synced and not synced & {"key", "seq", "modifiers", "presses"}
+    assert (model.width, model.height) == (320, 26)  # its text cannot resize (and so re-lay out) the page
+
+
 def test_the_page_asks_for_a_name_and_shows_errors(opened, tmp_path):
     session, _ = opened
     page = zones_app(session.root)
