@@ -250,9 +250,10 @@ class FrameLabeler(Viewer):
         self._grid.param.update(tiles=out, n_cols=min(self.n_cols, max(1, len(out))), tile_width=width)
         self._show_status()
         i = self._index.get(frame)
-        if served and i is not None:  # the frames a label or an arrow moves on to, drawn ahead
-            for ahead in self._frames[i + 1:i + 3]:
-                self._tiles.future(ahead, width)
+        if served and i is not None and i + 1 < len(self._frames):
+            # the frame a label or an arrow moves on to, drawn while the annotator looks at this one (one
+            # frame only: a worker still drawing when the next key comes slows its answer down)
+            self._tiles.future(self._frames[i + 1], width)
 
     def close(self) -> None:
         """Stop drawing tiles ahead (the page closed)."""

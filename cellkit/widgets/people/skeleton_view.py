@@ -66,8 +66,10 @@ class SkeletonView3D(Viewer):
         self._fig.multi_line("xs", "ys", source=self._frusta, line_color="color", line_width="width")
         self._fig.text("x", "y", text="text", source=self._names, text_color="color", text_font_size="11px",
                        text_align="center", text_baseline="bottom", y_offset=-4)
-        self._fig.segment("x0", "y0", "x1", "y1", source=self._bones, line_color="color", line_width=4)
-        self._fig.scatter("x", "y", source=self._points, size=6, fill_color="color", line_color="white")
+        # the skeleton (new every frame) on the overlay layer: a step repaints it, not the rig under it
+        self._fig.segment("x0", "y0", "x1", "y1", source=self._bones, line_color="color", line_width=4, level="overlay")
+        self._fig.scatter("x", "y", source=self._points, size=6, fill_color="color", line_color="white",
+                          level="overlay")
         self._layout = pn.Column(
             pn.pane.Bokeh(self._fig),
             pn.Row(pn.widgets.FloatSlider.from_param(self.param.azimuth, step=5, width=self.size // 2 - 10),

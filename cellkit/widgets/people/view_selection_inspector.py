@@ -245,7 +245,8 @@ class ViewSelectionInspector(Viewer):
             self._bars_src.data = dict(camera=self._cameras, p=sc.proba[f].tolist(),
                                        color=["#2878fa" if x else "#b4b4b4" for x in sel])
             self._marks_src.data = dict(camera=names[lab].tolist(), y=[1.06] * int(lab.sum()))
-            self._bars.title.text = (f"p(camera) at frame {self.frame} · threshold {self.threshold:.2f}"
+            # no frame number (the status line has it): a title that changes makes the whole plot repaint
+            self._bars.title.text = (f"p(camera) · threshold {self.threshold:.2f}"
                                      + (" · ▼ labelled" if sc.has_label.any() else ""))
             self._timeline.move(f)
             if self._player.value != f:
