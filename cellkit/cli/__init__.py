@@ -21,6 +21,7 @@ COMMAND_MODULES = {
     "lift": "cellkit.cli.pose",
     "serve": "cellkit.cli.serve",
     "handeye": "cellkit.cli.handeye",
+    "depth": "cellkit.cli.depth",
     "import": "cellkit.cli.caliscope",
     "evaluate": "cellkit.cli.caliscope",
 }

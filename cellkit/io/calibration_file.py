@@ -10,6 +10,7 @@ Layout (design.md, "Calibration file")::
     pairs: [{a, b, n_shared, rms_px, mse_px2, enabled}]
     metrics: {rms_px, per_camera_rms_px, method, warnings (optional): [{camera, kind, message}], ...}
     hand_eye (optional): {camera, mode, R, t, std, rms_px, n_views}  (cellkit.io.calib.hand_eye_file)
+    depth (optional): [{camera, aligned, depth intrinsics, R, t, scale, nominal, before, after, ...}]  (cellkit.io.calib.depth_file)
 
 ``std`` holds 1-sigma uncertainties (px, deg about the camera axes, mm); ``null`` entries were held
 fixed (or are not determined by the views). Files written before it existed have no ``std``.
@@ -33,6 +34,7 @@ from cellkit.core.calib.board import Board
 from cellkit.core.calib.calibration import Calibration, CameraModel, CameraStd, PairResult
 from cellkit.core.errors import BoardError, CalibrationError, InputError
 from cellkit.core.lens import COEFFICIENT_NAMES, DEFAULT_MODEL, LENS_MODELS, n_coefficients
+from cellkit.io.calib.depth_file import depth_from_list, depth_to_list
 from cellkit.io.calib.hand_eye_file import hand_eye_from_dict, hand_eye_to_dict
 from cellkit.io.writing import emit_json, replacing
 
@@ -144,6 +146,7 @@ def calibration_to_dict(calibration: Calibration) -> dict:
         ],
         "metrics": dict(calibration.metrics),
         **({} if calibration.hand_eye is None else {"hand_eye": hand_eye_to_dict(calibration.hand_eye)}),
+        **({"depth": depth_to_list(calibration.depth)} if calibration.depth else {}),
     }
 
 
@@ -211,7 +214,7 @@ def calibration_from_dict(document: object, source: str) -> Calibration:
     hand_eye = document.get("hand_eye")
     hand_eye = None if hand_eye is None else hand_eye_from_dict(hand_eye, source, names)
     return Calibration(board=board, reference=reference, cameras=cameras, pairs=pairs, metrics=metrics,
-                       hand_eye=hand_eye)
+                       hand_eye=hand_eye, depth=depth_from_list(document.get("depth"), source, names))
 
 
 def finite_array(value: object, shape: tuple[int, ...], where: str, source: str) -> np.ndarray:

@@ -186,6 +186,9 @@ class Calibration:
         the pipeline also ``warnings`` (list of {camera: str or None, kind: str, message: str}).
     hand_eye : HandEye or None
         One camera relative to a robot's flange or base, when calibrated (`cellkit handeye`).
+    depth : tuple of DepthResult
+        The depth cameras of RGB-D cameras against their colour cameras (`cellkit.core.calib.depth_fit`,
+        `cellkit depth`); empty when none was calibrated.
     """
 
     board: Board | None
@@ -194,6 +197,7 @@ class Calibration:
     pairs: tuple[PairResult, ...] = ()
     metrics: dict = field(default_factory=dict)
     hand_eye: HandEye | None = None
+    depth: tuple = ()
 
     @property
     def names(self) -> list[str]:

@@ -46,6 +46,7 @@ def format_report(calibration: Calibration) -> str:
     out += _lens_fit(calibration)
     out += _uncertainty(calibration)
     out += _hand_eye(calibration)
+    out += depth_lines(calibration)
     if calibration.pairs:
         out += ["", "camera pairs (cross-camera MSE, px^2: board pose from the first camera, corners into the second)"]
         initial = m.get("pair_mse_initial_px2", {})
@@ -129,6 +130,23 @@ def _hand_eye(calibration: Calibration) -> list[str]:
             *_table(["", "x", "y", "z", "1 sigma"],
                     [["t mm", *(f"{v:.2f}" for v in h.t), " / ".join(f"{v:.2f}" for v in h.translation_std_mm)],
                      ["rotvec deg", *(f"{v:.3f}" for v in np.degrees(rotvec)), f"{rot_std:.3f} (angle)"]])]
+
+
+def depth_lines(calibration: Calibration) -> list[str]:
+    """ATOM's depth errors per RGB-D camera, before (device extrinsics) and after; nothing without depth."""
+    if not calibration.depth:
+        return []
+    out = ["", "depth cameras (x_depth = R x_colour + t; errors as ATOM reports them, RMS)"]
+    rows = []
+    for r in calibration.depth:
+        angle = float(np.degrees(np.linalg.norm(matrix_to_rotvec(r.depth.R @ r.nominal_R.T))))
+        for when, e in (("before", r.before), ("after", r.after)):
+            rows.append([r.camera if when == "before" else "", when, f"{e.orthogonal_mm:.2f}", f"{e.longitudinal_mm:.2f}",
+                         f"{e.depth_to_colour_px:.2f}", str(r.n_views) if when == "before" else "",
+                         "" if when == "before" else " ".join(f"{v:.1f}" for v in r.depth.t),
+                         "" if when == "before" else f"{angle:.3f}", "" if when == "before" else f"{r.scale:.5f}"])
+    return out + _table(["camera", "", "orthogonal mm", "longitudinal mm", "depth-colour px", "views", "t mm",
+                         "moved deg", "scale"], rows)
 
 
 def finite_or_nan(value) -> float:

@@ -1,0 +1,73 @@
+"""Write a synthetic RGB-D session (colour and depth frames, cellkit.toml, a colour calibration, the truth)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import tomli_w
+
+from cellkit.core.calib.calibration import Calibration
+from cellkit.core.errors import InputError
+from cellkit.core.synth.depth import RGBDScene, render_depth
+from cellkit.core.synth.render import render_view
+from cellkit.io.calibration_file import write_calibration
+
+DEPTH_TRUTH_NAME = "depth_truth.json"
+FIRST_MS, SPACING_MS, DEPTH_LAG_MS = 1000, 500, 7
+
+
+def write_rgbd_session(out_dir: str | Path, scene: RGBDScene, *, aligned: bool = False) -> Path:
+    """Render ``scene`` to a session folder.
+
+    Parameters
+    ----------
+    out_dir : str or Path
+        Created if missing; must be empty.
+    scene : RGBDScene
+    aligned : bool
+        Write depth registered to the colour image (rendered through the colour camera) and ``aligned = true``.
+
+    Returns
+    -------
+    Path
+        The session: ``cellkit.toml`` ([board], [depth], [depth.<cam>] with the device's nominal extrinsics),
+        ``<cam>/<t_ms>.png`` colour (grey), ``<cam>/depth/<t_ms>.png`` 16-bit mm (7 ms after the colour frame),
+        ``calibration.json`` (the colour camera's true intrinsics: the colour calibration this stage starts
+        from) and ``depth_truth.json`` (the true x_depth = R x_colour + t, mm, and depth scale).
+    """
+    root = Path(out_dir)
+    if root.exists() and (not root.is_dir() or any(root.iterdir())):
+        raise InputError(f"{root}: the output folder for a synthetic session must be new or empty")
+    name = scene.colour.name
+    (root / name / "depth").mkdir(parents=True)
+    b = scene.board
+    R_dc, t_dc = scene.nominal.R.T, -scene.nominal.R.T @ scene.nominal.t  # the device reports depth -> colour
+    entry = {"aligned": True} if aligned else {
+        "size": list(scene.depth.image_size), "K": scene.depth.K.tolist(), "dist": scene.depth.dist.tolist(),
+        "R": R_dc.tolist(), "t": t_dc.tolist()}
+    config = {"rig": {"cameras": [name]}, "board": {"cols": b.cols, "rows": b.rows, "square_mm": b.square_mm},
+              "depth": {"board_margin_mm": scene.margin_mm, "sigma_at_1m_mm": scene.errors.noise.sigma_at_1m_mm,
+                        name: entry}}
+    (root / "cellkit.toml").write_text(tomli_w.dumps(config))
+    depth_camera = scene.colour if aligned else None
+    for view in range(len(scene.board_R)):
+        time_ms = FIRST_MS + SPACING_MS * view
+        rng = np.random.default_rng([scene.seed, 9, view])
+        image = render_view(scene.colour, b, scene.board_R[view], scene.board_t[view], rng=rng,
+                            margin_mm=scene.margin_mm, background=np.full(scene.colour.image_size[::-1], 90.0, np.float32))
+        depth = render_depth(scene, view, camera=depth_camera)
+        for path, pixels in ((root / name / f"{time_ms}.png", image),
+                             (root / name / "depth" / f"{time_ms + DEPTH_LAG_MS}.png", depth)):
+            if not cv2.imwrite(str(path), pixels):
+                raise OSError(f"{path}: could not write the image")
+    write_calibration(Calibration(b, name, (scene.colour,), metrics={"rms_px": 0.0, "method": "synthetic truth",
+                                                                     "per_camera_rms_px": {name: 0.0}}),
+                      root / "calibration.json")
+    truth_R, truth_t = (np.eye(3), np.zeros(3)) if aligned else (scene.depth.R, scene.depth.t)
+    (root / DEPTH_TRUTH_NAME).write_text(json.dumps({
+        "camera": name, "aligned": aligned, "R": truth_R.tolist(), "t": truth_t.tolist(),
+        "scale": scene.errors.scale, "units": "mm", "convention": "x_depth = R x_colour + t"}, indent=1))
+    return root
