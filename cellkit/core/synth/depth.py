@@ -125,7 +125,8 @@ def render_depth(scene: RGBDScene, view: int, *, camera: CameraModel | None = No
     e = scene.errors
     holes = (dark & (rng.random(z.shape) < e.dark_hole_fraction)) | (rng.random(z.shape) < e.dropout_fraction)
     holes |= _edge_holes(z, e.edge_hole_fraction, rng)
-    measured = e.scale * (z + rng.normal(size=z.shape) * e.noise.sigma_mm(np.nan_to_num(z)))
+    sigma = e.noise.sigma_at_1m_mm * (np.nan_to_num(z) / 1000.0) ** 2  # the rounding below adds the quantisation
+    measured = e.scale * (z + rng.normal(size=z.shape) * sigma)
     measured = np.where(holes | ~np.isfinite(measured), 0.0, np.round(measured))
     return np.clip(measured, 0, 65535).astype(np.uint16)
 
