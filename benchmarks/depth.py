@@ -7,6 +7,7 @@ Board poses in the colour camera: ``--poses true`` (a perfect colour calibration
 colour image rendered and detected, PnP with the true intrinsics: real corner noise). Every method labels the
 same depth images (seeded from the device extrinsics) and is scored against the truth:
 
+- ``truth``: the true extrinsics and scale (ATOM's errors there are the floor: depth noise and pixel size);
 - ``nominal``: the device's extrinsics (what a user has without calibration);
 - ``plane ICP``: point-to-plane registration of the board-plane points to the colour boards' planes, pose only;
 - ``plane + scale``: the same with the depth scale free (cellkit's fit without the longitudinal residuals);
@@ -34,7 +35,7 @@ from cellkit.core.geometry import compose, rotation_angle_deg, rotvec_to_matrix
 from cellkit.core.synth.depth import render_depth, synthesize_rgbd
 from cellkit.core.synth.render import render_view
 
-METHODS = ("nominal", "plane ICP", "plane + scale", "cellkit", "cellkit fixed scale")
+METHODS = ("truth", "nominal", "plane ICP", "plane + scale", "cellkit", "cellkit fixed scale")
 
 
 def colour_poses(scene, mode: str, seed: int):
@@ -63,7 +64,7 @@ def run_seed(seed: int, n_views: int, poses: str, depth_size: tuple[int, int]) -
               for v in range(n_views)]
     fit = lambda **kw: fit_depth_extrinsics(labels, board_R, board_t, scene.board, scene.margin_mm, scene.nominal,  # noqa: E731
                                             scene.errors.noise, **kw)[:3]
-    solutions = {"nominal": (scene.nominal.R, scene.nominal.t, 1.0), "plane ICP": fit(fit_scale=False, longitudinal=False),
+    solutions = {"truth": (scene.depth.R, scene.depth.t, scene.errors.scale), "nominal": (scene.nominal.R, scene.nominal.t, 1.0), "plane ICP": fit(fit_scale=False, longitudinal=False),
                  "plane + scale": fit(longitudinal=False),
                  "cellkit": fit(), "cellkit fixed scale": fit(fit_scale=False)}
     rows = {}

@@ -187,7 +187,7 @@ def label_board(depth_mm: np.ndarray, camera: CameraModel, board: Board, margin_
     Raises
     ------
     DepthLabelError
-        The board is predicted outside the image, too few depth points lie where it should be, or what is
+        The image's size is not the intrinsics', the board is predicted outside the image, too few depth points lie where it should be, or what is
         found there is not the board (far too small or too large against the prediction).
     """
     depth = np.asarray(depth_mm)
