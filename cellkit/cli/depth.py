@@ -31,7 +31,7 @@ def _board_poses(colour, board, detections, camera: str):
 
 
 def calibrate_camera(args, session, board, base, depth_camera, detections):
-    """One RGB-D camera: label every paired depth frame, fit, score before and after."""
+    """One RGB-D camera: label every paired depth frame, fit, label the frames missed again from the fit, score."""
     from cellkit.core.calib.depth_fit import DepthResult, depth_errors, fit_depth_extrinsics
     from cellkit.core.calib.depth_label import DepthLabelError, label_board
     from cellkit.core.geometry import compose
@@ -46,19 +46,34 @@ def calibrate_camera(args, session, board, base, depth_camera, detections):
     poses = _board_poses(colour, board, detections, name)
     times = np.array([detections.frames[name][i].time_ms for i, _, _ in poses])
     match = match_depth_frames(depth_camera, times, session.sync_tolerance_ms) if poses else np.zeros(0, int)
-    labels, board_R, board_t, failures = [], [], [], []
-    for (i, R_b, t_b), k in zip(poses, match):
-        if k < 0:
-            continue
-        path = depth_camera.frames[k][1]
-        try:
-            labels.append(label_board(read_depth_png(path), nominal, board, depth_camera.margin_mm,
-                                      *compose(nominal.R, nominal.t, R_b, t_b), depth_camera.noise))
-        except DepthLabelError as exc:
-            failures.append(f"{path}: {exc}")
-            continue
-        board_R.append(R_b)
-        board_t.append(t_b)
+    frames = [(depth_camera.frames[k][1], R_b, t_b) for (_, R_b, t_b), k in zip(poses, match) if k >= 0]
+    images = [read_depth_png(path) for path, _, _ in frames]
+
+    def label_all(R_d, t_d):
+        """Label every paired frame with the board predicted through extrinsics (R_d, t_d)."""
+        labels, used, failures = [], [], []
+        for (path, R_b, t_b), image in zip(frames, images):
+            try:
+                labels.append(label_board(image, nominal, board, depth_camera.margin_mm, *compose(R_d, t_d, R_b, t_b),
+                                          depth_camera.noise))
+                used.append((R_b, t_b))
+            except DepthLabelError as exc:
+                failures.append(f"{path}: {exc}")
+        return labels, np.array([u[0] for u in used]).reshape(-1, 3, 3), np.array([u[1] for u in used]).reshape(-1, 3), failures
+
+    def fit(found):
+        return fit_depth_extrinsics(found[0], found[1], found[2], board, depth_camera.margin_mm, nominal,
+                                    depth_camera.noise, fit_scale=not args.no_scale)
+
+    found = label_all(nominal.R, nominal.t)
+    if len(found[0]) >= 3:
+        R, t, scale, std = fit(found)
+        if found[3]:  # the device's extrinsics may be too far off to find the board in some frames: try again
+            again = label_all(R, t)
+            if len(again[0]) > len(found[0]):
+                found = again
+                R, t, scale, std = fit(found)
+    labels, board_R, board_t, failures = found
     for line in failures:
         print(f"{name}: board not found in depth: {line}", file=sys.stderr)
     if len(labels) < 3:
@@ -66,9 +81,6 @@ def calibrate_camera(args, session, board, base, depth_camera, detections):
             f"camera '{name}': the board was found in {len(labels)} depth frames of {len(depth_camera.frames)} "
             f"({len(poses)} colour frames with a board pose, {int((match >= 0).sum())} with a depth frame within "
             f"{session.sync_tolerance_ms:g} ms); 3 are needed" + "".join(f"\n  {line}" for line in failures[:5]))
-    board_R, board_t = np.array(board_R), np.array(board_t)
-    R, t, scale, std = fit_depth_extrinsics(labels, board_R, board_t, board, depth_camera.margin_mm, nominal,
-                                            depth_camera.noise, fit_scale=not args.no_scale)
     score = lambda R_, t_, s_: depth_errors(labels, board_R, board_t, board, depth_camera.margin_mm, colour, R_, t_, s_)  # noqa: E731
     return DepthResult(name, dataclasses.replace(nominal, R=R, t=t), nominal.R, nominal.t, scale, depth_camera.aligned,
                        score(nominal.R, nominal.t, 1.0), score(R, t, scale), len(labels), tuple(std[:3]),

@@ -79,3 +79,15 @@ def test_an_8_bit_depth_frame_is_named(cli, pristine, tmp_path):
     cv2.imwrite(str(path), np.zeros((120, 160), np.uint8))
     rc, _, err = cli("depth", session, "--calibration", session / "calibration.json", "--jobs", "1")
     assert rc == 2 and f"{path}: a depth frame must be a single-channel 16-bit PNG" in err
+
+
+def test_frames_missed_from_far_off_device_extrinsics_are_found_from_the_fit(cli, tmp_path):
+    # 10 deg / 60 mm off: the board is found in 3 of the 5 depth frames where the device's extrinsics put it,
+    # then in all 5 from the first fit's extrinsics
+    scene = synthesize_rgbd(0, 5, depth_size=(160, 120), colour_size=(640, 360), nominal_error=(10.0, 60.0))
+    session = write_rgbd_session(tmp_path / "far", scene)
+    rc, _, err = cli("depth", session, "--calibration", session / "calibration.json", "--jobs", "1")
+    assert rc == 0, err
+    (result,) = read_calibration(session / "calibration.json").depth
+    assert result.n_views == 5 and "board not found" not in err
+    assert rotation_angle_deg(result.depth.R, scene.depth.R) < 0.6 and np.linalg.norm(result.depth.t - scene.depth.t) < 3.0
