@@ -103,3 +103,14 @@ def test_calibration_file_round_trips_the_depth_entry(session, scene, tmp_path):
     path.write_text(text)
     with pytest.raises(InputError, match=r"depth\[0\].camera 'nope' is not one of the cameras"):
         read_calibration(path)
+
+
+def test_a_section_for_an_unknown_camera_and_a_session_without_depth(session):
+    _edit_config(session, lambda c: c["depth"].update(cam9={"aligned": True}))
+    with pytest.raises(InputError, match=r"\[depth.cam9\] names no camera of the session \(cameras: rgbd\)"):
+        read_depth_cameras(read_session(session))
+    _edit_config(session, lambda c: (c["depth"].pop("cam9"), c["depth"].pop("rgbd")))
+    for path in (session / "rgbd" / "depth").iterdir():
+        path.unlink()
+    (session / "rgbd" / "depth").rmdir()
+    assert read_depth_cameras(read_session(session)) == ()

@@ -128,11 +128,15 @@ def read_depth_cameras(session: Session) -> tuple[DepthCamera, ...]:
     ------
     InputError
         A depth folder without ``[depth.<cam>]`` (or with incomplete intrinsics), ``[depth.<cam>]`` for a
-        camera without a depth folder, no ``board_margin_mm``, an empty depth folder, file stems that are not times.
+        camera without a depth folder or for no camera of the session, no ``board_margin_mm``, an empty depth folder, file stems that are not times.
     """
     config = read_config(session.root)
     config_path = session.root / CONFIG_NAME
     section = config.get("depth") or {}
+    unknown = [k for k, v in section.items() if isinstance(v, dict) and k not in session.cameras]
+    if unknown:
+        raise InputError(f"{config_path}: [depth.{unknown[0]}] names no camera of the session "
+                         f"(cameras: {', '.join(session.cameras)})")
     cameras = []
     for name in session.cameras:
         folder = session.root / name / DEPTH_DIR
