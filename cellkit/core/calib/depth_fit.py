@@ -165,6 +165,29 @@ def _project(camera: CameraModel, points: np.ndarray, R: np.ndarray, t: np.ndarr
     return project_points(points, camera.K, camera.dist, R, t, camera.model)
 
 
+def residual_weights(labels: Sequence[DepthLabel], depth: CameraModel, noise: DepthNoise) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per view, (1 / depth sigma of each plane point (mm^-1), f / z of each limit point (px / mm))."""
+    focal = float(np.sqrt(depth.K[0, 0] * depth.K[1, 1]))
+    return [(1.0 / noise.sigma_mm(lab.plane_points[:, 2]), focal / lab.limit_points[:, 2]) for lab in labels]
+
+
+def view_residuals(label: DepthLabel, R_b: np.ndarray, t_b: np.ndarray, weights: tuple[np.ndarray, np.ndarray],
+                   rect: tuple[float, float, float, float], R: np.ndarray, t: np.ndarray, scale: float,
+                   longitudinal: bool = True) -> list[np.ndarray]:
+    """One view's whitened orthogonal (N,) and, with ``longitudinal``, longitudinal (M,) residuals."""
+    plane_w, limit_w = weights
+    out = [_to_board(label.plane_points, R, t, scale, R_b, t_b)[:, 2] * plane_w]
+    if longitudinal:
+        limit = _to_board(label.limit_points, R, t, scale, R_b, t_b)
+        # a contour pixel's centre lies 0-1 footprint inside the edge: half a footprint on average,
+        # the footprint on the board being the pixel's z / f over the cosine of the ray's incidence
+        normal = R @ R_b[:, 2]
+        cosine = np.abs(label.limit_points @ normal) / np.linalg.norm(label.limit_points, axis=1)
+        footprint = 1.0 / (limit_w * np.maximum(cosine, 0.2))
+        out.append((_signed_edge_distance(limit[:, :2], rect) - 0.5 * footprint) / footprint)
+    return out
+
+
 def fit_depth_extrinsics(labels: Sequence[DepthLabel], board_R: np.ndarray, board_t: np.ndarray, board: Board,
                          margin_mm: float, depth: CameraModel, noise: DepthNoise = DepthNoise(), *,
                          fit_scale: bool = True, longitudinal: bool = True) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
@@ -201,25 +224,13 @@ def fit_depth_extrinsics(labels: Sequence[DepthLabel], board_R: np.ndarray, boar
     if len(labels) < MIN_VIEWS:
         raise CalibrationError(f"camera {depth.name!r}: the board was labelled in {len(labels)} depth images; "
                                f"at least {MIN_VIEWS} views at different tilts are needed")
+    weights = residual_weights(labels, depth, noise)
     rect = border_rectangle(board, margin_mm)
-    focal = float(np.sqrt(depth.K[0, 0] * depth.K[1, 1]))
-    plane_w = [1.0 / noise.sigma_mm(lab.plane_points[:, 2]) for lab in labels]
-    limit_w = [focal / lab.limit_points[:, 2] for lab in labels]
 
     def residuals(p: np.ndarray) -> np.ndarray:
         R, t, scale = rotvec_to_matrix(p[:3]), p[3:6], float(np.exp(p[6])) if fit_scale else 1.0
-        out = []
-        for lab, R_b, t_b, w_p, w_l in zip(labels, board_R, board_t, plane_w, limit_w):
-            out.append(_to_board(lab.plane_points, R, t, scale, R_b, t_b)[:, 2] * w_p)
-            if longitudinal:
-                limit = _to_board(lab.limit_points, R, t, scale, R_b, t_b)
-                # a contour pixel's centre lies 0-1 footprint inside the edge: half a footprint on average,
-                # the footprint on the board being the pixel's z / f over the cosine of the ray's incidence
-                normal = R @ R_b[:, 2]
-                cosine = np.abs(lab.limit_points @ normal) / np.linalg.norm(lab.limit_points, axis=1)
-                footprint = 1.0 / (w_l * np.maximum(cosine, 0.2))
-                out.append((_signed_edge_distance(limit[:, :2], rect) - 0.5 * footprint) / footprint)
-        return np.concatenate(out)
+        return np.concatenate([r for lab, R_b, t_b, w in zip(labels, board_R, board_t, weights)
+                               for r in view_residuals(lab, R_b, t_b, w, rect, R, t, scale, longitudinal)])
 
     start = np.concatenate([matrix_to_rotvec(depth.R), depth.t, [0.0]])
     free = np.arange(7 if fit_scale else 6)
@@ -233,15 +244,21 @@ def fit_depth_extrinsics(labels: Sequence[DepthLabel], board_R: np.ndarray, boar
     p = start.copy()
     p[free] = result.x
     std = np.full(7, np.nan)
-    J = result.jac
-    dof = max(len(result.fun) - len(free), 1)
+    std[free] = parameter_std(result, fit_scale, p[6])[: len(free)]
+    return rotvec_to_matrix(p[:3]), p[3:6], float(np.exp(p[6])) if fit_scale else 1.0, std
+
+
+def parameter_std(result, fit_scale: bool, log_scale: float) -> np.ndarray:
+    """1 sigma of a least-squares result's parameters from its Jacobian and residual spread; the first three
+    (a rotation vector) in degrees, the seventh (log scale, when fitted) as scale. NaN when singular."""
+    J = result.jac.toarray() if hasattr(result.jac, "toarray") else result.jac
+    dof = max(len(result.fun) - J.shape[1], 1)
     try:
         cov = np.linalg.inv(J.T @ J) * float(np.sum(result.fun**2) / dof)
-        s = np.sqrt(np.clip(np.diag(cov), 0.0, None))
-        s[:3] = np.degrees(s[:3])
-        if fit_scale:
-            s[6] = s[6] * np.exp(p[6])
-        std[free] = s
     except np.linalg.LinAlgError:
-        pass
-    return rotvec_to_matrix(p[:3]), p[3:6], float(np.exp(p[6])) if fit_scale else 1.0, std
+        return np.full(J.shape[1], np.nan)
+    s = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    s[:3] = np.degrees(s[:3])
+    if fit_scale:
+        s[6] = s[6] * np.exp(log_scale)
+    return s
