@@ -34,11 +34,12 @@ def test_depth_recovers_the_extrinsics_and_reports_before_and_after(cli, pristin
     truth = json.loads((session / DEPTH_TRUTH_NAME).read_text())
     (result,) = read_calibration(out).depth
     R, t = np.array(truth["R"]), np.array(truth["t"])
-    # the board poses come from PnP on the rendered colour images: at this size the fit lands at
-    # 0.1-0.6 deg, 1-3 mm from the truth, from 0.6 deg, 4 mm
-    assert rotation_angle_deg(result.depth.R, R) < 0.6 * rotation_angle_deg(result.nominal_R, R) + 0.3
-    assert np.linalg.norm(result.depth.t - t) < 3.0
-    assert abs(result.scale - truth["scale"]) < 2e-3
+    # board poses by PnP on the rendered colour images, 160 x 120 depth: measured 0.02 deg, 1.1 mm, 3e-4 of
+    # scale from the truth, starting 0.6 deg, 4 mm and 0.69 % off
+    assert rotation_angle_deg(result.nominal_R, R) == pytest.approx(0.6)
+    assert rotation_angle_deg(result.depth.R, R) < 0.2
+    assert np.linalg.norm(result.depth.t - t) < 2.5
+    assert abs(result.scale - truth["scale"]) < 1e-3 < abs(truth["scale"] - 1)
     assert result.n_views == 5 and not result.aligned
     assert result.after.orthogonal_mm < 0.5 * result.before.orthogonal_mm
     assert result.after.depth_to_colour_px < result.before.depth_to_colour_px
