@@ -23,6 +23,7 @@ COMMAND_MODULES = {
     "refine": "cellkit.cli.drift",
     "serve": "cellkit.cli.serve",
     "handeye": "cellkit.cli.handeye",
+    "depth": "cellkit.cli.depth",
     "import": "cellkit.cli.caliscope",
     "evaluate": "cellkit.cli.caliscope",
 }
