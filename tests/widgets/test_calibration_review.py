@@ -62,7 +62,9 @@ def test_calibrate_feeds_the_views_records_the_run_and_exports(review):
     assert path.is_relative_to(review.root) and read_calibration(path).names == ["cam1", "cam2", "cam3"]
     opencv = app.export("opencv")
     assert [p.name for p in opencv] == ["calibration.yaml"] and opencv[0].parent == review.root / ".cellkit" / "exports"
-    assert len(app.export("ros")) == 3 and "Exported ros" in app._alert.object
+    ros = {p.name for p in app.export("ros")}  # camera_info per camera, then the static transforms
+    assert ros == {"cam1.yaml", "cam2.yaml", "cam3.yaml", "static_transforms.yaml", "static_transforms.launch.xml",
+                   "cell.urdf"} and "Exported ros" in app._alert.object
 
 
 def test_a_disconnected_graph_is_reported_not_raised(review):
