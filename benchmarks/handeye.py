@@ -23,8 +23,8 @@ import time
 
 import numpy as np
 
-from cellkit.core.calib.handeye import HAND_EYE_METHODS, ROBOT_WORLD_METHODS, opencv_hand_eye, pose_errors
-from cellkit.core.calib.handeye_fit import calibrate_hand_eye
+from cellkit.core.sensors.handeye import HAND_EYE_METHODS, ROBOT_WORLD_METHODS, opencv_hand_eye, pose_errors
+from cellkit.core.sensors.handeye_fit import calibrate_hand_eye
 from cellkit.core.calib.intrinsics import estimate_board_poses
 from cellkit.core.synth.handeye import render_hand_eye_views, synthesize_hand_eye
 

@@ -53,3 +53,10 @@ def test_calibration_and_people_halves_do_not_import_each_other():
     people = set(_loaded_cellkit_packages("cellkit.core.people")) - shared
     assert calib == {"cellkit.core", "cellkit.core.calib"}
     assert people == {"cellkit.core", "cellkit.core.people"}
+
+
+def test_the_other_sensors_build_on_calibration_and_nothing_builds_on_them():
+    # hand-eye and depth use the camera calibration (boards, intrinsics, poses); neither half imports them
+    shared = {"cellkit.core.errors", "cellkit.core.geometry", "cellkit.core.lens", "cellkit.core.triangulate"}
+    sensors = set(_loaded_cellkit_packages("cellkit.core.sensors")) - shared
+    assert sensors == {"cellkit.core", "cellkit.core.calib", "cellkit.core.sensors"}

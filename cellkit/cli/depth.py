@@ -32,10 +32,10 @@ def _board_poses(colour, board, detections, camera: str):
 
 def calibrate_camera(args, session, board, base, depth_camera, detections):
     """One RGB-D camera: label every paired depth frame, fit, label the frames missed again from the fit, score."""
-    from cellkit.core.calib.depth_fit import DepthResult, depth_errors, fit_depth_extrinsics
-    from cellkit.core.calib.depth_label import DepthLabelError, label_board
+    from cellkit.core.sensors.depth_fit import DepthResult, depth_errors, fit_depth_extrinsics
+    from cellkit.core.sensors.depth_label import DepthLabelError, label_board
     from cellkit.core.geometry import compose
-    from cellkit.io.calib.depth import match_depth_frames, read_depth_png
+    from cellkit.io.sensors.depth import match_depth_frames, read_depth_png
 
     name = depth_camera.camera
     if name not in base.names:
@@ -90,7 +90,7 @@ def calibrate_camera(args, session, board, base, depth_camera, detections):
 def run_depth(args) -> int:
     from cellkit.cli.calibrate import _board, _detect, _print_warnings, _writing
     from cellkit.core.calib.report import format_report
-    from cellkit.io.calib.depth import read_depth_cameras
+    from cellkit.io.sensors.depth import read_depth_cameras
     from cellkit.io.calib.session import read_session
     from cellkit.io.calibration_file import read_calibration, write_calibration
 

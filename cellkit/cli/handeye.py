@@ -41,9 +41,9 @@ def base_path(args, session) -> Path:
 def run_handeye(args) -> int:
     from cellkit.cli.calibrate import _board, _detect, _print_warnings, _writing
     from cellkit.core.calib.calibration import Calibration, CameraModel, HandEye
-    from cellkit.core.calib.handeye_fit import calibrate_hand_eye
+    from cellkit.core.sensors.handeye_fit import calibrate_hand_eye
     from cellkit.core.calib.report import format_report
-    from cellkit.io.calib.robot_poses import match_captures, read_robot_poses
+    from cellkit.io.sensors.robot_poses import match_captures, read_robot_poses
     from cellkit.io.calib.session import read_session
     from cellkit.io.calibration_file import read_calibration, write_calibration
 

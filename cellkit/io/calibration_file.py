@@ -9,8 +9,8 @@ Layout (design.md, "Calibration file")::
                std (optional): {fx, fy, cx, cy, dist [n], rotation_deg [3], translation_mm [3], center_mm [3]}}]
     pairs: [{a, b, n_shared, rms_px, mse_px2, enabled}]
     metrics: {rms_px, per_camera_rms_px, method, warnings (optional): [{camera, kind, message}], ...}
-    hand_eye (optional): {camera, mode, R, t, std, rms_px, n_views}  (cellkit.io.calib.hand_eye_file)
-    depth (optional): [{camera, aligned, depth intrinsics, R, t, scale, nominal, before, after, ...}]  (cellkit.io.calib.depth_file)
+    hand_eye (optional): {camera, mode, R, t, std, rms_px, n_views}  (cellkit.io.sensors.hand_eye_file)
+    depth (optional): [{camera, aligned, depth intrinsics, R, t, scale, nominal, before, after, ...}]  (cellkit.io.sensors.depth_file)
 
 ``std`` holds 1-sigma uncertainties (px, deg about the camera axes, mm); ``null`` entries were held
 fixed (or are not determined by the views). Files written before it existed have no ``std``.
@@ -34,8 +34,8 @@ from cellkit.core.calib.board import Board
 from cellkit.core.calib.calibration import Calibration, CameraModel, CameraStd, PairResult
 from cellkit.core.errors import BoardError, CalibrationError, InputError
 from cellkit.core.lens import COEFFICIENT_NAMES, DEFAULT_MODEL, LENS_MODELS, n_coefficients
-from cellkit.io.calib.depth_file import depth_from_list, depth_to_list
-from cellkit.io.calib.hand_eye_file import hand_eye_from_dict, hand_eye_to_dict
+from cellkit.io.sensors.depth_file import depth_from_list, depth_to_list
+from cellkit.io.sensors.hand_eye_file import hand_eye_from_dict, hand_eye_to_dict
 from cellkit.io.writing import emit_json, replacing
 
 FORMAT = "cellkit.calibration/1"

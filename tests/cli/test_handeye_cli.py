@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from cellkit.core.calib.calibration import CameraModel
-from cellkit.core.calib.handeye import pose_errors
+from cellkit.core.sensors.handeye import pose_errors
 from cellkit.core.synth.cell import default_rig
 from cellkit.core.synth.handeye import synthesize_hand_eye
 from cellkit.io.calibration_file import read_calibration

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 import tomli_w
 
-from cellkit.core.calib.depth_fit import DepthErrors, DepthResult
+from cellkit.core.sensors.depth_fit import DepthErrors, DepthResult
 from cellkit.core.errors import InputError
 from cellkit.core.synth.depth import synthesize_rgbd
-from cellkit.io.calib.depth import match_depth_frames, read_depth_cameras, read_depth_png
+from cellkit.io.sensors.depth import match_depth_frames, read_depth_cameras, read_depth_png
 from cellkit.io.calib.session import read_session
 from cellkit.io.calibration_file import read_calibration, write_calibration
 from cellkit.io.synth.depth import write_rgbd_session

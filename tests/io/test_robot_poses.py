@@ -9,7 +9,7 @@ import pytest
 from cellkit.core.calib.calibration import HandEye
 from cellkit.core.errors import HandEyeError, InputError, RobotPoseError
 from cellkit.core.geometry import rotvec_to_matrix
-from cellkit.io.calib.robot_poses import match_captures, read_robot_poses
+from cellkit.io.sensors.robot_poses import match_captures, read_robot_poses
 from cellkit.io.calib.session import Frame
 from cellkit.io.calibration_file import read_calibration, write_calibration
 

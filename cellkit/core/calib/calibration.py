@@ -140,7 +140,7 @@ class PairResult:
 
 @dataclass(frozen=True)
 class HandEye:
-    """Where one camera sits relative to a robot (`cellkit.core.calib.handeye_fit.calibrate_hand_eye`).
+    """Where one camera sits relative to a robot (`cellkit.core.sensors.handeye_fit.calibrate_hand_eye`).
 
     Parameters
     ----------
@@ -187,7 +187,7 @@ class Calibration:
     hand_eye : HandEye or None
         One camera relative to a robot's flange or base, when calibrated (`cellkit handeye`).
     depth : tuple of DepthResult
-        The depth cameras of RGB-D cameras against their colour cameras (`cellkit.core.calib.depth_fit`,
+        The depth cameras of RGB-D cameras against their colour cameras (`cellkit.core.sensors.depth_fit`,
         `cellkit depth`); empty when none was calibrated.
     """
 

@@ -17,7 +17,7 @@ import numpy as np
 
 from cellkit.core.calib.board import Board
 from cellkit.core.calib.calibration import CameraModel
-from cellkit.core.calib.depth_label import DepthNoise, border_rectangle, pixel_rays
+from cellkit.core.sensors.depth_label import DepthNoise, border_rectangle, pixel_rays
 from cellkit.core.geometry import compose, project_points, rotvec_to_matrix
 
 MAX_RANGE_MM = 6000.0

@@ -1,6 +1,6 @@
 """Synthetic hand-eye sessions with known truth: a camera on a robot's flange or beside it, a board.
 
-Conventions as `cellkit.core.calib.handeye` (flange -> base robot poses, mm). Each view holds the board
+Conventions as `cellkit.core.sensors.handeye` (flange -> base robot poses, mm). Each view holds the board
 centred near the optical axis 450-1000 mm away, turned from facing the camera by 5-45 degrees about a
 random axis (the range of OpenCV's own hand-eye test); the robot pose follows from the chain
 x_cam = X^-1 G_i B x_board. The robot reports its poses with noise (default 0.001 rad and 1 mm per
@@ -17,7 +17,7 @@ import numpy as np
 from cellkit.core.calib.board import Board
 from cellkit.core.calib.calibration import CameraModel
 from cellkit.core.calib.detect import detect_corners
-from cellkit.core.calib.handeye import chain_motions, require_mode
+from cellkit.core.sensors.handeye import chain_motions, require_mode
 from cellkit.core.geometry import project_points, rotvec_to_matrix
 from cellkit.core.synth.cell import default_rig
 from cellkit.core.synth.render import render_view

@@ -27,7 +27,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from cellkit.core.calib.calibration import Calibration
-from cellkit.core.calib.handeye import robot_frame_in_world
+from cellkit.core.sensors.handeye import robot_frame_in_world
 
 # body (x forward, y left, z up) -> optical (z forward, x right, y down): columns are the optical axes in body
 BODY_FROM_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])

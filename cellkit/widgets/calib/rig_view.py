@@ -11,7 +11,7 @@ import param
 from panel.viewable import Viewer
 
 from cellkit.core.calib.calibration import Calibration
-from cellkit.core.calib.handeye import robot_frame_in_world
+from cellkit.core.sensors.handeye import robot_frame_in_world
 from cellkit.widgets._rig_geometry import (board_outline, convex_footprint, floor_rectangle, frustum_depth,
                                            frustum_points, nice_step, rig_up, view_axes)
 

@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from cellkit.core.calib.depth_label import DepthNoise, backproject, pixel_rays
+from cellkit.core.sensors.depth_label import DepthNoise, backproject, pixel_rays
 from cellkit.core.synth.depth import SensorErrors, render_depth, synthesize_rgbd
 
 CLEAN = SensorErrors(DepthNoise(1e-9), 1.0, 0.0, 0.0, 0.0)

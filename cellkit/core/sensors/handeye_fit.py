@@ -15,7 +15,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from cellkit.core.calib.board import Board
-from cellkit.core.calib.handeye import (board_poses_implied, chain_motions, mean_pose, opencv_hand_eye,
+from cellkit.core.sensors.handeye import (board_poses_implied, chain_motions, mean_pose, opencv_hand_eye,
                                         require_mode, require_motions)
 from cellkit.core.calib.intrinsics import estimate_board_poses
 from cellkit.core.errors import HandEyeError

@@ -31,7 +31,7 @@ import cv2
 import numpy as np
 
 from cellkit.core.calib.calibration import CameraModel
-from cellkit.core.calib.depth_label import DepthNoise
+from cellkit.core.sensors.depth_label import DepthNoise
 from cellkit.core.errors import CalibrationError, InputError
 from cellkit.io.calib.session import CONFIG_NAME, Session, read_config
 from cellkit.io.paths import refuse_outside

@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from cellkit.core.calib.handeye import (match_robot_poses, opencv_hand_eye, pose_errors, quaternions_to_matrices,
+from cellkit.core.sensors.handeye import (match_robot_poses, opencv_hand_eye, pose_errors, quaternions_to_matrices,
                                         require_motions)
-from cellkit.core.calib.handeye_fit import calibrate_hand_eye
+from cellkit.core.sensors.handeye_fit import calibrate_hand_eye
 from cellkit.core.errors import CalibrationError, DegenerateMotionError, HandEyeError
 from cellkit.core.geometry import rotvec_to_matrix
 from cellkit.core.synth.handeye import synthesize_hand_eye

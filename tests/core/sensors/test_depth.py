@@ -7,8 +7,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from cellkit.core.calib.depth_fit import depth_errors, fit_depth_extrinsics
-from cellkit.core.calib.depth_label import DepthLabelError, border_rectangle, label_board
+from cellkit.core.sensors.depth_fit import depth_errors, fit_depth_extrinsics
+from cellkit.core.sensors.depth_label import DepthLabelError, border_rectangle, label_board
 from cellkit.core.errors import CalibrationError
 from cellkit.core.geometry import compose, rotation_angle_deg
 from cellkit.core.synth.depth import render_depth, synthesize_rgbd

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cellkit.core.calib.handeye import match_robot_poses, quaternions_to_matrices
+from cellkit.core.sensors.handeye import match_robot_poses, quaternions_to_matrices
 from cellkit.core.errors import HandEyeError, RobotPoseError
 
 POSE_COLUMNS = ("x", "y", "z", "qx", "qy", "qz", "qw")

@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from cellkit.core.calib.calibration import CameraModel
-from cellkit.core.calib.depth_fit import DepthErrors, DepthResult
+from cellkit.core.sensors.depth_fit import DepthErrors, DepthResult
 from cellkit.core.errors import InputError
 from cellkit.core.lens import DEFAULT_MODEL, LENS_MODELS
 

@@ -2,7 +2,7 @@
 
 A second stage after the colour bundle adjustment: the board poses in the colour camera are held, and the
 depth camera's pose relative to the colour camera (x_depth = R x_colour + t) and, optionally, its depth
-scale (measured = scale x true) are fitted to every labelled view (`cellkit.core.calib.depth_label`):
+scale (measured = scale x true) are fitted to every labelled view (`cellkit.core.sensors.depth_label`):
 
 - orthogonal residual: the board-frame z of each board-plane depth point (its distance to the board plane),
   in units of the depth noise at its distance (`DepthNoise`);
@@ -24,7 +24,7 @@ from scipy.optimize import least_squares
 
 from cellkit.core.calib.board import Board
 from cellkit.core.calib.calibration import CameraModel
-from cellkit.core.calib.depth_label import DepthLabel, DepthNoise, border_rectangle, board_border
+from cellkit.core.sensors.depth_label import DepthLabel, DepthNoise, border_rectangle, board_border
 from cellkit.core.errors import CalibrationError
 from cellkit.core.geometry import matrix_to_rotvec, project_points, rotvec_to_matrix
 

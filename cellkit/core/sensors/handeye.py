@@ -11,7 +11,7 @@ Conventions (mm, x_a = R x_b + t names the transform "b -> a"):
 
 Both modes are one chain: x_cam = X^-1 G_i B x_board with G_i = F_i^-1 (eye-in-hand) or F_i (eye-to-hand).
 This module checks the motions, matches robot poses to captures and runs OpenCV's closed-form methods
-(the starts of the joint fit in `cellkit.core.calib.handeye_fit`).
+(the starts of the joint fit in `cellkit.core.sensors.handeye_fit`).
 """
 
 from __future__ import annotations

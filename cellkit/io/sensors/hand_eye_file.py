@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from cellkit.core.calib.calibration import HandEye
-from cellkit.core.calib.handeye import MODES
+from cellkit.core.sensors.handeye import MODES
 from cellkit.core.errors import InputError
 
 
