@@ -56,10 +56,11 @@ def calibrate_camera(args, session, board, base, depth_camera, detections):
             try:
                 labels.append(label_board(image, nominal, board, depth_camera.margin_mm, *compose(R_d, t_d, R_b, t_b),
                                           depth_camera.noise))
-                used.append((R_b, t_b))
+                used.append((R_b, t_b, path.name))
             except DepthLabelError as exc:
                 failures.append(f"{path}: {exc}")
-        return labels, np.array([u[0] for u in used]).reshape(-1, 3, 3), np.array([u[1] for u in used]).reshape(-1, 3), failures
+        return (labels, np.array([u[0] for u in used]).reshape(-1, 3, 3), np.array([u[1] for u in used]).reshape(-1, 3),
+                failures, tuple(u[2] for u in used))
 
     def fit(found):
         return fit_depth_extrinsics(found[0], found[1], found[2], board, depth_camera.margin_mm, nominal,
@@ -73,7 +74,7 @@ def calibrate_camera(args, session, board, base, depth_camera, detections):
             if len(again[0]) > len(found[0]):
                 found = again
                 R, t, scale, std = fit(found)
-    labels, board_R, board_t, failures = found
+    labels, board_R, board_t, failures, views = found
     for line in failures:
         print(f"{name}: board not found in depth: {line}", file=sys.stderr)
     if len(labels) < 3:
@@ -84,7 +85,7 @@ def calibrate_camera(args, session, board, base, depth_camera, detections):
     score = lambda R_, t_, s_: depth_errors(labels, board_R, board_t, board, depth_camera.margin_mm, colour, R_, t_, s_)  # noqa: E731
     return DepthResult(name, dataclasses.replace(nominal, R=R, t=t), nominal.R, nominal.t, scale, depth_camera.aligned,
                        score(nominal.R, nominal.t, 1.0), score(R, t, scale), len(labels), tuple(std[:3]),
-                       tuple(std[3:6]), float(std[6]))
+                       tuple(std[3:6]), float(std[6]), views)
 
 
 def run_depth(args) -> int:

@@ -42,6 +42,10 @@ def test_depth_recovers_the_extrinsics_and_reports_before_and_after(cli, pristin
     assert abs(result.scale - truth["scale"]) < 1e-3 < abs(truth["scale"] - 1)
     assert result.n_views == 5 and not result.aligned
     assert result.after.orthogonal_mm < 0.5 * result.before.orthogonal_mm
+    # the per-view errors follow the labelled depth frames, named by their files
+    assert len(set(result.views)) == 5 and set(result.views) <= {p.name for p in (session / "rgbd" / "depth").iterdir()}
+    assert len(result.before.view_orthogonal_mm) == len(result.after.view_longitudinal_mm) == 5
+    assert np.all(np.array(result.after.view_orthogonal_mm) < np.array(result.before.view_orthogonal_mm))
     assert result.after.depth_to_colour_px < result.before.depth_to_colour_px
     # the colour calibration the result was added to is unchanged
     np.testing.assert_array_equal(read_calibration(out).cameras[0].K, read_calibration(session / "calibration.json").cameras[0].K)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import tomllib
 
 import cv2
@@ -89,16 +90,30 @@ def test_aligned_session_uses_the_colour_intrinsics(tmp_path, scene):
 
 def test_calibration_file_round_trips_the_depth_entry(session, scene, tmp_path):
     base = read_calibration(session / "calibration.json")
-    errors = DepthErrors(3.0, 12.5, float("nan"), 100, 20)
+    errors = DepthErrors(3.0, 12.5, float("nan"), 100, 20, (2.5, float("nan"), 3.0), (11.0, 12.0, 14.0))
+    views = ("1000.png", "2000.png", "3000.png")
     result = DepthResult("rgbd", scene.depth, scene.nominal.R, scene.nominal.t, 1.004, False, errors,
-                         dataclasses.replace(errors, orthogonal_mm=1.5), 6, (0.01, 0.02, 0.03), (0.2, 0.3, 0.4), 1e-4)
+                         dataclasses.replace(errors, orthogonal_mm=1.5, view_orthogonal_mm=(1.0, 2.0, 1.5)), 3,
+                         (0.01, 0.02, 0.03), (0.2, 0.3, 0.4), 1e-4, views)
     path = write_calibration(dataclasses.replace(base, depth=(result,)), tmp_path / "c.json")
     (back,) = read_calibration(path).depth
+    assert back.views == views and back.after.view_orthogonal_mm == (1.0, 2.0, 1.5)
+    assert back.before.view_longitudinal_mm == (11.0, 12.0, 14.0) and np.isnan(back.before.view_orthogonal_mm[1])
     np.testing.assert_allclose(back.depth.R, scene.depth.R, atol=1e-12)
     np.testing.assert_allclose(back.depth.t, scene.depth.t)
     np.testing.assert_allclose(back.depth.K, scene.depth.K)
-    assert (back.scale, back.n_views, back.after.orthogonal_mm, back.before.n_limit_points) == (1.004, 6, 1.5, 20)
+    assert (back.scale, back.n_views, back.after.orthogonal_mm, back.before.n_limit_points) == (1.004, 3, 1.5, 20)
     assert np.isnan(back.before.depth_to_colour_px) and back.translation_std_mm == (0.2, 0.3, 0.4)
+    # a file from before the per-view errors reads with none; a list that does not match the views is named
+    bare = dataclasses.replace(result, views=(), before=DepthErrors(3.0, 12.5, 1.0, 100, 20),
+                               after=DepthErrors(1.5, 12.5, 1.0, 100, 20))
+    (old,) = read_calibration(write_calibration(dataclasses.replace(base, depth=(bare,)), tmp_path / "o.json")).depth
+    assert old.views == () and old.after.view_orthogonal_mm == () == old.before.view_longitudinal_mm
+    document = json.loads(path.read_text())
+    document["depth"][0]["after"]["view_orthogonal_mm"] = [1.0, 2.0]
+    (tmp_path / "s.json").write_text(json.dumps(document))
+    with pytest.raises(InputError, match=r"depth\[0\].after.view_orthogonal_mm must be a list of 3 numbers"):
+        read_calibration(tmp_path / "s.json")
     text = path.read_text().replace('"camera": "rgbd",\n      "aligned"', '"camera": "nope",\n      "aligned"')
     path.write_text(text)
     with pytest.raises(InputError, match=r"depth\[0\].camera 'nope' is not one of the cameras"):

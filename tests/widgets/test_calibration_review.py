@@ -12,7 +12,7 @@ import pytest
 from cellkit.io.calibration_file import read_calibration
 from cellkit.io.calib.review import ReviewSession
 from cellkit.io.calib.store import DecisionStore
-from cellkit.widgets.calib.calibration_review import CalibrationReview
+from cellkit.widgets.calib.calibration_review import SENSOR_TAB, CalibrationReview
 
 _spec = importlib.util.spec_from_file_location("rig_session", Path(__file__).parents[1] / "ui" / "rig_session.py")
 rig_session = importlib.util.module_from_spec(_spec)
@@ -58,6 +58,7 @@ def test_calibrate_feeds_the_views_records_the_run_and_exports(review):
     runs = review.store.runs()
     assert runs[-1]["method"] == "ba" and runs[-1]["metrics"]["rms_px"] == pytest.approx(run.calibration.metrics["rms_px"])
     assert "| ba |" in app._runs.object
+    assert app.sensors is None and SENSOR_TAB not in app._tab_names  # colour cameras only: no sensor tab
     path = app.export("cellkit")[0]
     assert path.is_relative_to(review.root) and read_calibration(path).names == ["cam1", "cam2", "cam3"]
     opencv = app.export("opencv")
@@ -129,7 +130,8 @@ def test_a_calibration_json_from_the_cli_is_shown_when_the_store_has_no_run(tmp_
     root = rig_session.write_rig_session(tmp_path / "cell", n_sets=10)
     first = ReviewSession.open(root)
     run = first.calibrate()
-    write_calibration(run.calibration, root / "calibration.json")  # what `cellkit calibrate` writes
+    # what `cellkit calibrate`, then `cellkit handeye` and `cellkit depth`, write
+    write_calibration(_with_sensors(run.calibration), root / "calibration.json")
     import shutil
 
     shutil.rmtree(root / ".cellkit" / "runs")
@@ -142,6 +144,28 @@ def test_a_calibration_json_from_the_cli_is_shown_when_the_store_has_no_run(tmp_
     assert "calibration.json" in app._stage.object and "RMS" in app._stage.object
     assert not app._export.disabled
     assert app.graph.pairs  # the pair graph shows the file's pair errors
+    # its depth and hand-eye results get a tab of their own
+    assert app._tab_names[-1] == SENSOR_TAB and len(app._tabs) == len(app._tab_names)
+    assert [r["view"] for r in app.sensors.view_rows] == ["100.png", "200.png", "300.png"]
+    assert app.sensors.hand_eye_summary["camera"] == "cam2" and "eye-in-hand" in app.sensors._hand_eye.object
+    app._tabs.active = len(app._tab_names) - 1
+    assert app._tab_name() == SENSOR_TAB
+
+
+def _with_sensors(calibration):
+    """``calibration`` with a hand-eye result for cam2 and a depth result for cam1 (3 views)."""
+    import dataclasses
+
+    from cellkit.core.calib.calibration import HandEye
+    from cellkit.core.sensors.depth_fit import DepthErrors, DepthResult
+
+    cam = calibration.camera("cam1")
+    errors = DepthErrors(4.0, 6.0, 2.0, 300, 90, (3.0, 4.0, 5.0), (6.0, 6.0, 6.0))
+    depth = DepthResult("cam1", cam, np.eye(3), np.zeros(3), 1.0, True, errors,
+                        dataclasses.replace(errors, view_orthogonal_mm=(1.0, 1.2, 0.9)), 3,
+                        views=("100.png", "200.png", "300.png"))
+    hand_eye = HandEye("cam2", "eye-in-hand", np.eye(3), np.array([10.0, 20.0, 30.0]), n_views=12)
+    return dataclasses.replace(calibration, depth=(depth,), hand_eye=hand_eye)
 
 
 def test_exports_write_inside_the_sessions_exports_folder_only(review):

@@ -45,6 +45,9 @@ class DepthErrors:
         RMS distance, in the colour image, of the limit points projected into it to the board's edge
         projected from the colour detection's board pose.
     n_plane_points, n_limit_points : int
+    view_orthogonal_mm, view_longitudinal_mm : tuple of float
+        The same two RMS figures per labelled view, in the order of the labels (NaN: no points in that
+        view; empty when not computed, e.g. read from an older file).
     """
 
     orthogonal_mm: float
@@ -52,6 +55,8 @@ class DepthErrors:
     depth_to_colour_px: float
     n_plane_points: int
     n_limit_points: int
+    view_orthogonal_mm: tuple[float, ...] = ()
+    view_longitudinal_mm: tuple[float, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -75,6 +80,9 @@ class DepthResult:
         Views labelled in depth with a colour board pose.
     rotation_std_deg, translation_std_mm, scale_std : tuple, tuple, float
         1 sigma from the fit's Jacobian (NaN when not computed).
+    views : tuple of str
+        The labelled depth frames (file names), in the order of ``before.view_orthogonal_mm`` and
+        ``after.view_orthogonal_mm``; empty when not recorded.
     """
 
     camera: str
@@ -89,6 +97,7 @@ class DepthResult:
     rotation_std_deg: tuple[float, ...] = (float("nan"),) * 3
     translation_std_mm: tuple[float, ...] = (float("nan"),) * 3
     scale_std: float = float("nan")
+    views: tuple[str, ...] = ()
 
 
 def _edge_distance(xy: np.ndarray, rect: tuple[float, float, float, float]) -> np.ndarray:
@@ -143,6 +152,7 @@ def depth_errors(labels: Sequence[DepthLabel], board_R: np.ndarray, board_t: np.
     Returns
     -------
     DepthErrors
+        Over all views, and per view (``view_orthogonal_mm``, ``view_longitudinal_mm``).
     """
     rect = border_rectangle(board, margin_mm)
     border = board_border(board, margin_mm, 65)
@@ -158,7 +168,8 @@ def depth_errors(labels: Sequence[DepthLabel], board_R: np.ndarray, board_t: np.
         seen = np.isfinite(projected).all(axis=1)
         px.append(_segment_distance(projected[seen], edge))
     rms = lambda parts: float(np.sqrt(np.mean(np.concatenate(parts) ** 2))) if sum(map(len, parts)) else float("nan")  # noqa: E731
-    return DepthErrors(rms(orth), rms(longi), rms(px), int(sum(map(len, orth))), int(sum(map(len, longi))))
+    return DepthErrors(rms(orth), rms(longi), rms(px), int(sum(map(len, orth))), int(sum(map(len, longi))),
+                       tuple(rms([v]) for v in orth), tuple(rms([v]) for v in longi))
 
 
 def _project(camera: CameraModel, points: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:

@@ -22,9 +22,11 @@ from cellkit.widgets.calib.corner_inspector import CornerInspector
 from cellkit.widgets.calib.frame_curator import FrameCurator
 from cellkit.widgets.calib.pair_graph_editor import PairGraphEditor
 from cellkit.widgets.calib.reprojection_overlay import ReprojectionOverlay
+from cellkit.widgets.calib.sensor_inspector import SensorInspector, has_sensor_results
 from cellkit.widgets.calib.uncertainty_table import UncertaintyTable
 
 EXPORT_FORMATS = ("cellkit", "opencv", "pose2sim", "ros", "kalibr")
+SENSOR_TAB = "Depth · hand-eye"
 
 
 class CalibrationReview(Viewer):
@@ -51,6 +53,7 @@ class CalibrationReview(Viewer):
                                     **common)
         self.inspector = CornerInspector(images=rv.image, camera=first, **common)
         self.uncertainty = UncertaintyTable()
+        self.sensors: SensorInspector | None = None  # its tab appears with the first depth or hand-eye result
         # The other views are built when their tab first opens: bokeh models take a while to make,
         # and pyvista / VTK seconds to import, so the page shows sooner.
         self._overlay: ReprojectionOverlay | None = None
@@ -308,6 +311,12 @@ class CalibrationReview(Viewer):
                 self._graph.param.update(pairs=list(calib.pairs), tree=[list(e) for e in run.tree], message="")
             if self.rig is not None or self._tab_name() == "Rig 3D":
                 self._show_rig()
+            if self.sensors is not None:
+                self.sensors.calibration = calib
+            elif has_sensor_results(calib):
+                self.sensors = SensorInspector(calibration=calib)
+                self._tab_names.append(SENSOR_TAB)
+                self._tabs.append((SENSOR_TAB, self.sensors))
             per_cam = ", ".join(f"{n} {v:.2f}" for n, v in calib.metrics.get("per_camera_rms_px", {}).items())
             run_id = getattr(run, "run_id", 0)
             restored = ("" if run_id == 0 else "calibration.json · " if run_id is None

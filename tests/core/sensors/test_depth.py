@@ -79,6 +79,18 @@ def test_errors_fall_from_nominal_to_fitted_and_the_truth_scores_like_the_fit(la
     assert after.orthogonal_mm == pytest.approx(truth.orthogonal_mm, rel=0.15)
     assert after.depth_to_colour_px == pytest.approx(truth.depth_to_colour_px, rel=0.15)
     assert before.n_plane_points == sum(len(lab.plane_points) for lab in labels)
+    # per view: the same RMS over each view's own points; under the truth each view's plane error is its
+    # depth noise (the model's sigma at each point's depth, along the ray, seen along the board's normal)
+    n = np.array([len(lab.plane_points) for lab in labels])
+    assert len(after.view_orthogonal_mm) == len(after.view_longitudinal_mm) == N_VIEWS
+    assert np.sqrt(np.sum(n * np.square(after.view_orthogonal_mm)) / n.sum()) == pytest.approx(after.orthogonal_mm)
+    noise = []
+    for v, lab in enumerate(labels):
+        p = lab.plane_points
+        along_normal = np.abs(p @ (scene.depth.R @ scene.board_R[v][:, 2])) / p[:, 2]
+        noise.append(np.sqrt(np.mean((scene.errors.noise.sigma_mm(p[:, 2]) * along_normal) ** 2)))
+    np.testing.assert_allclose(truth.view_orthogonal_mm, noise, rtol=0.15)  # measured 0.95-1.08 x, seeds 0-3
+    assert np.all(np.array(after.view_orthogonal_mm) < np.array(before.view_orthogonal_mm))
 
 
 def test_plane_only_fit_without_scale(labelled):

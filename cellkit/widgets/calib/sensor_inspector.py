@@ -1,0 +1,179 @@
+"""SensorInspector: a calibration's other sensors: the depth cameras of RGB-D cameras (ATOM's errors before
+and after, the depth-plane error of every view) and the hand-eye result."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import panel as pn
+import param
+from bokeh.models import ColumnDataSource, FactorRange, HoverTool, Legend
+from bokeh.plotting import figure
+from bokeh.transform import dodge
+from panel.viewable import Viewer
+
+from cellkit.core.calib.calibration import Calibration
+from cellkit.io.calib.ros import StaticTransform
+
+BEFORE = "#b0b0b0"
+AFTER = "#4a7bd0"
+_VIEW_COLUMNS = ("view", "before_orthogonal_mm", "after_orthogonal_mm", "before_longitudinal_mm",
+                 "after_longitudinal_mm")
+
+
+def _fmt(value: float, digits: int = 2) -> str:
+    return "-" if value is None or not math.isfinite(value) else f"{value:.{digits}f}"
+
+
+def has_sensor_results(calibration: Calibration | None) -> bool:
+    """True when ``calibration`` holds depth or hand-eye results (what this inspector shows)."""
+    return calibration is not None and (bool(calibration.depth) or calibration.hand_eye is not None)
+
+
+class SensorInspector(Viewer):
+    """Per RGB-D camera, ATOM's depth errors under the device's extrinsics (before) and the fitted ones
+    (after): orthogonal (depth points to the board plane) and longitudinal (limit points to the board's
+    edge) RMS in mm, and depth-to-colour RMS in px; a bar pair per labelled view of one camera's
+    depth-plane (orthogonal) error, to find the view that does not fit. Below, the hand-eye result: the
+    camera in the flange (eye-in-hand) or robot base (eye-to-hand) frame, R as roll-pitch-yaw in degrees
+    (URDF's fixed axes, as the ROS export writes it), t in mm and their 1 sigma.
+    """
+
+    calibration = param.ClassSelector(class_=Calibration, default=None, allow_None=True,
+                                      doc="The calibration to show (None: nothing calibrated yet).")
+    camera = param.String(default="", doc="The RGB-D camera whose views the chart shows ('' or an unknown "
+                                          "name: the first with depth results).")
+
+    def __init__(self, **params):
+        self._views = ColumnDataSource({k: [] for k in _VIEW_COLUMNS})
+        fig = figure(height=260, sizing_mode="stretch_width", x_range=FactorRange(), tools="",
+                     toolbar_location=None, y_axis_label="orthogonal RMS, mm", title="depth-plane error per view")
+        before = fig.vbar(x=dodge("view", -0.18, range=fig.x_range), top="before_orthogonal_mm", width=0.34,
+                          source=self._views, fill_color=BEFORE, line_color=None)
+        after = fig.vbar(x=dodge("view", 0.18, range=fig.x_range), top="after_orthogonal_mm", width=0.34,
+                         source=self._views, fill_color=AFTER, line_color=None)
+        fig.add_layout(Legend(items=[("device extrinsics", [before]), ("fitted", [after])],
+                              location="top_right", orientation="horizontal"))
+        fig.add_tools(HoverTool(tooltips=[("view", "@view"),
+                                          ("orthogonal mm", "@before_orthogonal_mm{0.00} → @after_orthogonal_mm{0.00}"),
+                                          ("longitudinal mm", "@before_longitudinal_mm{0.00} → "
+                                                              "@after_longitudinal_mm{0.00}")]))
+        fig.xaxis.major_label_orientation = 0.8
+        fig.y_range.start = 0
+        self._fig = fig
+        self._chart = pn.pane.Bokeh(fig, sizing_mode="stretch_width")
+        self._pick = pn.widgets.Select(label="camera", options=[], width=160, visible=False)
+        self._depth = pn.pane.Markdown("", css_classes=["ck-depth-table"], sizing_mode="stretch_width")
+        self._views_note = pn.pane.Markdown("", css_classes=["ck-depth-views"], sizing_mode="stretch_width")
+        self._hand_eye = pn.pane.Markdown("", css_classes=["ck-hand-eye"], sizing_mode="stretch_width")
+        super().__init__(**params)
+        self._pick.param.watch(self._on_pick, "value")
+        self._layout = pn.Column(self._depth, self._pick, self._views_note, self._chart, self._hand_eye,
+                                 sizing_mode="stretch_width")
+        self._render()
+
+    def __panel__(self):
+        return self._layout
+
+    def _on_pick(self, event) -> None:
+        if event.new and event.new != self.shown_camera:  # the user's choice, not _render's own
+            self.camera = event.new
+
+    # ---- what is shown, for code and tests ----
+    @property
+    def depth_rows(self) -> list[dict]:
+        """One row per RGB-D camera and stage: camera, when ("before" / "after"), orthogonal_mm,
+        longitudinal_mm, depth_to_colour_px, n_views, scale."""
+        if self.calibration is None:
+            return []
+        return [dict(camera=r.camera, when=when, orthogonal_mm=e.orthogonal_mm, longitudinal_mm=e.longitudinal_mm,
+                     depth_to_colour_px=e.depth_to_colour_px, n_views=r.n_views,
+                     scale=1.0 if when == "before" else r.scale)
+                for r in self.calibration.depth for when, e in (("before", r.before), ("after", r.after))]
+
+    @property
+    def shown_camera(self) -> str:
+        """The RGB-D camera the chart shows ("" when the calibration has no depth results)."""
+        names = [r.camera for r in self.calibration.depth] if self.calibration is not None else []
+        return self.camera if self.camera in names else (names[0] if names else "")
+
+    @property
+    def view_rows(self) -> list[dict]:
+        """The chart's bars, one dict per view of `shown_camera`: view, before / after orthogonal and
+        longitudinal RMS, mm (empty when the file holds no per-view errors)."""
+        data = self._views.data
+        return [{k: data[k][i] for k in _VIEW_COLUMNS} for i in range(len(data["view"]))]
+
+    @property
+    def hand_eye_summary(self) -> dict | None:
+        """camera, mode, frame ("flange" / "robot base"), rpy_deg (3,), t_mm (3,), rotation_std_deg (3,),
+        translation_std_mm (3,), rms_px, n_views; None without a hand-eye result."""
+        h = None if self.calibration is None else self.calibration.hand_eye
+        if h is None:
+            return None
+        # the same roll, pitch, yaw as the URDF joint of the ROS export
+        rpy = np.degrees(StaticTransform("", "", np.asarray(h.R, float), np.asarray(h.t, float)).rpy)
+        return dict(camera=h.camera, mode=h.mode, frame="flange" if h.mode == "eye-in-hand" else "robot base",
+                    rpy_deg=tuple(float(v) for v in rpy), t_mm=tuple(float(v) for v in np.ravel(h.t)),
+                    rotation_std_deg=tuple(h.rotation_std_deg), translation_std_mm=tuple(h.translation_std_mm),
+                    rms_px=float(h.rms_px), n_views=int(h.n_views))
+
+    # ---- rendering ----
+    def _view_data(self) -> dict:
+        result = next((r for r in self.calibration.depth if r.camera == self.shown_camera), None) \
+            if self.calibration is not None else None
+        if result is None or not result.after.view_orthogonal_mm:
+            return {k: [] for k in _VIEW_COLUMNS}
+        n = len(result.after.view_orthogonal_mm)
+        names = list(result.views) if len(result.views) == n else [f"view {i + 1}" for i in range(n)]
+        nan = (float("nan"),) * n  # "before" per view may be missing alone (a hand-edited file)
+        pick = lambda values: [float(v) for v in (values if len(values) == n else nan)]  # noqa: E731
+        return dict(view=names, before_orthogonal_mm=pick(result.before.view_orthogonal_mm),
+                    after_orthogonal_mm=pick(result.after.view_orthogonal_mm),
+                    before_longitudinal_mm=pick(result.before.view_longitudinal_mm),
+                    after_longitudinal_mm=pick(result.after.view_longitudinal_mm))
+
+    @param.depends("calibration", "camera", watch=True)
+    def _render(self) -> None:
+        calib = self.calibration
+        names = [r.camera for r in calib.depth] if calib is not None else []
+        self._pick.param.update(options=names, value=self.shown_camera or None, visible=len(names) > 1)
+        self._depth.object = self._depth_text()
+        data = self._view_data()
+        self._views.data = data
+        self._fig.x_range.factors = list(data["view"])
+        self._fig.title.text = f"{self.shown_camera}: depth-plane error per view"
+        self._chart.visible = bool(data["view"])
+        self._views_note.object = ("" if data["view"] or not names else
+                                   f"{self.shown_camera}: this calibration holds no per-view depth errors "
+                                   "(run `cellkit depth` again to record them).")
+        self._hand_eye.object = self._hand_eye_text()
+
+    def _depth_text(self) -> str:
+        if self.calibration is None:
+            return "Calibrate to see the depth and hand-eye results."
+        if not self.calibration.depth:
+            return "No depth cameras in this calibration (`cellkit depth` adds them)."
+        lines = ["**Depth cameras** (x_depth = R x_colour + t; errors as ATOM reports them, RMS)", "",
+                 "| camera | extrinsics | orthogonal mm | longitudinal mm | depth-colour px | views | scale |",
+                 "|---|---|---|---|---|---|---|"]
+        for r in self.depth_rows:
+            lines.append(f"| {r['camera']} | {'device' if r['when'] == 'before' else 'fitted'} | "
+                         f"{_fmt(r['orthogonal_mm'])} | {_fmt(r['longitudinal_mm'])} | "
+                         f"{_fmt(r['depth_to_colour_px'])} | {r['n_views']} | {_fmt(r['scale'], 5)} |")
+        return "\n".join(lines)
+
+    def _hand_eye_text(self) -> str:
+        s = self.hand_eye_summary
+        if s is None:
+            return "No hand-eye result in this calibration (`cellkit handeye` adds one)."
+        axis = s["frame"].split()[-1]
+        three = lambda v, d: " ".join(_fmt(x, d) for x in v)  # noqa: E731
+        return "\n".join([
+            f"**Hand-eye** ({s['mode']}): camera {s['camera']} in the {s['frame']} frame, x_{axis} = R x_cam + t; "
+            f"{s['n_views']} views, reprojection RMS {_fmt(s['rms_px'], 3)} px", "",
+            "| | x | y | z | 1 sigma |", "|---|---|---|---|---|",
+            f"| R as roll pitch yaw, deg | {' | '.join(_fmt(v, 3) for v in s['rpy_deg'])} | "
+            f"{three(s['rotation_std_deg'], 3)} (about the camera's axes) |",
+            f"| t, mm | {' | '.join(_fmt(v, 2) for v in s['t_mm'])} | {three(s['translation_std_mm'], 2)} |"])
