@@ -23,7 +23,9 @@ _VIEW_COLUMNS = ("view", "before_orthogonal_mm", "after_orthogonal_mm", "before_
 
 
 def _fmt(value: float, digits: int = 2) -> str:
-    return "-" if value is None or not math.isfinite(value) else f"{value:.{digits}f}"
+    if value is None or not math.isfinite(value):
+        return "-"
+    return f"{round(value, digits) + 0.0:.{digits}f}"  # + 0.0: no "-0.000"
 
 
 def has_sensor_results(calibration: Calibration | None) -> bool:
