@@ -188,10 +188,12 @@ def _fold_radius(coefficients: tuple, model: str, r_max: float) -> float:
 def undistort(xd: np.ndarray, dist: np.ndarray, model: str = DEFAULT_MODEL, iterations: int = 40) -> np.ndarray:
     """Invert `distort`: distorted normalised coordinates -> normalised ray directions (X/Z, Y/Z).
 
-    Newton's method with the analytic 2 x 2 derivative, started from the pinhole (radtan, rational) or
-    equidistant (fisheye) ray. A point is NaN where no ray maps onto it (it lies beyond the model's
-    fold), where the iteration does not reach a round trip within `ROUND_TRIP_TOLERANCE`, or where the
-    ray it found lies beyond the fold radius (a second, folded-back preimage).
+    radtan, rational: Newton's method with the analytic 2 x 2 derivative, started from the pinhole ray.
+    fisheye: the model is radially symmetric, so the off-axis angle is found in one dimension
+    (`fisheye_angles`: a table lookup and a few Newton steps). A point is NaN where no ray maps onto
+    it (it lies beyond the model's fold), where the solution does not reach a round trip within
+    `ROUND_TRIP_TOLERANCE`, or where the ray it found lies beyond the fold radius (a second,
+    folded-back preimage).
 
     Parameters
     ----------
@@ -200,6 +202,7 @@ def undistort(xd: np.ndarray, dist: np.ndarray, model: str = DEFAULT_MODEL, iter
     dist : ndarray, shape (n,)
     model : str
     iterations : int
+        Newton steps of the 2 x 2 iteration at most (radtan, rational).
 
     Returns
     -------
@@ -207,32 +210,99 @@ def undistort(xd: np.ndarray, dist: np.ndarray, model: str = DEFAULT_MODEL, iter
     """
     xd = np.asarray(xd, dtype=np.float64).reshape(-1, 2)
     dist = require_coefficients(dist, model)
-    out = np.full_like(xd, np.nan)
-    ok = np.isfinite(xd).all(axis=1)
-    target = xd[ok]
-    if model == "fisheye":
-        rd = np.hypot(target[:, 0], target[:, 1])  # the equidistant ray: theta = rd (capped below 90 deg)
-        start = target * (np.tan(np.minimum(rd, 1.5)) / np.maximum(rd, 1e-300))[:, None]
-        start[rd < 1e-12] = target[rd < 1e-12]
-    else:
-        start = target.copy()
-    xy = start
+    # NaN or inf points go through the solvers as NaN and fail the round trip: no copies of the rest
     with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-        for _ in range(iterations):
-            f, J, _ = distort(xy, dist, model, with_jacobian=True)
-            e = f - target
-            if not np.nanmax(np.abs(e), initial=0.0) > 1e-15:  # converged (or nothing left to solve)
-                break
-            det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
-            step_x = (J[:, 1, 1] * e[:, 0] - J[:, 0, 1] * e[:, 1]) / det
-            step_y = (-J[:, 1, 0] * e[:, 0] + J[:, 0, 0] * e[:, 1]) / det
-            xy = xy - np.stack([step_x, step_y], axis=1)
-            if model == "fisheye":  # keep the ray in front of the camera (theta < 90 deg)
-                xy = np.where(np.hypot(xy[:, 0], xy[:, 1])[:, None] > 1e6, np.nan, xy)
-        err = np.linalg.norm(distort(xy, dist, model) - target, axis=1)
+        xy = _fisheye_rays(xd, dist) if model == "fisheye" else _newton_rays(xd, dist, model, iterations)
+        miss = distort(xy, dist, model) - xd
+        good = np.hypot(miss[:, 0], miss[:, 1]) <= ROUND_TRIP_TOLERANCE * np.maximum(1.0, np.hypot(xd[:, 0], xd[:, 1]))
         r = np.hypot(xy[:, 0], xy[:, 1])
-        good = (err <= ROUND_TRIP_TOLERANCE * np.maximum(1.0, np.hypot(target[:, 0], target[:, 1])))
-        r_max = 20.0 if not np.isfinite(r).any() or np.nanmax(r) < 20.0 else float(np.ceil(np.nanmax(r)))
-        good &= r < fold_radius(dist, model, r_max=r_max)
-    out[np.flatnonzero(ok)[good]] = xy[good]
-    return out
+        top = float(np.max(r, where=np.isfinite(r), initial=0.0))
+        good &= r < fold_radius(dist, model, r_max=20.0 if top < 20.0 else float(np.ceil(top)))
+    return np.where(good[:, None], xy, np.nan)
+
+
+def _newton_rays(target: np.ndarray, dist: np.ndarray, model: str, iterations: int) -> np.ndarray:
+    """Newton's method on the 2 x 2 system distort(xy) = target, from the pinhole ray."""
+    xy = target.copy()
+    for _ in range(iterations):
+        f, J, _ = distort(xy, dist, model, with_jacobian=True)
+        e = f - target
+        if not np.nanmax(np.abs(e), initial=0.0) > 1e-15:  # converged (or nothing left to solve)
+            break
+        det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
+        step_x = (J[:, 1, 1] * e[:, 0] - J[:, 0, 1] * e[:, 1]) / det
+        step_y = (-J[:, 1, 0] * e[:, 0] + J[:, 0, 0] * e[:, 1]) / det
+        xy = xy - np.stack([step_x, step_y], axis=1)
+    return xy
+
+
+#: Largest normalised radius a fisheye ray may have (89.99994 deg off-axis): rays nearer 90 deg are NaN.
+FISHEYE_MAX_RADIUS = 1e6
+_FISHEYE_TABLE_SIZE = 16385
+_FISHEYE_NEWTON_STEPS = 2
+
+
+def fisheye_angles(theta_d: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """Off-axis angle theta of the rays a Kannala-Brandt lens maps to distorted radius ``theta_d``.
+
+    Solves theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8) = theta_d on the increasing
+    branch of the polynomial (up to its first maximum, and below 90 deg): a lookup in a table of the
+    polynomial gives a start within ~1e-9 rad, and two vectorised Newton steps polish it.
+
+    Parameters
+    ----------
+    theta_d : ndarray, shape (N,)
+        Distorted radius, normalised units (non-negative; NaN kept).
+    dist : ndarray, shape (4,)
+        k1..k4.
+
+    Returns
+    -------
+    ndarray, shape (N,), rad
+        NaN where theta_d lies beyond the largest radius the lens reaches before it folds (or 90 deg).
+    """
+    grid, values = _fisheye_table(tuple(float(v) for v in np.ravel(dist)))
+    k1, k2, k3, k4 = np.ravel(dist)
+    theta_d = np.asarray(theta_d, dtype=np.float64)
+    theta = np.interp(theta_d, values, grid)
+    for _ in range(_FISHEYE_NEWTON_STEPS):  # Horner in place: this runs on every pixel of a ray cache
+        t2 = theta * theta
+        f = k4 * t2
+        df = (9.0 * k4) * t2
+        for a, b in ((k3, 7.0 * k3), (k2, 5.0 * k2), (k1, 3.0 * k1)):
+            f += a
+            f *= t2
+            df += b
+            df *= t2
+        f += 1.0
+        f *= theta
+        f -= theta_d
+        df += 1.0
+        f /= df
+        theta -= f
+        np.clip(theta, 0.0, grid[-1], out=theta)
+    return np.where(theta_d <= values[-1], theta, np.nan)
+
+
+@lru_cache(maxsize=64)
+def _fisheye_table(coefficients: tuple) -> tuple[np.ndarray, np.ndarray]:
+    """(theta, theta_d) on the increasing branch of the polynomial, up to its fold or `FISHEYE_MAX_RADIUS`."""
+    k1, k2, k3, k4 = coefficients
+    grid = np.linspace(0.0, np.arctan(FISHEYE_MAX_RADIUS), _FISHEYE_TABLE_SIZE)
+    t2 = grid * grid
+    values = grid * (1.0 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
+    falls = np.flatnonzero(np.diff(values) <= 0.0)
+    end = falls[0] + 1 if falls.size else len(grid)  # values[:end] strictly increases
+    grid, values = grid[:end].copy(), values[:end].copy()
+    grid.setflags(write=False)
+    values.setflags(write=False)
+    return grid, values
+
+
+def _fisheye_rays(target: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """Rays (X/Z, Y/Z) of distorted fisheye points: along each point's direction at angle `fisheye_angles`."""
+    rd = np.hypot(target[:, 0], target[:, 1])
+    theta = fisheye_angles(rd, dist)
+    centre = rd < 1e-12
+    scale = np.where(centre, 1.0, np.tan(theta) / np.where(centre, 1.0, rd))
+    return target * scale[:, None]

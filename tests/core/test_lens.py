@@ -1,11 +1,13 @@
 """Lens models against OpenCV, their derivatives against finite differences, and the checked inverse."""
 
+import time
+
 import cv2
 import numpy as np
 import pytest
 
 from cellkit.core.geometry import project_points
-from cellkit.core.lens import distort, fold_radius, undistort
+from cellkit.core.lens import distort, fisheye_angles, fold_radius, undistort
 from cellkit.core.triangulate import undistort_pixels
 
 MODELS = {
@@ -80,3 +82,33 @@ def test_undistortion_gives_nan_where_the_polynomial_folds_back():
     # a second, folded-back preimage exists for pixels inside the fold's image; it is never returned
     xd = np.array([[0.6, 0.0]])
     assert undistort(xd, dist)[0, 0] < r_fold
+
+
+def test_fisheye_rays_over_the_image_match_opencv_and_come_quickly():
+    """Issue 12: the 2 x 2 Newton inverse took ~14 s for a 1280 x 720 fisheye ray cache (2.0 s for this
+    grid of every other pixel, on the shared test machine); the radial inverse is one-dimensional (0.3 s)."""
+    dist = MODELS["fisheye"]
+    ys, xs = np.mgrid[0:720:2, 0:1280:2].astype(np.float64)
+    pixels = np.stack([xs.ravel(), ys.ravel()], axis=1)
+    start = time.perf_counter()
+    ideal = undistort_pixels(pixels, K, dist, "fisheye")
+    elapsed = time.perf_counter() - start
+    assert np.isfinite(ideal).all()
+    some = np.ascontiguousarray(pixels[::97])  # OpenCV misreads a strided view
+    ref = cv2.fisheye.undistortPoints(some.reshape(-1, 1, 2), K, dist, P=K,
+                                      criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-14))
+    np.testing.assert_allclose(ideal[::97], ref.reshape(-1, 2), atol=1e-6)
+    assert elapsed < 1.0, f"{elapsed:.2f} s for {len(pixels)} pixels"
+
+
+def test_fisheye_angles_stop_at_the_fold():
+    """theta (1 - 0.3 theta^2) peaks at theta = 1/sqrt(0.9): radii beyond its peak are no lens, NaN."""
+    dist = np.array([-0.3, 0.0, 0.0, 0.0])
+    peak = 1 / np.sqrt(0.9) * (1 - 0.3 / 0.9)
+    theta = fisheye_angles(np.array([0.0, 0.3, 0.6, peak - 1e-4, peak + 1e-3]), dist)
+    np.testing.assert_allclose(theta[:3] * (1 - 0.3 * theta[:3] ** 2), [0.0, 0.3, 0.6], atol=1e-14)
+    assert theta[3] < 1 / np.sqrt(0.9) and np.isnan(theta[4])
+    xd = np.array([[0.3, 0.4], [peak + 1e-3, 0.0]])  # the second lies beyond the fold
+    back = undistort(xd, dist, "fisheye")
+    np.testing.assert_allclose(distort(back[:1], dist, "fisheye"), xd[:1], atol=1e-12)
+    assert np.isnan(back[1]).all()
