@@ -7,7 +7,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from cellkit.core.errors import CalibrationError
-from cellkit.core.lens import DEFAULT_MODEL, n_coefficients, require_model
+from cellkit.core.lens import DEFAULT_MODEL, require_coefficients, require_model
 
 
 def camera_models(names: Sequence[str], lens: str | Mapping[str, str] = DEFAULT_MODEL) -> tuple[str, ...]:
@@ -35,13 +35,11 @@ def held_cameras(names: Sequence[str], factory: dict, fix_intrinsics) -> np.ndar
 
 
 def factory_in_models(factory: dict, names, models) -> dict:
-    """Factory (K, dist) in each camera's model: the session reads 5 coefficients (k1, k2, p1, p2, k3);
-    a fisheye camera takes its first four (k1..k4), a rational one gets k4..k6 = 0."""
+    """Factory (K, dist) of each camera, checked against its model: a `CalibrationError` names a camera
+    whose coefficients are not its model's count (padding or cutting them would change the lens)."""
     out = {}
     for name, model in zip(names, models):
         if name in factory:
             K, dist = factory[name]
-            dist = np.asarray(dist, dtype=np.float64).ravel()
-            n = n_coefficients(model)
-            out[name] = (K, np.concatenate([dist, np.zeros(max(0, n - dist.size))])[:n])
+            out[name] = (K, require_coefficients(dist, model, f"factory values of camera '{name}'"))
     return out

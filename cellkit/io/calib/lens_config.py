@@ -4,8 +4,10 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+import numpy as np
+
 from cellkit.core.errors import InputError
-from cellkit.core.lens import DEFAULT_MODEL, LENS_MODELS
+from cellkit.core.lens import COEFFICIENT_NAMES, DEFAULT_MODEL, LENS_MODELS, n_coefficients
 from cellkit.io.calib.session import CONFIG_NAME, Session, read_config
 
 
@@ -27,13 +29,14 @@ def lens_models(session: Session, specs: Sequence[str] | None = None) -> dict[st
     Raises
     ------
     InputError
-        An unknown model or camera, naming cellkit.toml or the option.
+        An unknown model or camera, naming cellkit.toml or the option; a camera whose factory values
+        in cellkit.toml are not in the model an option gives it.
     """
     path = session.root / CONFIG_NAME
     table = read_config(session.root, []).get("lens") or {}
     if not isinstance(table, dict):
         raise InputError(f"{path}: [lens] must be a table of camera = \"{'|'.join(LENS_MODELS)}\"")
-    choices, default = {}, None
+    choices, default, chooser = {}, None, {}
     for cam, model in table.items():
         _check(model, cam, session, f"{path}: [lens] {cam}")
         choices[cam] = model
@@ -41,10 +44,19 @@ def lens_models(session: Session, specs: Sequence[str] | None = None) -> dict[st
         cam, _, model = spec.rpartition("=")
         _check(model, cam or None, session, f"--lens {spec}")
         if cam:
-            choices[cam] = model
+            choices[cam], chooser[cam] = model, spec
         else:
-            default = model
-    return {cam: choices.get(cam, default or DEFAULT_MODEL) for cam in session.cameras}
+            default, chooser[None] = model, spec
+    models = {cam: choices.get(cam, default or DEFAULT_MODEL) for cam in session.cameras}
+    for cam, (_, dist) in session.factory.items():  # read in cellkit.toml's model; an option may change it
+        model = models.get(cam, DEFAULT_MODEL)
+        if cam in models and np.size(dist) != n_coefficients(model):
+            spec = chooser.get(cam, chooser.get(None))
+            raise InputError(f"{path}: [factory.{cam}] dist has {np.size(dist)} coefficients, but --lens {spec} "
+                             f"makes camera {cam} a {model} lens, which takes {n_coefficients(model)} "
+                             f"({', '.join(COEFFICIENT_NAMES[model])}); set [lens] {cam} = \"{model}\" in "
+                             f"{CONFIG_NAME} and give its factory dist in that model")
+    return models
 
 
 def _check(model: object, cam: str | None, session: Session, where: str) -> None:

@@ -13,6 +13,7 @@ import numpy as np
 
 from cellkit.core.calib.board import Board
 from cellkit.core.errors import BoardError, InputError
+from cellkit.io.calib.factory_config import factory_from
 from cellkit.io.images import IMAGE_SUFFIXES, VIDEO_SUFFIXES
 from cellkit.io.paths import refuse_outside
 
@@ -52,8 +53,9 @@ class Session:
         From ``cellkit.toml`` when given there.
     reference : str or None
     sync_tolerance_ms : float
-    factory : dict of str -> (K (3, 3), dist (5,))
-        Factory intrinsics per camera from ``cellkit.toml``.
+    factory : dict of str -> (K (3, 3), dist (n,))
+        Factory intrinsics per camera from ``cellkit.toml``, ``dist`` in the camera's lens model of
+        ``[lens]`` there (5 coefficients for radtan, 8 rational, 4 fisheye).
     warnings : tuple of str
         Things worth telling the user that did not stop reading (ignored files, links that point
         outside the session folder or to nothing: those are never read).
@@ -138,22 +140,6 @@ def _board_from(config: dict, path: Path) -> Board | None:
         need = ("integer columns, rows (squares) and a number square_mm" if kind == "charuco"
                 else "integer cols, rows and a number square_mm")
         raise InputError(f"{path}: [board] needs {need} ({exc})") from None
-
-
-def _factory_from(config: dict, path: Path) -> dict:
-    factory = {}
-    for cam, entry in (config.get("factory") or {}).items():
-        try:
-            K = np.asarray(entry["K"], dtype=np.float64).reshape(3, 3)
-            dist = np.zeros(5)
-            given = np.asarray(entry.get("dist", []), dtype=np.float64).ravel()
-            dist[: min(5, given.size)] = given[:5]
-        except (KeyError, ValueError) as exc:
-            raise InputError(f"{path}: [factory.{cam}] needs K (3x3) and dist ({exc})") from None
-        if not (np.isfinite(K).all() and np.isfinite(dist).all()):
-            raise InputError(f"{path}: [factory.{cam}] contains NaN or inf")
-        factory[cam] = (K, dist)
-    return factory
 
 
 def _timestamps_csv(folder: Path, root: Path, warnings: list[str]) -> dict[str, float]:
@@ -358,6 +344,6 @@ def read_session(root: str | Path) -> Session:
         board=_board_from(config, config_path),
         reference=reference,
         sync_tolerance_ms=tolerance,
-        factory=_factory_from(config, config_path),
+        factory=factory_from(config, config_path),
         warnings=tuple(dict.fromkeys(warnings)),  # a link above several paths is named once
     )
