@@ -93,20 +93,29 @@ def _require_synchronised(session, detections) -> None:
         return  # the pipeline says why one camera is not a rig
     present = np.asarray(detections.sets) >= 0
     shared = present & (present.sum(axis=1, keepdims=True) >= 2)
+    times = dict(zip(session.cameras, _common_times(session, detections)))
     problems = []
     for c, cam in enumerate(session.cameras):
         n = len(session.frames[cam])
         matched = int(shared[:, c].sum())
         if n >= 2 and matched < 0.5 * n:
-            own = [f.time_ms for f in session.frames[cam]]
-            others = [f.time_ms for o in session.cameras if o != cam for f in session.frames[o]]
+            others = np.concatenate([times[o] for o in session.cameras if o != cam])
+            offset = detections.clock_offsets_ms.get(cam, 0.0)
             problems.append(
                 f"camera {cam}: its timestamps do not match the other cameras' (only {matched} of its {n} "
                 f"captures are within {session.sync_tolerance_ms:g} ms of another camera's; its times "
-                f"{min(own):.0f}..{max(own):.0f} ms, the others' {min(others):.0f}..{max(others):.0f} ms)")
+                f"{times[cam].min():.0f}..{times[cam].max():.0f} ms"
+                + (f" with its {offset:g} ms clock offset taken off" if offset else "")
+                + f", the others' {others.min():.0f}..{others.max():.0f} ms)")
     if problems:
         raise CalibrationError("; ".join(problems) + ". Check the camera clocks (file stems are capture "
                                "times in ms) or raise sync_tolerance_ms in cellkit.toml")
+
+
+def _common_times(session, detections) -> list[np.ndarray]:
+    """Each camera's capture times on the common clock (its clock offset taken off), ms."""
+    return [np.array([f.time_ms for f in session.frames[c]], dtype=np.float64) - detections.clock_offsets_ms.get(c, 0.0)
+            for c in session.cameras]
 
 
 def _clock_offsets(specs) -> dict:
@@ -172,8 +181,7 @@ def calibrate_session(args, session, board):
     detections = _detect(args, session, board)
     _print_unreadable(detections)
     require_board_seen(detections, board)
-    times = [np.asarray([f.time_ms for f in session.frames[c]]) for c in session.cameras]
-    require_overlap(detections.sets, session.cameras, times, session.sync_tolerance_ms)
+    require_overlap(detections.sets, session.cameras, _common_times(session, detections), session.sync_tolerance_ms)
     _require_synchronised(session, detections)
     observations = build_observations(detections)
     lens = lens_models(session, getattr(args, "lens", None))

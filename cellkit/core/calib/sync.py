@@ -86,11 +86,26 @@ def _nearest(sorted_values: np.ndarray, queries: np.ndarray) -> np.ndarray:
     return np.where(np.abs(queries - sorted_values[left]) <= np.abs(sorted_values[right] - queries), left, right)
 
 
-def set_times(sets: np.ndarray, times_ms: list[np.ndarray]) -> np.ndarray:
-    """Mean capture time of each set, shape (n_sets,), ms."""
+def set_times(sets: np.ndarray, times_ms: list[np.ndarray], offsets_ms: np.ndarray | None = None) -> np.ndarray:
+    """Mean capture time of each set on the common clock.
+
+    Parameters
+    ----------
+    sets : ndarray, shape (n_sets, n_cameras), int
+        Frame index per camera, -1 = none (`synchronise`).
+    times_ms : list of ndarray, one per camera
+        Capture times, each camera on its own clock, ms.
+    offsets_ms : ndarray, shape (n_cameras,), optional
+        Clock offset of each camera (`synchronise`), taken off its times; default 0.
+
+    Returns
+    -------
+    ndarray, shape (n_sets,), ms
+    """
+    offsets = np.zeros(len(times_ms)) if offsets_ms is None else np.asarray(offsets_ms, dtype=np.float64)
     out = np.empty(len(sets))
     for s, row in enumerate(sets):
-        out[s] = np.mean([times_ms[c][i] for c, i in enumerate(row) if i >= 0])
+        out[s] = np.mean([times_ms[c][i] - offsets[c] for c, i in enumerate(row) if i >= 0])
     return out
 
 

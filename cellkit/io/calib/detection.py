@@ -227,7 +227,7 @@ def detect_session(session, board: Board, *, executor: Executor | None = None, p
         if key is not None:
             store.put(key, *results[view])
     store.save()
-    found = _assemble(session, board, cams, results, sets, times)
+    found = _assemble(session, board, cams, results, sets, set_times(sets, times, [offsets[c] for c in cams]))
     motion = [board_motion_px(frame_corners(found, cam), t, session.sync_tolerance_ms) for cam, t in zip(cams, times)]
     moving = moving_sets(sets, motion, max_motion_px)
     redundant = np.zeros(len(sets), dtype=bool)
@@ -238,7 +238,7 @@ def detect_session(session, board: Board, *, executor: Executor | None = None, p
     return replace(found, moving=moving, redundant=redundant, clock_offsets_ms=offsets)
 
 
-def _assemble(session, board, cams, results, sets, times) -> SessionDetections:
+def _assemble(session, board, cams, results, sets, times_ms) -> SessionDetections:
     detections, errors, closeups, closeup_errors, sizes = {}, {}, {}, {}, {}
     for cam in cams:
         seen_sizes: dict[tuple[int, int], list[str]] = {}
@@ -261,7 +261,7 @@ def _assemble(session, board, cams, results, sets, times) -> SessionDetections:
         if seen_sizes:
             sizes[cam] = next(iter(seen_sizes))
     return SessionDetections(board, cams, dict(session.frames), detections, errors, closeups, closeup_errors,
-                             sizes, sets, set_times(sets, times), dict(session.closeups))
+                             sizes, sets, times_ms, dict(session.closeups))
 
 
 def require_board_seen(detections: SessionDetections, board: Board | None = None) -> None:

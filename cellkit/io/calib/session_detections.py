@@ -33,6 +33,7 @@ class SessionDetections:
     sets : ndarray, shape (n_sets, n_cameras), int
         Frame index of each camera in each synchronised set, -1 = no capture.
     set_times_ms : ndarray, shape (n_sets,)
+        Mean capture time of each set, ms, on the common clock (``clock_offsets_ms`` taken off).
     moving : ndarray of bool, shape (n_sets,)
         Sets in which some camera's board moved more than ``max_motion_px`` to a neighbouring frame
         (`cellkit.core.calib.sync.moving_sets`); `build_observations` leaves them out.
@@ -66,6 +67,25 @@ class SessionDetections:
         return count(self.detections[camera]), count(self.closeups.get(camera, ()))
 
 
+#: Why `build_observations` leaves a set out, by the `SessionDetections` flag that marks it.
+UNUSED_REASONS = {"moving": "board moving", "redundant": "no new pose"}
+
+
+def unused_views(detections: SessionDetections) -> dict[tuple[str, int], str]:
+    """{(camera, set index): reason} for the views whose board was found but whose set calibration
+    leaves out (``moving``: "board moving", ``redundant``: "no new pose")."""
+    out = {}
+    for flag, reason in UNUSED_REASONS.items():
+        marked = np.asarray(getattr(detections, flag), dtype=bool)
+        for s in np.flatnonzero(marked):
+            for c, cam in enumerate(detections.cameras):
+                i = int(detections.sets[s, c])
+                det = detections.detections[cam][i] if i >= 0 else None
+                if det is not None and det.found:
+                    out.setdefault((cam, int(s)), reason)
+    return out
+
+
 def frame_corners(detections: SessionDetections, camera: str) -> np.ndarray:
     """Corners (n_frames, P, 2) of every synchronisation capture of ``camera``, NaN where not found."""
     n_points = detections.board.n_corners
@@ -91,8 +111,8 @@ def build_observations(detections: SessionDetections, sets: np.ndarray | None = 
     -------
     Observations
         corners (n_cameras, n_sets, n_points, 2) with NaN where unseen or unreadable, the mean capture time
-        of each set, and per-camera close-ups (n_views, n_points, 2) aligned with the session's close-ups
-        (NaN rows where the board was not found).
+        of each set on the common clock (``clock_offsets_ms`` taken off), and per-camera close-ups
+        (n_views, n_points, 2) aligned with the session's close-ups (NaN rows where the board was not found).
     """
     moving = None
     if sets is None and not keep_all and len(detections.moving):
@@ -107,6 +127,7 @@ def build_observations(detections: SessionDetections, sets: np.ndarray | None = 
             if det is not None and det.found and not (moving is not None and moving[s]):
                 corners[c, s] = det.corners
     times = [np.array([f.time_ms for f in detections.frames[c]], dtype=np.float64) for c in cams]
+    offsets = np.array([detections.clock_offsets_ms.get(c, 0.0) for c in cams])
     closeups = {}
     for cam in cams:
         views = detections.closeups.get(cam, ())
@@ -114,4 +135,4 @@ def build_observations(detections: SessionDetections, sets: np.ndarray | None = 
             closeups[cam] = np.stack([d.corners if d is not None and d.found else np.full((n_points, 2), np.nan)
                                       for d in views])
     sizes = tuple(tuple(detections.image_sizes.get(cam, (0, 0))) for cam in cams)
-    return Observations(cams, sizes, corners, set_times(sets, times), closeups)
+    return Observations(cams, sizes, corners, set_times(sets, times, offsets), closeups)
