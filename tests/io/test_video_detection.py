@@ -1,6 +1,7 @@
 """Detection over videos: decoded in order, clock offsets from cellkit.toml, sets where the board moved
 between frames left out, and of the still ones only those with a new board pose kept."""
 
+import json
 from concurrent.futures import ThreadPoolExecutor
 
 import cv2
@@ -13,6 +14,8 @@ from cellkit.core.errors import InputError
 from cellkit.core.geometry import rotvec_to_matrix
 from cellkit.core.synth.render import render_view
 from cellkit.io.calib.detection import build_observations, clock_offsets, detect_session
+from cellkit.io.calib.detection_cache import write_detections
+from cellkit.io.calib.session_detections import unused_views
 from cellkit.io.calib.session import read_session
 from cellkit.io.images import load_gray, load_gray_many, read_video_frames
 
@@ -97,3 +100,32 @@ def test_clock_offsets_from_the_toml_and_the_command_line(video_session, tmp_pat
             detect_session(session, BOARD, clock_offsets_ms={"camA": "estimate", "camB": "estimate"})
     finally:
         (root / "cellkit.toml").write_text("[board]\ncols = 7\nrows = 4\nsquare_mm = 30\n")
+
+
+def test_written_detections_say_which_sets_are_left_out_and_why(video_session, tmp_path):
+    """Issue 12: the JSON and the review app showed the moving and redundant sets as plain unseen ones."""
+    _, session, detections = video_session
+    doc = json.loads(write_detections(detections, tmp_path / "detections.json").read_text())
+    assert doc["moving_sets"] == [5, 6, 7, 8] and doc["redundant_sets"] == [1, 2, 3, 4, 10, 11]
+    assert doc["clock_offsets_ms"] == {"camA": 0.0, "camB": 0.0}
+    reasons = unused_views(detections)
+    assert reasons[("camB", 6)] == "board moving" and reasons[("camA", 10)] == "no new pose"
+    assert set(reasons) == {(c, s) for c in session.cameras for s in [1, 2, 3, 4, 5, 6, 7, 8, 10, 11]}
+
+
+def test_set_times_are_on_the_common_clock(video_session):
+    """Issue 12: set times were the mean of the raw camera times, the clock offsets left in."""
+    root, session, _ = video_session
+    (root / "cellkit.toml").write_text("[board]\ncols = 7\nrows = 4\nsquare_mm = 30\n"
+                                       "[rig]\nclock_offsets_ms = {camB = 33.3}\n")
+    try:
+        with ThreadPoolExecutor(2) as pool:
+            shifted = detect_session(session, BOARD, executor=pool)  # cached detections
+    finally:
+        (root / "cellkit.toml").write_text("[board]\ncols = 7\nrows = 4\nsquare_mm = 30\n")
+    times = {c: np.array([f.time_ms for f in session.frames[c]]) for c in session.cameras}
+    both = (shifted.sets >= 0).all(axis=1)
+    expected = (times["camA"][shifted.sets[both, 0]] + times["camB"][shifted.sets[both, 1]] - 33.3) / 2
+    np.testing.assert_allclose(shifted.set_times_ms[both], expected, atol=1e-9)
+    np.testing.assert_allclose(expected, times["camA"][shifted.sets[both, 0]], atol=0.1)  # camB a frame ahead
+    np.testing.assert_allclose(build_observations(shifted, keep_all=True).set_times_ms, shifted.set_times_ms)

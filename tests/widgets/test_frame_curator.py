@@ -113,3 +113,15 @@ def test_a_view_that_cannot_be_loaded_is_flagged_and_the_rest_still_shows(rig, g
     assert tiles[(0, "C1")]["status"] == ""
     cur.step(1)
     assert cur.set_index == 1
+
+
+def test_views_calibration_leaves_out_say_why(rig):
+    """Issue 12: the sets left out as moving or redundant read 'no board' like the ones never seen."""
+    obs = rig.observations
+    cur = FrameCurator(observations=obs, rows=2, thumb_width=96)
+    labels = {tuple(t["key"]): t["label"] for t in _tiles(cur)}
+    assert labels[(1, "C3")].endswith("no board")  # C3 did not see set 1
+    cur.unused = {("C3", 1): "board moving"}
+    tiles = {tuple(t["key"]): t for t in _tiles(cur)}
+    assert tiles[(1, "C3")]["label"] == "C3 · set 1 · unused: board moving" and tiles[(1, "C3")]["status"] == "none"
+    assert tiles[(0, "C3")]["label"] == labels[(0, "C3")]

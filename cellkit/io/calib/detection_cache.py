@@ -11,6 +11,7 @@ import numpy as np
 
 from cellkit.core.calib.board import Board
 from cellkit.core.calib.detect import Detection, ViewQuality
+from cellkit.io.calib.session_detections import UNUSED_REASONS
 
 # Bump when detection results change, so stale caches are rebuilt instead of trusted.
 CACHE_FORMAT = "cellkit.detection_cache/3"  # 3: gated SB retry, smaller crops (detect.py of 2026-12-14)
@@ -132,8 +133,11 @@ def write_detections(detections, path: str | Path) -> Path:
     Returns
     -------
     Path
-        The file written: board, cameras, image sizes, synchronised sets, and per camera per capture the
-        file, time, corners (pixels, board order) or null, the pass that found them, quality and error.
+        The file written: board, cameras, image sizes, synchronised sets with their times on the common
+        clock, the clock offsets (ms) taken off each camera's times, the sets calibration leaves out
+        (``moving_sets``: the board moved; ``redundant_sets``: no new board pose), and per camera per
+        capture the file, time (the camera's own clock), corners (pixels, board order) or null, the pass
+        that found them, quality and error.
     """
     b = detections.board
     doc = {
@@ -143,6 +147,9 @@ def write_detections(detections, path: str | Path) -> Path:
         "image_sizes": {c: list(s) for c, s in detections.image_sizes.items()},
         "sets": np.asarray(detections.sets).tolist(),
         "set_times_ms": np.asarray(detections.set_times_ms).tolist(),
+        "clock_offsets_ms": {c: float(detections.clock_offsets_ms.get(c, 0.0)) for c in detections.cameras},
+        **{f"{flag}_sets": np.flatnonzero(np.asarray(getattr(detections, flag), dtype=bool)).tolist()
+           for flag in UNUSED_REASONS},
         "views": {c: [_view_record(f, d, detections.errors.get((c, i)))
                       for i, (f, d) in enumerate(zip(detections.frames[c], detections.detections[c]))]
                   for c in detections.cameras},

@@ -17,6 +17,7 @@ import param
 from panel.viewable import Viewer
 
 from cellkit.core.errors import CellkitError, DisconnectedGraphError
+from cellkit.io.calib.session_detections import unused_views
 from cellkit.io.calib.store import Decisions
 from cellkit.widgets.calib.corner_inspector import CornerInspector
 from cellkit.widgets.calib.frame_curator import FrameCurator
@@ -48,7 +49,7 @@ class CalibrationReview(Viewer):
         common = dict(observations=rv.observations, decisions=self.decisions)
         first = rv.observations.cameras[0]
         self.curator = FrameCurator(images=rv.image, quality=rv.quality, flags=dict(rv.flags), camera=first,
-                                    **common)
+                                    unused=unused_views(rv.detections), **common)
         self.inspector = CornerInspector(images=rv.image, camera=first, **common)
         self.uncertainty = UncertaintyTable()
         # The other views are built when their tab first opens: bokeh models take a while to make,

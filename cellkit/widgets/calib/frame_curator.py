@@ -34,6 +34,8 @@ class FrameCurator(Viewer):
                          "tilt_deg, coverage_cell.")
     flags = param.Dict(default={}, doc="{(camera, set_index): message} for views that failed (corrupt "
                        "image...); the curator adds the views its loader could not read.")
+    unused = param.Dict(default={}, doc="{(camera, set_index): reason} for views whose board was found but "
+                        "which calibration leaves out (e.g. 'board moving', 'no new pose'); shown on their tiles.")
     decisions = param.ClassSelector(class_=Decisions, default=Decisions(), doc="Every keep/reject decision; "
                                     "replaced (never mutated) on each edit, so watchers see every change.")
     set_index = param.Integer(default=0, bounds=(0, None), doc="The selected synchronised set.")
@@ -256,7 +258,7 @@ class FrameCurator(Viewer):
         start = max(0, min(pos, len(order) - self.rows))
         return order[start:start + self.rows]
 
-    @param.depends("set_index", "camera", "order", "rows", "thumb_width", "flags", "images", watch=True)
+    @param.depends("set_index", "camera", "order", "rows", "thumb_width", "flags", "unused", "images", watch=True)
     def _render(self) -> None:
         obs = self.observations
         if obs is None:
@@ -276,7 +278,7 @@ class FrameCurator(Viewer):
                     status = "rejected"
                     note = "rejected: " + (d.rejected_sets.get(s) or d.rejected_views.get((cam, s)) or "")
                 elif not seen[ci, s]:
-                    status, note = "none", "no board"
+                    status, note = "none", ("unused: " + self.unused[(cam, s)]) if (cam, s) in self.unused else "no board"
                 else:
                     status = "kept" if (s in d.kept_sets or (cam, s) in d.kept_views) else ""
                     sharp = self._sharpness(cam, s)
