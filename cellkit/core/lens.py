@@ -212,9 +212,13 @@ def undistort(xd: np.ndarray, dist: np.ndarray, model: str = DEFAULT_MODEL, iter
     dist = require_coefficients(dist, model)
     # NaN or inf points go through the solvers as NaN and fail the round trip: no copies of the rest
     with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-        xy = _fisheye_rays(xd, dist) if model == "fisheye" else _newton_rays(xd, dist, model, iterations)
-        miss = distort(xy, dist, model) - xd
-        good = np.hypot(miss[:, 0], miss[:, 1]) <= ROUND_TRIP_TOLERANCE * np.maximum(1.0, np.hypot(xd[:, 0], xd[:, 1]))
+        if model == "fisheye":  # the ray keeps the point's direction exactly: the round trip is radial
+            xy, miss = _fisheye_rays(xd, dist)
+        else:
+            xy = _newton_rays(xd, dist, model, iterations)
+            error = distort(xy, dist, model) - xd
+            miss = np.hypot(error[:, 0], error[:, 1])
+        good = miss <= ROUND_TRIP_TOLERANCE * np.maximum(1.0, np.hypot(xd[:, 0], xd[:, 1]))
         r = np.hypot(xy[:, 0], xy[:, 1])
         top = float(np.max(r, where=np.isfinite(r), initial=0.0))
         good &= r < fold_radius(dist, model, r_max=20.0 if top < 20.0 else float(np.ceil(top)))
@@ -261,11 +265,15 @@ def fisheye_angles(theta_d: np.ndarray, dist: np.ndarray) -> np.ndarray:
     ndarray, shape (N,), rad
         NaN where theta_d lies beyond the largest radius the lens reaches before it folds (or 90 deg).
     """
-    grid, values = _fisheye_table(tuple(float(v) for v in np.ravel(dist)))
-    k1, k2, k3, k4 = np.ravel(dist)
-    theta_d = np.asarray(theta_d, dtype=np.float64)
+    return _fisheye_solve(np.asarray(theta_d, dtype=np.float64), np.ravel(dist))[0]
+
+
+def _fisheye_solve(theta_d: np.ndarray, dist: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(theta, |theta_d(theta) - theta_d|) of `fisheye_angles`; Horner in place (it runs on every pixel)."""
+    grid, values = _fisheye_table(tuple(float(v) for v in dist))
+    k1, k2, k3, k4 = dist
     theta = np.interp(theta_d, values, grid)
-    for _ in range(_FISHEYE_NEWTON_STEPS):  # Horner in place: this runs on every pixel of a ray cache
+    for step in range(_FISHEYE_NEWTON_STEPS + 1):
         t2 = theta * theta
         f = k4 * t2
         df = (9.0 * k4) * t2
@@ -277,11 +285,14 @@ def fisheye_angles(theta_d: np.ndarray, dist: np.ndarray) -> np.ndarray:
         f += 1.0
         f *= theta
         f -= theta_d
+        if step == _FISHEYE_NEWTON_STEPS:  # f is now the round-trip error of the final theta
+            break
         df += 1.0
         f /= df
         theta -= f
         np.clip(theta, 0.0, grid[-1], out=theta)
-    return np.where(theta_d <= values[-1], theta, np.nan)
+    reached = theta_d <= values[-1]
+    return np.where(reached, theta, np.nan), np.where(reached, np.abs(f), np.nan)
 
 
 @lru_cache(maxsize=64)
@@ -299,10 +310,11 @@ def _fisheye_table(coefficients: tuple) -> tuple[np.ndarray, np.ndarray]:
     return grid, values
 
 
-def _fisheye_rays(target: np.ndarray, dist: np.ndarray) -> np.ndarray:
-    """Rays (X/Z, Y/Z) of distorted fisheye points: along each point's direction at angle `fisheye_angles`."""
+def _fisheye_rays(target: np.ndarray, dist: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rays (X/Z, Y/Z) of distorted fisheye points along each point's direction at angle `fisheye_angles`,
+    and the radial round-trip error of each."""
     rd = np.hypot(target[:, 0], target[:, 1])
-    theta = fisheye_angles(rd, dist)
+    theta, miss = _fisheye_solve(rd, dist)
     centre = rd < 1e-12
     scale = np.where(centre, 1.0, np.tan(theta) / np.where(centre, 1.0, rd))
-    return target * scale[:, None]
+    return target * scale[:, None], miss
