@@ -6,6 +6,8 @@ import argparse
 
 from tqdm import tqdm
 
+from cellkit.core.lens import LENS_MODELS
+
 
 def _write_calibration(args: argparse.Namespace) -> None:
     from cellkit.io.synth.session import write_synth_session
@@ -26,6 +28,7 @@ def _write_calibration(args: argparse.Namespace) -> None:
             n_cameras=args.cameras,
             progress=progress,
             jobs=args.jobs,
+            lens=args.lens,
         )
     finally:
         for bar in bars:
@@ -82,6 +85,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--sets", type=_at_least(1), default=60, help="synchronised sets, 500 ms apart (default 60)")
     parser.add_argument("--closeups", type=_at_least(0), default=12, help="close-up captures per camera for intrinsics (default 12)")
     parser.add_argument("--cameras", type=_at_least(2), default=6, help="number of cameras (default 6)")
+    parser.add_argument("--lens", choices=LENS_MODELS, default="radtan",
+                        help="lens of every camera: radtan (D455-like, default), rational (~125 deg wide-angle) "
+                        "or fisheye (equidistant, ~150 deg); cellkit.toml names it in [lens]")
     parser.add_argument("--jobs", type=_at_least(1), default=None, help="rendering threads (default: all cores)")
     parser.add_argument("--users", type=_at_least(1), default=13, help="people kind: users (default 13)")
     parser.add_argument("--frames-per-zone", type=_at_least(2), default=25,

@@ -72,17 +72,21 @@ def _factory_intrinsics(cell: SynthCell) -> dict:
         K[1, 1] *= scale * (1.0 + rng.uniform(-0.001, 0.001))
         K[0, 2] += rng.uniform(-4.0, 4.0)
         K[1, 2] += rng.uniform(-3.0, 3.0)
-        dist = cam.dist * rng.uniform(0.7, 1.3, size=5)
+        dist = cam.dist * rng.uniform(0.7, 1.3, size=cam.dist.size)
         factory[cam.name] = {"K": K.round(4).tolist(), "dist": dist.round(6).tolist()}
     return factory
 
 
 def _config(cell: SynthCell) -> dict:
-    return {
+    config = {
         "board": {"cols": cell.board.cols, "rows": cell.board.rows, "square_mm": cell.board.square_mm},
         "rig": {"cameras": [c.name for c in cell.cameras], "reference": cell.cameras[0].name, "sync_tolerance_ms": 60},
-        "factory": _factory_intrinsics(cell),
     }
+    lens = {c.name: c.model for c in cell.cameras if c.model != "radtan"}
+    if lens:  # the factory coefficients below are in these models
+        config["lens"] = lens
+    config["factory"] = _factory_intrinsics(cell)
+    return config
 
 
 def _corners_or_none(truth, camera: CameraModel) -> list | None:
@@ -107,6 +111,7 @@ def write_synth_session(
     progress: Callable[[int, int], None] | None = None,
     executor: Executor | None = None,
     jobs: int | None = None,
+    lens: str = "radtan",
 ) -> Path:
     """Render a synthetic calibration session to disk.
 
@@ -121,6 +126,9 @@ def write_synth_session(
     executor : concurrent.futures.Executor, optional
         Where to render; by default a thread pool of ``jobs`` workers (all cores when None).
     jobs : int, optional
+    lens : {"radtan", "rational", "fisheye"}
+        The lens of every camera (`cellkit.core.synth.cell.default_rig`); cellkit.toml names it in
+        ``[lens]`` and gives the factory coefficients in it.
 
     Returns
     -------
@@ -136,7 +144,7 @@ def write_synth_session(
     root = Path(out_dir)
     if root.exists() and (not root.is_dir() or any(root.iterdir())):
         raise InputError(f"{root}: the output folder for a synthetic session must be new or empty")
-    cell = synthesize_cell(seed=seed, n_sets=n_sets, n_closeups=n_closeups, n_cameras=n_cameras)
+    cell = synthesize_cell(seed=seed, n_sets=n_sets, n_closeups=n_closeups, n_cameras=n_cameras, lens=lens)
     root.mkdir(parents=True, exist_ok=True)
     (root / "cellkit.toml").write_text(tomli_w.dumps(_config(cell)))
 
