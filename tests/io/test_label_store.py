@@ -123,6 +123,25 @@ def test_frames_are_handed_out_in_disjoint_blocks_unless_overlap_is_asked(databa
         store.set_overlap(0)
 
 
+def test_the_next_block_is_found_past_the_frames_just_ahead(database):
+    # the hand-out reads 4 blocks' worth of frames ahead of the annotator's place first, then the session
+    store = open_store(database, block=5)
+    for f in range(18):
+        store.record_label("other", f, "1")
+    assert store.claim("me", FRAMES, after=0) == 18  # open run 18, 19 reaches the window's end: not cut short
+    assert sorted(f for f, who in store.holders().items() if "me" in who) == [18, 19, 20, 21, 22]
+    for f in range(23, 45):
+        store.record_label("other", f, "2")
+    nxt = [store.record_label("me", f, "3", frames=FRAMES).next_frame for f in range(18, 23)]
+    assert nxt == [19, 20, 21, 22, 45] and store.join("me") == 45  # none open in 22-41: from the whole session
+    # a label without a join first: the annotator's row is made on the way, at the block handed out
+    assert store.record_label("newbie", 50, "3", frames=FRAMES).next_frame == 51
+    assert store.join("newbie") == 51 and store.labels("newbie") == {50: "3"}
+    assert store.record_label("me", 45, "4", frames=FRAMES).previous is None
+    assert store.record_label("me", 45, "1", frames=FRAMES).previous == "4"
+    assert store.undo("me").zone == "4"
+
+
 def test_leaving_or_going_idle_gives_frames_back(database):
     store = open_store(database, block=5, lease_s=0.3)
     assert store.claim("alice", FRAMES) == 0

@@ -127,4 +127,7 @@ def test_clicking_the_timeline_jumps_to_the_frame(app_url, page):
     page.keyboard.press("n")  # the next frame whose selection disagrees with its labels, if any
     time.sleep(0.5)
     assert status(page).startswith("frame ")
+    # the drift check ran on in the background after the page came up: its verdicts are there now
+    page.locator(".ck-health-table").wait_for(timeout=60_000)
+    assert not page.locator(".ck-camera-health-progress").is_visible()
     screenshot(page, "views_timeline_jump")

@@ -40,3 +40,10 @@ def test_without_a_report_only_the_reason_shows(report):
     monitor.param.update(report=report, frames=list(range(60)), message="")
     assert monitor._plot.object is not None and ">moved<" in monitor._table.object
 
+
+
+def test_while_checking_a_progress_bar_shows_then_the_strips(report):
+    monitor = CameraHealthMonitor(checking=True, message="Checking the cameras for drift in the background… 3 s")
+    assert monitor._busy.visible and monitor._plot.object is None and "Checking" in monitor._note.object
+    monitor.param.update(report=report, frames=list(range(60)), message="", checking=False)
+    assert not monitor._busy.visible and monitor._note.object == "" and ">moved<" in monitor._table.object

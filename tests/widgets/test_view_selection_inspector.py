@@ -16,7 +16,7 @@ from cellkit.io.people.people_session import read_people_session
 from cellkit.io.synth.people import write_people_dataset
 from cellkit.widgets.people._skeletons import CANVAS, OTHERS, confidence_color
 from cellkit.widgets.people.view_selection_inspector import ViewSelectionInspector
-from cellkit.widgets.people.views_page import views_app
+from cellkit.widgets.people.views_page import ViewsJob, ViewsOptions, views_app
 
 SAMPLE = Path(__file__).parents[2] / "sample_data"
 
@@ -52,6 +52,16 @@ def test_stepping_changes_the_frame_the_views_and_the_3d_skeleton(cell):
     assert insp.frame_index == 31  # wraps round
     insp.jump_to_frame(cell.frames[10])
     assert insp.frame_index == 10 and insp.status_text.startswith("frame 10 (11 of 32)")
+    # the pause is final: a playback step the browser sent before the pause reached it is dropped
+    insp.play(True)
+    insp._player.value = 11  # the browser's playback steps move the frame while playing
+    assert insp.frame_index == 11
+    insp.play(False)
+    insp._player.value = 12
+    assert insp.frame_index == 11 and insp._player.value == 11  # dropped, and the player put back
+    assert not {"previous", "next", "first", "last"} & set(insp._player.visible_buttons)  # no stepping by the player
+    insp.step(2)  # keys (and the timeline) still step while paused
+    assert insp.frame_index == 13 and insp._player.value == 13
 
 
 def test_the_threshold_changes_the_selection(cell):
@@ -151,6 +161,16 @@ def test_the_page_opens_a_session_or_says_why_not(drawn_session, tmp_path):
     assert "Cannot open the people session" in alert.object and "000000.json" in alert.object
 
 
+def test_the_drift_check_comes_after_the_session_opened_and_reports_where_it_stands(cell_root):
+    job = ViewsJob(ViewsOptions(str(cell_root), n_folds=0, n_estimators=3))
+    assert job.health_params()["checking"]  # before (and while) the check runs: the progress bar
+    job.run()
+    assert job.finished.is_set() and job.health_finished.is_set() and len(job.result) == 3
+    params = job.health_params()
+    assert not params["checking"] and params["message"] == ""
+    assert len(params["report"].names) == len(job.result[0].cameras) == 6  # the synthetic cell's cameras
+
+
 def test_a_tap_or_a_double_tap_on_the_timeline_jumps_to_the_frame_under_it(cell):
     from bokeh.events import DoubleTap, Tap
 
@@ -162,3 +182,4 @@ def test_a_tap_or_a_double_tap_on_the_timeline_jumps_to_the_frame_under_it(cell)
     assert insp.frame_index == 27
     fig._trigger_event(Tap(fig, x=40.0, y=0.0))  # right of the last frame: nothing
     assert insp.frame_index == 27
+

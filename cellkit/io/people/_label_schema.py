@@ -6,12 +6,13 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import time
 from pathlib import Path
 
 from sqlalchemy import (Column, Float, Integer, MetaData, String, Table, Text, UniqueConstraint, and_, bindparam,
-                        create_engine, delete, event, select, update)
+                        create_engine, delete, event, select, text, update)
 from sqlalchemy.engine import Engine, make_url
-from sqlalchemy.exc import ArgumentError, DBAPIError, NoSuchModuleError
+from sqlalchemy.exc import ArgumentError, DBAPIError, DisconnectionError, NoSuchModuleError
 
 from cellkit.core.errors import InputError
 from cellkit.core.people.zones import Zone
@@ -57,6 +58,27 @@ LEASE_RENEW = (update(LEASES).where(LEASES.c.session == _B("ss"), LEASES.c.annot
                .values(expires=_B("ee")).returning(LEASES.c.frame))
 TOUCH = (update(ANNOTATORS).where(ANNOTATORS.c.session == _B("ss"), ANNOTATORS.c.name == _B("aa"))
          .values(frame=_B("ff"), last_seen=_B("tt")))
+
+# PostgreSQL: a label with the hand-out of the next frame in one statement (one round trip after the
+# revision bump, which took the session's lock, so this statement's snapshot sees every earlier writer).
+# The parts touch disjoint rows (the labelled frame's lease is dropped, the annotator's other leases are
+# renewed), so their common snapshot is the one the separate statements would see. Returns the previous
+# label, the next held frame (NULL: none, a new block is needed) and whether the annotator's row existed.
+PG_RECORD = text("""
+WITH prev AS (SELECT zone FROM ck_labels WHERE session = :ss AND frame = :ff AND annotator = :aa),
+put AS (INSERT INTO ck_labels (session, frame, annotator, zone, time) VALUES (:ss, :ff, :aa, :zz, :tt)
+        ON CONFLICT (session, frame, annotator) DO UPDATE SET zone = excluded.zone, time = excluded.time
+        RETURNING 1),
+ev AS (INSERT INTO ck_label_events (session, annotator, frame, zone, previous, time, undone)
+       VALUES (:ss, :aa, :ff, :zz, (SELECT zone FROM prev), :tt, 0) RETURNING 1),
+dropped AS (DELETE FROM ck_leases WHERE session = :ss AND frame = :ff AND annotator = :aa RETURNING 1),
+mine AS (UPDATE ck_leases SET expires = :ee WHERE session = :ss AND annotator = :aa AND frame <> :ff
+         RETURNING frame),
+nxt AS (SELECT COALESCE((SELECT min(frame) FROM mine WHERE frame > :ff), (SELECT min(frame) FROM mine)) AS frame),
+touched AS (UPDATE ck_annotators SET frame = COALESCE((SELECT frame FROM nxt), :ff), last_seen = :tt
+            WHERE session = :ss AND name = :aa RETURNING 1)
+SELECT (SELECT zone FROM prev), (SELECT frame FROM nxt), (SELECT count(*) FROM touched)
+""")
 
 
 def sqlite_transactions(engine) -> None:
@@ -128,10 +150,42 @@ def open_engine(url: str) -> tuple[Engine, str, str]:
             raise InputError(f"{shown}: a PostgreSQL label store needs psycopg: pip install 'cellkit[team]'")
         if dialect == "sqlite" and parsed.database not in (None, "", ":memory:"):
             Path(parsed.database).parent.mkdir(parents=True, exist_ok=True)
-        options = dict(connect_args={"timeout": 30.0}) if dialect == "sqlite" else dict(pool_pre_ping=True)
+        options = dict(connect_args={"timeout": 30.0}) if dialect == "sqlite" else dict(pool_use_lifo=True)
         engine = create_engine(parsed, **options)
     except (ArgumentError, NoSuchModuleError, ValueError) as exc:
         raise InputError(f"{url}: not a usable database URL ({exc})") from None
     if dialect == "sqlite":
         sqlite_transactions(engine)
+    else:
+        ping_when_idle(engine)
     return engine, shown, dialect
+
+
+IDLE_PING_S = 5.0
+
+
+def ping_when_idle(engine, idle_s: float = IDLE_PING_S) -> None:
+    """Check a pooled server connection before use only when it sat idle for ``idle_s`` (a server restart
+    or an idle timeout since), rather than at every checkout (``pool_pre_ping``: one more round trip per
+    label). A connection that broke within ``idle_s`` fails its next transaction, which reports
+    `StoreError` (nothing committed, nothing acknowledged) and discards the pool."""
+
+    @event.listens_for(engine, "connect")
+    def connect(dbapi_connection, record) -> None:
+        record.info["cellkit_used"] = time.monotonic()
+
+    @event.listens_for(engine, "checkout")
+    def checkout(dbapi_connection, record, proxy) -> None:
+        if time.monotonic() - record.info.get("cellkit_used", 0.0) > idle_s:
+            autocommit = dbapi_connection.autocommit  # the ping opens no transaction: one round trip
+            try:
+                dbapi_connection.autocommit = True
+                dbapi_connection.execute("SELECT 1")
+                dbapi_connection.autocommit = autocommit
+            except Exception:
+                raise DisconnectionError("the pooled connection is gone") from None  # the pool opens a new one
+        record.info["cellkit_used"] = time.monotonic()
+
+    @event.listens_for(engine, "checkin")
+    def checkin(dbapi_connection, record) -> None:
+        record.info["cellkit_used"] = time.monotonic()

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import time
 import weakref
+from bisect import bisect_left
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,13 +35,14 @@ from cellkit.core.errors import CellkitError, InputError
 from cellkit.core.people.zones import Zone
 from cellkit.core.people.handout import next_block
 from cellkit.io.people._label_schema import (ANNOTATORS, BUMP, EVENTS, INFO, LABEL_DEL, LABEL_OF, LABEL_SET, LABELS,
-                                             LEASE_DROP, LEASE_RENEW, LEASES, META, REVISIONS, SETTINGS, TOUCH, ZONES,
-                                             driver_reason, open_engine, zone_from, zone_row)
+                                             LEASE_DROP, LEASE_RENEW, LEASES, META, PG_RECORD, REVISIONS, SETTINGS,
+                                             TOUCH, ZONES, driver_reason, open_engine, zone_from, zone_row)
 
 DB_NAME = "labels.db"
 SCHEMA_VERSION = 1
 DEFAULT_LEASE_S = 120.0
 DEFAULT_BLOCK = 25
+AHEAD = 4  # blocks' worth of frames the hand-out reads ahead of the annotator's place first
 
 class StoreError(CellkitError):
     """The database could not be reached or refused a read or a write (nothing was committed)."""
@@ -298,6 +300,8 @@ class LabelStore:
         it returns. With ``frames`` (the session's frames, in order) the next frame is handed out in the
         same transaction and becomes the annotator's place."""
         now, frame = time.time(), int(frame)
+        if self.dialect == "postgresql" and zone is not None and frames is not None:
+            return self._record_pg(annotator, frame, zone, frames, now)
         with self._write() as con:
             previous = self._label(con, annotator, frame)
             self._put_label(con, annotator, frame, zone, now)
@@ -309,6 +313,21 @@ class LabelStore:
             self._touch(con, annotator, frame if following is None else following, now)
             revision = con.info["revision"]
         return Ack(frame, zone, previous, following, revision)
+
+    def _record_pg(self, annotator: str, frame: int, zone: str, frames: list[int], now: float) -> Ack:
+        """`record_label` on PostgreSQL in four round trips (BEGIN, the revision bump, `PG_RECORD`, COMMIT)
+        instead of ten; the block hand-out (every ``block`` labels) adds its own statements."""
+        with self._write() as con:
+            previous, following, touched = con.execute(PG_RECORD, dict(
+                ss=self.session, aa=annotator, ff=frame, zz=zone, tt=now, ee=now + self.lease_s)).one()
+            if following is None:  # the annotator's block is done: a new one
+                following = self._claim(con, annotator, frames, frame, now)
+                if following is not None or not touched:
+                    self._touch(con, annotator, frame if following is None else following, now)
+            elif not touched:
+                self._touch(con, annotator, following, now)
+            revision = con.info["revision"]
+        return Ack(frame, zone, previous, None if following is None else int(following), revision)
 
     def undo(self, annotator: str) -> Ack | None:
         """Take back ``annotator``'s newest label change (across reloads); None when there is none.
@@ -386,16 +405,39 @@ class LabelStore:
             return int((later or mine)[0])
         # A new block: the first frames, from ``after`` on, that fewer than ``overlap`` others labelled or hold.
         con.execute(delete(LEASES).where(self._s(LEASES), LEASES.c.expires < now))
-        labelled: dict[int, set[str]] = {}
-        for f, a in con.execute(select(LABELS.c.frame, LABELS.c.annotator).where(self._s(LABELS))):
-            labelled.setdefault(int(f), set()).add(a)
-        held: dict[int, set[str]] = {}
-        for f, a in con.execute(select(LEASES.c.frame, LEASES.c.annotator).where(self._s(LEASES))):
-            held.setdefault(int(f), set()).add(a)
         overlap = max(1, int(self._setting(con, "overlap", "1")))
-        block = next_block([int(f) for f in frames], annotator, labelled, held, overlap, after, self.block)
+        order = [int(f) for f in frames]
+        block = self._block_ahead(con, annotator, order, after, overlap)
+        if block is None:  # nothing open just ahead (or frames out of order): look at the whole session
+            block = next_block(order, annotator, *self._who(con), overlap, after, self.block)
         if not block:
             return None
         con.execute(insert(LEASES), [dict(session=self.session, frame=f, annotator=annotator,
                                            expires=now + self.lease_s) for f in block])
         return int(block[0])
+
+    def _who(self, con, lo: int | None = None, hi: int | None = None) -> tuple[dict, dict]:
+        """Who labelled and who holds each frame (``lo`` <= frame <= ``hi`` when given): ``{frame: {name}}``."""
+        out: tuple[dict, dict] = ({}, {})
+        for table, seen in zip((LABELS, LEASES), out):
+            q = select(table.c.frame, table.c.annotator).where(self._s(table))
+            if lo is not None:
+                q = q.where(table.c.frame >= lo, table.c.frame <= hi)
+            for f, a in con.execute(q):
+                seen.setdefault(int(f), set()).add(a)
+        return out
+
+    def _block_ahead(self, con, annotator: str, order: list[int], after: int | None, overlap: int) -> list[int] | None:
+        """The next block when it lies within the ``AHEAD`` blocks' worth of frames from ``after`` on, reading
+        only those frames' labels and leases (not the whole session's, as `next_block` on every frame
+        would); None when it does not, or when ``order`` is not ascending (then frame ranges are not runs)."""
+        if after is None or any(a >= b for a, b in zip(order, order[1:])):
+            return None
+        start = bisect_left(order, int(after))
+        window = order[start:start + AHEAD * self.block]
+        if not window:
+            return None
+        block = next_block(window, annotator, *self._who(con, window[0], window[-1]), overlap, after, self.block)
+        if not block or (len(block) < self.block and block[-1] == window[-1] and window[-1] != order[-1]):
+            return None  # none open here, or the run may go on past the window
+        return block

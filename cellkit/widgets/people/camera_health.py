@@ -44,24 +44,36 @@ class CameraHealthMonitor(Viewer):
     frames = param.List(default=[], doc="Frame number of every frame index of the report.")
     message = param.String(default="", doc="Shown instead of the strips when there is no report (why not).")
     width = param.Integer(default=1200, doc="Width of the strips, px.")
+    checking = param.Boolean(default=False, doc="The drift check is still running: a progress bar beside `message`.")
 
     def __init__(self, **params):
         self._table = pn.pane.HTML("", css_classes=["ck-camera-health"], sizing_mode="stretch_width")
         self._plot = pn.pane.Bokeh(None)
         self._note = pn.pane.Markdown("", css_classes=["ck-camera-health-note"])
+        self._busy = pn.indicators.Progress(value=-1, active=True, width=300, visible=False,
+                                            css_classes=["ck-camera-health-progress"])
         super().__init__(**params)
-        self._layout = pn.Column(pn.pane.Markdown("#### Camera health (drift check)"), self._note, self._plot,
-                                 self._table, sizing_mode="stretch_width")
+        self._layout = pn.Column(pn.pane.Markdown("#### Camera health (drift check)"), pn.Row(self._note, self._busy),
+                                 self._plot, self._table, sizing_mode="stretch_width")
         self._show()
 
-    @param.depends("report", "frames", "message", watch=True)
+    @param.depends("checking", watch=True)
+    def _show_checking(self) -> None:
+        self._busy.visible = self.checking
+
+    @param.depends("report", "frames", watch=True)
     def _show(self) -> None:
         self._note.object = self.message
+        self._show_checking()
         if self.report is None:
             self._plot.object, self._table.object = None, ""
             return
         self._plot.object = self._strips(self.report)
         self._table.object = self._verdicts(self.report)
+
+    @param.depends("message", watch=True)
+    def _show_message(self) -> None:
+        self._note.object = self.message
 
     def _frame(self, index: int | None) -> str:
         if index is None:

@@ -106,8 +106,9 @@ class ViewSelectionInspector(Viewer):
         self._keys_slot = pn.Column(*([self._keys] if self.hotkeys else []), margin=0)  # no listener: no hotkeys
         self._player = pn.widgets.Player(start=0, end=max(len(self._frames) - 1, 1), value=0, loop_policy="loop",
                                          interval=int(1000 / self.fps), show_loop_controls=False, width=420,
-                                         show_value=False, scale_buttons=0.8, css_classes=["ck-player"])
-        self._player.param.watch(lambda e: setattr(self, "frame_index", int(e.new)), "value")
+                                         show_value=False, scale_buttons=0.8, css_classes=["ck-player"],
+                                         visible_buttons=["slower", "reverse", "pause", "play", "faster"])
+        self._player.param.watch(self._on_player, "value")
         self._threshold = pn.widgets.FloatSlider.from_param(self.param.threshold, width=220, name="threshold")
         self._bars_src = ColumnDataSource(dict(camera=[], p=[], color=[]))
         self._marks_src = ColumnDataSource(dict(camera=[], y=[]))
@@ -330,6 +331,15 @@ class ViewSelectionInspector(Viewer):
     @property
     def playing(self) -> bool:
         return self._player.direction != 0
+
+    def _on_player(self, event) -> None:
+        # The server's pause is final: a playback step the browser sent before the pause reached it is
+        # dropped (and the player put back). Stepping by hand goes through keys and the timeline, so the
+        # player, which shows no step buttons, moves frames only while playing.
+        if not self.playing and int(event.new) != self.frame_index:
+            self._player.value = self.frame_index
+            return
+        self.frame_index = int(event.new)
 
     def timeline_marks(self) -> list[int]:
         """Frame numbers the timeline marks as disagreeing, read back from what it draws."""
