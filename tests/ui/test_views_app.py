@@ -129,5 +129,5 @@ def test_clicking_the_timeline_jumps_to_the_frame(app_url, page):
     assert status(page).startswith("frame ")
     # the drift check ran on in the background after the page came up: its verdicts are there now
     page.locator(".ck-health-table").wait_for(timeout=60_000)
-    assert not page.locator(".ck-camera-health-progress").is_visible()
+    assert not page.locator("div.ck-camera-health-progress").is_visible()  # the progress bar went
     screenshot(page, "views_timeline_jump")
