@@ -321,7 +321,7 @@ class LabelStore:
             previous, following, touched = con.execute(PG_RECORD, dict(
                 ss=self.session, aa=annotator, ff=frame, zz=zone, tt=now, ee=now + self.lease_s)).one()
             if following is None:  # the annotator's block is done: a new one
-                following = self._claim(con, annotator, frames, frame, now)
+                following = self._claim(con, annotator, frames, frame, now, holds=False)
                 if following is not None or not touched:
                     self._touch(con, annotator, frame if following is None else following, now)
             elif not touched:
@@ -395,11 +395,12 @@ class LabelStore:
             out.setdefault(int(f), set()).add(a)
         return out
 
-    def _claim(self, con, annotator: str, frames: list[int], after: int | None, now: float) -> int | None:
+    def _claim(self, con, annotator: str, frames: list[int], after: int | None, now: float,
+               holds: bool = True) -> int | None:
         # The frames one holds are the ones one has not labelled (a label drops its lease): renewing them
-        # lists them, and usually that is all it takes.
+        # lists them, and usually that is all it takes (``holds=False``: the caller renewed them, none).
         mine = sorted(con.execute(LEASE_RENEW, dict(ss=self.session, aa=annotator, ee=now + self.lease_s))
-                      .scalars())
+                      .scalars()) if holds else []
         if mine:
             later = [f for f in mine if after is None or f > after]
             return int((later or mine)[0])
