@@ -22,6 +22,11 @@ says they must be):
 
 A pass is accepted with at least `MIN_CORNERS` corners that are not all on one line. Rotation needs no
 pass of its own: markers decode in any orientation (the rotated cameras of the caliscope session).
+
+A camera keeps seeing the board the same way from frame to frame (caliscope's cam_1 only ever sees the back),
+so a caller going through one camera's frames passes the pass that found the board last as ``first``: it is
+tried before the others, which keep their order.  The upscaled pass is never moved ahead of the full-size
+ones (`remembered_pass`): a full-size find is cheaper and keeps the corners a plain look gives.
 """
 
 from __future__ import annotations
@@ -34,7 +39,7 @@ from cellkit.core.calib.detect import Detection
 from cellkit.core.calib.quality import ViewQuality, tilt_from_homography
 from cellkit.core.errors import BoardError
 
-__all__ = ["CHARUCO_PASSES", "MIN_CORNERS", "detect_charuco", "diagnose_charuco", "charuco_board", "find_markers"]
+__all__ = ["CHARUCO_PASSES", "MIN_CORNERS", "detect_charuco", "remembered_pass", "diagnose_charuco", "charuco_board", "find_markers"]
 
 CHARUCO_PASSES = ("charuco", "charuco_polarity", "charuco_back", "charuco_upscaled")
 MIN_CORNERS = 4  # a board pose (PnP) needs 4 non-collinear corners; intrinsics need 6 per view (pipeline)
@@ -93,7 +98,16 @@ def _corners(detector, image: np.ndarray, mirrored: bool, scale: float, board: B
     return out, n_markers
 
 
-def detect_charuco(gray: np.ndarray, board: Board, *, passes: tuple[str, ...] = CHARUCO_PASSES) -> Detection:
+def remembered_pass(previous: str | None, detection: Detection) -> str | None:
+    """The pass to try first on a camera's next frame: the one that found the board in ``detection``, else
+    ``previous`` (a frame without the board says nothing); never the upscaled pass (module notes)."""
+    if detection.found and detection.pass_name in CHARUCO_PASSES[:-1]:
+        return detection.pass_name
+    return previous
+
+
+def detect_charuco(gray: np.ndarray, board: Board, *, passes: tuple[str, ...] = CHARUCO_PASSES,
+                   first: str | None = None) -> Detection:
     """Find a ChArUco board's corners in one image, whole or in part.
 
     Parameters
@@ -104,6 +118,9 @@ def detect_charuco(gray: np.ndarray, board: Board, *, passes: tuple[str, ...] = 
         A ChArUco board (``kind == "charuco"``).
     passes : tuple of str
         Cascade passes to try in order (module notes); the first that finds the board wins.
+    first : str, optional
+        One of ``passes`` to try before the others (the pass that found the board in this camera's previous
+        frame, `remembered_pass`); None or a name not in ``passes`` keeps their order.
 
     Returns
     -------
@@ -115,6 +132,8 @@ def detect_charuco(gray: np.ndarray, board: Board, *, passes: tuple[str, ...] = 
     gray = np.ascontiguousarray(gray)
     if gray.ndim != 2 or gray.dtype != np.uint8:
         raise ValueError(f"detect_charuco needs a 2-D uint8 image, got {gray.dtype} {gray.shape}")
+    if first in passes:
+        passes = (first, *(name for name in passes if name != first))
     detector = _detector(board)
     width = gray.shape[1]
     markers = 0

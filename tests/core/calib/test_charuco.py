@@ -1,11 +1,14 @@
 """ChArUco boards: the spec, the detection cascade on rendered boards with known corners, and bad specs."""
 
+from dataclasses import replace
+
 import cv2
 import numpy as np
 import pytest
 
 from cellkit.core.calib.board import Board, usable_corners
-from cellkit.core.calib.charuco import charuco_board, detect_charuco, diagnose_charuco
+from cellkit.core.calib import charuco
+from cellkit.core.calib.charuco import charuco_board, detect_charuco, diagnose_charuco, remembered_pass
 from cellkit.core.errors import BoardError
 
 BOARD = Board.charuco(5, 7, 30.0, marker_ratio=0.7, dictionary="DICT_4X4_50")
@@ -98,6 +101,34 @@ def test_polarity_and_back_side_are_found(rendered):
     mirrored = truth.copy()
     mirrored[:, 0] = SIZE[0] - 1 - mirrored[:, 0]
     assert _close(back.corners, mirrored)
+
+
+def test_the_remembered_pass_is_tried_first_and_changes_no_corner(rendered, monkeypatch):
+    image, _ = rendered
+    back_image = cv2.flip(image, 1)
+    looks = []
+    look = charuco._corners
+    monkeypatch.setattr(charuco, "_corners", lambda *a: looks.append(1) or look(*a))
+    back = detect_charuco(back_image, BOARD)
+    assert back.pass_name == "charuco_back" and len(looks) == 3  # spec polarity, other polarity, mirrored
+    looks.clear()
+    remembered = detect_charuco(back_image, BOARD, first=remembered_pass(None, back))
+    assert len(looks) == 1 and remembered.pass_name == "charuco_back"
+    assert np.array_equal(remembered.corners, back.corners)
+    # the front, with the back remembered: the mirrored look finds nothing, the cascade goes on in order
+    looks.clear()
+    front = detect_charuco(image, BOARD, first="charuco_back")
+    assert front.pass_name == "charuco" and len(looks) == 3
+    assert np.array_equal(front.corners, detect_charuco(image, BOARD).corners)
+
+
+def test_what_is_remembered_between_frames(rendered):
+    image, _ = rendered
+    found, missed = detect_charuco(image, BOARD), detect_charuco(np.full((120, 160), 128, np.uint8), BOARD)
+    assert remembered_pass(None, found) == "charuco"
+    assert remembered_pass("charuco_back", missed) == "charuco_back"  # a frame without the board says nothing
+    upscaled = replace(found, pass_name="charuco_upscaled")
+    assert remembered_pass("charuco_polarity", upscaled) == "charuco_polarity"  # never ahead of full size
 
 
 def test_upscaled_pass_keeps_small_boards_sub_pixel():
