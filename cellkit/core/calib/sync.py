@@ -191,7 +191,33 @@ def _least_change_px(kept: list[np.ndarray], view: np.ndarray) -> float:
     return float(mean.min())
 
 
-def distinct_sets(corners: np.ndarray, min_change_px: float = 10.0) -> np.ndarray:
+def continuous_frames(times_ms: np.ndarray, window_ms: float) -> np.ndarray:
+    """Frames of one camera captured less than ``window_ms`` from their previous or next frame.
+
+    Continuous video (30 fps: 33 ms apart) has them; stills, and a video recorded at a few frames a second
+    for calibration (caliscope's 6 fps: 167 ms), have none within the sync tolerance, the window that
+    `board_motion_px` looks for motion in as well.
+
+    Parameters
+    ----------
+    times_ms : ndarray, shape (F,)
+    window_ms : float
+
+    Returns
+    -------
+    ndarray of bool, shape (F,)
+    """
+    times = np.asarray(times_ms, dtype=np.float64)
+    out = np.zeros(len(times), dtype=bool)
+    if len(times) < 2:
+        return out
+    order = np.argsort(times, kind="stable")
+    close = np.diff(times[order]) < window_ms
+    out[order] = np.r_[False, close] | np.r_[close, False]
+    return out
+
+
+def distinct_sets(corners: np.ndarray, min_change_px: float = 10.0, droppable: np.ndarray | None = None) -> np.ndarray:
     """Sets that show the board somewhere new: a video's many near-identical frames reduced to the few
     that add a board pose.
 
@@ -208,6 +234,9 @@ def distinct_sets(corners: np.ndarray, min_change_px: float = 10.0) -> np.ndarra
     corners : ndarray, shape (C, S, P, 2), px
         NaN where a camera did not see a corner.
     min_change_px : float
+    droppable : ndarray of bool, shape (S,), optional
+        The sets the rule may leave out (default all); the others are kept whenever a camera sees the
+        board, and later sets are compared with them like with any kept set.
 
     Returns
     -------
@@ -216,12 +245,13 @@ def distinct_sets(corners: np.ndarray, min_change_px: float = 10.0) -> np.ndarra
     """
     corners = np.asarray(corners, dtype=np.float64)
     n_cam, n_sets = corners.shape[:2]
+    droppable = np.ones(n_sets, dtype=bool) if droppable is None else np.asarray(droppable, dtype=bool)
     seen = np.isfinite(corners).all(axis=-1).sum(axis=-1) >= MIN_DISTINCT_CORNERS
     keep = np.zeros(n_sets, dtype=bool)
     kept: list[list[np.ndarray]] = [[] for _ in range(n_cam)]  # per camera, corners of its kept views
     for s in range(n_sets):
         cams = np.flatnonzero(seen[:, s])
-        new = [c for c in cams if _least_change_px(kept[c], corners[c, s]) > min_change_px]
+        new = [c for c in cams if not droppable[s] or _least_change_px(kept[c], corners[c, s]) > min_change_px]
         if new:
             keep[s] = True
             for c in cams:

@@ -2,6 +2,8 @@
 
 Cascade across cameras: every capture gets the cheap passes; the thorough passes run only on captures of
 synchronised sets in which some other camera found the board (where they can pay off) and on close-ups.
+Within a batch (a run of one camera's frames, mostly), a ChArUco camera's next frame tries first the pass
+that found the board in its previous one (`cellkit.core.calib.charuco.remembered_pass`).
 """
 
 from __future__ import annotations
@@ -17,13 +19,13 @@ import cv2
 import numpy as np
 
 from cellkit.core.calib.board import Board
-from cellkit.core.calib.charuco import detect_charuco, diagnose_charuco
+from cellkit.core.calib.charuco import detect_charuco, diagnose_charuco, remembered_pass
 from cellkit.core.calib.board_search import candidate_boxes, looks_like_board
 from cellkit.core.calib.detect import (CHEAP_PASSES, CLOSEUP_PASSES, THOROUGH_PASSES, Detection, detect_corners,
                                  diagnose_board)
 from cellkit.core.errors import BoardError, InputError
-from cellkit.core.calib.sync import (MIN_DISTINCT_CORNERS, board_motion_px, board_speed, distinct_sets, moving_sets,
-                                     set_times, synchronise)
+from cellkit.core.calib.sync import (MIN_DISTINCT_CORNERS, board_motion_px, board_speed, continuous_frames,
+                                     distinct_sets, moving_sets, set_times, synchronise)
 from cellkit.io.calib.clocks import clock_offsets, estimate_offsets
 from cellkit.io.calib.session_detections import SessionDetections, build_observations, frame_corners
 from cellkit.io.calib.detection_cache import CACHE_NAME, DetectionCache, frame_key, summarize_detections, write_detections
@@ -36,13 +38,14 @@ __all__ = ["SessionDetections", "clock_offsets", "detect_session", "build_observ
 _INLINE_BELOW = 8  # so few captures are detected in this process: starting a pool costs more
 
 
-def _cheap(gray: np.ndarray, board: Board) -> tuple[Detection, list | None]:
+def _cheap(gray: np.ndarray, board: Board, first: str | None = None) -> tuple[Detection, list | None]:
     """The cheap cascade, also returning the ROI candidates it computed (None when it did not need them).
 
-    A ChArUco board runs its whole cascade here (`cellkit.core.calib.charuco`): it has no costly misses to defer.
+    A ChArUco board runs its whole cascade here (`cellkit.core.calib.charuco`), ``first`` (a pass name)
+    ahead of the others: it has no costly misses to defer.
     """
     if board.is_charuco:
-        return detect_charuco(gray, board), None
+        return detect_charuco(gray, board, first=first), None
     det = detect_corners(gray, board, passes=CHEAP_PASSES[:1])  # the pyramid pass needs no candidates
     if det.found:
         return det, None
@@ -59,6 +62,7 @@ def _detect_batch(items: list, board: Board) -> list[tuple]:
     if multiprocessing.parent_process() is not None:
         cv2.setNumThreads(1)  # one process per core already; OpenCV's own threads would oversubscribe
     out = []
+    first: dict[str, str | None] = {}  # per camera, the ChArUco pass that found its board last
     images = load_gray_many([frame for frame, _, _ in items])  # a video's frames decoded in order
     for (frame, passes, boxes), gray in zip(items, images):
         if isinstance(gray, InputError):
@@ -67,7 +71,8 @@ def _detect_batch(items: list, board: Board) -> list[tuple]:
         size = (int(gray.shape[1]), int(gray.shape[0]))
         try:
             if passes is None:
-                det, candidates = _cheap(gray, board)
+                det, candidates = _cheap(gray, board, first.get(frame.camera))
+                first[frame.camera] = remembered_pass(first.get(frame.camera), det)
                 out.append((det, size, None, candidates))
             else:
                 out.append((detect_corners(gray, board, passes=passes, boxes=boxes), size, None, None))
@@ -151,7 +156,9 @@ def detect_session(session, board: Board, *, executor: Executor | None = None, p
         sync tolerance are marked ``moving`` (continuous video; stills have no such neighbours).
     min_change_px : float
         In sessions with videos, sets whose board moved less than this (mean corner displacement in
-        every camera) from all sets kept before them are marked ``redundant``.
+        every camera) from all sets kept before them are marked ``redundant``; only sets with a frame
+        captured within the sync tolerance of its camera's previous or next frame (continuous video,
+        `continuous_frames`) can be.
     """
     board.require_unambiguous()
     cams = tuple(session.cameras)
@@ -234,7 +241,11 @@ def detect_session(session, board: Board, *, executor: Executor | None = None, p
     if any(f.video_index is not None for cam in cams for f in session.frames[cam]):
         corners = build_observations(replace(found, moving=moving), keep_all=False).corners
         seen = (np.isfinite(corners).all(axis=-1).sum(axis=-1) >= MIN_DISTINCT_CORNERS).any(axis=0)
-        redundant = ~distinct_sets(corners, min_change_px) & ~moving & seen
+        # only continuous video repeats itself: frames farther apart than the sync tolerance are stills
+        # (a 6 fps calibration recording), each kept, as `moving` finds no motion between them either
+        continuous = [continuous_frames(t, session.sync_tolerance_ms) for t in times]
+        droppable = np.array([any(i >= 0 and continuous[c][i] for c, i in enumerate(row)) for row in sets], dtype=bool)
+        redundant = ~distinct_sets(corners, min_change_px, droppable) & ~moving & seen
     return replace(found, moving=moving, redundant=redundant, clock_offsets_ms=offsets)
 
 

@@ -2,7 +2,8 @@ import numpy as np
 import pytest
 
 from cellkit.core.errors import CalibrationError
-from cellkit.core.calib.sync import (board_motion_px, board_speed, distinct_sets, estimate_clock_offset,
+from cellkit.core.calib.sync import (board_motion_px, board_speed, continuous_frames, distinct_sets,
+                                     estimate_clock_offset,
                                      moving_sets, require_overlap, set_times, synchronise)
 
 
@@ -106,6 +107,22 @@ def test_distinct_sets_keep_a_board_pose_only_once():
     corners[0, 2] = np.nan
     corners[1, 2] = np.nan  # nobody saw set 2
     np.testing.assert_array_equal(distinct_sets(corners, 10.0), [True, False, False, True, False, True, True])
+
+
+def test_only_continuous_video_frames_may_be_dropped_as_redundant():
+    # 30 fps, then a pause, then caliscope's 6 fps; the sync tolerance (60 ms) is the window
+    times = np.r_[np.arange(5) * 33.3, 1000.0 + np.arange(4) * 166.7]
+    np.testing.assert_array_equal(continuous_frames(times[::-1], 60.0), [False] * 4 + [True] * 5)
+    assert not continuous_frames(np.array([0.0]), 60.0).any()
+    grid = np.stack(np.meshgrid(np.arange(7) * 20.0, np.arange(4) * 20.0), axis=-1).reshape(-1, 2) + 100.0
+    shift = np.array([0.0, 2.0, 8.0, 17.0, 30.0, 31.0])
+    corners = (grid[None] + shift[:, None, None] * [1.0, 0.0])[None]  # (1 camera, 6 sets, 28, 2)
+    np.testing.assert_array_equal(distinct_sets(corners, 10.0), [True, False, False, True, True, False])
+    # sets 2 and 4 are stills: kept, and compared with like any kept set (set 3 lies 9 px from set 2)
+    droppable = np.array([True, True, False, True, False, True])
+    np.testing.assert_array_equal(distinct_sets(corners, 10.0, droppable), [True, False, True, False, True, False])
+    corners[0, 5] = np.nan
+    assert not distinct_sets(corners, 10.0, np.zeros(6, bool))[5]  # unseen is never kept
 
 
 def test_clock_offset_estimated_from_the_board_motion_both_cameras_saw():
