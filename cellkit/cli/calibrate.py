@@ -169,6 +169,9 @@ def calibrate_session(args, session, board):
     from cellkit.io.calib.detection import build_observations, require_board_seen
 
     disabled = _require_cameras(args, session)
+    fraction = getattr(args, "split", None)
+    if fraction is not None and not 0.0 < fraction < 1.0:  # refused before the detection's minutes
+        raise InputError(f"--split {fraction:g}: the share of the sets to hold out must lie between 0 and 1, e.g. 0.3")
     detections = _detect(args, session, board)
     _print_unreadable(detections)
     require_board_seen(detections, board)
@@ -177,14 +180,28 @@ def calibrate_session(args, session, board):
     _require_synchronised(session, detections)
     observations = build_observations(detections)
     lens = lens_models(session, getattr(args, "lens", None))
-    bar = StageBar(f"calibrating ({args.method})")
+    fit = observations
+    if fraction is not None:  # calibrate on a random part of the sets, score on the rest (core/calib/holdout.py)
+        from cellkit.core.calib.holdout import split_sets, subset
+
+        train, test = split_sets(observations.seen, fraction, args.seed)
+        fit = subset(observations, train)
+    bar = StageBar(f"calibrating ({args.method})" if fraction is None else
+                   f"calibrating ({args.method}) on {train.size} of {train.size + test.size} sets")
     try:
-        return calibrate_rig(observations, board, method=args.method,
-                             reference=args.reference or session.reference, disabled_pairs=disabled,
-                             factory=session.factory, fix_intrinsics=_held_cameras(args.fix_intrinsics, session),
-                             progress=bar, lens=lens)
+        run = calibrate_rig(fit, board, method=args.method,
+                            reference=args.reference or session.reference, disabled_pairs=disabled,
+                            factory=session.factory, fix_intrinsics=_held_cameras(args.fix_intrinsics, session),
+                            progress=bar, lens=lens)
     finally:
         bar.close()
+    if fraction is None:
+        return run
+    from cellkit.core.calib.holdout import score_held_out, with_held_out
+
+    score = score_held_out(observations.corners[:, test], board, run.calibration.cameras)
+    return dataclasses.replace(run, calibration=with_held_out(run.calibration, score, seed=args.seed,
+                                                              test_fraction=fraction, train=train, test=test))
 
 
 def run_calibrate(args) -> int:
@@ -312,6 +329,10 @@ def register(subparsers) -> None:
     p.add_argument("--lens", action="append", metavar="MODEL|CAM=MODEL",
                    help="lens model: radtan (default), rational or fisheye, for every camera or one "
                         "(repeatable; [lens] cam = \"fisheye\" in cellkit.toml per camera)")
+    p.add_argument("--split", type=float, metavar="FRACTION",
+                   help="hold out this share of the sets (e.g. 0.3): calibrate on the rest, report reprojection "
+                        "RMS and board rigidity on the held-out sets (metrics 'held_out')")
+    p.add_argument("--seed", type=int, default=0, help="seed of the random --split (default 0)")
     p.add_argument("--out", help="calibration file (default SESSION/calibration.json)")
     p.set_defaults(func=run_calibrate)
 

@@ -30,7 +30,7 @@ def _cameras_by_name(calibration, names, source) -> list:
 def run_evaluate(args) -> int:
     from cellkit.cli.calibrate import (_board, _detect, _print_unreadable, _print_warnings, _require_cameras,
                                        _writing)
-    from cellkit.core.calib.holdout import score_held_out, split_sets, subset
+    from cellkit.core.calib.holdout import score_held_out, split_sets, subset, with_held_out
     from cellkit.core.calib.pipeline import calibrate_rig
     from cellkit.core.calib.report import format_report
     from cellkit.io.calib.detection import build_observations, require_board_seen
@@ -58,12 +58,8 @@ def run_evaluate(args) -> int:
     scores = {"cellkit (train sets)": score_held_out(held_corners, board, run.calibration.cameras)}
     for path, calibration in others:
         scores[str(path)] = score_held_out(held_corners, board, _cameras_by_name(calibration, session.cameras, path))
-    mine = scores["cellkit (train sets)"].as_dict()
-    calibration = run.calibration
-    metrics = {**calibration.metrics, "held_out": {**mine, "seed": args.seed, "test_fraction": args.test_fraction,
-                                                    "train_sets": train.tolist(), "test_sets": test.tolist()}}
-    calibration = type(calibration)(calibration.board, calibration.reference, calibration.cameras,
-                                    calibration.pairs, metrics)
+    calibration = with_held_out(run.calibration, scores["cellkit (train sets)"], seed=args.seed,
+                                test_fraction=args.test_fraction, train=train, test=test)
     _print_warnings(run)
     print(format_report(calibration))
     print(f"\nheld-out sets: {test.size} of {train.size + test.size} (seed {args.seed}); "

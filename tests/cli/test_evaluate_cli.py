@@ -5,6 +5,8 @@ import csv
 import json
 from pathlib import Path
 
+import pytest
+
 from cellkit.cli import main
 from cellkit.io.calib.caliscope import CALISCOPE_CALIBRATION, import_caliscope
 
@@ -25,12 +27,24 @@ def test_evaluate_scores_both_calibrations_on_held_out_sets(tmp_path, capsys):
     assert main(["evaluate", str(session), str(session / CALISCOPE_CALIBRATION), "--seed", "2",
                  "--jobs", "1", "--out", str(out), "--json"]) == 0
     text = capsys.readouterr().out
-    assert "held-out sets: 4 of 13 (seed 2)" in text  # 3 of the 16 sets show no board pose that is new and "board rigidity" in text
+    assert "held-out sets: 5 of 16 (seed 2)" in text and "board rigidity" in text  # 2 fps: every set kept
     scores = json.loads(text[text.index("{"):])
     mine, theirs = scores["cellkit (train sets)"], scores[str(session / CALISCOPE_CALIBRATION)]
     assert set(mine["per_camera_rms_px"]) == {"cam_0", "cam_1", "cam_2", "cam_3"}
-    # on data neither saw... caliscope saw it: its calibration used all 48 sets; cellkit's 9 training sets still
+    # on data neither saw... caliscope saw it: its calibration used all 48 sets; cellkit's 11 training sets still
     # triangulate the held-out boards to about a millimetre
     assert mine["rigidity"]["rmse_mm"] < 1.5 and theirs["rigidity"]["rmse_mm"] < 1.0
     held = json.loads(out.read_text())["metrics"]["held_out"]
-    assert len(held["test_sets"]) == 4 and held["seed"] == 2
+    assert len(held["test_sets"]) == 5 and held["seed"] == 2
+
+    # `calibrate --split` is the same split and fit, its held-out scores in the report and the file
+    assert main(["calibrate", str(session), "--split", "0.3", "--seed", "2", "--jobs", "1",
+                 "--out", str(tmp_path / "split.json")]) == 0
+    report = capsys.readouterr().out
+    split = json.loads((tmp_path / "split.json").read_text())["metrics"]
+    assert split["held_out"]["test_sets"] == held["test_sets"] and split["held_out"]["test_fraction"] == 0.3
+    assert split["held_out"]["rms_px"] == pytest.approx(held["rms_px"], rel=1e-6)
+    assert split["held_out"]["rigidity"]["rmse_mm"] == pytest.approx(mine["rigidity"]["rmse_mm"], rel=1e-6)
+    assert f"held-out sets (5, seed 2): reprojection RMS {held['rms_px']:.3f} px" in report
+    assert main(["calibrate", str(session), "--split", "1.5"]) == 2
+    assert "--split 1.5: the share of the sets to hold out must lie between 0 and 1" in capsys.readouterr().err

@@ -10,12 +10,12 @@ fit_board_poses`), and each camera's reprojection RMS is measured against that p
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from cellkit.core.calib.board import Board
-from cellkit.core.calib.calibration import CameraModel
+from cellkit.core.calib.calibration import Calibration, CameraModel
 from cellkit.core.calib.intrinsics import estimate_board_poses
 from cellkit.core.calib.metrics import per_camera_rms, rms
 from cellkit.core.calib.observations import Observations
@@ -131,3 +131,12 @@ def score_held_out(corners: np.ndarray, board: Board, cameras: Sequence[CameraMo
                 pairs[f"{names[a]}-{names[b]}"] = r.summary()
     return HeldOutScore(float(rms(residuals)), {n: float(v) for n, v in zip(names, per_camera_rms(residuals))},
                         board_rigidity(corners, board, cameras).summary(), pairs, int(S))
+
+
+def with_held_out(calibration: Calibration, score: HeldOutScore, *, seed: int, test_fraction: float,
+                  train: np.ndarray, test: np.ndarray) -> Calibration:
+    """``calibration`` with ``metrics["held_out"]``: ``score`` (`HeldOutScore.as_dict`), the split's seed and
+    test fraction, and the train and test set indices (`split_sets`)."""
+    held = {**score.as_dict(), "seed": int(seed), "test_fraction": float(test_fraction),
+            "train_sets": np.asarray(train).tolist(), "test_sets": np.asarray(test).tolist()}
+    return replace(calibration, metrics={**calibration.metrics, "held_out": held})
