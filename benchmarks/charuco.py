@@ -11,7 +11,8 @@ before timing), in this one process:
   its previous frame (``first=``, `remembered_pass`), as the session's detection loop does.
 
 A board counts as found with >= 4 corners. Prints boards found per camera, mean corners per found board and
-ms per frame for all three (timed frame by frame in turn, so that a load change hits all three), which cellkit pass found each board, and whether remembering changed any corner.
+ms per frame for all three (timed frame by frame in turn, so that a load change hits all three), which
+cellkit pass found each board, and whether remembering changed any corner.
 
     python benchmarks/charuco.py
 """

@@ -84,6 +84,22 @@ def test_every_camera_sees_the_board_cam_1_from_behind(corners):
     assert set(passes["cam_1"]) <= {"charuco_back", ""}  # cam_1 faces the printed back of the board
 
 
+def test_detection_remembers_each_cameras_pass(session, monkeypatch):
+    """cam_1 sees only the back: after its first frame, one look a frame instead of three."""
+    from cellkit.core.calib import charuco
+    from cellkit.io.calib.detection import _detect_batch
+
+    looks = []
+    look = charuco._corners
+    monkeypatch.setattr(charuco, "_corners", lambda *a: looks.append(1) or look(*a))
+    frames = [session.frames["cam_1"][i] for i in (10, 11, 12)] + [session.frames["cam_0"][10]]
+    results = _detect_batch([(f, None, None) for f in frames], session.board)
+    assert [r[0].pass_name for r in results] == ["charuco_back"] * 3 + ["charuco"]
+    assert len(looks) == 3 + 1 + 1 + 1  # cam_0 keeps its own memory: none yet, its first pass finds it
+    assert all(np.array_equal(r[0].corners, detect_charuco(load_gray(f), session.board).corners, equal_nan=True)
+               for r, f in zip(results, frames))
+
+
 def test_caliscope_calibration_rigidity_on_its_own_data(session, corners):
     """caliscope's calibration triangulates the board to well under a millimetre (0.62 mm RMSE over all 47
     sets without cam_1, benchmarks/caliscope.py), and cam_1's back-side corners agree with it."""

@@ -39,7 +39,8 @@ from cellkit.core.calib.detect import Detection
 from cellkit.core.calib.quality import ViewQuality, tilt_from_homography
 from cellkit.core.errors import BoardError
 
-__all__ = ["CHARUCO_PASSES", "MIN_CORNERS", "detect_charuco", "remembered_pass", "diagnose_charuco", "charuco_board", "find_markers"]
+__all__ = ["CHARUCO_PASSES", "MIN_CORNERS", "detect_charuco", "remembered_pass", "diagnose_charuco", "charuco_board",
+           "find_markers"]
 
 CHARUCO_PASSES = ("charuco", "charuco_polarity", "charuco_back", "charuco_upscaled")
 MIN_CORNERS = 4  # a board pose (PnP) needs 4 non-collinear corners; intrinsics need 6 per view (pipeline)
