@@ -39,9 +39,10 @@ class SessionDetections:
     clock_offsets_ms : dict of str -> float
         The clock offset each camera's times were corrected by before synchronising.
     redundant : ndarray of bool, shape (n_sets,)
-        In sessions with videos, sets that show no board pose new against the sets kept before them
-        (`cellkit.core.calib.sync.distinct_sets`, ``min_change_px``); `build_observations` leaves
-        them out. All False for sessions of stills.
+        In sessions with videos, sets of continuous video (`cellkit.core.calib.sync.continuous_frames`)
+        that show no board pose new against the sets kept before them (`cellkit.core.calib.sync.
+        distinct_sets`, ``min_change_px``); `build_observations` leaves them out. All False for sessions
+        of stills and for videos whose frames lie farther apart than the sync tolerance.
     """
 
     board: Board
