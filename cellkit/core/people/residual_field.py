@@ -1,9 +1,9 @@
 """The drift check's evidence: one camera's leave-one-out residual field and its sliding-window scan.
 
 For camera c, the operator's joints triangulated by the other cameras are put in c's frame and compared
-with c's detections (undistorted px). `window_scan` fits a small rotation of c over every window of frames
-(linearised at the calibration, so every frame adds its normal equations and a window is a difference of
-running sums) and scores it against the frames' spread.
+with c's detections (undistorted px). `window_scan` fits a small rotation and translation of c over every
+window of frames (linearised at the calibration, so every frame adds its normal equations and a window is
+a difference of running sums) and scores it against the frames' spread.
 """
 
 from __future__ import annotations
@@ -87,13 +87,23 @@ def residual_field(camera, joints, observed, conf, min_joints) -> ResidualField:
 
 
 REFERENCES = ("start", "calibration")
-DETECTION_DOF = 3   # detection fits a rotation only: a small move of a camera 2-4 m away looks like one
-NOISE_SHARE = 1.0
+#: The window fits rotation and translation: a translation's field differs from a rotation's by its
+#: parallax (on the synthetic cell 1.2 of a 20 mm move's 4-5 px are left after the best rotation) and by
+#: the scale change of a move along the optical axis, which a rotation cannot take up at all.
+DETECTION_DOF = 6
+#: Ridge on the window's translation (share of a pure translation's own weight): within one window the
+#: poses may nearly confound a lateral translation with a rotation, and the baseline's error along such a
+#: direction then shows in a later window as a shift of many px (a false alarm on the synthetic cell).
+TRANSLATION_RIDGE = 0.01
+NOISE_SHARE = 0.8
 
 
-def window_scan(camera, field: ResidualField, window: int, min_frames: int, reference: str):
+def window_scan(camera, field: ResidualField, window: int, min_frames: int, reference: str,
+                dof: int = DETECTION_DOF, ridge: float = TRANSLATION_RIDGE):
     """Window corrections ending at every frame: (shift px (F,), statistic (F,), baseline end or -1, noise px).
 
+    ``dof`` 6 fits rotation and translation (the translation held by a ridge of ``ridge`` times a pure
+    translation's own weight, f^2 per unit of translation over the joints' median depth), 3 a rotation only.
     Linearised at the calibration (the moves looked for are small): every frame adds its normal
     equations, the window's correction is their sum's solution, and its covariance comes from the
     spread of the frames' scores. Robust weights come from each frame's residuals about their median
@@ -111,19 +121,25 @@ def window_scan(camera, field: ResidualField, window: int, min_frames: int, refe
     about = np.where(ok[..., None], r - np.nan_to_num(shift)[:, None], np.nan)
     sigma = max(robust_sigma(about[ok]), 1.0) if ok.any() else 1.0
     w = np.where(ok, field.weights / (1.0 + np.nansum(about * about, -1) / (CAUCHY_SIGMAS * sigma) ** 2), 0.0)
-    A = np.where(ok[..., None, None], correction_jacobian(P, camera.K), 0.0)[..., :DETECTION_DOF]
+    A = np.where(ok[..., None, None], correction_jacobian(P, camera.K), 0.0)[..., :dof]
+    if dof > 3 and ok.any():
+        # translation in units of the joints' typical depth, so that both halves weigh alike (conditioning
+        # only: the statistic and the shift do not depend on the parametrisation)
+        A[..., 3:] *= float(np.median(P[..., 2][ok]))
     H_f, g_f = frame_normal_equations(A, r, w)
     cH, cg, cW = (np.concatenate([np.zeros((1,) + a.shape[1:]), np.cumsum(a, 0)]) for a in (H_f, g_f, w.sum(1)))
     cU = np.concatenate([[0], np.cumsum(field.usable)])
     # window sums of g g^T, g (x) H and H (x) H give every window's score spread without a loop
     cGG, cGH, cHH = (np.concatenate([np.zeros((1,) + a.shape[1:]), np.cumsum(a, 0)]) for a in (
         np.einsum("fi,fj->fij", g_f, g_f), np.einsum("fi,fjk->fijk", g_f, H_f), np.einsum("fik,fjl->fijkl", H_f, H_f)))
-    eye = 1e-9 * np.eye(DETECTION_DOF)
+    eye = 1e-9 * np.eye(dof)
 
     def solve(start, end):
         """Corrections and sandwich covariances of windows [start, end] (arrays of equal length)."""
         n = (cU[end + 1] - cU[start]).astype(float)
         H = cH[end + 1] - cH[start] + eye
+        if dof > 3:
+            H[:, 3:, 3:] += np.eye(3) * (ridge * camera.K[0, 0] ** 2 * (cW[end + 1] - cW[start]))[:, None, None]
         delta = np.linalg.solve(H, (cg[end + 1] - cg[start])[..., None])[..., 0]
         T = np.einsum("nijk,nk->nij", cGH[end + 1] - cGH[start], delta)
         meat = (cGG[end + 1] - cGG[start]) - T - T.transpose(0, 2, 1) + np.einsum(
@@ -133,7 +149,7 @@ def window_scan(camera, field: ResidualField, window: int, min_frames: int, refe
         return delta, cov, H, cW[end + 1] - cW[start]
 
     out_shift, out_stat = np.full(F, np.nan), np.full(F, np.nan)
-    base_end, base, base_cov = -1, np.zeros(DETECTION_DOF), np.zeros((DETECTION_DOF, DETECTION_DOF))
+    base_end, base, base_cov = -1, np.zeros(dof), np.zeros((dof, dof))
     if reference == "start":
         if cU[-1] < window:
             return out_shift, out_stat, -1, sigma

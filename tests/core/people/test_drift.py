@@ -8,6 +8,7 @@ import pytest
 from cellkit.core.people.drift import MOVED, NO_EVIDENCE, STEADY, DriftError, detect_drift
 from cellkit.core.people.pose_correction import (correction_size, corrected_camera, corrected_points, fit_correction,
                                                  project_pinhole)
+from cellkit.core.people.residual_field import ResidualField, window_scan
 from cellkit.core.synth.drift import bump_camera
 from cellkit.core.synth.people import observe, people_rig, robot_arm, synthesize_people
 
@@ -42,6 +43,31 @@ def test_fit_correction_recovers_an_exact_pose_correction():
     rot, move = correction_size(cam, fit.delta)
     assert rot == pytest.approx(np.degrees(np.linalg.norm(truth[:3])), abs=1e-6)
     assert move == pytest.approx(np.linalg.norm(corrected_camera(cam, truth).center - cam.center), abs=1e-6)
+
+
+def test_the_window_takes_up_a_translation_a_rotation_cannot(cell):
+    """cam4 moved 30 mm along its axis at frame 60 (a scale change about the image centre, no rotation's),
+    seen through exact joints with 2 px of noise: the window's shift is the field's, a rotation's less."""
+    cam, F = cell.cameras[3], cell.joints.shape[0]
+    points = cell.joints @ cam.R.T + cam.t
+    ok = np.isfinite(points).all(-1)
+    points = np.where(ok[..., None], points, 1000.0)
+    moved = np.arange(F)[:, None, None] >= BUMP_AT
+    exact = np.where(moved, project_pinhole(corrected_points(points, np.r_[0, 0, 0, 0, 0, -30.0]), cam.K),
+                     project_pinhole(points, cam.K))
+    noisy = exact + np.random.default_rng(0).normal(0.0, 2.0, exact.shape)
+    truth = np.sqrt(np.mean(np.sum((exact - project_pinhole(points, cam.K)) ** 2, -1)[BUMP_AT:][ok[BUMP_AT:]]))
+    still = np.zeros(F, bool)
+    for observed, after in ((noisy, slice(BUMP_AT + 30, None)), (project_pinhole(points, cam.K) + noisy - exact, None)):
+        field = ResidualField(points, observed, ok.astype(float), ok.sum(1) >= 6, still, np.zeros(F))
+        (shift6, stat6, _, sigma), (shift3, _, _, _) = (window_scan(cam, field, 30, 15, "start", dof=d) for d in (6, 3))
+        if after is None:                                       # unmoved: nothing significant nor large
+            assert np.nanmax(shift6) < 0.3 * truth and np.nanmax(stat6) < 40
+            continue
+        assert 2.0 < truth and sigma == pytest.approx(2.0, rel=0.2)
+        assert np.nanmedian(shift6[after]) == pytest.approx(truth, rel=0.2) and np.nanmin(stat6[after]) > 40
+        # a rotation takes up the field's mean over the operator (off the image centre), not its scale
+        assert np.nanmedian(shift3[after]) < 0.85 * np.nanmedian(shift6[after])
 
 
 def test_unmoved_clip_is_steady_on_every_camera(cell):
