@@ -1,9 +1,9 @@
 """The drift check's evidence: one camera's leave-one-out residual field and its sliding-window scan.
 
 For camera c, the operator's joints triangulated by the other cameras are put in c's frame and compared
-with c's detections (undistorted px). `window_scan` fits a small rotation and translation of c over every
-window of frames (linearised at the calibration, so every frame adds its normal equations and a window is
-a difference of running sums) and scores it against the frames' spread.
+with c's detections (undistorted px). `window_scan` fits a small rotation (or rotation and translation) of
+c over every window of frames (linearised at the calibration, so every frame adds its normal equations and
+a window is a difference of running sums) and scores it against the frames' spread.
 """
 
 from __future__ import annotations
@@ -87,15 +87,19 @@ def residual_field(camera, joints, observed, conf, min_joints) -> ResidualField:
 
 
 REFERENCES = ("start", "calibration")
-#: The window fits rotation and translation: a translation's field differs from a rotation's by its
-#: parallax (on the synthetic cell 1.2 of a 20 mm move's 4-5 px are left after the best rotation) and by
-#: the scale change of a move along the optical axis, which a rotation cannot take up at all.
-DETECTION_DOF = 6
+#: The window fits a rotation only (3), or rotation and translation (6): a translation's field differs from
+#: a rotation's by the joints' parallax (on the synthetic cell 1.2 of a 20 mm move's 4.3-5.0 px are left
+#: after the best rotation) and, along the optical axis, by a change of scale. Measured in
+#: benchmarks/drift.py, 6 (with `NOISE_SHARE` 0.8) flags a 20 mm move in 27 / 95 frames instead of
+#: 120 / 100, but raises false alarms (1 in 24,800 synthetic, 5 in 6,400 Pose2Sim camera-frames, all
+#: beside a moved camera), so detection stays with 3.
+DETECTION_DOF = 3
 #: Ridge on the window's translation (share of a pure translation's own weight): within one window the
 #: poses may nearly confound a lateral translation with a rotation, and the baseline's error along such a
-#: direction then shows in a later window as a shift of many px (a false alarm on the synthetic cell).
+#: direction then shows in a later window as a shift of many px (without it, 6 dof raise a false alarm
+#: on an unmoved synthetic clip: 14 px of shift where a rotation's window sees 1-2 px).
 TRANSLATION_RIDGE = 0.01
-NOISE_SHARE = 0.8
+NOISE_SHARE = 1.0
 
 
 def window_scan(camera, field: ResidualField, window: int, min_frames: int, reference: str,
