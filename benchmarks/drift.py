@@ -42,6 +42,24 @@ Measured (2 shared cores, 2026-12-15; drift ~100 s real + ~200 s synthetic, refi
       bundle adjustment of cam3 (89 s)                    0.049   3.7
       all but cam1, cam2 refined (300 frames): cam3 0.052 deg 3.9 mm; unmoved cam4 0.183 deg 0.1 mm,
       cam5 0.008 deg 0.1 mm, cam6 0.154 deg 5.3 mm (worse: refine only the moved camera)
+    why (cam3..cam6 refined over 300 frames, seed 7, cam3 bumped; /tmp script, 2026-12-15): the clip holds
+    several operators of different heights (n_users = frames / 100), so one length per bone is wrong by
+    +-6% and biases the joints the free cameras follow:
+      3 operators, one length per bone     cam3 0.129 deg 7.5 mm; cam4 0.002; cam5 0.003; cam6 0.045 deg 1.4 mm
+      3 operators, no bone term            cam3 0.046 deg 2.7 mm; cam4 0.003; cam5 0.001; cam6 0.002 deg 0.1 mm
+      1 operator, one length per bone      cam3 0.020 deg 1.2 mm; cam4 0.003; cam5 0.001; cam6 0.001 deg 0.0 mm
+
+Drift check with the window fitting rotation AND translation (residual_field.window_scan(dof=6), ridge
+0.01) and the threshold at 0.8 of the keypoint noise (python benchmarks/versus.py HEAD benchmarks/drift.py
+-- --skip-refine, against the rotation-only default above; 2026-12-15): synthetic 20 mm flagged in 27 / 95
+frames (was 120 / 100), 1 deg 9 / 21 (16 / 27), 0.5 deg 10 mm missed / 15 (missed / 23), 2 deg 50 mm
+6 / 8 (8 / 12); Pose2Sim 20 mm 47 / 48 / missed / missed (all missed); but false alarms 1 in 24,800
+synthetic (cam2 beside the bumped cam5) and 5 in 6,400 Pose2Sim camera-frames (cam_04 whenever cam_02
+moved: two views left), so it is not the default. A 20 mm move of a camera 2.7 m from the operator
+(f = 643 px) moves its detections 4.3-5.0 px RMS, 1.2 px of them only a translation explains; an
+unmoved camera's 30-frame window wanders 0.6-2.2 px, and the threshold is 4.6-5.4 px: within 30 frames
+needs a threshold near 2.5 px, which only the statistic (never significant on the unmoved synthetic
+clips) could stand in for, not on Pose2Sim (statistic 44-408 unmoved).
 """
 
 from __future__ import annotations

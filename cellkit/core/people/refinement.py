@@ -76,7 +76,10 @@ def refine_extrinsics(cameras, keypoints: np.ndarray, refine: list[str], bones=(
     refine : list of str
         Cameras whose pose is refined; the others hold the world frame and scale.
     bones : sequence of (int, int)
-        Joint pairs whose length is constant over the clip (e.g. the schema's bones).
+        Joint pairs whose length is constant over the clip (e.g. the schema's bones): one operator per clip.
+        Several operators of different heights make one length per bone wrong (by +-6% on the synthetic
+        cell) and the joints it holds biased; the refined cameras that did not move then follow them
+        (benchmarks/drift.py: 0.045 deg where one operator's clip, or no bone term, leaves 0.003 deg).
     min_confidence : float
         Detections below it are not used.
     loss_scale_px : float
