@@ -1,6 +1,5 @@
 """Lens models against OpenCV, their derivatives against finite differences, and the checked inverse."""
 
-import time
 
 import cv2
 import numpy as np
@@ -84,21 +83,18 @@ def test_undistortion_gives_nan_where_the_polynomial_folds_back():
     assert undistort(xd, dist)[0, 0] < r_fold
 
 
-def test_fisheye_rays_over_the_image_match_opencv_and_come_quickly():
-    """Issue 12: the 2 x 2 Newton inverse took ~14 s for a 1280 x 720 fisheye ray cache (2.0 s for this
-    grid of every other pixel, on the shared test machine); the radial inverse is one-dimensional (0.3 s)."""
+def test_fisheye_rays_over_the_image_match_opencv():
+    """Every other pixel of a 1280 x 720 fisheye image (the renderer's ray cache); the speed of the radial
+    inverse is measured by benchmarks/lens_rays.py, not here."""
     dist = MODELS["fisheye"]
     ys, xs = np.mgrid[0:720:2, 0:1280:2].astype(np.float64)
     pixels = np.stack([xs.ravel(), ys.ravel()], axis=1)
-    start = time.perf_counter()
     ideal = undistort_pixels(pixels, K, dist, "fisheye")
-    elapsed = time.perf_counter() - start
     assert np.isfinite(ideal).all()
     some = np.ascontiguousarray(pixels[::97])  # OpenCV misreads a strided view
     ref = cv2.fisheye.undistortPoints(some.reshape(-1, 1, 2), K, dist, P=K,
                                       criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-14))
     np.testing.assert_allclose(ideal[::97], ref.reshape(-1, 2), atol=1e-6)
-    assert elapsed < 1.0, f"{elapsed:.2f} s for {len(pixels)} pixels"
 
 
 def test_fisheye_angles_stop_at_the_fold():
