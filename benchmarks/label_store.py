@@ -70,12 +70,9 @@ def main() -> None:
         runs = [("sqlite (WAL)", f"sqlite:///{Path(tmp) / 'labels.db'}")]
         if a.postgres:
             sys.path.insert(0, str(REPO / "tests"))
-            from postgres_server import PostgresServer, server_binaries
+            from postgres_server import start_or_exit
 
-            binaries = server_binaries()
-            if binaries is None:
-                raise SystemExit("no PostgreSQL server binaries (apt-get install postgresql)")
-            server = PostgresServer(binaries).start()
+            server = start_or_exit()
             runs.append(("postgresql (loopback)", server.url))
         try:
             for name, url in runs:

@@ -159,12 +159,9 @@ def main() -> None:
         runs = [("sqlite (SESSION/.cellkit/labels.db)" if args.db is None else args.db, args.db)]
         if args.postgres:
             sys.path.insert(0, str(REPO / "tests"))
-            from postgres_server import PostgresServer, server_binaries
+            from postgres_server import start_or_exit
 
-            binaries = server_binaries()
-            if binaries is None:
-                raise SystemExit("no PostgreSQL server binaries (apt-get install postgresql)")
-            server = PostgresServer(binaries).start()
+            server = start_or_exit()
             runs.append(("postgresql (loopback)", server.url))
         for i, (name, db) in enumerate(runs):
             r = measure(root, db, args.presses, f"bench{i}")

@@ -68,3 +68,11 @@ class PostgresServer:
             self._run("pg_ctl", "-D", str(self.folder / "data"), "-m", "immediate", "-w", "stop")
         finally:
             shutil.rmtree(self.folder, ignore_errors=True)
+
+
+def start_or_exit() -> "PostgresServer":
+    """A started server for a benchmark script, or SystemExit saying what to install."""
+    binaries = server_binaries()
+    if binaries is None:
+        raise SystemExit("no PostgreSQL server binaries (apt-get install postgresql)")
+    return PostgresServer(binaries).start()
