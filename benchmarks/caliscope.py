@@ -8,7 +8,7 @@ and on every set (each variant once: variants that keep the same sets are calibr
 camera
 
 * the camera pose relative to cam_0 in both calibrations and their difference (rotation deg, position mm);
-* board rigidity (`cellkit.core.calib.rigidity`) of all on the same corners of every set: cellkit's detections (every
+* board rigidity (`cellkit.core.calib.evaluation.rigidity`) of all on the same corners of every set: cellkit's detections (every
   camera) and plain OpenCV CharucoDetector corners (what caliscope's 0.62 mm rests on; no cam_1);
 * a train / test split (``--seed``, 30 % held out): cellkit calibrated on the train sets, both scored on the
   held-out sets.
@@ -30,10 +30,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from cellkit.core.calib.charuco import charuco_board  # noqa: E402
-from cellkit.core.calib.holdout import score_held_out, split_sets, subset  # noqa: E402
+from cellkit.core.calib.detection.charuco import charuco_board  # noqa: E402
+from cellkit.core.calib.evaluation.holdout import score_held_out, split_sets, subset  # noqa: E402
 from cellkit.core.calib.pipeline import calibrate_rig  # noqa: E402
-from cellkit.core.calib.rigidity import board_rigidity  # noqa: E402
+from cellkit.core.calib.evaluation.rigidity import board_rigidity  # noqa: E402
 from cellkit.core.calib.sync import MIN_DISTINCT_CORNERS, distinct_sets  # noqa: E402
 from cellkit.core.geometry import camera_center, rotation_angle_deg  # noqa: E402
 from cellkit.io.calib.caliscope import import_caliscope, read_camera_array  # noqa: E402

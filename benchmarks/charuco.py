@@ -5,7 +5,7 @@ before timing), in this one process:
 
 * plain OpenCV: ``cv2.aruco.CharucoDetector(board).detectBoard`` on the inverted frame (the board is
   printed white-on-black), default parameters, as caliscope's tracker does;
-* cellkit: `cellkit.core.calib.charuco.detect_charuco` (polarity, back side, upscaled passes), each frame
+* cellkit: `cellkit.core.calib.detection.charuco.detect_charuco` (polarity, back side, upscaled passes), each frame
   on its own;
 * cellkit remembering: the same cascade, each camera's frame trying first the pass that found the board in
   its previous frame (``first=``, `remembered_pass`), as the session's detection loop does.
@@ -29,7 +29,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from cellkit.core.calib.charuco import charuco_board, detect_charuco, remembered_pass  # noqa: E402
+from cellkit.core.calib.detection.charuco import charuco_board, detect_charuco, remembered_pass  # noqa: E402
 from cellkit.io.calib.caliscope import read_caliscope_board  # noqa: E402
 
 SAMPLE = Path(__file__).resolve().parents[1] / "sample_data" / "caliscope_4cam"

@@ -29,7 +29,7 @@ import numpy as np
 
 from cellkit.core.sensors.depth_fit import depth_errors, fit_depth_extrinsics
 from cellkit.core.sensors.depth_label import label_board
-from cellkit.core.calib.detect import detect_corners
+from cellkit.core.calib.detection.detect import detect_corners
 from cellkit.core.calib.pose import solve_board_pose
 from cellkit.core.geometry import compose, rotation_angle_deg, rotvec_to_matrix
 from cellkit.core.synth.depth import render_depth, synthesize_rgbd

@@ -24,7 +24,7 @@ import time
 import cv2
 import numpy as np
 
-from cellkit.core.calib.accuracy import compare_to_truth
+from cellkit.core.calib.evaluation.accuracy import compare_to_truth
 from cellkit.core.calib.calibration import Calibration, CameraModel
 from cellkit.core.calib.observations import Observations
 from cellkit.core.calib.pipeline import calibrate_rig

@@ -189,8 +189,8 @@ def calibrate_session(args, session, board):
     observations = build_observations(detections)
     lens = lens_models(session, getattr(args, "lens", None))
     fit = observations
-    if fraction is not None:  # calibrate on a random part of the sets, score on the rest (core/calib/holdout.py)
-        from cellkit.core.calib.holdout import split_sets, subset
+    if fraction is not None:  # calibrate on a random part of the sets, score on the rest (core/calib/evaluation/holdout.py)
+        from cellkit.core.calib.evaluation.holdout import split_sets, subset
 
         train, test = split_sets(observations.seen, fraction, args.seed)
         fit = subset(observations, train)
@@ -205,7 +205,7 @@ def calibrate_session(args, session, board):
         bar.close()
     if fraction is None:
         return run
-    from cellkit.core.calib.holdout import score_held_out, with_held_out
+    from cellkit.core.calib.evaluation.holdout import score_held_out, with_held_out
 
     score = score_held_out(observations.corners[:, test], board, run.calibration.cameras)
     return dataclasses.replace(run, calibration=with_held_out(run.calibration, score, seed=args.seed,

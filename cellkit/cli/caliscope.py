@@ -30,7 +30,7 @@ def _cameras_by_name(calibration, names, source) -> list:
 def run_evaluate(args) -> int:
     from cellkit.cli.calibrate import (_board, _detect, _print_unreadable, _print_warnings, _require_cameras,
                                        _writing)
-    from cellkit.core.calib.holdout import score_held_out, split_sets, subset, with_held_out
+    from cellkit.core.calib.evaluation.holdout import score_held_out, split_sets, subset, with_held_out
     from cellkit.core.calib.pipeline import calibrate_rig
     from cellkit.core.calib.report import format_report
     from cellkit.io.calib.detection import build_observations, require_board_seen

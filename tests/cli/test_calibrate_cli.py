@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 import yaml
 
-from cellkit.core.calib.accuracy import compare_to_truth
+from cellkit.core.calib.evaluation.accuracy import compare_to_truth
 from cellkit.core.geometry import compose, invert
 from cellkit.io.calibration_file import read_calibration
 from cellkit.io.importers import read_opencv_yaml, read_pose2sim_toml

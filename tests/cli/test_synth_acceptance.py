@@ -10,7 +10,7 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 import pytest
 
-from cellkit.core.calib.accuracy import compare_to_truth
+from cellkit.core.calib.evaluation.accuracy import compare_to_truth
 from cellkit.core.calib.pipeline import calibrate_rig
 from cellkit.io.calib.detection import build_observations, detect_session
 from cellkit.io.calib.session import read_session

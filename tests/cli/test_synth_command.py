@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from cellkit.cli import main
-from cellkit.core.calib.detect import detect_corners
+from cellkit.core.calib.detection.detect import detect_corners
 from cellkit.io.calib.lens_config import lens_models
 from cellkit.io.calib.session import read_session
 from cellkit.io.images import load_gray

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from cellkit.core.calib.board import Board
-from cellkit.core.calib.charuco import detect_charuco
-from cellkit.core.calib.rigidity import board_rigidity
+from cellkit.core.calib.detection.charuco import detect_charuco
+from cellkit.core.calib.evaluation.rigidity import board_rigidity
 from cellkit.core.errors import BoardError, CalibrationError, InputError
 from cellkit.io.calib.caliscope import (CALISCOPE_CALIBRATION, import_caliscope, read_caliscope_board,
                                         read_camera_array)
@@ -86,7 +86,7 @@ def test_every_camera_sees_the_board_cam_1_from_behind(corners):
 
 def test_detection_remembers_each_cameras_pass(session, monkeypatch):
     """cam_1 sees only the back: after its first frame, one look a frame instead of three."""
-    from cellkit.core.calib import charuco
+    from cellkit.core.calib.detection import charuco
     from cellkit.io.calib.detection import _detect_batch
 
     looks = []
@@ -188,8 +188,8 @@ def test_calibration_file_keeps_a_charuco_board(tmp_path):
 
 
 def test_partial_detections_survive_the_cache(tmp_path):
-    from cellkit.core.calib.detect import Detection
-    from cellkit.core.calib.quality import ViewQuality
+    from cellkit.core.calib.detection.detect import Detection
+    from cellkit.core.calib.detection.quality import ViewQuality
     from cellkit.io.calib.detection_cache import DetectionCache, frame_key
     from cellkit.io.calib.session import Frame
 

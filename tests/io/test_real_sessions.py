@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from cellkit.core.calib.board import Board
-from cellkit.core.calib.detect import detect_corners
+from cellkit.core.calib.detection.detect import detect_corners
 from cellkit.core.calib.observations import Observations
 from cellkit.core.calib.pipeline import calibrate_rig
 from cellkit.core.calib.sync import set_times, synchronise

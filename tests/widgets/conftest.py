@@ -62,7 +62,7 @@ def make_rig(n_sets: int = 5, seed: int = 0) -> Rig:
     calib = Calibration(board, "C1", tuple(cams), pairs, {"rms_px": 0.4, "method": "ba"})
     obs = Observations(tuple(c.name for c in cams), (SIZE,) * 3, corners, np.arange(n_sets) * 1000.0)
 
-    class Q:  # the fields of cellkit.core.calib.detect.ViewQuality the curator reads
+    class Q:  # the fields of cellkit.core.calib.detection.detect.ViewQuality the curator reads
         def __init__(self, sharpness, cell):
             self.sharpness, self.area_frac, self.tilt_deg, self.coverage_cell = sharpness, 0.1, 10.0, cell
 

@@ -25,6 +25,7 @@ import numpy as np
 from cellkit.core.calib.board import Board
 from cellkit.core.errors import CalibrationError
 from cellkit.core.geometry import matrix_to_rotvec, rotvec_to_matrix
+from cellkit.core.calib.noise import group_noise, noise_weights
 from cellkit.core.calib.jacobian import SparseProblem, intrinsics_matrices, intrinsics_vector, intrinsics_width
 from cellkit.core.calib.pose import initial_board_poses  # noqa: F401  (its home was this module)
 from cellkit.core.lens import DEFAULT_MODEL, n_coefficients, require_coefficients
@@ -76,7 +77,7 @@ class BundleResult:
     noise_px : ndarray, shape (C, 2)
         Noise per image coordinate of each camera's synchronised views (column 0) and close-ups
         (column 1), px, from the robust pass's residuals: what the outlier gate and the final
-        pass's weights use (the pooled level where a group has fewer than `MIN_GROUP_CORNERS` corners).
+        pass's weights use (the pooled level where a group has fewer than `cellkit.core.calib.noise.MIN_GROUP_CORNERS` corners).
     """
 
     K: np.ndarray
@@ -297,13 +298,13 @@ def bundle_adjust(
     # One noise level per (camera, synchronised sets or close-ups): a noisy camera gated with the
     # others' noise loses its good corners (measured: 60 % of a 1 px camera's among 0.15 px ones).
     group = problem.index[0] * 2 + (np.arange(len(err)) >= int(seen.sum()))
-    noise = _group_noise(err, group, 2 * n_cam)
+    noise = group_noise(err, group, 2 * n_cam)
     inlier = err <= np.maximum(outlier_sigma * noise[group], 0.5)
     # A view left with fewer than 4 inlier corners cannot hold its board pose: drop it whole.
     view = problem.index[0] * (len(problem.board_pose) + 1) + problem.index[2]
     _, view_of = np.unique(view, return_inverse=True)
     inlier &= np.bincount(view_of, weights=inlier)[view_of] >= 4
-    problem.obs_weight = _noise_weights(noise, group)
+    problem.obs_weight = noise_weights(noise, group)
     final_problem = problem.subset(inlier, first.x)
     final = _solve(final_problem, "linear", 1.0, progress, "final", max_iterations)
     intr, cam, board = final_problem.unpack(final.x)
@@ -323,41 +324,6 @@ def _require_dist(dist0, models) -> tuple[np.ndarray, ...]:
     if bad:
         raise CalibrationError(f"dist0 contains NaN or inf (entries {bad})")
     return tuple(require_coefficients(d, m, f"dist0[{c}] ({m})") for c, (d, m) in enumerate(zip(rows, models)))
-
-
-#: Fewest corners whose median residual gives a group its own noise level; smaller groups share the pooled one.
-MIN_GROUP_CORNERS = 20
-
-
-def _group_noise(err: np.ndarray, group: np.ndarray, n_groups: int) -> np.ndarray:
-    """Noise per image coordinate of each group, px, shape (n_groups,), from the median residual length.
-
-    The length of a 2-D Gaussian error with per-coordinate sigma follows a Rayleigh law whose median is
-    ``sigma * sqrt(2 ln 2)``. The median keeps gross outliers from inflating the level (5 % of them
-    raise it by 4 %), so it is taken before the gate: after it, the truncation would bias it low.
-    Groups with fewer than `MIN_GROUP_CORNERS` corners get the level pooled over all.
-    """
-    rayleigh = np.sqrt(2.0 * np.log(2.0))
-    noise = np.full(n_groups, float(np.median(err)) / rayleigh)
-    for g in np.unique(group):
-        e = err[group == g]
-        if e.size >= MIN_GROUP_CORNERS:
-            noise[g] = float(np.median(e)) / rayleigh
-    return noise
-
-
-def _noise_weights(noise: np.ndarray, group: np.ndarray) -> np.ndarray:
-    """Per-observation weights 1 / sigma_g^2 for the final pass, one noise level per group g.
-
-    Groups are (camera, synchronised view or close-up): close-ups (big, sharp boards) are often several
-    times more precise than the small, distant boards of the synchronised sets, and weighting both alike
-    lets the noisier views pull the intrinsics (measured on the synthetic cell: worst camera 3.4 mm with
-    equal weights, 1.4 mm with intrinsics from the close-ups alone). Weights are normalised to a mean of
-    1 and clipped to a factor 30 either way.
-    """
-    weight = 1.0 / np.maximum(noise**2, 1e-12)
-    weight /= np.exp(np.mean(np.log(weight[np.unique(group)])))
-    return np.clip(weight, 1.0 / 30.0, 30.0)[group]
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,7 @@ from cellkit.core.calib.lens_fit import (fold_warnings, lens_fit_metrics, lens_w
                                          pinhole_view)
 from cellkit.core.calib.metrics import cross_camera_mse, per_camera_rms, per_set_rms, rms
 from cellkit.core.calib.observations import Observations
-from cellkit.core.calib.rigidity import board_rigidity
+from cellkit.core.calib.evaluation.rigidity import board_rigidity
 from cellkit.core.calib.uncertainty import tilt_spread_deg, uncertainty_warnings
 from cellkit.core.lens import DEFAULT_MODEL
 

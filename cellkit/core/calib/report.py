@@ -83,7 +83,7 @@ def _lens_fit(calibration: Calibration) -> list[str]:
 
 
 def rigidity_lines(metrics: dict) -> list[str]:
-    """Board rigidity (`cellkit.core.calib.rigidity`) and the held-out scores of ``metrics``, when present."""
+    """Board rigidity (`cellkit.core.calib.evaluation.rigidity`) and the held-out scores of ``metrics``, when present."""
     out = []
     r = metrics.get("board_rigidity")
     if r:

@@ -16,7 +16,7 @@ import numpy as np
 
 from cellkit.core.calib.board import Board
 from cellkit.core.calib.calibration import CameraModel
-from cellkit.core.calib.detect import detect_corners
+from cellkit.core.calib.detection.detect import detect_corners
 from cellkit.core.sensors.handeye import chain_motions, require_mode
 from cellkit.core.geometry import project_points, rotvec_to_matrix
 from cellkit.core.synth.cell import default_rig

@@ -3,7 +3,7 @@
 Cascade across cameras: every capture gets the cheap passes; the thorough passes run only on captures of
 synchronised sets in which some other camera found the board (where they can pay off) and on close-ups.
 Within a batch (a run of one camera's frames, mostly), a ChArUco camera's next frame tries first the pass
-that found the board in its previous one (`cellkit.core.calib.charuco.remembered_pass`).
+that found the board in its previous one (`cellkit.core.calib.detection.charuco.remembered_pass`).
 """
 
 from __future__ import annotations
@@ -19,9 +19,9 @@ import cv2
 import numpy as np
 
 from cellkit.core.calib.board import Board
-from cellkit.core.calib.charuco import detect_charuco, diagnose_charuco, remembered_pass
-from cellkit.core.calib.board_search import candidate_boxes, looks_like_board
-from cellkit.core.calib.detect import (CHEAP_PASSES, CLOSEUP_PASSES, THOROUGH_PASSES, Detection, detect_corners,
+from cellkit.core.calib.detection.charuco import detect_charuco, diagnose_charuco, remembered_pass
+from cellkit.core.calib.detection.board_search import candidate_boxes, looks_like_board
+from cellkit.core.calib.detection.detect import (CHEAP_PASSES, CLOSEUP_PASSES, THOROUGH_PASSES, Detection, detect_corners,
                                  diagnose_board)
 from cellkit.core.errors import BoardError, InputError
 from cellkit.core.calib.sync import (MIN_DISTINCT_CORNERS, board_motion_px, board_speed, continuous_frames,
@@ -41,7 +41,7 @@ _INLINE_BELOW = 8  # so few captures are detected in this process: starting a po
 def _cheap(gray: np.ndarray, board: Board, first: str | None = None) -> tuple[Detection, list | None]:
     """The cheap cascade, also returning the ROI candidates it computed (None when it did not need them).
 
-    A ChArUco board runs its whole cascade here (`cellkit.core.calib.charuco`), ``first`` (a pass name)
+    A ChArUco board runs its whole cascade here (`cellkit.core.calib.detection.charuco`), ``first`` (a pass name)
     ahead of the others: it has no costly misses to defer.
     """
     if board.is_charuco:

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from cellkit.core.calib.board import Board
-from cellkit.core.calib.detect import Detection, ViewQuality
+from cellkit.core.calib.detection.detect import Detection, ViewQuality
 from cellkit.io.calib.session_detections import UNUSED_REASONS
 
 # Bump when detection results change, so stale caches are rebuilt instead of trusted.

@@ -308,7 +308,7 @@ def compare_with_truth(calibration, path: str | Path) -> str:
     str
         Rotation (deg), camera-centre (mm), focal (%) and principal-point (px) errors per camera, worst last.
     """
-    from cellkit.core.calib.accuracy import compare_to_truth, format_truth_table
+    from cellkit.core.calib.evaluation.accuracy import compare_to_truth, format_truth_table
 
     truth = read_synth_truth(path)
     return format_truth_table(compare_to_truth(calibration, list(truth.cameras)))

@@ -359,7 +359,7 @@ class CalibrationReview(Viewer):
 
 
 def _rigidity_text(rigidity: dict | None) -> str:
-    """Board rigidity (`cellkit.core.calib.rigidity`) for the stage line; nothing for older calibrations."""
+    """Board rigidity (`cellkit.core.calib.evaluation.rigidity`) for the stage line; nothing for older calibrations."""
     if not rigidity or rigidity.get("rmse_mm") is None or not np.isfinite(rigidity["rmse_mm"]):
         return ""
     return f" · board rigidity RMSE {rigidity['rmse_mm']:.2f} mm, bias {rigidity['bias_mm']:+.2f} mm"

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from cellkit.core.calib.board import Board, usable_corners
-from cellkit.core.calib import charuco
-from cellkit.core.calib.charuco import charuco_board, detect_charuco, diagnose_charuco, remembered_pass
+from cellkit.core.calib.detection import charuco
+from cellkit.core.calib.detection.charuco import charuco_board, detect_charuco, diagnose_charuco, remembered_pass
 from cellkit.core.errors import BoardError
 
 BOARD = Board.charuco(5, 7, 30.0, marker_ratio=0.7, dictionary="DICT_4X4_50")

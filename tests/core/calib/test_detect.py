@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from cellkit.core.calib.board import Board
-from cellkit.core.calib.detect import detect_corners, diagnose_board
+from cellkit.core.calib.detection.detect import detect_corners, diagnose_board
 from cellkit.core.errors import BoardError
-from cellkit.core.calib.quality import NOMINAL_FOCAL_PER_WIDTH
+from cellkit.core.calib.detection.quality import NOMINAL_FOCAL_PER_WIDTH
 
 STEREO = Path(__file__).resolve().parents[3] / "sample_data" / "opencv_stereo"
 BOARD = Board(7, 4, 25.0)

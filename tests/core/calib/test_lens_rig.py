@@ -4,7 +4,7 @@ and each camera gets its own choices (k3, held intrinsics)."""
 import numpy as np
 import pytest
 
-from cellkit.core.calib.accuracy import compare_to_truth
+from cellkit.core.calib.evaluation.accuracy import compare_to_truth
 from cellkit.core.calib.observations import Observations
 from cellkit.core.calib.pipeline import calibrate_rig
 from cellkit.core.synth.cell import true_observations

@@ -4,15 +4,15 @@ train / test split, on a synthetic rig with known truth."""
 import numpy as np
 import pytest
 
-from cellkit.core.calib.accuracy import compare_to_truth
+from cellkit.core.calib.evaluation.accuracy import compare_to_truth
 from cellkit.core.calib.board import Board
 from cellkit.core.calib.calibration import CameraModel
-from cellkit.core.calib.holdout import score_held_out, split_sets, subset
+from cellkit.core.calib.evaluation.holdout import score_held_out, split_sets, subset
 from cellkit.core.calib.observations import Observations
 from cellkit.core.errors import DisconnectedGraphError
 from cellkit.core.calib.pairs import shared_views
 from cellkit.core.calib.pipeline import calibrate_rig
-from cellkit.core.calib.rigidity import board_rigidity
+from cellkit.core.calib.evaluation.rigidity import board_rigidity
 from cellkit.core.geometry import project_points
 from rigs import SyntheticRig, board_poses_facing, ring_cameras
 

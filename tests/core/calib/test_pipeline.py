@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from cellkit.core.calib.accuracy import compare_to_truth
+from cellkit.core.calib.evaluation.accuracy import compare_to_truth
 from cellkit.core.calib.calibration import CameraModel
 from cellkit.core.errors import BoardError, CalibrationError, DisconnectedGraphError
 from cellkit.core.calib.observations import Observations

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 from cellkit.core.calib.board import Board
-from cellkit.core.calib.detect import CHEAP_PASSES, CLOSEUP_PASSES, detect_corners
+from cellkit.core.calib.detection.detect import CHEAP_PASSES, CLOSEUP_PASSES, detect_corners
 from cellkit.core.calib.intrinsics import calibrate_intrinsics
 from cellkit.core.calib.observations import Observations
 from cellkit.core.calib.pairs import initial_rig

@@ -7,12 +7,12 @@ Passes (names in `Detection.pass_name`), in cascade order; ``benchmarks/detect.p
     longer side of at most 400 and 800 px, then refinement at full resolution: 2-12 ms, finds boards with
     big squares (close-ups, OpenCV's and Pose2Sim's real samples).
 ``roi`` (cheap)
-    Clusters of saddle points on an image pyramid give candidate regions (`cellkit.core.calib.board_search`);
+    Clusters of saddle points on an image pyramid give candidate regions (`cellkit.core.calib.detection.board_search`);
     each is cropped and resampled so squares are ~11 px wide, and the classic detector runs on the crop
     (1-2 ms each). Small distant boards survive this, where a plain 0.5x downscale loses them.
 ``roi_sb`` (thorough)
     ``cv2.findChessboardCornersSB`` on the most board-like crop (a second crop found no more boards), and
-    only when its saddles are even enough (`cellkit.core.calib.board_search.looks_like_board`): texture is not.
+    only when its saddles are even enough (`cellkit.core.calib.detection.board_search.looks_like_board`): texture is not.
 ``sb``, ``classic``, ``sb_exhaustive`` (close-ups, or by name)
     Full-frame SB, full-frame classic (adaptive threshold), SB with ``CALIB_CB_EXHAUSTIVE |
     CALIB_CB_ACCURACY``: 0.2-1 s per image, and on the synthetic cells they found no board the passes
@@ -36,9 +36,9 @@ import cv2
 import numpy as np
 
 from cellkit.core.calib.board import Board
-from cellkit.core.calib.board_search import candidate_boxes, crop_for, looks_like_board, uncrop
+from cellkit.core.calib.detection.board_search import candidate_boxes, crop_for, looks_like_board, uncrop
 from cellkit.core.errors import BoardError
-from cellkit.core.calib.quality import ViewQuality, checker_contrast, corner_spacing, measure_quality, pattern_continues
+from cellkit.core.calib.detection.quality import ViewQuality, checker_contrast, corner_spacing, measure_quality, pattern_continues
 
 __all__ = ["Detection", "ViewQuality", "detect_corners", "diagnose_board", "CHEAP_PASSES", "THOROUGH_PASSES"]
 
@@ -323,7 +323,7 @@ def detect_corners(gray: np.ndarray, board: Board, *, thorough: bool = False,
     passes : tuple of str, optional
         Run exactly these passes in this order instead (names from the module docstring).
     boxes : list, optional
-        Candidate regions from `cellkit.core.calib.board_search.candidate_boxes` when the caller already has
+        Candidate regions from `cellkit.core.calib.detection.board_search.candidate_boxes` when the caller already has
         them (the ROI passes otherwise compute them once per call).
 
     Returns

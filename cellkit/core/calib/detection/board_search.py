@@ -1,6 +1,6 @@
 """Where a board may be: clusters of saddle points (X-junctions) on an image pyramid, and crops around them.
 
-The ROI passes of `cellkit.core.calib.detect` run the classic or SB detector on these crops instead of the
+The ROI passes of `cellkit.core.calib.detection.detect` run the classic or SB detector on these crops instead of the
 whole frame, resampled so squares are about 11 px wide: small distant boards survive (a plain downscale
 loses them) and the detectors see a few thousand pixels instead of a megapixel.
 """

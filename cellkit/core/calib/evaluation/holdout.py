@@ -4,7 +4,7 @@ sets, score on the sets it never saw.
 On a held-out set the board pose is unknown: it is fitted to every camera that saw the set with the
 calibration held fixed (PnP in the camera that sees the most corners, then `cellkit.core.calib.stereo.
 fit_board_poses`), and each camera's reprojection RMS is measured against that pose.  Board rigidity
-(`cellkit.core.calib.rigidity`) needs no board pose at all.
+(`cellkit.core.calib.evaluation.rigidity`) needs no board pose at all.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from cellkit.core.calib.calibration import Calibration, CameraModel
 from cellkit.core.calib.intrinsics import estimate_board_poses
 from cellkit.core.calib.metrics import per_camera_rms, rms
 from cellkit.core.calib.observations import Observations
-from cellkit.core.calib.rigidity import board_rigidity
+from cellkit.core.calib.evaluation.rigidity import board_rigidity
 from cellkit.core.calib.stereo import fit_board_poses
 from cellkit.core.errors import CalibrationError
 

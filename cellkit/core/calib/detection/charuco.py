@@ -35,8 +35,8 @@ import cv2
 import numpy as np
 
 from cellkit.core.calib.board import Board, usable_corners
-from cellkit.core.calib.detect import Detection
-from cellkit.core.calib.quality import ViewQuality, tilt_from_homography
+from cellkit.core.calib.detection.detect import Detection
+from cellkit.core.calib.detection.quality import ViewQuality, tilt_from_homography
 from cellkit.core.errors import BoardError
 
 __all__ = ["CHARUCO_PASSES", "MIN_CORNERS", "detect_charuco", "remembered_pass", "diagnose_charuco", "charuco_board",
