@@ -170,8 +170,8 @@ def test_two_pages_labelling_at_once_lose_nothing_and_get_different_frames(serve
             return any("ben" in who for who in store.holders().values())
 
     assert ben_holds()
-    other.goto("about:blank")  # ben leaves (pagehide): his frames go back at once
-    wait_for(lambda: not ben_holds(), timeout=10, what="ben's frames to go back when his page closed")
+    other.goto("about:blank")  # ben leaves (pagehide): his frames go back when Panel ends his session (seconds; leases last 120 s)
+    wait_for(lambda: not ben_holds(), timeout=30, what="ben's frames to go back when his page closed")
     other.close()
 
 
