@@ -12,19 +12,22 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import least_squares
 
 from cellkit.core.calib.board import Board
-from cellkit.core.sensors.handeye import (board_poses_implied, chain_motions, mean_pose, opencv_hand_eye,
-                                        require_mode, require_motions)
 from cellkit.core.calib.intrinsics import estimate_board_poses
 from cellkit.core.errors import HandEyeError
-from cellkit.core.geometry import distort_normalized, project_points
+from cellkit.core.geometry import project_points
+from cellkit.core.lens import DEFAULT_MODEL, require_coefficients
+from cellkit.core.sensors.handeye import (board_poses_implied, chain_motions, mean_pose, opencv_hand_eye,
+                                          require_mode, require_motions)
+from cellkit.core.sensors.handeye_problem import HandEyeProblem
 
-LOSS_SCALE = 3.0          # whitened px: a corner within ~3 sigma counts fully (soft-L1 beyond)
-# Corner-noise floor: below ~0.2 px, effects the model leaves out (board flatness, the lens model, the
-# detector's bias) dominate; weighting corners tighter made the fit trust them too much (benchmarks/handeye.py).
-MIN_CORNER_SIGMA_PX = 0.2
+# Corner-noise floor, px: only against a zero weight on exact synthetic corners. The corners' own
+# scatter is the right weight (rendered views: 0.02 px per axis); the 0.2 px floor this replaced made the
+# board -> camera poses look 7x noisier than they were and was tuned around a Jacobian error
+# (`cellkit.core.sensors.handeye_problem`).
+MIN_CORNER_SIGMA_PX = 0.005
+POOLED_CORNERS = 10
 
 
 @dataclass(frozen=True)
@@ -44,19 +47,31 @@ class HandEyeResult:
     board_R, board_t : ndarray, shapes (3, 3), (3,)
         Board -> base (eye-in-hand) or board -> flange (eye-to-hand), mm.
     K : ndarray, shape (3, 3)
-    dist : ndarray, shape (5,)
+    dist : ndarray, shape (n_coefficients,)
         The intrinsics used (refined when asked).
+    model : str
+        Their lens model.
     rms_px : float
         Reprojection RMS of all corners at the solution.
     corner_sigma_px : float
-        The corner noise the corners were weighted with.
+        The median over views of the corner noise the corners were weighted with (px per axis).
+    view_sigma_px : ndarray, shape (n_views,)
+        Each view's corner noise (px per axis).
     robot_correction_rms : tuple of (float, float)
         RMS of the fitted corrections to the robot poses (deg, mm).
+    corrections : ndarray, shape (n_views, 6) or (n_views, 12)
+        Per view the robot pose's correction delta (rotation rad about the flange axes, translation mm in
+        the flange frame: true = reported exp(delta)) and, with ``view_sigma``, the view pose's (camera axes).
     start_method : str
         The OpenCV method whose estimate started the fit.
     starts : dict
         Every OpenCV method -> (R, t) or None (failed).
     n_views : int
+    cost : float
+        Half the sum of squared whitened residuals at the solution (about (m - n) / 2 when the model fits).
+    remaining_decrease : float
+        The cost decrease one more Gauss-Newton step predicts there, g^T (J^T J)^-1 g / 2: the check that
+        the solver converged (the cost's own scatter between datasets is sqrt(m / 2)).
     """
 
     mode: str
@@ -68,152 +83,106 @@ class HandEyeResult:
     board_t: np.ndarray
     K: np.ndarray
     dist: np.ndarray
+    model: str
     rms_px: float
     corner_sigma_px: float
+    view_sigma_px: np.ndarray
     robot_correction_rms: tuple[float, float]
+    corrections: np.ndarray
     start_method: str
     starts: dict
     n_views: int
+    cost: float
+    remaining_decrease: float
 
 
-def _rodrigues(v: np.ndarray) -> np.ndarray:
-    """exp([v]x) for (..., 3) rotation vectors, (..., 3, 3); as `rotvec_to_matrix`, with less overhead."""
-    theta = np.sqrt(np.sum(v * v, axis=-1))[..., None, None]
-    K = np.zeros(v.shape[:-1] + (3, 3))
-    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
-    K[..., 1, 0], K[..., 2, 0], K[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
-    small = theta < 1e-8
-    safe = np.where(small, 1.0, theta)
-    a = np.where(small, 1.0, np.sin(safe) / safe)
-    b = np.where(small, 0.5, (1.0 - np.cos(safe)) / (safe * safe))
-    return np.eye(3) + a * K + b * (K @ K)
-
-
-def _pose(R0: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """R0 exp(p[:3]), p[3:] (a right perturbation: rotation about the frame's own axes)."""
-    return R0 @ _rodrigues(p[:3]), p[3:6]
-
-
-class _Problem:
-    """Whitened residuals of the joint fit.
-
-    Parameters: [X (6), B (6), intrinsics (9, when free), then per view delta_i (6) and, when a view
-    pose noise is modelled, eps_i (6)]. Residuals: every seen corner (x, y) / sigma_px, then per view
-    delta_i / robot_sigma (and eps_i / view_sigma).
-    """
-
-    def __init__(self, views, board, K, dist, robot_R, robot_t, mode, X, B, sigma_px, robot_sigma, view_sigma,
-                 free_intrinsics):
-        self.obs = views
-        self.seen = np.isfinite(views).all(axis=-1)
-        self.points = board.object_points()
-        self.K, self.dist = K, dist
-        self.robot_R, self.robot_t, self.mode = robot_R, robot_t, mode
-        self.X_R0, self.B_R0 = X[0], B[0]
-        self.sigma_px = sigma_px
-        self.n = len(views)
-        with_view = view_sigma is not None and np.any(np.asarray(view_sigma) > 0)
-        sig = [robot_sigma] + ([view_sigma] if with_view else [])
-        self.prior_sigma = np.repeat(np.asarray(sig, dtype=np.float64).ravel(), 3)  # (6,) or (12,)
-        self.per_view = len(self.prior_sigma)
-        self.n_global = 12 + (9 if free_intrinsics else 0)
-        self.free_intrinsics = free_intrinsics
-        view_of_corner = np.broadcast_to(np.arange(self.n)[:, None], self.seen.shape)[self.seen]
-        self.row_view = np.concatenate([np.repeat(view_of_corner, 2), np.repeat(np.arange(self.n), self.per_view)])
-
-    def x0(self, X_t, B_t) -> np.ndarray:
-        intr = [self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2], *self.dist] if self.free_intrinsics else []
-        return np.concatenate([np.zeros(3), X_t, np.zeros(3), B_t, intr, np.zeros(self.per_view * self.n)])
-
-    def unpack(self, p):
-        X = _pose(self.X_R0, p[:6])
-        B = _pose(self.B_R0, p[6:12])
-        local = p[self.n_global:].reshape(self.n, self.per_view)
-        if self.free_intrinsics:
-            fx, fy, cx, cy = p[12:16]
-            K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
-            dist = p[16:21]
-        else:
-            K, dist = self.K, self.dist
-        return X, B, local, K, dist
-
-    def robot(self, delta) -> tuple[np.ndarray, np.ndarray]:
-        """True flange -> base poses F~ exp(delta): (n, 3, 3), (n, 3)."""
-        R = self.robot_R @ _rodrigues(delta[:, :3])
-        return R, self.robot_t + np.einsum("nij,nj->ni", self.robot_R, delta[:, 3:])
-
-    def project(self, p) -> np.ndarray:
-        """Corner pixels (n, P, 2) predicted by parameters ``p``."""
-        (XR, Xt), (BR, Bt), local, K, dist = self.unpack(p)
-        G_R, G_t = chain_motions(*self.robot(local[:, :6]), self.mode)
-        R = XR.T @ G_R @ BR                                                 # board -> camera, (n, 3, 3)
-        t = np.einsum("ij,nj->ni", XR.T, np.einsum("nij,j->ni", G_R, Bt) + G_t - Xt)
-        if self.per_view == 12:  # the view's own pose error: rotation exp(eps) about the board origin, shift eps_t
-            R, t = _rodrigues(local[:, 6:9]) @ R, t + local[:, 9:12]
-        cam = np.einsum("nij,pj->npi", R, self.points) + t[:, None, :]
-        z = np.maximum(cam[..., 2:3], 1e-6)
-        xd = distort_normalized(cam[..., :2] / z, dist)
-        return np.stack([K[0, 0] * xd[..., 0] + K[0, 2], K[1, 1] * xd[..., 1] + K[1, 2]], axis=-1)
-
-    def residuals(self, p) -> np.ndarray:
-        """Soft-L1 on each corner's distance (an outlier corner loses weight), quadratic priors (Gaussian)."""
-        local = p[self.n_global:].reshape(self.n, self.per_view)
-        reproj = (self.project(p) - self.obs)[self.seen] / self.sigma_px        # (m, 2)
-        s = np.sum(reproj**2, axis=1, keepdims=True) / LOSS_SCALE**2
-        robust = np.sqrt(2.0 * (np.sqrt(1.0 + s) - 1.0) / np.maximum(s, 1e-12))  # sum of squares = soft-L1 cost
-        robust = np.where(s < 1e-12, 1.0, robust)
-        return np.concatenate([(reproj * robust).ravel(), (local / self.prior_sigma).ravel()])
-
-    def jacobian(self, p) -> np.ndarray:
-        """Forward differences; a per-view parameter moves in every view at once (its rows are that view's)."""
-        r0 = self.residuals(p)
-        m = len(self.row_view)
-        J = np.zeros((m, len(p)))
-        rows = np.arange(m)
-        for k in range(self.n_global + self.per_view):
-            step = np.zeros_like(p)
-            if k < self.n_global:
-                h = 1e-7 * max(1.0, abs(p[k]))
-                step[k] = h
-            else:
-                h = 1e-7
-                step[self.n_global + (k - self.n_global)::self.per_view] = h
-            d = (self.residuals(p + step) - r0) / h
-            if k < self.n_global:
-                J[:, k] = d
-            else:
-                J[rows, self.n_global + self.row_view * self.per_view + (k - self.n_global)] = d
-        return J
-
-
-def _corner_sigma(views, board, K, dist) -> tuple[float, np.ndarray, np.ndarray]:
-    """Corner noise per axis from free per-view PnP (robot-free, so robot noise cannot inflate it), and the poses.
+def _corner_sigma(views, board, K, dist, model) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Corner noise per axis of each view from free per-view PnP (robot-free, so robot noise cannot inflate it).
 
     Robust: from the median squared corner distance (chi-square with 2 degrees of freedom has median
-    2 ln 2), so a corner on the wrong feature does not inflate it; corrected for the 6 pose parameters.
+    2 ln 2), so a corner on the wrong feature does not inflate it; corrected for the 6 pose parameters;
+    shrunk towards the median of all views by `POOLED_CORNERS` corners' worth, so a view of few corners
+    does not get a weight from a handful of them. Returns (sigma (n,), board -> camera R (n, 3, 3), t (n, 3)).
     """
-    cam_R, cam_t, _ = estimate_board_poses(views, board, K, dist)
-    ok = np.isfinite(cam_t).all(axis=1)
-    d2 = []
+    cam_R, cam_t, _ = estimate_board_poses(views, board, K, dist, model)
     obj = board.object_points()
-    for v in np.flatnonzero(ok):
+    var = np.full(len(views), np.nan)
+    count = np.zeros(len(views))
+    for v in np.flatnonzero(np.isfinite(cam_t).all(axis=1)):
         seen = np.isfinite(views[v]).all(axis=1)
-        d = project_points(obj[seen], K, dist, cam_R[v], cam_t[v]) - views[v][seen]
-        d2.append(np.sum(d**2, axis=1) * (2 * seen.sum()) / max(2 * seen.sum() - 6, 1))
-    sigma = float(np.sqrt(np.median(np.concatenate(d2)) / (2 * np.log(2)))) if d2 else MIN_CORNER_SIGMA_PX
-    return max(sigma, MIN_CORNER_SIGMA_PX), cam_R, cam_t
+        d = project_points(obj[seen], K, dist, cam_R[v], cam_t[v], model) - views[v][seen]
+        d2 = np.sum(d**2, axis=1) * (2 * seen.sum()) / max(2 * seen.sum() - 6, 1)
+        var[v], count[v] = np.median(d2) / (2 * np.log(2)), seen.sum()
+    ok = np.isfinite(var)
+    if ok.any():
+        pooled = np.median(var[ok])
+        var[ok] = (count[ok] * var[ok] + POOLED_CORNERS * pooled) / (count[ok] + POOLED_CORNERS)
+    return np.maximum(np.sqrt(np.where(ok, var, 0.0)), MIN_CORNER_SIGMA_PX), cam_R, cam_t
+
+
+@dataclass(frozen=True)
+class _Solution:
+    x: np.ndarray
+    cost: float
+    jac: np.ndarray
+    grad: np.ndarray
+    iterations: int
+    rejected: int
+
+
+def _levenberg_marquardt(problem: HandEyeProblem, x: np.ndarray, max_iterations: int = 50) -> _Solution:
+    """Levenberg-Marquardt on the Jacobi-scaled normal equations (about 100 unknowns: solved densely).
+
+    Stops when an accepted step lowers the cost by less than 1e-10 of it (the cost's own scatter is
+    sqrt(m / 2), ~30), or when no damping gives a lower cost (at the minimum to rounding).
+    """
+    f = problem.residuals(x)
+    cost = 0.5 * float(f @ f)
+    lam, rejected = 1e-4, 0
+    for iteration in range(1, max_iterations + 1):
+        J = problem.jacobian(x)
+        g = J.T @ f
+        D = np.sqrt(np.maximum(np.einsum("ij,ij->j", J, J), 1e-300))
+        Hs = (J.T @ J) / np.outer(D, D)
+        while True:
+            step = -np.linalg.solve(Hs + lam * np.eye(len(x)), g / D) / D
+            f_new = problem.residuals(x + step)
+            cost_new = 0.5 * float(f_new @ f_new)
+            if np.isfinite(cost_new) and cost_new < cost:
+                break
+            rejected += 1
+            lam *= 10.0
+            if lam > 1e8:
+                return _Solution(x, cost, J, g, iteration, rejected)
+        x, f, gain, cost = x + step, f_new, cost - cost_new, cost_new
+        lam = max(lam / 10.0, 1e-9)
+        if gain < 1e-10 * max(cost, 1.0):
+            J = problem.jacobian(x)
+            return _Solution(x, cost, J, J.T @ f, iteration, rejected)
+    return _Solution(x, cost, J, g, max_iterations, rejected)
+
+
+def _solve(problem: HandEyeProblem, x0: np.ndarray) -> _Solution:
+    """Least squares without the robust loss first (nearly linear: 2-3 steps from OpenCV's start, where
+    Huber's linear arm would crawl on corners hundreds of sigma off until the robot corrections take up
+    the robot's noise), then with it from there."""
+    problem.robust = False
+    plain = _levenberg_marquardt(problem, x0)
+    problem.robust = True
+    return _levenberg_marquardt(problem, plain.x)
 
 
 def calibrate_hand_eye(views: np.ndarray, board: Board, K: np.ndarray, dist: np.ndarray, robot_R: np.ndarray,
                        robot_t: np.ndarray, mode: str, *, robot_sigma: tuple[float, float] = (0.001, 1.0),
-                       view_sigma: tuple[float, float] | None = None,
-                       free_intrinsics: bool = False) -> HandEyeResult:
+                       view_sigma: tuple[float, float] | None = None, free_intrinsics: bool = False,
+                       model: str = DEFAULT_MODEL) -> HandEyeResult:
     """Hand-eye transform from board views and the robot poses they were taken at.
 
     Starts from every OpenCV method (`opencv_hand_eye`), keeps those that returned a rotation, and
-    starts from the one whose implied board poses reproject the corners best (a robust cost), so a
+    starts from the one whose implied board poses reproject the corners best (the fit's cost), so a
     failing method (NaN, near-parallel axes) is never chosen. Then minimises reprojection of every
-    corner (soft-L1 on each corner's distance) plus the robot-pose priors (quadratic); the 1-sigma comes from the
+    corner (whitened by its view's noise, Huber beyond 3 sigma) plus the robot-pose priors (Gaussian):
+    the maximum-likelihood estimate under Gaussian corner and robot noise. The 1-sigma comes from the
     normal equations (J^T J)^-1 scaled by the residual variance.
 
     Parameters
@@ -222,7 +191,8 @@ def calibrate_hand_eye(views: np.ndarray, board: Board, K: np.ndarray, dist: np.
         Board corners per capture (board order, NaN = not seen); views with fewer than 6 corners are dropped.
     board : Board
     K : ndarray, shape (3, 3)
-    dist : ndarray, shape (5,)
+    dist : ndarray, shape (n_coefficients,)
+        The coefficients of ``model`` (`cellkit.core.lens`).
     robot_R : ndarray, shape (n, 3, 3)
     robot_t : ndarray, shape (n, 3), mm
         Flange -> base pose reported with each capture.
@@ -234,7 +204,9 @@ def calibrate_hand_eye(views: np.ndarray, board: Board, K: np.ndarray, dist: np.
         camera axes; rotation about the board origin), e.g. a robot still moving at the capture or a bent
         board, or the pose noise of OpenCV's own test; None: none.
     free_intrinsics : bool
-        Refine fx, fy, cx, cy and the 5 distortion coefficients too.
+        Refine fx, fy, cx, cy and the distortion coefficients too.
+    model : {"radtan", "rational", "fisheye"}
+        The camera's lens model.
 
     Returns
     -------
@@ -246,6 +218,8 @@ def calibrate_hand_eye(views: np.ndarray, board: Board, K: np.ndarray, dist: np.
         Fewer than 3 usable views, or no OpenCV method gave a start.
     DegenerateMotionError
         The robot's rotations are all about one axis, or too small.
+    CalibrationError
+        ``dist`` does not fit ``model``.
     """
     require_mode(mode)
     views = np.asarray(views, dtype=np.float64)
@@ -253,10 +227,12 @@ def calibrate_hand_eye(views: np.ndarray, board: Board, K: np.ndarray, dist: np.
     robot_t = np.asarray(robot_t, dtype=np.float64)
     if len(views) != len(robot_R) or len(robot_R) != len(robot_t):
         raise HandEyeError(f"{len(views)} views but {len(robot_R)} robot rotations and {len(robot_t)} translations")
-    K, dist = np.asarray(K, dtype=np.float64), np.asarray(dist, dtype=np.float64)
-    sigma_px, cam_R, cam_t = _corner_sigma(views, board, K, dist)
+    K = np.asarray(K, dtype=np.float64)
+    dist = require_coefficients(dist, model, "hand-eye intrinsics")
+    sigma_px, cam_R, cam_t = _corner_sigma(views, board, K, dist, model)
     keep = np.isfinite(cam_t).all(axis=1)
     views, robot_R, robot_t, cam_R, cam_t = views[keep], robot_R[keep], robot_t[keep], cam_R[keep], cam_t[keep]
+    sigma_px = sigma_px[keep]
     require_motions(robot_R)
     starts = opencv_hand_eye(robot_R, robot_t, cam_R, cam_t, mode)
     G_R, G_t = chain_motions(robot_R, robot_t, mode)
@@ -265,31 +241,40 @@ def calibrate_hand_eye(views: np.ndarray, board: Board, K: np.ndarray, dist: np.
         if est is None:
             continue
         B = mean_pose(*board_poses_implied(*est, G_R, G_t, cam_R, cam_t))
-        problem = _Problem(views, board, K, dist, robot_R, robot_t, mode, est, B, sigma_px, robot_sigma, view_sigma,
-                           free_intrinsics)
-        cost = float(np.sum(problem.residuals(problem.x0(est[1], B[1])) ** 2))
+        problem = HandEyeProblem(views, board.object_points(), K, dist, model, robot_R, robot_t, mode, est, B,
+                                 sigma_px, robot_sigma, view_sigma, free_intrinsics)
+        x0 = problem.x0(est[1], B[1])
+        cost = problem.cost(x0)
         if np.isfinite(cost) and (best is None or cost < best[0]):
-            best = (cost, name, problem, problem.x0(est[1], B[1]))
+            best = (cost, name, problem, x0)
     if best is None:
         raise HandEyeError("every OpenCV hand-eye method failed on these poses; check the robot poses' frames and units")
     _, start_method, problem, x0 = best
-    fit = least_squares(problem.residuals, x0, jac=problem.jacobian, x_scale="jac", method="trf", tr_solver="exact")
+    fit = _solve(problem, x0)
     if free_intrinsics:  # the corner noise was measured under the given intrinsics: measure again under the fitted
         _, _, _, K_fit, dist_fit = problem.unpack(fit.x)
-        problem.sigma_px = sigma_px = _corner_sigma(views, board, K_fit, dist_fit)[0]
-        fit = least_squares(problem.residuals, fit.x, jac=problem.jacobian, x_scale="jac", method="trf",
-                            tr_solver="exact")
+        problem.sigma_px = sigma_px = _corner_sigma(views, board, K_fit, dist_fit, model)[0]
+        fit = _solve(problem, fit.x)
     (XR, Xt), (BR, Bt), local, K_fit, dist_fit = problem.unpack(fit.x)
     delta = local[:, :6]
     std = _parameter_std(fit)
     pix = (problem.project(fit.x) - problem.obs)[problem.seen]
     return HandEyeResult(
         mode=mode, R=XR, t=Xt, rotation_std_deg=np.degrees(std[:3]), translation_std_mm=std[3:6],
-        board_R=BR, board_t=Bt, K=K_fit, dist=np.asarray(dist_fit, dtype=np.float64),
-        rms_px=float(np.sqrt(np.mean(np.sum(pix**2, axis=1)))), corner_sigma_px=sigma_px,
-        robot_correction_rms=(float(np.degrees(np.sqrt(np.mean(delta[:, :3] ** 2)))),
-                              float(np.sqrt(np.mean(delta[:, 3:] ** 2)))),
-        start_method=start_method, starts=starts, n_views=int(len(views)))
+        board_R=BR, board_t=Bt, K=K_fit, dist=np.asarray(dist_fit, dtype=np.float64), model=model,
+        rms_px=float(np.sqrt(np.mean(np.sum(pix**2, axis=1)))), corner_sigma_px=float(np.median(sigma_px)),
+        view_sigma_px=sigma_px, robot_correction_rms=(float(np.degrees(np.sqrt(np.mean(delta[:, :3] ** 2)))),
+                                                      float(np.sqrt(np.mean(delta[:, 3:] ** 2)))),
+        corrections=local.copy(),
+        start_method=start_method, starts=starts, n_views=int(len(views)), cost=float(fit.cost),
+        remaining_decrease=_remaining_decrease(fit))
+
+
+def _remaining_decrease(fit: _Solution) -> float:
+    """g^T (J^T J)^-1 g / 2 at the solution (Jacobi-scaled, so the rotations' and translations' units do not matter)."""
+    D = np.sqrt(np.maximum(np.einsum("ij,ij->j", fit.jac, fit.jac), 1e-300))
+    Js, gs = fit.jac / D, fit.grad / D
+    return 0.5 * float(gs @ np.linalg.pinv(Js.T @ Js) @ gs)
 
 
 def _parameter_std(fit) -> np.ndarray:

@@ -47,6 +47,8 @@ class HandEyeSession:
         True board -> camera poses.
     views : ndarray, shape (n, P, 2), px
         Corners projected through the (noisy) board -> camera poses, plus pixel noise.
+    view_R, view_t : ndarray, shapes (n, 3, 3), (n, 3)
+        Those noisy board -> camera poses (``cam_R``, ``cam_t`` without camera noise).
     """
 
     mode: str
@@ -63,6 +65,8 @@ class HandEyeSession:
     cam_R: np.ndarray
     cam_t: np.ndarray
     views: np.ndarray
+    view_R: np.ndarray | None = None
+    view_t: np.ndarray | None = None
 
 
 def _random_axis(rng: np.random.Generator) -> np.ndarray:
@@ -136,13 +140,15 @@ def synthesize_hand_eye(mode: str = "eye-in-hand", n_poses: int = 10, seed: int 
     meas_R = true_R @ rotvec_to_matrix(noise[:, :3])
     meas_t = true_t + np.einsum("nij,nj->ni", true_R, noise[:, 3:])
     views = np.empty((n_poses, board.n_corners, 2))
+    view_R, view_t = np.empty_like(cam_R), np.empty_like(cam_t)
     obj = board.object_points()
     for i in range(n_poses):
         n = rng.normal(size=6) * np.repeat(camera_noise, 3)
-        R = rotvec_to_matrix(n[:3]) @ cam_R[i]
-        views[i] = project_points(obj, camera.K, camera.dist, R, cam_t[i] + n[3:])
+        view_R[i], view_t[i] = rotvec_to_matrix(n[:3]) @ cam_R[i], cam_t[i] + n[3:]
+        views[i] = project_points(obj, camera.K, camera.dist, view_R[i], view_t[i], camera.model)
     views += rng.normal(size=views.shape) * pixel_noise_px
-    return HandEyeSession(mode, board, camera, X_R, X_t, B_R, B_t, meas_R, meas_t, true_R, true_t, cam_R, cam_t, views)
+    return HandEyeSession(mode, board, camera, X_R, X_t, B_R, B_t, meas_R, meas_t, true_R, true_t, cam_R, cam_t, views,
+                          view_R, view_t)
 
 
 def render_hand_eye_views(session: HandEyeSession, seed: int = 0) -> np.ndarray:
