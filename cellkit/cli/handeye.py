@@ -13,24 +13,59 @@ from cellkit.core.errors import HandEyeError, InputError
 
 
 def _intrinsics(args, session, base, detections, views):
-    """(K, dist, source): an existing calibration, close-ups, cellkit.toml's factory values, or the views."""
+    """(K, dist, model, source): an existing calibration, close-ups, cellkit.toml's factory values, or the views.
+
+    The lens model is the calibration's, else ``[lens]`` of cellkit.toml or ``--lens`` (radtan by default).
+    """
     from cellkit.core.calib.intrinsics import calibrate_intrinsics
+    from cellkit.io.calib.lens_config import lens_models
 
     cam = args.camera
     if base is not None and cam in base.names:
-        model = base.camera(cam)
-        return model.K, model.dist, f"calibration {base_path(args, session)}"
+        camera = base.camera(cam)
+        return camera.K, camera.dist, camera.model, f"calibration {base_path(args, session)}"
+    model = lens_models(session, args.lens)[cam]
     size = detections.image_sizes.get(cam)
     closeups = [d.corners for d in detections.closeups.get(cam, ()) if d is not None and d.found]
     factory = session.factory.get(cam)
     K0, dist0 = factory if factory is not None else (None, None)
     if len(closeups) >= 4:
-        result = calibrate_intrinsics(np.stack(closeups), detections.board, size, K0=K0, dist0=dist0)
-        return result.K, result.dist, f"{len(closeups)} close-ups in intrinsics/{cam}/ (RMS {result.rms_px:.3f} px)"
+        result = calibrate_intrinsics(np.stack(closeups), detections.board, size, K0=K0, dist0=dist0, model=model)
+        return result.K, result.dist, model, f"{len(closeups)} close-ups in intrinsics/{cam}/ (RMS {result.rms_px:.3f} px)"
     if factory is not None:
-        return K0, dist0, f"[factory.{cam}] of cellkit.toml"
-    result = calibrate_intrinsics(views, detections.board, size)
-    return result.K, result.dist, f"the {result.n_used} hand-eye views themselves (no close-ups, no factory values)"
+        return K0, dist0, model, f"[factory.{cam}] of cellkit.toml"
+    result = calibrate_intrinsics(views, detections.board, size, model=model)
+    return result.K, result.dist, model, f"the {result.n_used} hand-eye views themselves (no close-ups, no factory values)"
+
+
+def _base_in_world(args, session, base, board, result):
+    """Eye-in-hand: the robot base in the rig's world from the board the rig's other calibrated cameras see."""
+    from cellkit.core.sensors.robot_world import board_pose_in_world, robot_base_in_world
+
+    if args.mode != "eye-in-hand":
+        return None
+    rig = [c for c in (base.names if base is not None else ()) if c != args.camera and c in session.cameras]
+    if not rig:
+        print("robot base not placed in the rig's world: no other calibrated camera of the session sees the board "
+              "(the URDF's root is then base_link)")
+        return None
+    others = dataclasses.replace(session, cameras=tuple(rig), frames={c: session.frames[c] for c in rig}, closeups={})
+    detections = _detect(args, others, board)
+    views = {c: np.stack([d.corners if d is not None and d.found else np.full((board.n_corners, 2), np.nan)
+                          for d in detections.detections[c]]) for c in rig}
+    try:
+        R_w, t_w, n = board_pose_in_world(views, base, board)
+    except HandEyeError as error:
+        print(f"warning: robot base not placed in the rig's world: {error}", file=sys.stderr)
+        return None
+    print(f"robot base placed in the rig's world through the board seen in {n} views of {', '.join(rig)}")
+    return robot_base_in_world((R_w, t_w), (result.board_R, result.board_t))
+
+
+def _detect(args, session, board):
+    from cellkit.cli.calibrate import _detect as detect
+
+    return detect(args, session, board)
 
 
 def base_path(args, session) -> Path:
@@ -39,7 +74,7 @@ def base_path(args, session) -> Path:
 
 
 def run_handeye(args) -> int:
-    from cellkit.cli.calibrate import _board, _detect, _print_warnings, _writing
+    from cellkit.cli.calibrate import _board, _print_warnings, _writing
     from cellkit.core.calib.calibration import Calibration, CameraModel, HandEye
     from cellkit.core.sensors.handeye_fit import calibrate_hand_eye
     from cellkit.core.calib.report import format_report
@@ -68,17 +103,20 @@ def run_handeye(args) -> int:
     if use.sum() < 3:
         raise HandEyeError(f"{args.camera}: only {int(use.sum())} captures have both a robot pose in "
                            f"{poses.path} ({int((index >= 0).sum())} matched) and the whole board; 3 are needed")
-    K, dist, where = _intrinsics(args, session, base, detections, views[use])
-    print(f"{args.camera}: {int(use.sum())} views with a robot pose; intrinsics from {where}")
+    K, dist, model, where = _intrinsics(args, session, base, detections, views[use])
+    print(f"{args.camera}: {int(use.sum())} views with a robot pose; intrinsics ({model} lens) from {where}")
     result = calibrate_hand_eye(views[use], board, K, dist, poses.R[index[use]], poses.t[index[use]], args.mode,
-                                robot_sigma=tuple(args.robot_noise), free_intrinsics=args.free_intrinsics)
+                                robot_sigma=tuple(args.robot_noise), free_intrinsics=args.free_intrinsics,
+                                model=model)
     failed = [name for name, est in result.starts.items() if est is None]
     print(f"started from OpenCV's {result.start_method}" + (f" ({', '.join(failed)} failed)" if failed else ""))
     hand_eye = HandEye(args.camera, args.mode, result.R, result.t, tuple(result.rotation_std_deg),
-                       tuple(result.translation_std_mm), result.rms_px, result.n_views)
+                       tuple(result.translation_std_mm), result.rms_px, result.n_views,
+                       _base_in_world(args, session, base, board, result))
     if base is None:
         size = detections.image_sizes[args.camera]
-        camera = CameraModel(args.camera, tuple(size), result.K, result.dist, rms_px=result.rms_px, n_views=result.n_views)
+        camera = CameraModel(args.camera, tuple(size), result.K, result.dist, rms_px=result.rms_px, n_views=result.n_views,
+                             model=result.model)
         base = Calibration(board, args.camera, (camera,), (), {"rms_px": result.rms_px, "method": "handeye",
                                                                 "per_camera_rms_px": {args.camera: result.rms_px}})
     elif args.free_intrinsics:
@@ -117,5 +155,8 @@ def register(subparsers) -> None:
     p.add_argument("--robot-noise", nargs=2, type=_robot_noise, default=(0.001, 1.0), metavar=("RAD", "MM"),
                    help="the robot's pose noise per axis (default 0.001 rad, 1 mm)")
     p.add_argument("--free-intrinsics", action="store_true", help="refine the camera's intrinsics in the fit too")
+    p.add_argument("--lens", action="append", metavar="MODEL|CAM=MODEL",
+                   help="lens model when the intrinsics do not come from a calibration: radtan (default), rational "
+                        "or fisheye ([lens] cam = \"fisheye\" in cellkit.toml)")
     add_executor_options(p)
     p.set_defaults(func=run_handeye)

@@ -30,7 +30,7 @@ def test_handeye_writes_the_transform_near_truth_and_report_shows_it(cli, sessio
     rc, stdout, err = cli("handeye", session, "--robot-poses", session / "robot_poses.csv", "--camera", "cam1",
                           "--mode", "eye-to-hand", "--jobs", "1")
     assert rc == 0, err
-    assert "intrinsics from [factory.cam1] of cellkit.toml" in stdout and f"wrote {out}" in stdout
+    assert "intrinsics (radtan lens) from [factory.cam1] of cellkit.toml" in stdout and f"wrote {out}" in stdout
     truth = json.loads((session / "truth.json").read_text())
     hand_eye = read_calibration(out).hand_eye
     assert (hand_eye.camera, hand_eye.mode, hand_eye.n_views) == ("cam1", "eye-to-hand", 6)

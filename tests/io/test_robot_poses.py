@@ -73,3 +73,10 @@ def test_hand_eye_round_trips_through_the_calibration_file(tmp_path):
     (tmp_path / "bad.json").write_text(text)
     with pytest.raises(InputError, match="hand_eye.mode must be one of"):
         read_calibration(tmp_path / "bad.json")
+    base = (rotvec_to_matrix(np.array([0.0, 0.1, 1.0])), np.array([900.0, 5.0, -2.0]))
+    path = write_calibration(replace(rig_calibration(), hand_eye=replace(hand_eye, mode="eye-in-hand", base_in_world=base)),
+                             tmp_path / "in_hand.json")
+    back = read_calibration(path).hand_eye.base_in_world
+    np.testing.assert_allclose(back[0], base[0], atol=1e-15)
+    np.testing.assert_allclose(back[1], base[1])
+    assert read_calibration(tmp_path / "c.json").hand_eye.base_in_world is None

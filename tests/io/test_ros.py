@@ -69,3 +69,23 @@ def test_eye_in_hand_urdf_hangs_the_camera_on_the_flange(tmp_path):
     np.testing.assert_allclose(t, X_t / 1000.0, atol=1e-9)
     listed = yaml.safe_load((tmp_path / "static_transforms.yaml").read_text())["transforms"]
     assert {"parent": "flange", "child": "right_link"}.items() <= next(tf for tf in listed if tf["child"] == "right_link").items()
+
+
+def test_eye_in_hand_with_the_base_in_world_is_one_tree_rooted_at_world(tmp_path):
+    base_R, base_t = rotvec_to_matrix(np.array([0.1, -0.2, 2.5])), np.array([1500.0, -300.0, 20.0])
+    calibration = replace(rig_calibration(), hand_eye=HandEye("right", "eye-in-hand", X_R, X_t,
+                                                                 base_in_world=(base_R, base_t)))
+    export_calibration(calibration, "ros", tmp_path)
+    robot = urdf.URDF.from_xml_string((tmp_path / "cell.urdf").read_bytes())
+    assert robot.get_root() == "world"
+    R, t = _chain(robot, "world", "base_link")                            # x_world = R x_base + t
+    np.testing.assert_allclose(R, base_R, atol=1e-9)
+    np.testing.assert_allclose(t, base_t / 1000.0, atol=1e-9)
+    R, t = _chain(robot, "flange", "right_optical_frame")
+    np.testing.assert_allclose(R, X_R, atol=1e-9)
+    np.testing.assert_allclose(t, X_t / 1000.0, atol=1e-9)
+    for cam in ("left", "top"):                                           # the fixed cameras stay in the same tree
+        R, t = _chain(robot, "world", f"{cam}_optical_frame")
+        np.testing.assert_allclose(R, calibration.camera(cam).R.T, atol=1e-9)
+    listed = yaml.safe_load((tmp_path / "static_transforms.yaml").read_text())["transforms"]
+    assert listed[0]["parent"] == "world" and listed[0]["child"] == "base_link"

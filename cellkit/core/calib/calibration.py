@@ -157,6 +157,11 @@ class HandEye:
         Reprojection RMS of the fit.
     n_views : int
         Captures with a robot pose and a board view.
+    base_in_world : (R (3, 3), t (3,)) or None
+        The robot base in the calibration's world frame, x_world = R x_base + t (mm), where something
+        links them: eye-to-hand, the camera's own world pose (`cellkit.core.sensors.handeye.robot_frame_in_world`
+        derives it, it is not stored); eye-in-hand, the fixed board seen by the rig's cameras too
+        (`cellkit.core.sensors.robot_world.robot_base_in_world`). None: not linked.
     """
 
     camera: str
@@ -167,6 +172,7 @@ class HandEye:
     translation_std_mm: tuple[float, ...] = (float("nan"),) * 3
     rms_px: float = float("nan")
     n_views: int = 0
+    base_in_world: tuple[np.ndarray, np.ndarray] | None = None
 
 
 @dataclass(frozen=True)

@@ -249,8 +249,10 @@ def pose_errors(R: np.ndarray, t: np.ndarray, R_true: np.ndarray, t_true: np.nda
 def robot_frame_in_world(calibration) -> tuple[str, np.ndarray, np.ndarray] | None:
     """The robot frame a calibration's hand-eye result places in its world frame.
 
-    Eye-to-hand: the robot base (fixed). Eye-in-hand: the flange where it was when the camera stood at its
-    calibrated world pose (for a single-camera hand-eye calibration, the camera frame itself is the world).
+    Eye-to-hand: the robot base (fixed), from the camera's world pose. Eye-in-hand: the robot base when
+    the result holds ``base_in_world`` (the board seen by the rig, `cellkit.core.sensors.robot_world`),
+    else the flange where it was when the camera stood at its calibrated world pose (for a single-camera
+    hand-eye calibration, the camera frame itself is the world).
 
     Parameters
     ----------
@@ -264,6 +266,8 @@ def robot_frame_in_world(calibration) -> tuple[str, np.ndarray, np.ndarray] | No
     h = calibration.hand_eye
     if h is None:
         return None
+    if h.mode == "eye-in-hand" and h.base_in_world is not None:
+        return "base", np.asarray(h.base_in_world[0]), np.asarray(h.base_in_world[1])
     cam = calibration.camera(h.camera)
     R_frame_cam, t_frame_cam = h.R.T, -h.R.T @ h.t          # frame -> camera
     R = cam.R.T @ R_frame_cam                                # camera -> world after frame -> camera

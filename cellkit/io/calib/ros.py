@@ -12,8 +12,10 @@ Frames (REP-105 names, REP-103 axes), metres and unit quaternions (x, y, z, w):
   ``base_link`` and ``flange`` moves: the URDF joins them with a ``floating`` joint that the robot's
   own description replaces, and tf2 gets it from the robot driver.
 
-In an eye-in-hand cell the rig's ``world`` and the robot base are not linked by the calibration, so the
-URDF's root is ``base_link`` and holds only the hand camera; the static list still holds every camera.
+In an eye-in-hand cell, the hand-eye result's ``base_in_world`` (the fixed board seen by the rig's
+cameras as well, `cellkit.core.sensors.robot_world`) places ``base_link`` in ``world`` and the URDF is one
+tree rooted at ``world``. Without it nothing links the rig's ``world`` to the robot: the URDF's root is
+then ``base_link`` and holds only the hand camera; the static list still holds every camera.
 """
 
 from __future__ import annotations
@@ -79,9 +81,9 @@ def static_transforms(calibration: Calibration) -> list[StaticTransform]:
             parent = WORLD
         out.append(StaticTransform(parent, body, R_opt @ BODY_FROM_OPTICAL.T, t_opt / 1000.0))
         out.append(StaticTransform(body, optical, BODY_FROM_OPTICAL, np.zeros(3)))
-    if h is not None and h.mode == "eye-to-hand":
-        _, R_base, t_base = robot_frame_in_world(calibration)
-        out.insert(0, StaticTransform(WORLD, BASE, R_base, t_base / 1000.0))
+    robot = robot_frame_in_world(calibration)
+    if robot is not None and robot[0] == "base":
+        out.insert(0, StaticTransform(WORLD, BASE, robot[1], robot[2] / 1000.0))
     return out
 
 
@@ -126,12 +128,13 @@ def _node_name(tf: StaticTransform) -> str:
 
 
 def _urdf(calibration: Calibration, transforms: list[StaticTransform]) -> str:
-    """One connected tree: root ``world`` (or ``base_link`` for eye-in-hand), fixed joints, the arm floating."""
+    """One connected tree: root ``world`` (``base_link`` for eye-in-hand without ``base_in_world``), fixed
+    joints, the arm floating."""
     h = calibration.hand_eye
     joints = list(transforms)
     if h is not None:
         joints.append(StaticTransform(BASE, FLANGE, np.eye(3), np.zeros(3)))  # the arm: floating below
-    if h is not None and h.mode == "eye-in-hand":
+    if h is not None and h.mode == "eye-in-hand" and h.base_in_world is None:
         keep = {FLANGE, BASE, *frame_names(h.camera)}
         joints = [j for j in joints if j.parent in keep and j.child in keep]
     links = list(dict.fromkeys([j.parent for j in joints] + [j.child for j in joints]))

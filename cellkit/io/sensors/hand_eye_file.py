@@ -3,10 +3,12 @@
 Layout::
 
     hand_eye: {camera, mode: "eye-in-hand" | "eye-to-hand", R 3x3, t [3] (mm),
-               std: {rotation_deg [3], translation_mm [3]}, rms_px, n_views}
+               std: {rotation_deg [3], translation_mm [3]}, rms_px, n_views,
+               base_in_world: {R 3x3, t [3] (mm)}}          (optional)
 
 eye-in-hand: x_flange = R x_cam + t (camera on the flange); eye-to-hand: x_base = R x_cam + t (camera
 fixed, board on the flange). ``std`` holds 1-sigma values (degrees about the camera axes, mm); null = unknown.
+``base_in_world`` (eye-in-hand, when the rig's cameras saw the board too): x_world = R x_base + t.
 """
 
 from __future__ import annotations
@@ -29,7 +31,9 @@ def hand_eye_to_dict(hand_eye: HandEye) -> dict:
                 "translation_mm": [float(v) for v in hand_eye.translation_std_mm]},
         "rms_px": float(hand_eye.rms_px),
         "n_views": int(hand_eye.n_views),
-    }
+    } | ({} if hand_eye.base_in_world is None else {"base_in_world": {
+        "R": np.asarray(hand_eye.base_in_world[0], dtype=float).tolist(),
+        "t": np.asarray(hand_eye.base_in_world[1], dtype=float).ravel().tolist()}})
 
 
 def hand_eye_from_dict(value: object, source: str, names: list[str]) -> HandEye:
@@ -61,6 +65,12 @@ def hand_eye_from_dict(value: object, source: str, names: list[str]) -> HandEye:
     n_views = value.get("n_views", 0)
     if not (isinstance(n_views, int) and not isinstance(n_views, bool) and n_views >= 0):
         raise InputError(f"{source}: hand_eye.n_views must be a whole number >= 0, got {n_views!r}")
+    base = value.get("base_in_world")
+    if base is not None:
+        if not (isinstance(base, dict) and "R" in base and "t" in base):
+            raise InputError(f"{source}: hand_eye.base_in_world must be an object {{R, t}} or absent")
+        base = (rotation_matrix(base["R"], "hand_eye.base_in_world.R", source),
+                finite_array(base["t"], (3,), "hand_eye.base_in_world.t", source))
     return HandEye(value["camera"], value["mode"], rotation_matrix(value["R"], "hand_eye.R", source),
                    finite_array(value["t"], (3,), "hand_eye.t", source), vector("rotation_deg"),
-                   vector("translation_mm"), float("nan") if rms is None else float(rms), n_views)
+                   vector("translation_mm"), float("nan") if rms is None else float(rms), n_views, base)

@@ -1,0 +1,62 @@
+"""Eye-in-hand: the robot base placed in the rig's world through the fixed board that a rig camera sees too."""
+
+import numpy as np
+import pytest
+
+from cellkit.core.calib.calibration import Calibration, CameraModel
+from cellkit.core.errors import HandEyeError
+from cellkit.core.geometry import project_points, rotvec_to_matrix
+from cellkit.core.sensors.handeye import pose_errors
+from cellkit.core.sensors.handeye_fit import calibrate_hand_eye
+from cellkit.core.sensors.robot_world import board_pose_in_world, robot_base_in_world
+from cellkit.core.synth.handeye import synthesize_hand_eye
+
+# the robot base in the rig's world: x_world = R x_base + t (mm)
+BASE_R = rotvec_to_matrix(np.array([0.1, -0.2, 2.5]))
+BASE_T = np.array([1500.0, -300.0, 20.0])
+
+
+def _rig_views(s, camera, n, noise_px, rng):
+    """A rig camera 900 mm in front of the board, its views of it, and the world <- camera pose."""
+    center = s.board.object_points().mean(axis=0)
+    R_bc = rotvec_to_matrix(np.array([0.2, -0.3, 0.1]))                  # board -> camera
+    t_bc = np.array([20.0, -10.0, 900.0]) - R_bc @ center
+    R_bw, t_bw = BASE_R @ s.board_R, BASE_R @ s.board_t + BASE_T         # board -> world (truth)
+    R_cw = R_bw @ R_bc.T                                                  # camera -> world
+    rig = CameraModel("rig", camera.image_size, camera.K, camera.dist, R_cw.T, -R_cw.T @ (t_bw - R_cw @ t_bc))
+    view = project_points(s.board.object_points(), camera.K, camera.dist, R_bc, t_bc)
+    return rig, view[None] + rng.normal(size=(n, *view.shape)) * noise_px
+
+
+@pytest.fixture(scope="module")
+def hand_eye():
+    s = synthesize_hand_eye("eye-in-hand", 6, seed=5, pixel_noise_px=0.05)
+    fit = calibrate_hand_eye(s.views, s.board, s.camera.K, s.camera.dist, s.robot_R, s.robot_t, s.mode)
+    return s, fit
+
+
+def test_robot_base_in_world_from_the_board_the_rig_sees(hand_eye):
+    s, fit = hand_eye
+    rig, views = _rig_views(s, s.camera, 3, 0.1, np.random.default_rng(0))
+    calibration = Calibration(s.board, "rig", (rig,))
+    R_w, t_w, n = board_pose_in_world({"rig": views}, calibration, s.board)
+    assert n == 3
+    R, t = robot_base_in_world((R_w, t_w), (fit.board_R, fit.board_t))
+    rot, trans = pose_errors(R, t, BASE_R, BASE_T)
+    # the fitted board pose carries the hand-eye fit's error (6 poses, robot noise 1 mm): a few mm far out
+    truth_rot, truth_trans = pose_errors(fit.board_R, fit.board_t, s.board_R, s.board_t)
+    assert rot < truth_rot + 0.02 and trans < truth_trans + 1.0 and trans < 5.0
+    exact = robot_base_in_world((R_w, t_w), (s.board_R, s.board_t))  # with the true board pose: the rig's PnP only
+    assert pose_errors(*exact, BASE_R, BASE_T) < (0.02, 1.0)
+
+
+def test_a_moved_board_or_no_view_is_refused(hand_eye):
+    s, _ = hand_eye
+    rig, views = _rig_views(s, s.camera, 2, 0.0, np.random.default_rng(1))
+    calibration = Calibration(s.board, "rig", (rig,))
+    moved = views.copy()
+    moved[1] += 40.0                                                     # the board shifted ~50 mm in one view
+    with pytest.raises(HandEyeError, match="differs by .* mm RMS between the views of rig"):
+        board_pose_in_world({"rig": moved}, calibration, s.board)
+    with pytest.raises(HandEyeError, match="no view of rig shows the whole board"):
+        board_pose_in_world({"rig": np.full_like(views, np.nan)}, calibration, s.board)
