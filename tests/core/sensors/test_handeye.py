@@ -102,3 +102,20 @@ def test_free_intrinsics_are_refined_and_a_wild_corner_does_not_pull_the_fit():
     assert 0.15 < r.corner_sigma_px < 0.3          # robust to the wild corner, measured under the fitted K
     rot, trans = pose_errors(r.R, r.t, s.X_R, s.X_t)
     assert rot < 0.5 and trans < 5.0
+
+
+@pytest.mark.parametrize("model, dist", [("fisheye", [0.08, -0.03, 0.01, -0.002]),
+                                         ("rational", [0.4, 0.1, 1e-3, -5e-4, 0.01, 0.5, 0.2, 0.02])])
+def test_fisheye_and_rational_cameras_project_through_their_own_lens_model(model, dist):
+    from cellkit.core.calib.calibration import CameraModel
+    from cellkit.core.synth.cell import default_rig
+
+    base = default_rig(2, 0)[0]
+    camera = CameraModel("lens", base.image_size, base.K, np.array(dist), model=model)
+    s = synthesize_hand_eye("eye-in-hand", 5, seed=3, robot_noise=(0.0, 0.0), camera=camera)
+    r = _fit(s, model=model)
+    assert pose_errors(r.R, r.t, s.X_R, s.X_t) < (1e-5, 1e-4) and r.rms_px < 1e-4 and r.model == model
+    # read as a pinhole (radtan, no distortion), the same corners miss by 0.27 px (rational) or more: the lens model is used
+    assert calibrate_hand_eye(s.views, s.board, s.camera.K, np.zeros(5), s.robot_R, s.robot_t, s.mode).rms_px > 0.1
+    with pytest.raises(CalibrationError, match="hand-eye intrinsics: the radtan lens model has 5 coefficients"):
+        calibrate_hand_eye(s.views, s.board, s.camera.K, s.camera.dist, s.robot_R, s.robot_t, s.mode)
