@@ -53,3 +53,35 @@ def test_bad_robot_pose_files_are_clear_errors(cli, session, tmp_path):
     assert rc == 2 and f"{bad}, line 2: quaternion has norm 0.707107" in err
     rc, _, err = cli("handeye", session, "--robot-poses", bad, "--camera", "cam9", "--mode", "eye-in-hand")
     assert rc == 2 and "--camera cam9: no such camera" in err
+
+
+def test_eye_in_hand_places_the_robot_base_in_the_rig_world_through_the_board_the_rig_sees(cli, tmp_path):
+    from cellkit.core.calib.calibration import Calibration
+    from cellkit.core.geometry import rotvec_to_matrix
+    from cellkit.io.calibration_file import write_calibration
+    from urdf_parser_py import urdf
+
+    cam = default_rig(2, 0)[0]
+    K = cam.K.copy()
+    K[:2] /= 2
+    hand = CameraModel("cam1", (640, 360), K, cam.dist)
+    s = synthesize_hand_eye("eye-in-hand", 6, seed=2, camera=hand)
+    base_R, base_t = rotvec_to_matrix(np.array([0.0, 0.1, 2.0])), np.array([1200.0, 400.0, -50.0])
+    center = s.board.object_points().mean(axis=0)
+    R_bc = rotvec_to_matrix(np.array([0.25, -0.2, 0.0]))                 # board -> rig camera, 850 mm ahead
+    t_bc = np.array([0.0, 0.0, 850.0]) - R_bc @ center
+    R_bw, t_bw = base_R @ s.board_R, base_R @ s.board_t + base_t          # board -> world
+    R_wc = R_bc @ R_bw.T                                                  # world -> rig camera
+    rig = CameraModel("rig", (640, 360), K, cam.dist, R_wc, t_bc - R_wc @ t_bw)
+    root = write_hand_eye_session(tmp_path / "s", s, rig=rig, base_in_world=(base_R, base_t))
+    calib = write_calibration(Calibration(s.board, "rig", (rig, hand)), tmp_path / "rig.json")
+    rc, stdout, err = cli("handeye", root, "--robot-poses", root / "robot_poses.csv", "--camera", "cam1",
+                          "--mode", "eye-in-hand", "--calibration", calib, "--out", tmp_path / "out.json", "--jobs", "1")
+    assert rc == 0, err
+    assert "robot base placed in the rig's world through the board seen in 2 views of rig" in stdout
+    base = read_calibration(tmp_path / "out.json").hand_eye.base_in_world
+    rot, trans = pose_errors(*base, base_R, base_t)
+    assert rot < 0.3 and trans < 5.0    # 0.10 deg, 1.6 mm: the board pose of 6 poses with 1 mm robot noise
+    rc, _, err = cli("export", tmp_path / "out.json", "--format", "ros", "--out", tmp_path / "ros")
+    assert rc == 0, err
+    assert urdf.URDF.from_xml_string((tmp_path / "ros" / "cell.urdf").read_bytes()).get_root() == "world"
