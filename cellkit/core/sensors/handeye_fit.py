@@ -5,6 +5,12 @@ by the corner noise, estimated from per-view PnP residuals) and the robot's repo
 on the true ones, F_i = F~_i exp(delta_i) with delta_i (rotation about the flange axes, translation)
 weighted by the robot's noise. Treating the robot poses as exact turns 1 mm of robot noise into 1-2 px
 of reprojection error that the fit wrongly blames on X; modelling it removes that bias.
+
+Under Gaussian corner and robot noise this is the maximum-likelihood estimate, checked on synthetic truth
+by `benchmarks/handeye_ml.py`: the cost at the truth exceeds the cost at the estimate by p / 2 on
+average (p unknowns, as chi-square theory says) and the 1-sigma matches the errors. It is not the lowest
+error on every dataset: the best of OpenCV's methods there, picked with the truth, beats it on about
+half of them by chance (the README has the figures).
 """
 
 from __future__ import annotations
