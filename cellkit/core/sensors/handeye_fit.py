@@ -108,7 +108,8 @@ def _corner_sigma(views, board, K, dist, model) -> tuple[np.ndarray, np.ndarray,
     Robust: from the median squared corner distance (chi-square with 2 degrees of freedom has median
     2 ln 2), so a corner on the wrong feature does not inflate it; corrected for the 6 pose parameters;
     shrunk towards the median of all views by `POOLED_CORNERS` corners' worth, so a view of few corners
-    does not get a weight from a handful of them. Returns (sigma (n,), board -> camera R (n, 3, 3), t (n, 3)).
+    does not get a weight from a handful of them, and a view without a pose gets that median. Returns
+    (sigma (n,), board -> camera R (n, 3, 3), t (n, 3)).
     """
     cam_R, cam_t, _ = estimate_board_poses(views, board, K, dist, model)
     obj = board.object_points()
@@ -120,10 +121,9 @@ def _corner_sigma(views, board, K, dist, model) -> tuple[np.ndarray, np.ndarray,
         d2 = np.sum(d**2, axis=1) * (2 * seen.sum()) / max(2 * seen.sum() - 6, 1)
         var[v], count[v] = np.median(d2) / (2 * np.log(2)), seen.sum()
     ok = np.isfinite(var)
-    if ok.any():
-        pooled = np.median(var[ok])
-        var[ok] = (count[ok] * var[ok] + POOLED_CORNERS * pooled) / (count[ok] + POOLED_CORNERS)
-    return np.maximum(np.sqrt(np.where(ok, var, 0.0)), MIN_CORNER_SIGMA_PX), cam_R, cam_t
+    pooled = np.median(var[ok]) if ok.any() else 0.0
+    var = np.where(ok, (count * np.where(ok, var, 0.0) + POOLED_CORNERS * pooled) / (count + POOLED_CORNERS), pooled)
+    return np.maximum(np.sqrt(var), MIN_CORNER_SIGMA_PX), cam_R, cam_t
 
 
 @dataclass(frozen=True)
