@@ -103,6 +103,9 @@ def run_handeye(args) -> int:
     if use.sum() < 3:
         raise HandEyeError(f"{args.camera}: only {int(use.sum())} captures have both a robot pose in "
                            f"{poses.path} ({int((index >= 0).sum())} matched) and the whole board; 3 are needed")
+    if base is not None and args.camera not in base.names and (
+            args.mode == "eye-to-hand" or not set(base.names) & set(session.cameras)):
+        _refuse_unplaced(args, source)
     K, dist, model, where = _intrinsics(args, session, base, detections, views[use])
     print(f"{args.camera}: {int(use.sum())} views with a robot pose; intrinsics ({model} lens) from {where}")
     result = calibrate_hand_eye(views[use], board, K, dist, poses.R[index[use]], poses.t[index[use]], args.mode,
@@ -119,6 +122,10 @@ def run_handeye(args) -> int:
                              model=result.model)
         base = Calibration(board, args.camera, (camera,), (), {"rms_px": result.rms_px, "method": "handeye",
                                                                 "per_camera_rms_px": {args.camera: result.rms_px}})
+    elif args.camera not in base.names:
+        first = index[use][0]
+        base = _with_hand_camera(args, source, base, hand_eye, result, detections.image_sizes[args.camera],
+                                 (poses.R[first], poses.t[first]))
     elif args.free_intrinsics:
         cams = tuple(dataclasses.replace(c, K=result.K, dist=result.dist) if c.name == args.camera else c
                      for c in base.cameras)
@@ -130,6 +137,29 @@ def run_handeye(args) -> int:
     print(format_report(calibration))
     print(f"\nwrote {out}", file=sys.stdout)
     return 0
+
+
+def _refuse_unplaced(args, source):
+    raise HandEyeError(f"{source} has no camera {args.camera}, and nothing places it in that calibration's world "
+                       "(eye-to-hand: calibrate the camera with the rig; eye-in-hand: no other camera of it sees the "
+                       "board); calibrate it with the rig, or leave out --calibration for a calibration of its own")
+
+
+def _with_hand_camera(args, source, base, hand_eye, result, size, first_pose):
+    """``base`` with the eye-in-hand camera added where it stood at the first capture, when the robot base is
+    placed in its world; else a `HandEyeError` (the hand-eye entry must name a camera of the calibration)."""
+    from cellkit.core.calib.calibration import CameraModel
+
+    if hand_eye.mode != "eye-in-hand" or hand_eye.base_in_world is None:
+        _refuse_unplaced(args, source)
+    R_bw, t_bw = hand_eye.base_in_world
+    F_R, F_t = first_pose                                                 # flange -> base at the first capture
+    R_cw = R_bw @ F_R @ hand_eye.R                                        # camera -> world
+    t_cw = R_bw @ (F_R @ hand_eye.t + F_t) + t_bw
+    camera = CameraModel(args.camera, tuple(size), result.K, result.dist, R_cw.T, -R_cw.T @ t_cw,
+                         rms_px=result.rms_px, n_views=result.n_views, model=result.model)
+    print(f"{args.camera} added to {source.name} where it stood at the first capture (it moves with the flange)")
+    return dataclasses.replace(base, cameras=(*base.cameras, camera))
 
 
 def _robot_noise(text: str) -> float:

@@ -74,14 +74,30 @@ def test_eye_in_hand_places_the_robot_base_in_the_rig_world_through_the_board_th
     R_wc = R_bc @ R_bw.T                                                  # world -> rig camera
     rig = CameraModel("rig", (640, 360), K, cam.dist, R_wc, t_bc - R_wc @ t_bw)
     root = write_hand_eye_session(tmp_path / "s", s, rig=rig, base_in_world=(base_R, base_t))
-    calib = write_calibration(Calibration(s.board, "rig", (rig, hand)), tmp_path / "rig.json")
+    calib = write_calibration(Calibration(s.board, "rig", (rig,)), tmp_path / "rig.json")  # the rig without cam1
     rc, stdout, err = cli("handeye", root, "--robot-poses", root / "robot_poses.csv", "--camera", "cam1",
                           "--mode", "eye-in-hand", "--calibration", calib, "--out", tmp_path / "out.json", "--jobs", "1")
     assert rc == 0, err
     assert "robot base placed in the rig's world through the board seen in 2 views of rig" in stdout
-    base = read_calibration(tmp_path / "out.json").hand_eye.base_in_world
-    rot, trans = pose_errors(*base, base_R, base_t)
+    result = read_calibration(tmp_path / "out.json")
+    rot, trans = pose_errors(*result.hand_eye.base_in_world, base_R, base_t)
     assert rot < 0.3 and trans < 5.0    # 0.10 deg, 1.6 mm: the board pose of 6 poses with 1 mm robot noise
+    # cam1 joins the rig where it stood at the first capture: board -> cam1 there is the truth's first view
+    added = result.camera("cam1")
+    R_b1, t_b1 = added.R @ R_bw, added.R @ t_bw + added.t
+    assert pose_errors(R_b1, t_b1, s.cam_R[0], s.cam_t[0]) < (0.5, 10.0)
     rc, _, err = cli("export", tmp_path / "out.json", "--format", "ros", "--out", tmp_path / "ros")
     assert rc == 0, err
     assert urdf.URDF.from_xml_string((tmp_path / "ros" / "cell.urdf").read_bytes()).get_root() == "world"
+
+
+def test_a_rig_calibration_without_the_eye_to_hand_camera_is_refused(cli, session, tmp_path):
+    from cellkit.core.calib.calibration import Calibration
+    from cellkit.io.calibration_file import write_calibration
+
+    K = np.diag([320.0, 320.0, 1.0]) + np.array([[0, 0, 320.0], [0, 0, 180.0], [0, 0, 0]])
+    rig = write_calibration(Calibration(None, "rig", (CameraModel("rig", (640, 360), K, np.zeros(5)),)),
+                            tmp_path / "rig.json")
+    rc, _, err = cli("handeye", session, "--robot-poses", session / "robot_poses.csv", "--camera", "cam1",
+                     "--mode", "eye-to-hand", "--calibration", rig, "--out", tmp_path / "out.json", "--jobs", "1")
+    assert rc == 2 and "rig.json has no camera cam1, and nothing places it" in err, err
