@@ -119,3 +119,24 @@ def test_fisheye_and_rational_cameras_project_through_their_own_lens_model(model
     assert calibrate_hand_eye(s.views, s.board, s.camera.K, np.zeros(5), s.robot_R, s.robot_t, s.mode).rms_px > 0.1
     with pytest.raises(CalibrationError, match="hand-eye intrinsics: the radtan lens model has 5 coefficients"):
         calibrate_hand_eye(s.views, s.board, s.camera.K, s.camera.dist, s.robot_R, s.robot_t, s.mode)
+
+
+def test_the_jacobian_matches_the_residuals_beyond_the_huber_corner_too():
+    from cellkit.core.sensors.handeye_problem import LOSS_SCALE, HandEyeProblem
+
+    s = synthesize_hand_eye("eye-to-hand", 4, seed=2, pixel_noise_px=0.3)
+    views = s.views.copy()
+    views[1, 7] += [6.0, -4.0]                                            # a wild corner: beyond the loss's corner
+    problem = HandEyeProblem(views, s.board.object_points(), s.camera.K, s.camera.dist, "radtan", s.robot_R,
+                             s.robot_t, s.mode, (s.X_R, s.X_t), (s.board_R, s.board_t), np.full(4, 0.3),
+                             (0.001, 1.0), None, False)
+    p = problem.x0(s.X_t, s.board_t) + np.random.default_rng(0).normal(size=12 + 24) * 1e-4
+    J = problem.jacobian(p)
+    whitened = problem.whitened(p)[:2 * 54 * 4].reshape(-1, 2)
+    assert np.sum(np.hypot(*whitened.T) > LOSS_SCALE) >= 1
+    for k in range(len(p)):
+        h = 1e-6 * max(1.0, abs(p[k]))
+        e = np.zeros_like(p)
+        e[k] = h
+        central = (problem.residuals(p + e) - problem.residuals(p - e)) / (2 * h)
+        np.testing.assert_allclose(J[:, k], central, rtol=0, atol=2e-4 * np.abs(central).max() + 1e-9)
