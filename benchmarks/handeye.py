@@ -13,6 +13,10 @@ OpenCV's methods get the board -> camera poses from PnP on the same corners with
 Prints rotation error (deg) / translation error (mm) per method per dataset, then per kind the mean
 error of each method and on how many datasets cellkit is no worse than the best OpenCV method there.
 
+Six datasets a kind cannot tell close estimators apart, and the best OpenCV method per dataset is an
+oracle (picked with the truth) that beats even the maximum-likelihood fit on about half the datasets by
+chance: `benchmarks/handeye_ml.py` measures that, and the fit's optimality, on 80 datasets a kind.
+
     python benchmarks/handeye.py [--seeds 3] [--kinds opencv rendered]
 """
 
