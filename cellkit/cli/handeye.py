@@ -110,7 +110,7 @@ def run_handeye(args) -> int:
     print(f"{args.camera}: {int(use.sum())} views with a robot pose; intrinsics ({model} lens) from {where}")
     result = calibrate_hand_eye(views[use], board, K, dist, poses.R[index[use]], poses.t[index[use]], args.mode,
                                 robot_sigma=tuple(args.robot_noise), free_intrinsics=args.free_intrinsics,
-                                model=model)
+                                model=model, view_sigma=tuple(args.view_noise) if args.view_noise else None)
     failed = [name for name, est in result.starts.items() if est is None]
     print(f"started from OpenCV's {result.start_method}" + (f" ({', '.join(failed)} failed)" if failed else ""))
     hand_eye = HandEye(args.camera, args.mode, result.R, result.t, tuple(result.rotation_std_deg),
@@ -185,6 +185,9 @@ def register(subparsers) -> None:
     p.add_argument("--robot-noise", nargs=2, type=_robot_noise, default=(0.001, 1.0), metavar=("RAD", "MM"),
                    help="the robot's pose noise per axis (default 0.001 rad, 1 mm)")
     p.add_argument("--free-intrinsics", action="store_true", help="refine the camera's intrinsics in the fit too")
+    p.add_argument("--view-noise", nargs=2, type=_robot_noise, metavar=("RAD", "MM"),
+                   help="a pose error of each view beyond its corners' scatter (a board that is not flat, a robot "
+                        "still moving at the capture), per axis; default none: the corners' own scatter")
     p.add_argument("--lens", action="append", metavar="MODEL|CAM=MODEL",
                    help="lens model when the intrinsics do not come from a calibration: radtan (default), rational "
                         "or fisheye ([lens] cam = \"fisheye\" in cellkit.toml)")

@@ -76,7 +76,8 @@ def test_eye_in_hand_places_the_robot_base_in_the_rig_world_through_the_board_th
     root = write_hand_eye_session(tmp_path / "s", s, rig=rig, base_in_world=(base_R, base_t))
     calib = write_calibration(Calibration(s.board, "rig", (rig,)), tmp_path / "rig.json")  # the rig without cam1
     rc, stdout, err = cli("handeye", root, "--robot-poses", root / "robot_poses.csv", "--camera", "cam1",
-                          "--mode", "eye-in-hand", "--calibration", calib, "--out", tmp_path / "out.json", "--jobs", "1")
+                          "--mode", "eye-in-hand", "--calibration", calib, "--out", tmp_path / "out.json", "--jobs", "1",
+                          "--view-noise", "0.0002", "0.2")   # a bent board's worth; the fit stays near the truth
     assert rc == 0, err
     assert "robot base placed in the rig's world through the board seen in 2 views of rig" in stdout
     result = read_calibration(tmp_path / "out.json")
