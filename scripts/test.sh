@@ -59,7 +59,9 @@ fi
 tmp=$(mktemp -d)
 export XDG_CACHE_HOME="$tmp/cache" MPLCONFIGDIR="$tmp/mpl" PYVISTA_OFF_SCREEN=true \
        VTK_DEFAULT_OPENGL_WINDOW=vtkEGLRenderWindow OMP_NUM_THREADS=1
-"$py" -m pytest "$@"
+# One worker per core, each test file on one worker (module fixtures such as a rendered cell are
+# built once); CELLKIT_TEST_WORKERS=0 runs everything in this process.
+"$py" -m pytest -n "${CELLKIT_TEST_WORKERS:-auto}" --dist loadfile "$@"
 
 if [ "$relock" = 1 ]; then
   mkdir -p "$(dirname "$LOCK")"
