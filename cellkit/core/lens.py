@@ -89,8 +89,11 @@ def distort(xy: np.ndarray, dist: np.ndarray, model: str = DEFAULT_MODEL, with_j
     return _rational(xy, dist, with_jacobian, model == "rational")
 
 
-def _rational(xy, dist, with_jacobian, rational):
-    """radtan is the rational model with k4 = k5 = k6 = 0 (its first five coefficient columns)."""
+def _rational(xy, dist, with_jacobian, rational, wrt_dist=True):
+    """radtan is the rational model with k4 = k5 = k6 = 0 (its first five coefficient columns).
+
+    ``wrt_dist=False`` leaves out d_dist (the inverse's Newton steps need d_xy only; d_dist is most of
+    the cost on a whole image of pixels)."""
     x, y = xy[..., 0], xy[..., 1]
     k1, k2, p1, p2, k3 = (dist[..., i] for i in range(5))
     k4, k5, k6 = (dist[..., i] for i in range(5, 8)) if rational else (0.0, 0.0, 0.0)
@@ -110,6 +113,8 @@ def _rational(xy, dist, with_jacobian, rational):
     cross = 2.0 * x * y * d_r + 2.0 * p1 * x + 2.0 * p2 * y
     d_xy = np.stack([np.stack([radial + 2.0 * x * x * d_r + 2.0 * p1 * y + 6.0 * p2 * x, cross], axis=-1),
                      np.stack([cross, radial + 2.0 * y * y * d_r + 6.0 * p1 * y + 2.0 * p2 * x], axis=-1)], axis=-2)
+    if not wrt_dist:
+        return out, d_xy
     r4 = r2 * r2
     r6 = r4 * r2
     powers = [r2 / den, r4 / den, r6 / den]
@@ -229,7 +234,7 @@ def _newton_rays(target: np.ndarray, dist: np.ndarray, model: str, iterations: i
     """Newton's method on the 2 x 2 system distort(xy) = target, from the pinhole ray."""
     xy = target.copy()
     for _ in range(iterations):
-        f, J, _ = distort(xy, dist, model, with_jacobian=True)
+        f, J = _rational(xy, dist, True, model == "rational", wrt_dist=False)
         e = f - target
         if not np.nanmax(np.abs(e), initial=0.0) > 1e-15:  # converged (or nothing left to solve)
             break
