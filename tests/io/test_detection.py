@@ -142,6 +142,17 @@ def test_second_call_is_served_from_the_cache(fresh):
     assert second.errors == first.errors
 
 
+def test_a_moved_session_is_served_from_its_cache(fresh, tmp_path):
+    root, _ = fresh
+    first = detect_session(read_session(root), BOARD)
+    (tmp_path / "elsewhere").mkdir()
+    moved = shutil.move(root, tmp_path / "elsewhere" / "cell")  # a rename: the files keep their times
+    calls = []
+    again = detect_session(read_session(moved), BOARD, progress=lambda done, total: calls.append((done, total)))
+    assert calls[0] == (0, 0)
+    _same(_corners(first), _corners(again))
+
+
 def test_changed_file_is_detected_again_and_corrupt_cache_rebuilt(fresh):
     root, _ = fresh
     session = read_session(root)

@@ -175,7 +175,7 @@ def detect_session(session, board: Board, *, executor: Executor | None = None, p
             results[(kind, cam, i)] = (None, None, refused)
             keys[(kind, cam, i)] = None
             continue
-        keys[(kind, cam, i)] = key = frame_key(frame, board)
+        keys[(kind, cam, i)] = key = frame_key(frame, board, session.root)
         hit = store.get(key) if key is not None else None
         if hit is not None:
             results[(kind, cam, i)] = hit

@@ -19,15 +19,22 @@ CACHE_NAME = "detections.json"
 EXPORT_FORMAT = "cellkit.detections/1"
 
 
-def frame_key(frame, board: Board) -> str | None:
-    """Cache key of one capture: board size, file path, video frame, file size and mtime; None if unreadable."""
+def frame_key(frame, board: Board, root: Path | None = None) -> str | None:
+    """Cache key of one capture: board size, file path, video frame, file size and mtime; None if unreadable.
+
+    The path is relative to the session folder ``root`` when given and the file lies inside it, so a
+    session moved or copied with its times kept (``mv``, ``cp -a``, rsync -a) is not detected again.
+    """
     try:
         st = os.stat(frame.path)
     except OSError:
         return None
     spec = f"{board.cols}x{board.rows}" + (f"|charuco:{board.dictionary}:{board.marker_mm:g}:{board.legacy_pattern:d}:"
                                            f"{board.inverted:d}" if board.is_charuco else "")
-    return (f"{spec}|{Path(frame.path).resolve()}|{frame.video_index}|"
+    path = Path(frame.path).resolve()
+    if root is not None and path.is_relative_to(Path(root).resolve()):
+        path = path.relative_to(Path(root).resolve())
+    return (f"{spec}|{path.as_posix()}|{frame.video_index}|"
             f"{st.st_size}|{st.st_mtime_ns}")
 
 
