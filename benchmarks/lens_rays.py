@@ -17,7 +17,7 @@ import time
 import cv2
 import numpy as np
 
-from cellkit.core.synth.cell import default_rig
+from cellkit.core.synth.rig import default_rig
 from cellkit.core.triangulate import undistort_pixels
 
 

@@ -5,7 +5,8 @@ The pieces live in their layers (`cellkit.core.synth.cell`, `cellkit.core.synth.
 """
 
 from cellkit.core.synth.render import render_view
-from cellkit.core.synth.cell import default_rig, synthesize_cell, true_observations, truth_in_reference_frame, view_truth
+from cellkit.core.synth.cell import synthesize_cell, true_observations, truth_in_reference_frame, view_truth
+from cellkit.core.synth.rig import default_rig
 from cellkit.io.synth.session import compare_with_truth, read_synth_truth, write_synth_session
 
 __all__ = ["compare_with_truth", "default_rig", "read_synth_truth", "render_view", "synthesize_cell",

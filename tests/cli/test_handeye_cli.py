@@ -9,7 +9,7 @@ import pytest
 
 from cellkit.core.calib.calibration import CameraModel
 from cellkit.core.sensors.handeye import pose_errors
-from cellkit.core.synth.cell import default_rig
+from cellkit.core.synth.rig import default_rig
 from cellkit.core.synth.handeye import synthesize_hand_eye
 from cellkit.io.calibration_file import read_calibration
 from cellkit.io.synth.handeye import write_hand_eye_session

@@ -16,6 +16,7 @@ from cellkit.core.calib.board import Board
 from cellkit.core.calib.calibration import CameraModel
 from cellkit.core.geometry import rotvec_to_matrix
 from cellkit.core.synth.render import render_view
+from cellkit.core.synth.rig import look_at
 
 SIZE = (640, 480)
 CENTERS = ([0.0, 0.0, -900.0], [600.0, 0.0, -750.0], [-600.0, 60.0, -750.0])
@@ -25,12 +26,6 @@ ARC5 = tuple([900.0 * np.sin(a), -250.0 * (i % 2), -900.0 * np.cos(a)]
              for i, a in enumerate(np.radians([0.0, 18.0, -18.0, 36.0, -36.0])))
 
 
-def _look_at(center: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    z = -center / np.linalg.norm(center)
-    x = np.cross([0.0, -1.0, 0.0], z)
-    x /= np.linalg.norm(x)
-    R = np.stack([x, np.cross(z, x), z])
-    return R, -R @ center
 
 
 def write_rig_session(root: Path, n_sets: int = 12, seed: int = 0, centers=CENTERS) -> Path:
@@ -42,8 +37,8 @@ def write_rig_session(root: Path, n_sets: int = 12, seed: int = 0, centers=CENTE
     dist = np.array([-0.05, 0.02, 0.0, 0.0, 0.0])
     cams = []
     for i, c in enumerate(centers):
-        R, t = _look_at(np.array(c))
-        cams.append(CameraModel(f"cam{i + 1}", SIZE, K, dist, R, t))
+        R = look_at(np.array(c, float), np.zeros(3), up=(0.0, 1.0, 0.0))
+        cams.append(CameraModel(f"cam{i + 1}", SIZE, K, dist, R, -R @ np.array(c, float)))
     middle = board.object_points().mean(axis=0)
     root.mkdir(parents=True, exist_ok=True)
     names = [c.name for c in cams]

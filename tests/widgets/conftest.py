@@ -11,6 +11,7 @@ from cellkit.core.calib.board import Board
 from cellkit.core.calib.calibration import Calibration, CameraModel, PairResult
 from cellkit.core.geometry import rotvec_to_matrix
 from cellkit.core.calib.observations import Observations
+from cellkit.core.synth.rig import look_at
 
 SIZE = (320, 240)
 
@@ -26,15 +27,6 @@ class Rig:
     quality: dict
 
 
-def _look_at(center, target=(0.0, 0.0, 0.0)):
-    """World -> camera rotation and translation of a camera at ``center`` looking at ``target``."""
-    z = np.asarray(target, float) - center
-    z /= np.linalg.norm(z)
-    x = np.cross([0.0, -1.0, 0.0], z)
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    R = np.stack([x, y, z])
-    return R, -R @ center
 
 
 def make_rig(n_sets: int = 5, seed: int = 0) -> Rig:
@@ -43,8 +35,8 @@ def make_rig(n_sets: int = 5, seed: int = 0) -> Rig:
     K = np.array([[300.0, 0, SIZE[0] / 2 - 0.5], [0, 300.0, SIZE[1] / 2 - 0.5], [0, 0, 1]])
     cams = []
     for i, center in enumerate(([0.0, 0, -500], [300.0, 0, -450], [-300.0, 30, -450])):
-        R, t = _look_at(np.array(center))
-        cams.append(CameraModel(f"C{i + 1}", SIZE, K, np.zeros(5), R, t, rms_px=0.3 * (i + 1), n_views=n_sets))
+        R = look_at(np.array(center), np.zeros(3), up=(0.0, 1.0, 0.0))
+        cams.append(CameraModel(f"C{i + 1}", SIZE, K, np.zeros(5), R, -R @ np.array(center), rms_px=0.3 * (i + 1), n_views=n_sets))
     obj = board.object_points() - np.array([75.0, 37.5, 0.0])
     board_R = rotvec_to_matrix(rng.normal(0, 0.15, (n_sets, 3)))
     board_t = rng.normal(0, 40, (n_sets, 3))

@@ -9,6 +9,7 @@ import pytest
 from cellkit.core.calib.board import Board
 from cellkit.core.calib.calibration import Calibration, CameraModel
 from cellkit.core.geometry import rotvec_to_matrix
+from cellkit.core.synth.rig import look_at
 from cellkit.widgets._rig_geometry import (convex_footprint, floor_rectangle, frustum_depth, nice_step, rig_up,
                                            view_axes)
 from cellkit.widgets.calib.rig_view import RigView3D, _rgb, board_outline, frustum_points
@@ -16,14 +17,6 @@ from cellkit.widgets.calib.rig_view import RigView3D, _rgb, board_outline, frust
 UP = np.array([0.0, -1.0, 0.0])  # the widget rig's world: cameras' y points down
 
 
-def _look_at(center: np.ndarray, target) -> tuple[np.ndarray, np.ndarray]:
-    """World -> camera rotation and translation of an upright camera at ``center`` looking at ``target``."""
-    z = np.asarray(target, float) - center
-    z /= np.linalg.norm(z)
-    x = np.cross(-UP, z)
-    x /= np.linalg.norm(x)
-    R = np.stack([x, np.cross(z, x), z])
-    return R, -R @ center
 
 
 def ring_rig(n: int = 5, radius: float = 2000.0, n_sets: int = 8, seed: int = 1):
@@ -34,8 +27,8 @@ def ring_rig(n: int = 5, radius: float = 2000.0, n_sets: int = 8, seed: int = 1)
     for i in range(n):
         a = 2 * np.pi * i / n
         center = np.array([radius * np.cos(a), -(2000.0 if i % 2 else 1000.0), radius * np.sin(a)])
-        R, t = _look_at(center, target=(0.0, -300.0, 0.0))
-        cams.append(CameraModel(f"cam{i + 1}", (1280, 720), K, np.zeros(5), R, t))
+        R = look_at(center, (0.0, -300.0, 0.0), up=tuple(UP))
+        cams.append(CameraModel(f"cam{i + 1}", (1280, 720), K, np.zeros(5), R, -R @ center))
     board = Board(7, 4, 30.0)
     board_R = rotvec_to_matrix(np.c_[np.full(n_sets, np.pi / 2), rng.normal(0, 0.4, (n_sets, 2))])
     board_t = rng.uniform(-400, 400, (n_sets, 3)) + [0.0, -300.0, 0.0]

@@ -19,7 +19,7 @@ from cellkit.core.calib.calibration import CameraModel
 from cellkit.core.calib.detection.detect import detect_corners
 from cellkit.core.sensors.handeye import chain_motions, require_mode
 from cellkit.core.geometry import project_points, rotvec_to_matrix
-from cellkit.core.synth.cell import default_rig
+from cellkit.core.synth.rig import default_rig
 from cellkit.core.synth.render import render_view
 
 HAND_EYE_BOARD = Board(9, 6, 30.0)

@@ -20,7 +20,7 @@ import numpy as np
 
 from cellkit.core.calib.calibration import CameraModel
 from cellkit.core.people.keypoints import OPENPOSE18
-from cellkit.core.synth.cell import TABLE_TOP_ABOVE_FLOOR_MM
+from cellkit.core.synth.rig import TABLE_TOP_ABOVE_FLOOR_MM
 
 FLOOR_Z_MM = -TABLE_TOP_ABOVE_FLOOR_MM
 

@@ -8,7 +8,8 @@ import numpy as np
 
 from cellkit.core.calib.board import Board
 from cellkit.core.synth.cell import (FIRST_SET_MS, SET_SPACING_MS, SynthCell, SynthSet, _board_axes,
-                                     _board_center_local, _closeups, _look_at, _tilted, default_rig)
+                                     _board_center_local, _closeups, _tilted)
+from cellkit.core.synth.rig import default_rig, look_at
 
 
 def wide_angle_cell(lens: str = "fisheye", seed: int = 0, n_sets: int = 12, n_closeups: int = 9,
@@ -40,7 +41,7 @@ def wide_angle_cell(lens: str = "fisheye", seed: int = 0, n_sets: int = 12, n_cl
     for i, cam in enumerate(default_rig(n_cameras, seed, lens)):
         azimuth = np.radians(35.0 * (i - (n_cameras - 1) / 2.0)) + rng.uniform(-0.03, 0.03)
         center = np.array([1400.0 * np.sin(azimuth), -1400.0 * np.cos(azimuth), 500.0 + rng.uniform(-50.0, 50.0)])
-        R = _look_at(center, target + rng.uniform(-60.0, 60.0, 3), rng.uniform(-0.03, 0.03))
+        R = look_at(center, target + rng.uniform(-60.0, 60.0, 3), rng.uniform(-0.03, 0.03))
         cameras.append(replace(cam, R=R, t=-R @ center))
     cameras = tuple(cameras)
     rig_centre = np.mean([c.center for c in cameras], axis=0)
