@@ -108,7 +108,7 @@ def test_free_intrinsics_are_refined_and_a_wild_corner_does_not_pull_the_fit():
                                          ("rational", [0.4, 0.1, 1e-3, -5e-4, 0.01, 0.5, 0.2, 0.02])])
 def test_fisheye_and_rational_cameras_project_through_their_own_lens_model(model, dist):
     from cellkit.core.calib.calibration import CameraModel
-    from cellkit.core.synth.cell import default_rig
+    from cellkit.core.synth.rig import default_rig
 
     base = default_rig(2, 0)[0]
     camera = CameraModel("lens", base.image_size, base.K, np.array(dist), model=model)
