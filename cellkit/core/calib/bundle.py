@@ -17,12 +17,14 @@ maximum-likelihood estimate under Gaussian noise.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
 from cellkit.core.calib.board import Board
+from cellkit.core.calib.board_points import PointSensor, joint_sensor_problem, sensor_fits
 from cellkit.core.errors import CalibrationError
 from cellkit.core.geometry import matrix_to_rotvec, rotvec_to_matrix
 from cellkit.core.calib.noise import group_noise, noise_weights
@@ -74,6 +76,8 @@ class BundleResult:
         Residual standard deviation per coordinate at unit weight, px (scales the covariance).
     models : tuple of str
         Lens model of each camera.
+    sensors : tuple of SensorFit
+        One per point sensor given (`cellkit.core.calib.board_points.SensorFit`), in their order.
     noise_px : ndarray, shape (C, 2)
         Noise per image coordinate of each camera's synchronised views (column 0) and close-ups
         (column 1), px, from the robust pass's residuals: what the outlier gate and the final
@@ -101,6 +105,7 @@ class BundleResult:
     robust_converged: bool = True
     final_converged: bool = True
     models: tuple = ()
+    sensors: tuple = ()
 
 
 def _require_finite(name: str, value: np.ndarray, shape: tuple) -> np.ndarray:
@@ -147,6 +152,8 @@ def bundle_adjust(
     outlier_sigma: float = 5.0,
     max_iterations: int = 100,
     progress: Callable[[str, int, float], None] | None = None,
+    sensors: Sequence[PointSensor] | None = None,
+    sensor_pass: str = "joint",
 ) -> BundleResult:
     """Refine intrinsics, camera poses and board poses jointly by sparse bundle adjustment.
 
@@ -191,6 +198,16 @@ def bundle_adjust(
         Iteration cap of each pass; a pass that reaches it is reported as not converged.
     progress : callable(stage, iteration, cost), optional
         Called after each iteration with stage "robust" or "final".
+    sensors : sequence of PointSensor, optional
+        Sensors on cameras that measure board points (depth cameras, `cellkit.core.calib.board_points`):
+        their pose relative to their camera and their scale join the unknowns. The robust pass stays the
+        colour corners' alone; the sensors are then fitted with its poses held, each residual kind's noise
+        is measured and its outliers gated like the corners'.
+    sensor_pass : str
+        "joint" (default): the final pass refines everything together, every corner and sensor row weighted
+        by its own measured noise (1 / sigma^2 on one scale), the sensors' robust kinds keeping a soft-L1
+        loss; "second_stage": the final pass is the corners' alone and the sensors are fitted afterwards
+        with its camera and board poses held.
 
     Returns
     -------
@@ -222,6 +239,8 @@ def bundle_adjust(
     if board_R0.shape != (n_sets, 3, 3) or board_t0.shape != (n_sets, 3):
         raise CalibrationError(f"board_R0/board_t0 must be ({n_sets}, 3, 3)/({n_sets}, 3), got {board_R0.shape}/{board_t0.shape}")
     fixed = np.broadcast_to(np.asarray(fix_intrinsics, dtype=bool), (n_cam,))
+    if sensor_pass not in ("joint", "second_stage"):
+        raise CalibrationError(f"sensor_pass must be 'joint' or 'second_stage', got {sensor_pass!r}")
 
     seen = np.isfinite(corners).all(axis=-1)  # (C, S, P)
     # A view with fewer than 4 corners cannot hold a board pose; leave such views out.
@@ -305,14 +324,21 @@ def bundle_adjust(
     _, view_of = np.unique(view, return_inverse=True)
     inlier &= np.bincount(view_of, weights=inlier)[view_of] >= 4
     problem.obs_weight = noise_weights(noise, group)
-    final_problem = problem.subset(inlier, first.x)
+    joint = None
+    if sensors and sensor_pass == "joint":
+        joint = joint_sensor_problem(problem, first.x, sensors, set_slot, n_cam, noise, group, outlier_sigma)
+        final_problem = joint.problem.subset(np.concatenate([inlier, joint.inlier]), joint.problem.pack())
+    else:
+        final_problem = problem.subset(inlier, first.x)
     final = _solve(final_problem, "linear", 1.0, progress, "final", max_iterations)
     intr, cam, board = final_problem.unpack(final.x)
     full = problem.residuals(np.concatenate([intr[intr_free], cam[pose_free], board.ravel()])).reshape(-1, 2)
     cov, sigma2 = covariance(final_problem, final.x)
     std = camera_std(cov, final_problem.intr_col, final_problem.pose_col[:n_cam], cam[:n_cam], models)
-    return _result(full, problem.index[0], inlier, intr, cam, board, first, final, corners.shape, seen, used,
-                   closeup_slices, std, float(np.sqrt(sigma2)), noise.reshape(n_cam, 2), models)
+    fits = () if not sensors else sensor_fits(sensors, set_slot, n_cam, final_problem, final.x, cov, joint, outlier_sigma)
+    result = _result(full, problem.index[0], inlier, intr, cam, board, first, final, corners.shape, seen, used,
+                     closeup_slices, std, float(np.sqrt(sigma2)), noise.reshape(n_cam, 2), models)
+    return result if not sensors else dataclasses.replace(result, sensors=fits)
 
 
 def _require_dist(dist0, models) -> tuple[np.ndarray, ...]:

@@ -206,21 +206,27 @@ class SparseProblem:
     """
 
     def __init__(self, points, uv, index, intr, cam_pose, board_pose, intr_free, pose_free, obs_weight=None,
-                 models=None):
+                 models=None, sensors=None):
         self.models = tuple(models or (DEFAULT_MODEL,) * len(intr))
         self.points, self.uv, self.index = points, uv, index
-        self.obs_weight = np.ones(len(uv)) if obs_weight is None else np.asarray(obs_weight, dtype=np.float64)
+        self.sensors = sensors  # SensorRows (`cellkit.core.calib.board_points`) or None: colour corners only
+        n_rows = len(uv) + (0 if sensors is None else len(sensors))
+        self.obs_weight = np.ones(n_rows) if obs_weight is None else np.asarray(obs_weight, dtype=np.float64)
+        #: Per row, the scale of a soft-L1 loss it keeps in every pass (NaN: the pass's loss); None: none does.
+        self.robust_scale = None
         self.intr, self.cam_pose, self.board_pose = intr, cam_pose, board_pose
         self.intr_free, self.pose_free = intr_free, pose_free
         n_i, n_c = int(intr_free.sum()), int(pose_free.sum())
-        self.n_global = n_i + n_c
+        n_s = 0 if sensors is None else int(sensors.free.sum())
+        self.n_global = n_i + n_c + n_s
         intr_col = np.full(intr.shape, -1)
         intr_col[intr_free] = np.arange(n_i)
         pose_col = np.full(cam_pose.shape, -1)
         pose_col[pose_free] = n_i + np.arange(n_c)
-        board_col = n_i + n_c + np.arange(board_pose.size).reshape(board_pose.shape)
+        board_col = self.n_global + np.arange(board_pose.size).reshape(board_pose.shape)
         self.intr_col, self.pose_col = intr_col, pose_col  # column of each entry, -1 = fixed
-        self.n_params = n_i + n_c + board_pose.size
+        self.n_params = self.n_global + board_pose.size
+        self.n_residuals = 2 * len(uv) + n_rows - len(uv)  # a sensor row is one residual (its second is 0)
         cam_i, pose_i, board_i = index
         cols = np.concatenate([intr_col[cam_i], pose_col[pose_i], board_col[board_i]], axis=1)
         keep = np.repeat((cols >= 0)[:, None, :], 2, axis=1)
@@ -228,20 +234,49 @@ class SparseProblem:
         self._keep = keep
         self._indices = np.broadcast_to(cols[:, None, :], keep.shape)[keep]
         self._indptr = np.concatenate([[0], np.cumsum(keep.sum(axis=2).ravel())])
-        self.blocks = BlockLayout(cam_i, pose_i, board_i, intr_col, pose_col, self.n_global, len(board_pose))
+        if sensors is None:
+            self.blocks = BlockLayout(cam_i, pose_i, board_i, intr_col, pose_col, self.n_global, len(board_pose))
+            return
+        # A sensor's 7 parameters take the place of a camera's intrinsics in its rows' group (sensor, camera
+        # pose): the block layout and its Schur complement over the board poses stay as they are.
+        self.sensor_col = np.full(sensors.free.shape, -1)
+        self.sensor_col[sensors.free] = n_i + n_c + np.arange(n_s)
+        padded = np.full((len(sensors.free), intr.shape[1]), -1)
+        padded[:, : sensors.free.shape[1]] = self.sensor_col
+        self.blocks = BlockLayout(np.concatenate([cam_i, len(intr) + sensors.sensor]),
+                                  np.concatenate([pose_i, sensors.pose]), np.concatenate([board_i, sensors.board]),
+                                  np.vstack([intr_col, padded]), pose_col, self.n_global, len(board_pose))
 
     def pack(self) -> np.ndarray:
         """The parameter vector of the current values."""
-        return np.concatenate([self.intr[self.intr_free], self.cam_pose[self.pose_free], self.board_pose.ravel()])
+        if self.sensors is None:
+            return np.concatenate([self.intr[self.intr_free], self.cam_pose[self.pose_free], self.board_pose.ravel()])
+        return np.concatenate([self.intr[self.intr_free], self.cam_pose[self.pose_free],
+                               self.sensors.params[self.sensors.free], self.board_pose.ravel()])
 
     def unpack(self, x: np.ndarray):
         """(intrinsics (C, 9), camera poses (Q, 6), board poses (B, 6)) from a parameter vector."""
         n_i = int(self.intr_free.sum())
+        n_c = n_i + int(self.pose_free.sum())
         intr = self.intr.copy()
         intr[self.intr_free] = x[:n_i]
         cam_pose = self.cam_pose.copy()
-        cam_pose[self.pose_free] = x[n_i : self.n_global]
+        cam_pose[self.pose_free] = x[n_i:n_c]
         return intr, cam_pose, x[self.n_global :].reshape(self.board_pose.shape)
+
+    def unpack_sensors(self, x: np.ndarray) -> np.ndarray:
+        """Sensor parameters (K, 8) from a parameter vector (empty without sensors)."""
+        if self.sensors is None:
+            return np.zeros((0, 8))
+        params = self.sensors.params.copy()
+        params[self.sensors.free] = x[self.n_global - int(self.sensors.free.sum()) : self.n_global]
+        return params
+
+    def _sensor_terms(self, x: np.ndarray, with_jacobian: bool = False):
+        from cellkit.core.calib.board_points import board_point_residuals
+
+        _, cam, board = self.unpack(x)
+        return board_point_residuals(self.sensors, self.unpack_sensors(x), cam, board, with_jacobian)
 
     def project(self, x: np.ndarray, with_jacobian: bool = False):
         intr, cam, board = self.unpack(x)
@@ -251,14 +286,30 @@ class SparseProblem:
         )
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
-        """Projection minus detection, flattened (2N,)."""
-        return (self.project(x) - self.uv).ravel()
+        """Projection minus detection, flattened (2N,); then each sensor row's residual and a 0 (2M,)."""
+        corners = (self.project(x) - self.uv).ravel()
+        if self.sensors is None:
+            return corners
+        r = self._sensor_terms(x)
+        return np.concatenate([corners, np.stack([r, np.zeros_like(r)], axis=1).ravel()])
 
     def jacobian(self, x: np.ndarray) -> scipy.sparse.csr_matrix:
-        """Analytic d(residuals)/d(parameters), sparse (2N, n_params)."""
+        """Analytic d(residuals)/d(parameters), sparse (2N + 2M, n_params)."""
         _, d_intr, d_cam, d_board = self.project(x, with_jacobian=True)
         data = np.concatenate([d_intr, d_cam, d_board], axis=2)[self._keep]
-        return scipy.sparse.csr_matrix((data, self._indices, self._indptr), shape=(2 * len(self.uv), self.n_params))
+        J = scipy.sparse.csr_matrix((data, self._indices, self._indptr), shape=(2 * len(self.uv), self.n_params))
+        if self.sensors is None:
+            return J
+        _, d_sensor, d_cam, d_board = self._sensor_terms(x, True)
+        rows = self.sensors
+        cols = np.concatenate([self.sensor_col[rows.sensor], self.pose_col[rows.pose],
+                               self.n_global + 6 * rows.board[:, None] + np.arange(6)], axis=1)
+        dense = np.zeros((2 * len(rows), self.n_params))
+        values = np.concatenate([d_sensor, d_cam, d_board], axis=1)
+        keep = cols >= 0
+        r_i = np.repeat(2 * np.arange(len(rows))[:, None], cols.shape[1], axis=1)
+        dense[r_i[keep], cols[keep]] = values[keep]
+        return scipy.sparse.vstack([J, scipy.sparse.csr_matrix(dense)]).tocsr()
 
     def normal_equations(self, x: np.ndarray, weights: np.ndarray, chunk_rows: int = CHUNK_ROWS):
         """Weighted Gauss-Newton system in blocks: see `BlockLayout.assemble`.
@@ -283,11 +334,32 @@ class SparseProblem:
             else:
                 for acc, add in zip(total, part):
                     acc += add
+        if self.sensors is not None and len(self.sensors):
+            for acc, add in zip(total, self._sensor_normal_equations(x, weights)):
+                acc += add
         return total
 
+    def _sensor_normal_equations(self, x: np.ndarray, weights: np.ndarray):
+        """The sensor rows' blocks: their derivatives sit in the first coordinate of each row, the second is 0."""
+        r, d_sensor, d_cam, d_board = self._sensor_terms(x, True)
+        n, width, offset = len(r), self.intr.shape[1], len(self.uv)
+        A = np.zeros((n, 2, width + 6))
+        A[:, 0, : d_sensor.shape[1]] = d_sensor
+        A[:, 0, width:] = d_cam
+        B = np.zeros((n, 2, 6))
+        B[:, 0] = d_board
+        e = np.stack([r, np.zeros(n)], axis=1)
+        return self.blocks.assemble(A, B, e, weights[offset:], slice(offset, offset + n))
+
     def subset(self, rows: np.ndarray, x: np.ndarray) -> "SparseProblem":
-        """The same problem restricted to observations ``rows``, starting from ``x``."""
+        """The same problem restricted to rows ``rows`` (bool: corners, then sensor rows), starting from ``x``."""
         intr, cam, board = self.unpack(x)
-        index = tuple(i[rows] for i in self.index)
-        return SparseProblem(self.points[rows], self.uv[rows], index, intr, cam, board, self.intr_free, self.pose_free,
-                             self.obs_weight[rows], self.models)
+        corners, sensors = rows[: len(self.uv)], None
+        if self.sensors is not None:
+            sensors = self.sensors.take(rows[len(self.uv):], self.unpack_sensors(x))
+        index = tuple(i[corners] for i in self.index)
+        problem = SparseProblem(self.points[corners], self.uv[corners], index, intr, cam, board, self.intr_free,
+                                self.pose_free, self.obs_weight[rows], self.models, sensors)
+        if self.robust_scale is not None:
+            problem.robust_scale = self.robust_scale[rows]
+        return problem

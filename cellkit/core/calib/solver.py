@@ -54,7 +54,14 @@ def solve_levenberg_marquardt(problem: SparseProblem, x0, *, loss="linear", f_sc
         # the loss acts on whitened residuals (scaled by sqrt of the prior weight)
         e = problem.residuals(x).reshape(-1, 2)
         rho, drho = _robust(loss, problem.obs_weight * np.sum(e * e, axis=1) / f_scale**2)
-        return 0.5 * f_scale**2 * float(np.sum(rho)), drho * problem.obs_weight
+        if problem.robust_scale is None:
+            return 0.5 * f_scale**2 * float(np.sum(rho)), drho * problem.obs_weight
+        # rows that keep their own soft-L1 loss in every pass (biased measurements: a sensor's edge points)
+        own = np.isfinite(problem.robust_scale)
+        f2 = np.where(own, problem.robust_scale, f_scale) ** 2
+        rho_own, drho_own = _robust("soft_l1", problem.obs_weight * np.sum(e * e, axis=1) / f2)
+        rho, drho = np.where(own, rho_own, rho), np.where(own, drho_own, drho)
+        return 0.5 * float(np.sum(f2 * rho)), drho * problem.obs_weight
 
     x = np.asarray(x0, dtype=np.float64).copy()
     cost, w = evaluate(x)
@@ -73,7 +80,7 @@ def solve_levenberg_marquardt(problem: SparseProblem, x0, *, loss="linear", f_sc
                 # step promises less than ftol (or less than rounding at a zero-residual optimum).
                 # Elsewhere (a wrong or non-smooth model, a start in a NaN region) it is a failure.
                 gain = _predicted_gain(problem, parts)
-                if gain <= ftol * cost or gain <= ZERO_COST_PX2 * len(problem.uv):
+                if gain <= ftol * cost or gain <= ZERO_COST_PX2 * len(problem.obs_weight):
                     return x, cost, it, True, "converged: no step decreases the cost any more"
                 return x, cost, it, False, (f"damping blew up at iteration {it}: no step decreases the cost "
                                             f"{cost:.6g} px^2 although the model promises {gain:.3g} px^2 less")

@@ -51,7 +51,7 @@ def covariance(problem: SparseProblem, x: np.ndarray) -> tuple[np.ndarray, float
     parts = problem.normal_equations(x, w)
     S = problem.blocks.reduced(parts, 0.0)[0]
     e = problem.residuals(x).reshape(-1, 2)
-    dof = e.size - problem.n_params
+    dof = problem.n_residuals - problem.n_params
     sigma2 = float(np.sum(w * np.sum(e * e, axis=1)) / dof) if dof > 0 else float("nan")
     diag = np.diag(S).copy()
     # Jacobi scaling before inverting: columns differ by orders of magnitude (px per mm vs px per rad).
@@ -94,7 +94,8 @@ def camera_std(cov: np.ndarray, intr_col: np.ndarray, pose_col: np.ndarray,
     models = models or (DEFAULT_MODEL,) * len(intr_col)
     for c in range(len(intr_col)):
         cols = intr_col[c]
-        var = np.where(cols >= 0, np.diag(cov)[np.maximum(cols, 0)], np.nan)
+        # (a problem with every global parameter held has an empty covariance: all its entries are NaN)
+        var = np.where(cols >= 0, np.append(np.diag(cov), np.nan)[np.where(cols >= 0, cols, len(cov))], np.nan)
         intr_std = np.sqrt(var)
         rot = trans = centre = np.zeros(3)
         if (pose_col[c] >= 0).all():
