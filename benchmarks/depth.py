@@ -29,7 +29,8 @@ import time
 import numpy as np
 
 from cellkit.core.calib.bundle import bundle_adjust
-from cellkit.core.sensors.depth_fit import depth_errors, depth_point_sensor, fit_depth_extrinsics
+from cellkit.core.sensors.depth_fit import depth_errors, fit_depth_extrinsics
+from cellkit.core.sensors.depth_joint import depth_point_sensor
 from cellkit.core.sensors.depth_label import label_board
 from cellkit.core.calib.detection.detect import detect_corners
 from cellkit.core.calib.pose import solve_board_pose

@@ -23,7 +23,6 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from cellkit.core.calib.board import Board
-from cellkit.core.calib.board_points import PointSensor
 from cellkit.core.calib.calibration import CameraModel
 from cellkit.core.sensors.depth_label import DepthLabel, DepthNoise, border_rectangle, board_border
 from cellkit.core.errors import CalibrationError
@@ -275,69 +274,3 @@ def parameter_std(result, fit_scale: bool, log_scale: float) -> np.ndarray:
         s[6] = s[6] * np.exp(log_scale)
     return s
 
-
-def depth_point_sensor(camera: int, labels: Sequence[DepthLabel], sets: Sequence[int], board_R: np.ndarray,
-                       board_t: np.ndarray, board: Board, margin_mm: float, depth: CameraModel, scale: float = 1.0,
-                       noise: DepthNoise = DepthNoise(), *, fit_scale: bool = True, longitudinal: bool = True,
-                       edge_offset: bool = True, name: str = "") -> PointSensor:
-    """ATOM's depth residuals of one RGB-D camera as rows of the joint bundle adjustment.
-
-    Orthogonal rows: each plane point's board-frame z, a-priori sigma the depth noise at its depth.
-    Longitudinal rows: each limit point's signed distance to the nearest edge of the board's physical border
-    (inside positive) less half its pixel's footprint on the board, a-priori sigma that footprint; which edge
-    and the footprint are taken once, under the given poses. The longitudinal kind keeps a robust loss in the
-    joint pass: holes at the board's edges move contour pixels inwards, a bias no weight removes.
-
-    Parameters
-    ----------
-    camera : int
-        Index of the colour camera in the bundle adjustment.
-    labels : sequence of DepthLabel
-    sets : sequence of int
-        The set of each labelled view.
-    board_R, board_t : ndarray, shapes (n, 3, 3), (n, 3)
-        Board -> colour camera poses of the views (to pick edges and footprints).
-    board : Board
-    margin_mm : float
-    depth : CameraModel
-        Depth intrinsics and the starting x_depth = R x_colour + t.
-    scale : float
-        Starting depth scale.
-    noise : DepthNoise
-    fit_scale, longitudinal : bool
-        Refine the scale; use the limit points.
-    edge_offset : bool
-        Fit where the contour pixels sit against the edge (one offset per camera, in footprints, beyond the half
-        footprint) rather than assuming it.
-    name : str
-
-    Returns
-    -------
-    PointSensor
-    """
-    rect = border_rectangle(board, margin_mm)
-    focal = float(np.sqrt(depth.K[0, 0] * depth.K[1, 1]))
-    parts = []
-    for label, set_index, R_b, t_b in zip(labels, sets, board_R, board_t):
-        plane = label.plane_points
-        parts.append((plane, np.tile([0.0, 0.0, 1.0], (len(plane), 1)), np.zeros(len(plane)),
-                      noise.sigma_mm(plane[:, 2]), np.zeros(len(plane), int), set_index))
-        if not longitudinal or not len(label.limit_points):
-            continue
-        limit = label.limit_points
-        xy = _to_board(limit, depth.R, depth.t, scale, R_b, t_b)[:, :2]
-        cosine = np.abs(limit @ (depth.R @ R_b[:, 2])) / np.linalg.norm(limit, axis=1)
-        footprint = limit[:, 2] / focal / np.maximum(cosine, 0.2)
-        x0, y0, x1, y1 = rect
-        inside = np.stack([xy[:, 0] - x0, x1 - xy[:, 0], xy[:, 1] - y0, y1 - xy[:, 1]], axis=1)
-        edge = np.argmin(inside, axis=1)
-        normals = np.array([[1.0, 0, 0], [-1.0, 0, 0], [0, 1.0, 0], [0, -1.0, 0]])
-        positions = np.array([x0, -x1, y0, -y1])  # n . X at the edge
-        parts.append((limit, normals[edge], positions[edge] + 0.5 * footprint, footprint, np.ones(len(limit), int),
-                      set_index))
-    cat = lambda i: np.concatenate([p[i] for p in parts])  # noqa: E731
-    kind = cat(4)
-    gain = np.where(kind == 1, cat(3), 0.0) if edge_offset and longitudinal else None
-    return PointSensor(camera, np.asarray(depth.R, float), np.asarray(depth.t, float), float(scale),
-                       np.concatenate([np.full(len(p[0]), p[5]) for p in parts]), cat(0), cat(1), cat(2), cat(3), kind,
-                       robust_kinds=(1,), bias_gain=gain, fit_scale=fit_scale, name=name or depth.name)

@@ -14,7 +14,7 @@ from cellkit.core.calib.bundle import bundle_adjust
 from cellkit.core.calib.calibration import CameraModel
 from cellkit.core.errors import CalibrationError
 from cellkit.core.geometry import compose, project_points, rotation_angle_deg, rotvec_to_matrix
-from cellkit.core.sensors.depth_fit import depth_point_sensor
+from cellkit.core.sensors.depth_joint import depth_point_sensor
 from cellkit.core.sensors.depth_label import DepthLabel, DepthNoise, border_rectangle
 
 BOARD = Board(7, 4, 60.0)
