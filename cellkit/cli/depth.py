@@ -6,92 +6,20 @@ import dataclasses
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from cellkit.cli._progress import add_executor_options
-from cellkit.core.errors import CalibrationError, InputError
-
-
-def _board_poses(colour, board, detections, camera: str):
-    """(frame index, R, t, corners) of every colour frame whose board pose PnP fixes with the calibrated intrinsics."""
-    from cellkit.core.calib.board import usable_corners
-    from cellkit.core.calib.pose import solve_board_pose
-    from cellkit.core.geometry import rotvec_to_matrix
-
-    poses = []
-    objects = board.object_points()
-    for i, det in enumerate(detections.detections[camera]):
-        if det is None or not det.found or not usable_corners(det.corners, board, 6):
-            continue
-        seen = np.isfinite(det.corners).all(axis=1)
-        pose = solve_board_pose(objects[seen], det.corners[seen], colour.K, colour.dist, colour.model)
-        if pose is not None:
-            poses.append((i, rotvec_to_matrix(pose[0].ravel()), pose[1].ravel(), det.corners))
-    return poses
+from cellkit.core.errors import InputError
 
 
 def calibrate_camera(args, session, board, base, depth_camera, detections):
-    """One RGB-D camera: label every paired depth frame, fit, label the frames missed again from the fit, score."""
-    from cellkit.core.sensors.depth_fit import DepthResult, depth_errors, fit_depth_extrinsics
-    from cellkit.core.sensors.depth_joint import fit_depth_joint
-    from cellkit.core.sensors.depth_label import DepthLabelError, label_board
-    from cellkit.core.geometry import compose
-    from cellkit.io.sensors.depth import match_depth_frames, read_depth_png
+    """One RGB-D camera (`cellkit.io.sensors.depth_session.calibrate_depth_camera`); frames where the board was not
+    found are named on stderr."""
+    from cellkit.io.sensors.depth_session import calibrate_depth_camera
 
-    name = depth_camera.camera
-    if name not in base.names:
-        raise InputError(f"{args.calibration}: camera '{name}' has depth frames but is not in this calibration "
-                         f"(cameras: {', '.join(base.names)})")
-    colour = base.camera(name)
-    nominal = depth_camera.intrinsics or dataclasses.replace(colour, R=np.eye(3), t=np.zeros(3))
-    poses = _board_poses(colour, board, detections, name)
-    times = np.array([detections.frames[name][i].time_ms for i, _, _, _ in poses])
-    match = match_depth_frames(depth_camera, times, session.sync_tolerance_ms) if poses else np.zeros(0, int)
-    frames = [(depth_camera.frames[k][1], R_b, t_b, uv) for (_, R_b, t_b, uv), k in zip(poses, match) if k >= 0]
-    images = [read_depth_png(path) for path, _, _, _ in frames]
-
-    def label_all(R_d, t_d):
-        """Label every paired frame with the board predicted through extrinsics (R_d, t_d)."""
-        labels, used, failures = [], [], []
-        for (path, R_b, t_b, uv), image in zip(frames, images):
-            try:
-                labels.append(label_board(image, nominal, board, depth_camera.margin_mm, *compose(R_d, t_d, R_b, t_b),
-                                          depth_camera.noise))
-                used.append((R_b, t_b, path.name, uv))
-            except DepthLabelError as exc:
-                failures.append(f"{path}: {exc}")
-        return (labels, np.array([u[0] for u in used]).reshape(-1, 3, 3), np.array([u[1] for u in used]).reshape(-1, 3),
-                failures, tuple(u[2] for u in used), np.array([u[3] for u in used]))
-
-    def fit(found):
-        return fit_depth_extrinsics(found[0], found[1], found[2], board, depth_camera.margin_mm, nominal,
-                                    depth_camera.noise, fit_scale=not args.no_scale)
-
-    found = label_all(nominal.R, nominal.t)
-    if len(found[0]) >= 3:
-        R, t, scale, std = fit(found)
-        if found[3]:  # the device's extrinsics may be too far off to find the board in some frames: try again
-            again = label_all(R, t)
-            if len(again[0]) > len(found[0]):
-                found = again
-                R, t, scale, std = fit(found)
-    labels, board_R, board_t, failures, views, corners = found
+    result, failures = calibrate_depth_camera(session, board, base, depth_camera, detections, source=str(args.calibration),
+                                              fit_scale=not args.no_scale, depth_pass=args.depth_pass)
     for line in failures:
-        print(f"{name}: board not found in depth: {line}", file=sys.stderr)
-    if len(labels) < 3:
-        raise CalibrationError(
-            f"camera '{name}': the board was found in {len(labels)} depth frames of {len(depth_camera.frames)} "
-            f"({len(poses)} colour frames with a board pose, {int((match >= 0).sum())} with a depth frame within "
-            f"{session.sync_tolerance_ms:g} ms); 3 are needed" + "".join(f"\n  {line}" for line in failures[:5]))
-    if getattr(args, "depth_pass", "joint") == "joint":  # the board poses free, against the colour corners too
-        joint = fit_depth_joint(labels, corners, board_R, board_t, board, depth_camera.margin_mm, colour,
-                                dataclasses.replace(nominal, R=R, t=t), scale, depth_camera.noise,
-                                fit_scale=not args.no_scale)
-        R, t, scale, std = joint.R, joint.t, joint.scale, joint.std
-    score = lambda R_, t_, s_: depth_errors(labels, board_R, board_t, board, depth_camera.margin_mm, colour, R_, t_, s_)  # noqa: E731
-    return DepthResult(name, dataclasses.replace(nominal, R=R, t=t), nominal.R, nominal.t, scale, depth_camera.aligned,
-                       score(nominal.R, nominal.t, 1.0), score(R, t, scale), len(labels), tuple(std[:3]),
-                       tuple(std[3:6]), float(std[6]), views)
+        print(f"{depth_camera.camera}: board not found in depth: {line}", file=sys.stderr)
+    return result
 
 
 def run_depth(args) -> int:
