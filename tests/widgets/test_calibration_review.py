@@ -150,6 +150,19 @@ def test_a_calibration_json_from_the_cli_is_shown_when_the_store_has_no_run(tmp_
     assert app.sensors.hand_eye_summary["camera"] == "cam2" and "eye-in-hand" in app.sensors._hand_eye.object
     app._tabs.active = len(app._tab_names) - 1
     assert app._tab_name() == SENSOR_TAB
+    # recalibrating here: the session has no depth frames and no robot poses, so neither result can be re-run;
+    # both stay, marked stale with what to run
+    assert app.sensors.stale_notes == {} and not app.sensors._stale.visible
+    run = app.calibrate()
+    assert run is not None, app._alert.object
+    assert [r.camera for r in run.calibration.depth] == ["cam1"] and run.calibration.hand_eye.camera == "cam2"
+    notes = app.sensors.stale_notes
+    assert set(notes) == {"depth", "hand_eye"} and "from calibration.json" in notes["depth"]["cam1"]
+    assert f"cellkit depth {root}" in notes["depth"]["cam1"]
+    assert "cellkit handeye" in notes["hand_eye"] and "--camera cam2 --mode eye-in-hand" in notes["hand_eye"]
+    assert app.sensors._stale.visible and "hand-eye** is stale" in app.sensors._stale.object
+    assert "cam1 ⚠ stale" in app.sensors._depth.object and "Hand-eye** ⚠ stale" in app.sensors._hand_eye.object
+    assert review.latest_run()[0].calibration.metrics["stale_sensors"] == notes  # the stored run keeps them
 
 
 def _with_sensors(calibration):
@@ -197,3 +210,4 @@ def test_a_run_made_in_another_tab_shows_here_on_the_next_poll(review):
     assert here.poll()
     assert here.run is not before and here.run.run_id == review.store.runs()[-1]["id"]
     np.testing.assert_array_equal(here.overlay.residuals, run.residuals)
+

@@ -159,19 +159,32 @@ class ReviewSession:
                   progress: Callable[[str, float], None] | None = None):
         """Calibrate with ``decisions`` applied (default: the stored ones) and record the run.
 
+        The depth and hand-eye results of the calibration it replaces (the newest run, else ``calibration.json``)
+        are not dropped: depth is re-run where the session has depth frames, the rest is kept and marked stale
+        (`cellkit.io.sensors.sensor_refresh.refresh_sensors`).
+
         Returns
         -------
         cellkit.core.calib.pipeline.CalibrationRun
         """
+        import dataclasses
+
         from cellkit.core.calib.pipeline import calibrate_rig
         from cellkit.io.calib.lens_config import lens_models
         from cellkit.io.calibration_file import write_calibration
+        from cellkit.io.sensors.sensor_refresh import refresh_sensors
 
         decisions = self.store.decisions() if decisions is None else decisions
         reference = decisions.reference or self.session.reference
+        previous, _ = self.latest_run()
         run = calibrate_rig(decisions.apply(self.observations), self.board, method=method, reference=reference,
                             disabled_pairs=frozenset(decisions.disabled_edges), factory=self.session.factory,
                             progress=progress, lens=lens_models(self.session))
+        made_by = ("no earlier calibration" if previous is None else "calibration.json" if previous.run_id is None
+                   else f"run {previous.run_id}")
+        run = dataclasses.replace(run, calibration=refresh_sensors(
+            run.calibration, None if previous is None else previous.calibration, self.session, self.board,
+            self.detections, made_by=made_by))
         metrics = dict(run.calibration.metrics)
         metrics["disabled_pairs"] = sorted(list(p) for p in decisions.disabled_edges)
         metrics["reference"] = run.calibration.reference

@@ -69,9 +69,11 @@ class SensorInspector(Viewer):
         self._depth = pn.pane.Markdown("", css_classes=["ck-depth-table"], sizing_mode="stretch_width")
         self._views_note = pn.pane.Markdown("", css_classes=["ck-depth-views"], sizing_mode="stretch_width")
         self._hand_eye = pn.pane.Markdown("", css_classes=["ck-hand-eye"], sizing_mode="stretch_width")
+        self._stale = pn.pane.Alert("", alert_type="warning", visible=False, css_classes=["ck-sensor-stale"],
+                                    sizing_mode="stretch_width")
         super().__init__(**params)
         self._pick.param.watch(self._on_pick, "value")
-        self._layout = pn.Column(self._depth, self._pick, self._views_note, self._chart, self._hand_eye,
+        self._layout = pn.Column(self._stale, self._depth, self._pick, self._views_note, self._chart, self._hand_eye,
                                  sizing_mode="stretch_width")
         self._render()
 
@@ -106,6 +108,14 @@ class SensorInspector(Viewer):
         longitudinal RMS, mm (empty when the file holds no per-view errors)."""
         data = self._views.data
         return [{k: data[k][i] for k in _VIEW_COLUMNS} for i in range(len(data["view"]))]
+
+    @property
+    def stale_notes(self) -> dict:
+        """What is stale after a recalibration (`cellkit.io.sensors.sensor_refresh`): {"depth": {camera: note},
+        "hand_eye": note}, each note saying what to run; empty when everything shown was fitted to this calibration."""
+        if self.calibration is None:
+            return {}
+        return dict(self.calibration.metrics.get("stale_sensors") or {})
 
     @property
     def hand_eye_summary(self) -> dict | None:
@@ -151,6 +161,12 @@ class SensorInspector(Viewer):
                                    f"{self.shown_camera}: this calibration holds no per-view depth errors "
                                    "(run `cellkit depth` again to record them).")
         self._hand_eye.object = self._hand_eye_text()
+        notes = self.stale_notes
+        lines = [f"- **depth {camera}** is stale: {note}" for camera, note in (notes.get("depth") or {}).items()]
+        if notes.get("hand_eye"):
+            lines.append(f"- **hand-eye** is stale: {notes['hand_eye']}")
+        self._stale.param.update(object="Recalibrated since these were fitted:\n\n" + "\n".join(lines) if lines else "",
+                                 visible=bool(lines))
 
     def _depth_text(self) -> str:
         if self.calibration is None:
@@ -160,8 +176,9 @@ class SensorInspector(Viewer):
         lines = ["**Depth cameras** (x_depth = R x_colour + t; errors as ATOM reports them, RMS)", "",
                  "| camera | extrinsics | orthogonal mm | longitudinal mm | depth-colour px | views | scale |",
                  "|---|---|---|---|---|---|---|"]
+        stale = self.stale_notes.get("depth") or {}
         for r in self.depth_rows:
-            lines.append(f"| {r['camera']} | {'device' if r['when'] == 'before' else 'fitted'} | "
+            lines.append(f"| {r['camera']}{' ⚠ stale' if r['camera'] in stale else ''} | {'device' if r['when'] == 'before' else 'fitted'} | "
                          f"{_fmt(r['orthogonal_mm'])} | {_fmt(r['longitudinal_mm'])} | "
                          f"{_fmt(r['depth_to_colour_px'])} | {r['n_views']} | {_fmt(r['scale'], 5)} |")
         return "\n".join(lines)
@@ -173,7 +190,7 @@ class SensorInspector(Viewer):
         axis = s["frame"].split()[-1]
         three = lambda v, d: " ".join(_fmt(x, d) for x in v)  # noqa: E731
         return "\n".join([
-            f"**Hand-eye** ({s['mode']}): camera {s['camera']} in the {s['frame']} frame, x_{axis} = R x_cam + t; "
+            f"**Hand-eye**{' ⚠ stale' if self.stale_notes.get('hand_eye') else ''} ({s['mode']}): camera {s['camera']} in the {s['frame']} frame, x_{axis} = R x_cam + t; "
             f"{s['n_views']} views, reprojection RMS {_fmt(s['rms_px'], 3)} px", "",
             "| | x | y | z | 1 sigma |", "|---|---|---|---|---|",
             f"| R as roll pitch yaw, deg | {' | '.join(_fmt(v, 3) for v in s['rpy_deg'])} | "

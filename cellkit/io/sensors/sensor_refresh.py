@@ -1,0 +1,94 @@
+"""After a recalibration of the colour cameras, the other sensors' results: re-run where cheap, else kept and marked stale.
+
+A depth result is fitted against its colour camera's intrinsics, a hand-eye result against the camera's intrinsics
+and the board it saw: a new colour calibration invalidates both. The review app must not drop them silently, so
+`refresh_sensors` re-runs the depth calibration of every RGB-D camera whose depth frames are in the session (a second
+or so a camera), and keeps what it cannot re-run (a hand-eye result needs the robot's poses, which the session does
+not hold; a depth camera whose frames are gone or whose board is no longer found) with a note saying it is stale and
+what to run. The notes live in the calibration's ``metrics["stale_sensors"]``: ``{"depth": {camera: note},
+"hand_eye": note}`` (absent when nothing is stale).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from cellkit.core.calib.calibration import Calibration
+from cellkit.core.errors import CellkitError
+
+STALE_KEY = "stale_sensors"
+_EXPORT_HINT = " (CALIB: the review app's Export, format cellkit, writes it)"
+
+
+def refresh_sensors(calibration: Calibration, previous: Calibration | None, session, board, detections, *,
+                    made_by: str = "an earlier calibration", depth_pass: str = "joint") -> Calibration:
+    """``calibration`` (new, colour only) with the depth and hand-eye results of ``previous`` re-run or carried as stale.
+
+    Parameters
+    ----------
+    calibration : Calibration
+        The new colour calibration.
+    previous : Calibration or None
+        The calibration it replaces (its ``depth`` and ``hand_eye`` are what would otherwise be lost).
+    session : Session
+    board : Board
+    detections : SessionDetections
+        The session's colour detections.
+    made_by : str
+        What ``previous`` was, for the notes (e.g. "run 3", "calibration.json").
+    depth_pass : {"joint", "second_stage"}
+        How depth is re-run (`cellkit.io.sensors.depth_session.calibrate_depth_camera`).
+
+    Returns
+    -------
+    Calibration
+        With ``depth`` (re-run results, then carried stale ones), ``hand_eye`` (carried) and the notes in
+        ``metrics["stale_sensors"]``.
+    """
+    from cellkit.io.sensors.depth import read_depth_cameras
+    from cellkit.io.sensors.depth_session import calibrate_depth_camera
+
+    old_depth = {r.camera: r for r in (previous.depth if previous is not None else ())}
+    # a result already stale keeps the note that says where it came from
+    old_notes = dict((previous.metrics.get(STALE_KEY) or {}) if previous is not None else {})
+    depth, stale_depth = [], {}
+    try:
+        depth_cameras = read_depth_cameras(session)
+    except CellkitError as exc:  # a broken [depth] section: what was fitted before stays, marked
+        depth_cameras, reason = (), f"the session's depth setup cannot be read ({exc})"
+    else:
+        reason = "the session has no depth frames for it"
+    for depth_camera in depth_cameras:
+        if depth_camera.camera not in calibration.names:
+            continue
+        try:
+            result, _ = calibrate_depth_camera(session, board, calibration, depth_camera, detections,
+                                               source="the new calibration", depth_pass=depth_pass)
+        except CellkitError as exc:
+            if depth_camera.camera in old_depth:
+                stale_depth[depth_camera.camera] = (f"re-running it failed ({exc}); the result shown is from {made_by}: "
+                                                    f"fix the depth frames, then run `cellkit depth`")
+            continue
+        depth.append(result)
+        old_depth.pop(depth_camera.camera, None)
+    for name, result in old_depth.items():
+        if name in (old_notes.get("depth") or {}):
+            stale_depth.setdefault(name, old_notes["depth"][name])
+        if name not in stale_depth:
+            stale_depth[name] = (f"from {made_by}, fitted to the colour intrinsics before this calibration; "
+                                 f"{reason}: run `cellkit depth {session.root} --calibration CALIB` on this calibration"
+                                 f"{_EXPORT_HINT}")
+        depth.append(result)
+    hand_eye = previous.hand_eye if previous is not None else None
+    stale = {}
+    if stale_depth:
+        stale["depth"] = stale_depth
+    if hand_eye is not None:
+        stale["hand_eye"] = old_notes.get("hand_eye") or (
+            f"from {made_by}, fitted to camera {hand_eye.camera}'s calibration before this one: run `cellkit handeye "
+            f"{session.root} --robot-poses POSES.csv --camera {hand_eye.camera} --mode {hand_eye.mode} --calibration "
+            f"CALIB` on this calibration{_EXPORT_HINT}")
+    metrics = {k: v for k, v in calibration.metrics.items() if k != STALE_KEY}
+    if stale:
+        metrics[STALE_KEY] = stale
+    return dataclasses.replace(calibration, depth=tuple(depth), hand_eye=hand_eye, metrics=metrics)

@@ -1,0 +1,53 @@
+"""After a recalibration the other sensors' results are re-run (depth, when its frames are there) or kept and
+marked stale with what to run (hand-eye; depth without frames), on a rendered RGB-D session with truth."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from cellkit.core.calib.calibration import HandEye
+from cellkit.core.geometry import rotation_angle_deg
+from cellkit.core.synth.depth import synthesize_rgbd
+from cellkit.io.calib.detection import detect_session
+from cellkit.io.calib.session import read_session
+from cellkit.io.calibration_file import read_calibration
+from cellkit.io.sensors.depth_session import calibrate_depth_camera
+from cellkit.io.sensors.depth import read_depth_cameras
+from cellkit.io.sensors.sensor_refresh import refresh_sensors
+from cellkit.io.synth.depth import DEPTH_TRUTH_NAME, write_rgbd_session
+
+
+@pytest.fixture(scope="module")
+def rgbd(tmp_path_factory):
+    scene = synthesize_rgbd(0, 5, depth_size=(160, 120), colour_size=(640, 360))
+    root = write_rgbd_session(tmp_path_factory.mktemp("rgbd") / "s", scene)
+    session = read_session(root)
+    return session, detect_session(session, session.board, cache=False), read_calibration(root / "calibration.json")
+
+
+def test_depth_is_re_run_and_hand_eye_kept_stale(rgbd):
+    session, detections, base = rgbd
+    (camera,) = read_depth_cameras(session)
+    old, _ = calibrate_depth_camera(session, session.board, base, camera, detections, depth_pass="second_stage")
+    hand_eye = HandEye("rgbd", "eye-to-hand", np.eye(3), np.array([1.0, 2.0, 3.0]), n_views=9)
+    previous = dataclasses.replace(base, depth=(old,), hand_eye=hand_eye)
+    # a new colour calibration: the camera's principal point moved by a pixel
+    moved = dataclasses.replace(base.cameras[0], K=base.cameras[0].K + np.array([[0, 0, 1.0], [0, 0, 0], [0, 0, 0]]))
+    new = refresh_sensors(dataclasses.replace(base, cameras=(moved,)), previous, session, session.board, detections,
+                          made_by="run 4")
+    (depth,) = new.depth
+    truth = json.loads((session.root / DEPTH_TRUTH_NAME).read_text())
+    assert depth is not old and depth.n_views == 5
+    assert rotation_angle_deg(depth.depth.R, np.array(truth["R"])) < 0.2  # re-fitted against the moved camera
+    assert new.hand_eye == hand_eye
+    assert set(new.metrics["stale_sensors"]) == {"hand_eye"}  # depth is fresh
+    assert "from run 4" in new.metrics["stale_sensors"]["hand_eye"]
+    assert "--camera rgbd --mode eye-to-hand" in new.metrics["stale_sensors"]["hand_eye"]
+    # without its depth frames, the depth result is kept and marked stale too
+    bare = dataclasses.replace(session, root=session.root / "elsewhere")
+    kept = refresh_sensors(base, previous, bare, session.board, detections, made_by="run 4")
+    assert kept.depth == (old,) and "cellkit depth" in kept.metrics["stale_sensors"]["depth"]["rgbd"]
