@@ -15,8 +15,9 @@ from cellkit.core.calib.intrinsics import (IntrinsicsResult, calibrate_intrinsic
 from cellkit.core.calib.camera_choices import camera_models, factory_in_models, held_cameras
 from cellkit.core.calib.lens_fit import (fold_warnings, lens_fit_metrics, lens_warnings, pinhole_corners,
                                          pinhole_view)
-from cellkit.core.calib.metrics import cross_camera_mse, per_camera_rms, per_set_rms, rms
+from cellkit.core.calib.metrics import cross_camera_mse, per_camera_rms, rms
 from cellkit.core.calib.observations import Observations
+from cellkit.core.calib.refinement import bundle_with_sensors, bundle_with_view_rejection
 from cellkit.core.calib.evaluation.rigidity import board_rigidity
 from cellkit.core.calib.uncertainty import tilt_spread_deg, uncertainty_warnings
 from cellkit.core.lens import DEFAULT_MODEL
@@ -49,6 +50,8 @@ class CalibrationRun:
         The `cellkit.core.calib.pairs.PairGraph` (co-visibility, stereo results, disabled edges).
     intrinsics : tuple of IntrinsicsResult
         Per-camera intrinsics before refinement, in camera order.
+    sensors : tuple of SensorFit
+        The point sensors' fits (`cellkit.core.calib.board_points.SensorFit`) when ``point_sensors`` gave any.
     """
 
     calibration: Calibration
@@ -60,6 +63,7 @@ class CalibrationRun:
     tree: tuple[tuple[str, str], ...]
     graph: object
     intrinsics: tuple[IntrinsicsResult, ...]
+    sensors: tuple = ()
 
     @property
     def warnings(self) -> tuple[str, ...]:
@@ -125,6 +129,8 @@ def calibrate_rig(
     fix_intrinsics: bool | Collection[str] = False,
     progress: Progress | None = None,
     lens: str | Mapping[str, str] = DEFAULT_MODEL,
+    point_sensors: Callable[[tuple, np.ndarray, np.ndarray], Sequence] | None = None,
+    sensor_pass: str = "joint",
 ) -> CalibrationRun:
     """Calibrate a rig from corner observations.
 
@@ -150,6 +156,14 @@ def calibrate_rig(
     lens : str or dict of str -> str
         Lens model of every camera ("radtan", "rational", "fisheye"), or per camera (radtan where
         not named).
+    point_sensors : callable(cameras, board_R, board_t) -> sequence of PointSensor, optional
+        Sensors on the cameras that measure board points (the depth cameras of RGB-D cameras,
+        `cellkit.core.sensors.depth_joint.depth_point_sensor`). Called (method "ba" only) with the colour
+        solution: its cameras (CameraModel, observation order) and board -> world poses (S, 3, 3), (S, 3);
+        when it returns sensors, the bundle adjustment is run once more from that solution with them
+        (`bundle_adjust(sensors=..., sensor_pass=...)`) and their fits are ``CalibrationRun.sensors``.
+    sensor_pass : {"joint", "second_stage"}
+        See `cellkit.core.calib.bundle.bundle_adjust`.
 
     Returns
     -------
@@ -198,10 +212,14 @@ def calibrate_rig(
             n = _closeup_count(obs, name)
             if n:
                 closeups[c] = (obs.closeups[name], intrinsics[c].board_R[:n], intrinsics[c].board_t[:n])
-        result, rejected = _bundle_with_view_rejection(
-            corners, board, K0, dist0, rig, closeups, ref, held,
-            # k3 stays free for each radtan camera whose intrinsics step found data to support it
-            fit_k3=np.array([m == "radtan" and d[4] != 0 for m, d in zip(models, dist0)]), models=models)
+        # k3 stays free for each radtan camera whose intrinsics step found data to support it
+        fit_k3 = np.array([m == "radtan" and d[4] != 0 for m, d in zip(models, dist0)])
+        result, rejected = bundle_with_view_rejection(corners, board, K0, dist0, rig, closeups, ref, held,
+                                                       fit_k3=fit_k3, models=models)
+        if point_sensors is not None:
+            cameras = lambda r: tuple(_cameras(obs, r.K, r.dist, r.R, r.t, intrinsics))  # noqa: E731
+            result = bundle_with_sensors(result, rejected, point_sensors, sensor_pass, cameras, corners, board,
+                                         closeups, ref, held, fit_k3, models)
         K, dist, R, t, std = result.K, result.dist, result.R, result.t, result.std
         board_R, board_t, residuals = result.board_R, result.board_t, result.residuals
         outliers = result.outliers.copy()
@@ -260,47 +278,8 @@ def calibrate_rig(
     calibration = Calibration(board, reference, tuple(cams), tuple(pairs), metrics)
     initial = Calibration(board, reference, tuple(initial_cams), tuple(pairs), {"method": "chained"})
     report("done", 1.0)
-    return CalibrationRun(calibration, initial, residuals, outliers, board_R, board_t, tuple(rig.tree_names), rig.graph, intrinsics)
-
-
-def _bundle_with_view_rejection(corners, board, K0, dist0, rig, closeups, ref, fix_intrinsics, fit_k3,
-                                sigma: float = 5.0, rounds: int = 2, models=None):
-    """Bundle adjustment, then drop whole views whose RMS is an outlier among the camera's views and refine again.
-
-    A view can be consistently off by a pixel (a small, oblique board that the detector places with a
-    bias) without any single corner looking like an outlier to the robust loss; left in, such views pull
-    the principal points and with them the camera orientations. Each camera is judged against its own
-    views and noise (`BundleResult.noise_px` of its synchronised views): one threshold for all cameras
-    took 7 of 20 views from a camera with 1 px noise among 0.15 px ones. The spread assumed is at least
-    what the noise alone gives a view's RMS, sigma / sqrt(2 n) for n corners of per-coordinate noise
-    sigma. At most a fifth of a camera's views go per round, so no camera is starved.
-    """
-    from cellkit.core.calib.bundle import bundle_adjust
-    from cellkit.core.calib.intrinsics import robust_threshold
-
-    start = (K0, dist0, rig.R, rig.t, rig.board_R, rig.board_t)
-    rejected: list[tuple[int, int, float]] = []
-    for round_ in range(rounds + 1):
-        result = bundle_adjust(corners, board, *start, closeups=closeups, reference=ref,
-                               fix_intrinsics=fix_intrinsics, fit_k3=fit_k3, models=models)
-        if round_ == rounds:
-            break
-        view_rms = per_set_rms(result.residuals)
-        n_corners = np.isfinite(result.residuals).all(axis=-1).sum(axis=-1)
-        drop = np.zeros(view_rms.shape, dtype=bool)
-        for c in range(view_rms.shape[0]):
-            seen = n_corners[c] > 0
-            floor = result.noise_px[c, 0] / np.sqrt(2.0 * np.median(n_corners[c, seen])) if seen.any() else 0.0
-            limit = robust_threshold(view_rms[c], sigma, min_spread=floor)
-            over = np.flatnonzero(np.nan_to_num(view_rms[c], nan=0.0) > limit)
-            budget = int(np.isfinite(view_rms[c]).sum()) // 5
-            drop[c, over[np.argsort(-view_rms[c, over])][:budget]] = True
-        if not drop.any():
-            break
-        rejected += [(int(c), int(k), float(view_rms[c, k])) for c, k in np.argwhere(drop)]
-        corners = np.where(drop[..., None, None], np.nan, corners)
-        start = (result.K, result.dist, result.R, result.t, result.board_R, result.board_t)
-    return result, rejected
+    return CalibrationRun(calibration, initial, residuals, outliers, board_R, board_t, tuple(rig.tree_names), rig.graph,
+                          intrinsics, result.sensors if method == "ba" else ())
 
 
 def _tilt_spreads(obs, board, K, dist, outliers, held, models) -> list[float]:

@@ -28,40 +28,56 @@ TRUE_SCALE = 1.006
 EDGE_INSIDE = 0.6  # contour points lie this many footprints inside the edge (the model assumes 0.5)
 
 
-def _scene(seed: int = 0, n_views: int = 8):
-    rng = np.random.default_rng(seed)
-    depth = CameraModel("rgbd", (848, 480), K_DEPTH, np.zeros(5), TRUE_R, TRUE_T)
+def _board_poses(rng, n_views: int):
+    """Board -> colour camera poses 0.9-1.8 m ahead, tilted 15-40 deg."""
     x0, y0, x1, y1 = border_rectangle(BOARD, MARGIN)
     centre = np.array([(x0 + x1) / 2, (y0 + y1) / 2, 0.0])
-    views = []
-    for v in range(n_views):
+    poses = []
+    for _ in range(n_views):
         axis = np.append(rng.normal(size=2), 0.0)
         R_b = rotvec_to_matrix(axis / np.linalg.norm(axis) * np.radians(rng.uniform(15, 40)))
         distance = rng.uniform(900, 1800)
-        t_b = np.array([rng.uniform(-0.2, 0.2) * distance, rng.uniform(-0.1, 0.1) * distance, distance]) - R_b @ centre
+        poses.append((R_b, np.array([rng.uniform(-0.2, 0.2) * distance, rng.uniform(-0.1, 0.1) * distance, distance])
+                      - R_b @ centre))
+    return poses
+
+
+def _label(R_b, t_b, rng) -> DepthLabel:
+    """What the depth camera measures of the board at board -> colour pose (R_b, t_b): 400 plane points and 240
+    contour points EDGE_INSIDE footprints inside the edge, with the depth noise along the ray and the scale."""
+    x0, y0, x1, y1 = border_rectangle(BOARD, MARGIN)
+    R_d, t_d = compose(TRUE_R, TRUE_T, R_b, t_b)  # board -> depth camera
+
+    def measured(board_xy):
+        points = np.column_stack([board_xy, np.zeros(len(board_xy))]) @ R_d.T + t_d
+        z = points[:, 2] + rng.normal(size=len(points)) * NOISE.sigma_mm(points[:, 2])
+        return TRUE_SCALE * points * (z / points[:, 2])[:, None]
+
+    plane = measured(np.column_stack([rng.uniform(x0, x1, 400), rng.uniform(y0, y1, 400)]))
+    along = rng.uniform(0, 1, 240)
+    side = np.repeat(np.arange(4), 60)  # x = x0, x = x1, y = y0, y = y1
+    xy = np.column_stack([np.select([side == 0, side == 1], [x0, x1], x0 + (x1 - x0) * along),
+                          np.select([side == 2, side == 3], [y0, y1], y0 + (y1 - y0) * along)])
+    inward = np.array([[1, 0], [-1, 0], [0, 1], [0, -1]], float)[side]
+    ray = np.column_stack([xy, np.zeros(len(xy))]) @ R_d.T + t_d
+    cosine = np.abs(ray @ R_d[:, 2]) / np.linalg.norm(ray, axis=1)
+    footprint = ray[:, 2] / K_DEPTH[0, 0] / np.maximum(cosine, 0.2)
+    return DepthLabel(plane, measured(xy + inward * (EDGE_INSIDE * footprint)[:, None]), np.zeros(4), 400)
+
+
+def _scene(seed: int = 0, n_views: int = 8):
+    rng = np.random.default_rng(seed)
+    depth = CameraModel("rgbd", (848, 480), K_DEPTH, np.zeros(5), TRUE_R, TRUE_T)
+    views = []
+    for R_b, t_b in _board_poses(rng, n_views):
         corners = project_points(BOARD.object_points(), K, np.zeros(5), R_b, t_b) + rng.normal(size=(BOARD.n_corners, 2)) * 0.1
-        R_d, t_d = compose(TRUE_R, TRUE_T, R_b, t_b)  # board -> depth camera
-
-        def measured(board_xy):
-            points = np.column_stack([board_xy, np.zeros(len(board_xy))]) @ R_d.T + t_d
-            z = points[:, 2] + rng.normal(size=len(points)) * NOISE.sigma_mm(points[:, 2])
-            return TRUE_SCALE * points * (z / points[:, 2])[:, None]  # depth noise along the ray
-
-        plane = measured(np.column_stack([rng.uniform(x0, x1, 400), rng.uniform(y0, y1, 400)]))
-        edge = rng.uniform(0, 1, 240)
-        side = np.repeat(np.arange(4), 60)
-        xy = np.where(side[:, None] == 0, np.column_stack([x0 + 0 * edge, y0 + (y1 - y0) * edge]),
-                      np.where(side[:, None] == 1, np.column_stack([x1 + 0 * edge, y0 + (y1 - y0) * edge]),
-                               np.where(side[:, None] == 2, np.column_stack([x0 + (x1 - x0) * edge, y0 + 0 * edge]),
-                                        np.column_stack([x0 + (x1 - x0) * edge, y1 + 0 * edge]))))
-        inward = np.array([[1, 0], [-1, 0], [0, 1], [0, -1]], float)[side]
-        z = (np.column_stack([xy, np.zeros(len(xy))]) @ R_d.T + t_d)[:, 2]
-        ray = np.column_stack([xy, np.zeros(len(xy))]) @ R_d.T + t_d
-        cosine = np.abs(ray @ R_d[:, 2]) / np.linalg.norm(ray, axis=1)
-        footprint = z / 425.0 / np.maximum(cosine, 0.2)
-        limit = measured(xy + inward * (EDGE_INSIDE * footprint)[:, None])
-        views.append((R_b, t_b, corners, DepthLabel(plane, limit, np.zeros(4), 400)))
+        views.append((R_b, t_b, corners, _label(R_b, t_b, rng)))
     return depth, views
+
+
+def _nominal(depth: CameraModel) -> CameraModel:
+    """The device's extrinsics: 0.5 deg and 3 mm off."""
+    return dataclasses.replace(depth, R=rotvec_to_matrix(np.radians([0.5, 0, 0])) @ TRUE_R, t=TRUE_T + [3.0, 0, 0])
 
 
 @pytest.fixture(scope="module")
@@ -70,8 +86,7 @@ def fits():
     board_R, board_t = np.array([v[0] for v in views]), np.array([v[1] for v in views])
     corners = np.array([v[2] for v in views])[None]
     labels = [v[3] for v in views]
-    # the device's extrinsics: 0.5 deg and 3 mm off, scale 1
-    nominal = dataclasses.replace(depth, R=rotvec_to_matrix(np.radians([0.5, 0, 0])) @ TRUE_R, t=TRUE_T + [3.0, 0, 0])
+    nominal = _nominal(depth)
     out = {}
     for name, kw in (("joint", {}), ("second_stage", {"sensor_pass": "second_stage"})):
         sensor = depth_point_sensor(0, labels, range(len(labels)), board_R, board_t, BOARD, MARGIN, nominal, 1.0, NOISE)
@@ -85,8 +100,8 @@ def fits():
 
 def test_joint_fit_recovers_the_depth_camera_within_its_std(fits):
     fit = fits["joint"].sensors[0]
-    # measured on 5 scenes: 0.003-0.017 deg, 0.05-0.29 mm, |scale error| <= 3e-4, with std 0.005 deg, 0.1-0.2 mm,
-    # 2e-4 per parameter
+    # measured on 5 scenes: 0.005-0.011 deg, 0.11-0.29 mm, |scale error| <= 3.5e-4, edge offset 0.08-0.11, with
+    # std 0.005-0.008 deg, 0.1-0.2 mm, 2e-4 per parameter
     assert rotation_angle_deg(fit.R, TRUE_R) < 0.03
     assert np.linalg.norm(fit.t - TRUE_T) < 0.6
     assert abs(fit.scale - TRUE_SCALE) < 6e-4
@@ -100,10 +115,11 @@ def test_joint_fit_recovers_the_depth_camera_within_its_std(fits):
 
 def test_second_stage_holds_the_noisy_colour_poses_and_is_worse(fits):
     # 0.1 px corners: the board poses the second stage holds are off by more than the depth points' noise, and
-    # its errors (5 scenes: 0.04-0.08 deg, 0.6-2.5 mm) are several times its own std (0.004 deg, 0.08 mm)
+    # its errors (5 scenes: 0.014-0.068 deg, 0.9-2.1 mm, scale 0.07-0.14 %) are many times its own std (0.004 deg,
+    # 0.08 mm)
     joint, second = fits["joint"].sensors[0], fits["second_stage"].sensors[0]
     assert rotation_angle_deg(second.R, TRUE_R) < 0.1
-    assert np.linalg.norm(second.t - TRUE_T) < 1.5
+    assert np.linalg.norm(second.t - TRUE_T) < 2.5
     assert rotation_angle_deg(joint.R, TRUE_R) < rotation_angle_deg(second.R, TRUE_R)
     assert np.linalg.norm(joint.t - TRUE_T) < np.linalg.norm(second.t - TRUE_T)
 
@@ -122,3 +138,40 @@ def test_a_sensor_on_an_unknown_camera_is_refused(fits):
         bundle_adjust(np.array([v[2] for v in views])[None], BOARD, K[None], np.zeros((1, 5)), np.eye(3)[None],
                       np.zeros((1, 3)), np.array([v[0] for v in views]), np.array([v[1] for v in views]),
                       fix_intrinsics=True, sensors=[sensor])
+
+
+def test_rig_pipeline_refines_the_depth_camera_with_every_cameras_corners():
+    # two colour cameras 300 mm apart, the depth camera on the second; intrinsics calibrated from the sets alone
+    from cellkit.core.calib.observations import Observations
+    from cellkit.core.calib.pipeline import calibrate_rig
+
+    rng = np.random.default_rng(5)
+    R_1, t_1 = rotvec_to_matrix(np.radians([0.0, -8.0, 0.0])), np.array([-300.0, 0.0, 20.0])  # world -> camera 2
+    poses = _board_poses(rng, 12)
+    corners = np.stack([[project_points(BOARD.object_points(), K, np.zeros(5), *compose(R, t, R_b, t_b))
+                         + rng.normal(size=(BOARD.n_corners, 2)) * 0.1 for R_b, t_b in poses]
+                        for R, t in ((np.eye(3), np.zeros(3)), (R_1, t_1))])
+    labels = [_label(*compose(R_1, t_1, R_b, t_b), rng) for R_b, t_b in poses]
+    obs = Observations(("c1", "c2"), ((1280, 720),) * 2, corners, np.arange(len(poses)) * 100.0)
+    seen = []
+
+    def depth_on_c2(cameras, board_R, board_t):
+        seen.append(cameras[1].name)
+        R_b, t_b = cameras[1].R @ board_R, np.einsum("ij,sj->si", cameras[1].R, board_t) + cameras[1].t
+        return [depth_point_sensor(1, labels, range(len(labels)), R_b, t_b, BOARD, MARGIN,
+                                   _nominal(CameraModel("c2", (848, 480), K_DEPTH, np.zeros(5), TRUE_R, TRUE_T)))]
+
+    plain = calibrate_rig(obs, BOARD)
+    run = calibrate_rig(obs, BOARD, point_sensors=depth_on_c2)
+    assert seen == ["c2"] and plain.sensors == ()
+    (fit,) = run.sensors
+    # measured 0.04 deg, 0.7 mm, 1.5e-4 (std 0.07-0.16 deg: camera 2's intrinsics and pose are free too)
+    assert rotation_angle_deg(fit.R, TRUE_R) < 0.15 and np.linalg.norm(fit.t - TRUE_T) < 1.5
+    assert abs(fit.scale - TRUE_SCALE) < 1e-3
+    # the colour rig stays as good (measured: camera 2 off by 0.08 deg, 0.6 mm; without depth 0.18 deg, 0.3 mm)
+    assert rotation_angle_deg(run.calibration.cameras[1].R, R_1) < 0.15
+    assert np.linalg.norm(run.calibration.cameras[1].t - t_1) < 1.5
+    # no sensors given: the colour calibration is the plain one, to the bit
+    same = calibrate_rig(obs, BOARD, point_sensors=lambda *a: [])
+    np.testing.assert_array_equal(same.calibration.cameras[1].K, plain.calibration.cameras[1].K)
+    np.testing.assert_array_equal(same.board_t, plain.board_t)
