@@ -60,11 +60,9 @@ def calibrate_depth_camera(session, board, base, depth_camera, detections, *, so
     CalibrationError
         The board was found in fewer than three depth frames.
     """
-    from cellkit.core.sensors.depth_fit import DepthResult, depth_errors, fit_depth_extrinsics
+    from cellkit.core.sensors.depth_fit import DepthResult, depth_errors
     from cellkit.core.sensors.depth_joint import fit_depth_joint
-    from cellkit.core.sensors.depth_label import DepthLabelError, label_board
-    from cellkit.core.geometry import compose
-    from cellkit.io.sensors.depth import match_depth_frames, read_depth_png
+    from cellkit.io.sensors.depth import match_depth_frames
 
     name = depth_camera.camera
     if name not in base.names:
@@ -76,39 +74,14 @@ def calibrate_depth_camera(session, board, base, depth_camera, detections, *, so
     times = np.array([detections.frames[name][i].time_ms for i, _, _, _ in poses])
     match = match_depth_frames(depth_camera, times, session.sync_tolerance_ms) if poses else np.zeros(0, int)
     frames = [(depth_camera.frames[k][1], R_b, t_b, uv) for (_, R_b, t_b, uv), k in zip(poses, match) if k >= 0]
-    images = [read_depth_png(path) for path, _, _, _ in frames]
-
-    def label_all(R_d, t_d):
-        """Label every paired frame with the board predicted through extrinsics (R_d, t_d)."""
-        labels, used, failures = [], [], []
-        for (path, R_b, t_b, uv), image in zip(frames, images):
-            try:
-                labels.append(label_board(image, nominal, board, depth_camera.margin_mm, *compose(R_d, t_d, R_b, t_b),
-                                          depth_camera.noise))
-                used.append((R_b, t_b, path.name, uv))
-            except DepthLabelError as exc:
-                failures.append(f"{path}: {exc}")
-        return (labels, np.array([u[0] for u in used]).reshape(-1, 3, 3), np.array([u[1] for u in used]).reshape(-1, 3),
-                failures, tuple(u[2] for u in used), np.array([u[3] for u in used]))
-
-    def fit(found):
-        return fit_depth_extrinsics(found[0], found[1], found[2], board, depth_camera.margin_mm, nominal,
-                                    depth_camera.noise, fit_scale=fit_scale)
-
-    found = label_all(nominal.R, nominal.t)
-    if len(found[0]) >= 3:
-        R, t, scale, std = fit(found)
-        if found[3]:  # the device's extrinsics may be too far off to find the board in some frames: try again
-            again = label_all(R, t)
-            if len(again[0]) > len(found[0]):
-                found = again
-                R, t, scale, std = fit(found)
-    labels, board_R, board_t, failures, views, corners = found
-    if len(labels) < 3:
+    labels, board_R, board_t, failures, used, fitted = label_and_fit(frames, depth_camera, nominal, board, fit_scale)
+    views, corners = tuple(path.name for path, *_ in used), np.array([uv for *_, uv in used])
+    if fitted is None:
         raise CalibrationError(
             f"camera '{name}': the board was found in {len(labels)} depth frames of {len(depth_camera.frames)} "
             f"({len(poses)} colour frames with a board pose, {int((match >= 0).sum())} with a depth frame within "
             f"{session.sync_tolerance_ms:g} ms); 3 are needed" + "".join(f"\n  {line}" for line in failures[:5]))
+    R, t, scale, std = fitted
     if depth_pass == "joint":  # the board poses free, against the colour corners too
         joint = fit_depth_joint(labels, corners, board_R, board_t, board, depth_camera.margin_mm, colour,
                                 dataclasses.replace(nominal, R=R, t=t), scale, depth_camera.noise,
@@ -120,3 +93,66 @@ def calibrate_depth_camera(session, board, base, depth_camera, detections, *, so
                        tuple(std[3:6]), float(std[6]), views), failures
 
 
+def label_and_fit(frames, depth_camera, nominal, board, fit_scale: bool = True):
+    """Label the board in depth frames and fit the depth camera with the colour board poses held (the second stage).
+
+    Each frame is labelled with the board predicted through the device's extrinsics; when some are missed and
+    three or more were found, all are labelled again through the fitted extrinsics (the device's may be too far
+    off), and the fit is repeated if that found more.
+
+    Parameters
+    ----------
+    frames : sequence of (path, R_b (3, 3), t_b (3,), payload)
+        Each depth frame with the board -> colour pose of its colour frame and anything to carry along.
+    depth_camera : DepthCamera
+    nominal : CameraModel
+        The depth camera with the device's extrinsics.
+    board : Board
+    fit_scale : bool
+
+    Returns
+    -------
+    labels : list of DepthLabel
+    board_R, board_t : ndarray, shapes (n, 3, 3), (n, 3)
+        The poses of the labelled frames.
+    failures : list of str
+        The frames where the board was not found, with why.
+    used : list
+        The labelled frames' entries of ``frames``.
+    fit : (R, t, scale, std (7,)) or None
+        None when fewer than three frames were labelled.
+    """
+    from cellkit.core.geometry import compose
+    from cellkit.core.sensors.depth_fit import fit_depth_extrinsics
+    from cellkit.core.sensors.depth_label import DepthLabelError, label_board
+    from cellkit.io.sensors.depth import read_depth_png
+
+    images = [read_depth_png(path) for path, *_ in frames]
+
+    def label_all(R_d, t_d):
+        labels, used, failures = [], [], []
+        for frame, image in zip(frames, images):
+            path, R_b, t_b, _ = frame
+            try:
+                labels.append(label_board(image, nominal, board, depth_camera.margin_mm, *compose(R_d, t_d, R_b, t_b),
+                                          depth_camera.noise))
+                used.append(frame)
+            except DepthLabelError as exc:
+                failures.append(f"{path}: {exc}")
+        return labels, used, failures
+
+    def fit(labels, used):
+        return fit_depth_extrinsics(labels, np.array([u[1] for u in used]), np.array([u[2] for u in used]), board,
+                                    depth_camera.margin_mm, nominal, depth_camera.noise, fit_scale=fit_scale)
+
+    labels, used, failures = label_all(nominal.R, nominal.t)
+    result = None
+    if len(labels) >= 3:
+        result = fit(labels, used)
+        if failures:  # the device's extrinsics may be too far off to find the board in some frames: try again
+            again = label_all(*result[:2])
+            if len(again[0]) > len(labels):
+                labels, used, failures = again
+                result = fit(labels, used)
+    return (labels, np.array([u[1] for u in used]).reshape(-1, 3, 3), np.array([u[2] for u in used]).reshape(-1, 3),
+            failures, used, result)
