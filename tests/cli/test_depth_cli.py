@@ -34,12 +34,13 @@ def test_depth_recovers_the_extrinsics_and_reports_before_and_after(cli, pristin
     truth = json.loads((session / DEPTH_TRUTH_NAME).read_text())
     (result,) = read_calibration(out).depth
     R, t = np.array(truth["R"]), np.array(truth["t"])
-    # board poses by PnP on the rendered colour images, 160 x 120 depth: measured 0.02 deg, 1.1 mm, 3e-4 of
-    # scale from the truth, starting 0.6 deg, 4 mm and 0.69 % off
+    # board poses by PnP on the rendered colour images, 160 x 120 depth, 5 views, the joint fit: measured 0.014 deg,
+    # 0.8 mm, 9e-4 of scale from the truth (three scenes: 0.014-0.031 deg, 0.8-1.6 mm, 4e-4-1.1e-3; the second
+    # stage 0.021-0.069 deg, 0.3-2.0 mm, 0-9e-4), starting 0.6 deg, 4 mm and 0.69 % off
     assert rotation_angle_deg(result.nominal_R, R) == pytest.approx(0.6)
     assert rotation_angle_deg(result.depth.R, R) < 0.2
     assert np.linalg.norm(result.depth.t - t) < 2.5
-    assert abs(result.scale - truth["scale"]) < 1e-3 < abs(truth["scale"] - 1)
+    assert abs(result.scale - truth["scale"]) < 1.5e-3 < abs(truth["scale"] - 1)
     assert result.n_views == 5 and not result.aligned
     assert result.after.orthogonal_mm < 0.5 * result.before.orthogonal_mm
     # the per-view errors follow the labelled depth frames, named by their files

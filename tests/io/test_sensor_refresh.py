@@ -51,3 +51,32 @@ def test_depth_is_re_run_and_hand_eye_kept_stale(rgbd):
     bare = dataclasses.replace(session, root=session.root / "elsewhere")
     kept = refresh_sensors(base, previous, bare, session.board, detections, made_by="run 4")
     assert kept.depth == (old,) and "cellkit depth" in kept.metrics["stale_sensors"]["depth"]["rgbd"]
+
+
+def test_rig_depth_rows_fit_the_truth_in_the_bundle_adjustment(rgbd):
+    # what calibrate_rig(point_sensors=RigDepth(...)) does, on this one-camera session: the colour solution (here
+    # PnP, the camera at the world's origin) in, depth rows out, the bundle adjustment, DepthResults
+    from cellkit.core.calib.bundle import bundle_adjust
+    from cellkit.core.calib.pose import solve_board_pose
+    from cellkit.core.geometry import rotvec_to_matrix
+    from cellkit.io.calib.detection import build_observations
+    from cellkit.io.sensors.depth_rig import RigDepth
+
+    session, detections, base = rgbd
+    obs = build_observations(detections)
+    cam = base.cameras[0]
+    poses = [solve_board_pose(session.board.object_points(), c, cam.K, cam.dist) for c in obs.corners[0]]
+    board_R = np.array([rotvec_to_matrix(r.ravel()) for r, _ in poses])
+    board_t = np.array([t.ravel() for _, t in poses])
+    rig = RigDepth(session, session.board, detections)
+    sensors = rig((cam,), board_R, board_t)
+    assert len(sensors) == 1 and sensors[0].camera == 0 and rig.failures == {"rgbd": []}
+    result = bundle_adjust(obs.corners, session.board, cam.K[None], cam.dist[None], cam.R[None], cam.t[None], board_R,
+                           board_t, fix_intrinsics=True, sensors=sensors)
+    (depth,) = rig.results(result.sensors, (cam,), result.board_R, result.board_t)
+    truth = json.loads((session.root / DEPTH_TRUTH_NAME).read_text())
+    # 160 x 120 depth, 5 views: as `cellkit depth` (measured 0.014 deg, 0.8 mm, 9e-4 of scale; see test_depth_cli)
+    assert rotation_angle_deg(depth.depth.R, np.array(truth["R"])) < 0.2
+    assert np.linalg.norm(depth.depth.t - np.array(truth["t"])) < 2.5
+    assert abs(depth.scale - truth["scale"]) < 1.5e-3
+    assert depth.n_views == 5 and len(depth.views) == 5 and depth.after.orthogonal_mm < 0.5 * depth.before.orthogonal_mm
