@@ -196,13 +196,21 @@ def calibrate_session(args, session, board):
         fit = subset(observations, train)
     bar = StageBar(f"calibrating ({args.method})" if fraction is None else
                    f"calibrating ({args.method}) on {train.size} of {train.size + test.size} sets")
+    depth = _rig_depth(args, session, board, detections) if fraction is None else None
     try:
         run = calibrate_rig(fit, board, method=args.method,
                             reference=args.reference or session.reference, disabled_pairs=disabled,
                             factory=session.factory, fix_intrinsics=_held_cameras(args.fix_intrinsics, session),
-                            progress=bar, lens=lens)
+                            progress=bar, lens=lens, point_sensors=depth,
+                            sensor_pass=getattr(args, "depth_pass", "joint"))
     finally:
         bar.close()
+    if depth is not None:
+        for camera, lines in depth.failures.items():
+            for line in lines:
+                print(f"{camera}: board not found in depth: {line}", file=sys.stderr)
+        results = depth.results(run.sensors, run.calibration.cameras, run.board_R, run.board_t)
+        run = dataclasses.replace(run, calibration=dataclasses.replace(run.calibration, depth=results))
     if fraction is None:
         return run
     from cellkit.core.calib.evaluation.holdout import score_held_out, with_held_out
@@ -210,6 +218,17 @@ def calibrate_session(args, session, board):
     score = score_held_out(observations.corners[:, test], board, run.calibration.cameras)
     return dataclasses.replace(run, calibration=with_held_out(run.calibration, score, seed=args.seed,
                                                               test_fraction=fraction, train=train, test=test))
+
+
+def _rig_depth(args, session, board, detections):
+    """The session's RGB-D cameras as the rig refinement's point sensors (`cellkit.io.sensors.depth_rig.RigDepth`),
+    None when it has none or ``--depth-pass off`` (and with --split: its sets are not the detections')."""
+    from cellkit.io.sensors.depth import read_depth_cameras
+    from cellkit.io.sensors.depth_rig import RigDepth
+
+    if getattr(args, "depth_pass", "joint") == "off" or not read_depth_cameras(session):
+        return None
+    return RigDepth(session, board, detections)
 
 
 def run_calibrate(args) -> int:
@@ -341,6 +360,10 @@ def register(subparsers) -> None:
                    help="hold out this share of the sets (e.g. 0.3): calibrate on the rest, report reprojection "
                         "RMS and board rigidity on the held-out sets (metrics 'held_out')")
     p.add_argument("--seed", type=int, default=0, help="seed of the random --split (default 0)")
+    p.add_argument("--depth-pass", choices=("joint", "second_stage", "off"), default="joint",
+                   help="cameras with depth frames (<cam>/depth/): their depth camera refined with the rig, the board "
+                        "poses feeling corners and depth points (joint, default), fitted after it with the poses held "
+                        "(second_stage), or not at all (off; `cellkit depth` adds it later)")
     p.add_argument("--out", help="calibration file (default SESSION/calibration.json)")
     p.set_defaults(func=run_calibrate)
 

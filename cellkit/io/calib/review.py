@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from cellkit.core.calib.board import Board
-from cellkit.core.errors import InputError
+from cellkit.core.errors import CellkitError, InputError
 from cellkit.core.calib.observations import Observations
 from cellkit.io.images import load_color
 from cellkit.io.paths import refuse_outside
@@ -159,8 +159,9 @@ class ReviewSession:
                   progress: Callable[[str, float], None] | None = None):
         """Calibrate with ``decisions`` applied (default: the stored ones) and record the run.
 
+        Cameras with depth frames have their depth camera refined with the rig (`cellkit.io.sensors.depth_rig`).
         The depth and hand-eye results of the calibration it replaces (the newest run, else ``calibration.json``)
-        are not dropped: depth is re-run where the session has depth frames, the rest is kept and marked stale
+        are not dropped: what cannot be re-run is kept and marked stale
         (`cellkit.io.sensors.sensor_refresh.refresh_sensors`).
 
         Returns
@@ -172,14 +173,23 @@ class ReviewSession:
         from cellkit.core.calib.pipeline import calibrate_rig
         from cellkit.io.calib.lens_config import lens_models
         from cellkit.io.calibration_file import write_calibration
+        from cellkit.io.sensors.depth import read_depth_cameras
+        from cellkit.io.sensors.depth_rig import RigDepth
         from cellkit.io.sensors.sensor_refresh import refresh_sensors
 
         decisions = self.store.decisions() if decisions is None else decisions
         reference = decisions.reference or self.session.reference
         previous, _ = self.latest_run()
+        try:
+            depth = RigDepth(self.session, self.board, self.detections) if read_depth_cameras(self.session) else None
+        except CellkitError:  # a broken [depth] setup: refresh_sensors keeps the earlier results and says why
+            depth = None
         run = calibrate_rig(decisions.apply(self.observations), self.board, method=method, reference=reference,
                             disabled_pairs=frozenset(decisions.disabled_edges), factory=self.session.factory,
-                            progress=progress, lens=lens_models(self.session))
+                            progress=progress, lens=lens_models(self.session), point_sensors=depth)
+        if depth is not None:  # the depth cameras refined with the rig
+            run = dataclasses.replace(run, calibration=dataclasses.replace(run.calibration, depth=depth.results(
+                run.sensors, run.calibration.cameras, run.board_R, run.board_t)))
         made_by = ("no earlier calibration" if previous is None else "calibration.json" if previous.run_id is None
                    else f"run {previous.run_id}")
         run = dataclasses.replace(run, calibration=refresh_sensors(

@@ -27,7 +27,7 @@ def refresh_sensors(calibration: Calibration, previous: Calibration | None, sess
     Parameters
     ----------
     calibration : Calibration
-        The new colour calibration.
+        The new calibration (its own depth results, from the rig's refinement, are kept).
     previous : Calibration or None
         The calibration it replaces (its ``depth`` and ``hand_eye`` are what would otherwise be lost).
     session : Session
@@ -48,10 +48,11 @@ def refresh_sensors(calibration: Calibration, previous: Calibration | None, sess
     from cellkit.io.sensors.depth import read_depth_cameras
     from cellkit.io.sensors.depth_session import calibrate_depth_camera
 
-    old_depth = {r.camera: r for r in (previous.depth if previous is not None else ())}
+    fresh = {r.camera for r in calibration.depth}  # fitted with this calibration (`RigDepth`): kept as they are
+    old_depth = {r.camera: r for r in (previous.depth if previous is not None else ()) if r.camera not in fresh}
     # a result already stale keeps the note that says where it came from
     old_notes = dict((previous.metrics.get(STALE_KEY) or {}) if previous is not None else {})
-    depth, stale_depth = [], {}
+    depth, stale_depth = list(calibration.depth), {}
     try:
         depth_cameras = read_depth_cameras(session)
     except CellkitError as exc:  # a broken [depth] section: what was fitted before stays, marked
@@ -59,7 +60,7 @@ def refresh_sensors(calibration: Calibration, previous: Calibration | None, sess
     else:
         reason = "the session has no depth frames for it"
     for depth_camera in depth_cameras:
-        if depth_camera.camera not in calibration.names:
+        if depth_camera.camera not in calibration.names or depth_camera.camera in fresh:
             continue
         try:
             result, _ = calibrate_depth_camera(session, board, calibration, depth_camera, detections,
