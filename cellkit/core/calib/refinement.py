@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from cellkit.core.calib.bundle import bundle_adjust
-from cellkit.core.calib.intrinsics import robust_threshold
 from cellkit.core.calib.metrics import per_set_rms
 
 
@@ -21,6 +19,10 @@ def bundle_with_view_rejection(corners, board, K0, dist0, rig, closeups, ref, fi
     what the noise alone gives a view's RMS, sigma / sqrt(2 n) for n corners of per-coordinate noise
     sigma. At most a fifth of a camera's views go per round, so no camera is starved.
     """
+
+    # looked up at each call (tests stand a capped bundle adjustment in for it)
+    from cellkit.core.calib.bundle import bundle_adjust
+    from cellkit.core.calib.intrinsics import robust_threshold
 
     start = (K0, dist0, rig.R, rig.t, rig.board_R, rig.board_t)
     rejected: list[tuple[int, int, float]] = []
@@ -51,6 +53,8 @@ def bundle_with_sensors(result, rejected, point_sensors, sensor_pass, cameras, c
                         fit_k3, models):
     """The colour solution ``result`` refined once more with the point sensors ``point_sensors(cameras(result),
     board_R, board_t)`` returns (``result`` itself when none), the views ``rejected`` left out."""
+    from cellkit.core.calib.bundle import bundle_adjust
+
     sensors = tuple(point_sensors(cameras(result), result.board_R, result.board_t) or ())
     if not sensors:
         return result
