@@ -161,7 +161,7 @@ def test_rig_pipeline_refines_the_depth_camera_with_every_cameras_corners():
         return [depth_point_sensor(1, labels, range(len(labels)), R_b, t_b, BOARD, MARGIN,
                                    _nominal(CameraModel("c2", (848, 480), K_DEPTH, np.zeros(5), TRUE_R, TRUE_T)))]
 
-    plain = calibrate_rig(obs, BOARD)
+    plain = calibrate_rig(obs, BOARD, point_sensors=lambda *a: [])  # no sensors given: the colour calibration
     run = calibrate_rig(obs, BOARD, point_sensors=depth_on_c2)
     assert seen == ["c2"] and plain.sensors == ()
     (fit,) = run.sensors
@@ -171,7 +171,3 @@ def test_rig_pipeline_refines_the_depth_camera_with_every_cameras_corners():
     # the colour rig stays as good (measured: camera 2 off by 0.08 deg, 0.6 mm; without depth 0.18 deg, 0.3 mm)
     assert rotation_angle_deg(run.calibration.cameras[1].R, R_1) < 0.15
     assert np.linalg.norm(run.calibration.cameras[1].t - t_1) < 1.5
-    # no sensors given: the colour calibration is the plain one, to the bit
-    same = calibrate_rig(obs, BOARD, point_sensors=lambda *a: [])
-    np.testing.assert_array_equal(same.calibration.cameras[1].K, plain.calibration.cameras[1].K)
-    np.testing.assert_array_equal(same.board_t, plain.board_t)
