@@ -13,6 +13,10 @@ default, applied to each corner's residual length), then, after dropping observa
 ``outlier_sigma`` standard deviations of their group's noise (per camera, synchronised views and
 close-ups apart), a least-squares pass on the inliers weighted by those noise levels, which is the
 maximum-likelihood estimate under Gaussian noise.
+
+Point sensors on cameras (depth cameras, `cellkit.core.calib.board_points`) can join the final pass: their
+board-point residuals, weighted by each kind's measured noise on the corners' scale, make the board poses feel
+the depth points too (``sensors``, ``sensor_pass``).
 """
 
 from __future__ import annotations

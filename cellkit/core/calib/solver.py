@@ -35,7 +35,8 @@ def solve_levenberg_marquardt(problem: SparseProblem, x0, *, loss="linear", f_sc
                               ftol=1e-10, xtol=1e-10, callback=None):
     """Minimise 0.5 f^2 sum rho(|e_i|^2 / f^2) over corner residuals e_i by Levenberg-Marquardt.
 
-    The robust loss acts on each corner's residual length (iteratively reweighted). Each step solves
+    The robust loss acts on each corner's residual length (iteratively reweighted); rows with a finite
+    ``problem.robust_scale`` keep a soft-L1 loss of that scale whatever ``loss`` is (a sensor's biased rows). Each step solves
     the damped normal equations by eliminating the 6 x 6 board-pose blocks (Schur complement), so the
     cost per iteration is one Jacobian and a dense solve of the small camera system.
 
