@@ -273,3 +273,4 @@ def parameter_std(result, fit_scale: bool, log_scale: float) -> np.ndarray:
     if fit_scale:
         s[6] = s[6] * np.exp(log_scale)
     return s
+
