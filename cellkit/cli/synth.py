@@ -29,6 +29,9 @@ def _write_calibration(args: argparse.Namespace) -> None:
             progress=progress,
             jobs=args.jobs,
             lens=args.lens,
+            layout=args.layout,
+            image_scale=args.image_scale,
+            depth=tuple(args.depth or ()),
         )
     finally:
         for bar in bars:
@@ -46,6 +49,13 @@ def _at_least(minimum: int):
 
     parse.__name__ = "integer"
     return parse
+
+
+def _positive(text: str) -> float:
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return value
 
 
 def _write_people(args: argparse.Namespace) -> None:
@@ -88,6 +98,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--lens", choices=LENS_MODELS, default="radtan",
                         help="lens of every camera: radtan (D455-like, default), rational (~125 deg wide-angle) "
                         "or fisheye (equidistant, ~150 deg); cellkit.toml names it in [lens]")
+    parser.add_argument("--layout", choices=("table", "arc"), default="table",
+                        help="table: the cell around a table (default); arc: cameras 35 deg apart on an arc, every one "
+                        "seeing the board (60 mm squares) in every set, a small session")
+    parser.add_argument("--image-scale", type=_positive, default=1.0,
+                        help="arc layout: image size and focal length times this (0.5: 640 x 360; default 1)")
+    parser.add_argument("--depth", action="append", metavar="CAM",
+                        help="give camera CAM a D455-like depth channel (CAM/depth/<t_ms>.png, [depth.CAM] in "
+                        "cellkit.toml, its truth in truth.json); repeat for more cameras")
     parser.add_argument("--jobs", type=_at_least(1), default=None, help="rendering threads (default: all cores)")
     parser.add_argument("--users", type=_at_least(1), default=13, help="people kind: users (default 13)")
     parser.add_argument("--frames-per-zone", type=_at_least(2), default=25,

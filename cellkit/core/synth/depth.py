@@ -171,6 +171,47 @@ def _board_poses(board: Board, margin_mm: float, colour: CameraModel, depth: Cam
     return np.array(Rs), np.array(ts)
 
 
+def _lens(size: tuple[int, int], hfov: float, vfov: float, k1: float, rng: np.random.Generator):
+    """K (3, 3) of a ``hfov`` x ``vfov`` deg camera of ``size`` px, principal point up to size / 400 off centre, and dist."""
+    w, h = size
+    fx, fy = w / 2 / np.tan(np.radians(hfov / 2)), h / 2 / np.tan(np.radians(vfov / 2))
+    K = np.array([[fx, 0, w / 2 - 0.5 + rng.uniform(-1, 1) * w / 400], [0, fy, h / 2 - 0.5 + rng.uniform(-1, 1) * h / 400],
+                  [0, 0, 1]])
+    return K, np.array([k1, 0.0, 0.0, 0.0, 0.0])
+
+
+def d455_depth_camera(colour: CameraModel, depth_size: tuple[int, int], nominal_error: tuple[float, float],
+                      rng: np.random.Generator) -> tuple[CameraModel, CameraModel]:
+    """The depth camera of a D455-like RGB-D camera whose colour camera is ``colour``: truth and as the device reports it.
+
+    Parameters
+    ----------
+    colour : CameraModel
+        Its name is given to both results (their poses are relative to it).
+    depth_size : (int, int)
+        (width, height) px of the depth image; 87 x 58 deg whatever the size.
+    nominal_error : (float, float)
+        How far the device's extrinsics are from the truth: degrees, mm (random directions).
+    rng : numpy Generator
+
+    Returns
+    -------
+    depth, nominal : CameraModel
+        Same intrinsics; poses x_depth = R x_colour + t (mm): the truth, some 59 mm to the colour camera's left
+        (within 0.3 deg and 0.5 mm per axis of it), and the device's.
+    """
+    # D455: the depth frame is the left imager's, the colour imager some 59 mm to its right... so x_colour ~ x_depth + 59
+    R_true = rotvec_to_matrix(rng.normal(size=3) * np.radians(0.3))
+    t_true = np.array([-59.0, 0.0, 0.0]) + rng.normal(size=3) * np.array([0.5, 0.5, 0.5])
+    K_d, dist_d = _lens(depth_size, 87.0, 58.0, 0.0, rng)
+    depth = CameraModel(colour.name, tuple(depth_size), K_d, dist_d, R_true, t_true)
+    axis = rng.normal(size=3)
+    R_nom = rotvec_to_matrix(axis / np.linalg.norm(axis) * np.radians(nominal_error[0])) @ R_true
+    shift = rng.normal(size=3)
+    nominal = CameraModel(colour.name, tuple(depth_size), K_d, dist_d, R_nom, t_true + shift / np.linalg.norm(shift) * nominal_error[1])
+    return depth, nominal
+
+
 def synthesize_rgbd(seed: int = 0, n_views: int = 6, *, depth_size: tuple[int, int] = (848, 480),
                     colour_size: tuple[int, int] = (1280, 720), board: Board | None = None, margin_mm: float = 30.0,
                     errors: SensorErrors | None = None, nominal_error: tuple[float, float] = (0.6, 4.0),
@@ -202,25 +243,48 @@ def synthesize_rgbd(seed: int = 0, n_views: int = 6, *, depth_size: tuple[int, i
     if errors is None:
         errors = SensorErrors(scale=1.0 + rng.choice([-1.0, 1.0]) * rng.uniform(0.003, 0.008))
 
-    def intrinsics(size, hfov, vfov, k1):
-        w, h = size
-        fx, fy = w / 2 / np.tan(np.radians(hfov / 2)), h / 2 / np.tan(np.radians(vfov / 2))
-        K = np.array([[fx, 0, w / 2 - 0.5 + rng.uniform(-1, 1) * w / 400], [0, fy, h / 2 - 0.5 + rng.uniform(-1, 1) * h / 400],
-                      [0, 0, 1]])
-        return K, np.array([k1, 0.0, 0.0, 0.0, 0.0])
-
-    colour = CameraModel("rgbd", tuple(colour_size), *intrinsics(colour_size, 90.0, 59.0, -0.05))
-    # D455: the depth frame is the left imager's, the colour imager some 59 mm to its right... so x_colour ~ x_depth + 59
-    R_true = rotvec_to_matrix(rng.normal(size=3) * np.radians(0.3))
-    t_true = np.array([-59.0, 0.0, 0.0]) + rng.normal(size=3) * np.array([0.5, 0.5, 0.5])
-    K_d, dist_d = intrinsics(depth_size, 87.0, 58.0, 0.0)
-    depth = CameraModel("rgbd", tuple(depth_size), K_d, dist_d, R_true, t_true)
-    axis = rng.normal(size=3)
-    R_nom = rotvec_to_matrix(axis / np.linalg.norm(axis) * np.radians(nominal_error[0])) @ R_true
-    shift = rng.normal(size=3)
-    nominal = CameraModel("rgbd", tuple(depth_size), K_d, dist_d, R_nom, t_true + shift / np.linalg.norm(shift) * nominal_error[1])
+    colour = CameraModel("rgbd", tuple(colour_size), *_lens(colour_size, 90.0, 59.0, -0.05, rng))
+    depth, nominal = d455_depth_camera(colour, depth_size, nominal_error, rng)
     board_R, board_t = _board_poses(board, margin_mm, colour, depth, n_views, distance_mm, rng)
     # a wall 2.6 m ahead, slightly turned, and the floor 0.9 m below the camera (y down)
     wall_n = rotvec_to_matrix(np.array([0.0, 0.15, 0.0])) @ np.array([0.0, 0.0, 1.0])
     planes = np.array([[*wall_n, 2600.0], [0.0, 1.0, 0.0, 900.0]])
     return RGBDScene(board, margin_mm, colour, depth, nominal, board_R, board_t, planes, errors, seed)
+
+
+# The synthetic cell's room in its table frame (z up, mm): the floor 0.8 m below the table top, a wall 2.6 m away.
+ROOM_PLANES = np.array([[0.0, 0.0, 1.0, -800.0], [0.0, 1.0, 0.0, 2600.0]])
+
+
+def cell_rgbd_scene(cell, camera_index: int, depth_size: tuple[int, int], *,
+                    nominal_error: tuple[float, float] = (0.6, 4.0)) -> RGBDScene:
+    """One camera of a synthetic cell as an RGB-D camera: its D455-like depth camera and every set's board pose.
+
+    Parameters
+    ----------
+    cell : cellkit.core.synth.cell.SynthCell
+    camera_index : int
+    depth_size : (int, int)
+        (width, height) px of the depth image.
+    nominal_error : (float, float)
+        The device's extrinsics' error: degrees, mm.
+
+    Returns
+    -------
+    RGBDScene
+        Colour camera = the cell's camera (its frame the scene's), board poses = one per set (board -> colour, mm),
+        planes = `ROOM_PLANES` in the colour frame, a depth scale drawn in 1 +- (0.3-0.8) %; render view ``s`` with
+        `render_depth` for set ``s``. Deterministic from the cell's seed and ``camera_index``.
+    """
+    from cellkit.core.synth.cell import board_to_camera
+
+    camera = cell.cameras[camera_index]
+    rng = np.random.default_rng([cell.seed, 10, camera_index])
+    errors = SensorErrors(scale=1.0 + rng.choice([-1.0, 1.0]) * rng.uniform(0.003, 0.008))
+    colour = CameraModel(camera.name, camera.image_size, camera.K, camera.dist, model=camera.model)
+    depth, nominal = d455_depth_camera(colour, depth_size, nominal_error, rng)
+    poses = [board_to_camera(cell, s, camera_index) for s in range(len(cell.sets))]
+    n_c = ROOM_PLANES[:, :3] @ camera.R.T  # n . x_world = d -> (R n) . x_cam = d + (R n) . t
+    planes = np.column_stack([n_c, ROOM_PLANES[:, 3] + n_c @ camera.t])
+    return RGBDScene(cell.board, cell.margin_mm, colour, depth, nominal, np.array([R for R, _ in poses]).reshape(-1, 3, 3),
+                     np.array([t for _, t in poses]).reshape(-1, 3), planes, errors, cell.seed)

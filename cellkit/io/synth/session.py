@@ -17,6 +17,8 @@ import tomli_w
 from cellkit.core.calib.board import Board
 from cellkit.core.calib.calibration import CameraModel
 from cellkit.core.errors import InputError
+from cellkit.core.synth.wide_angle import wide_angle_cell
+from cellkit.io.synth.depth import write_cell_depth
 from cellkit.core.synth.render import DEFAULT_LEVELS, render_background, render_view
 from cellkit.core.synth.cell import (
     JITTER_MS,
@@ -112,6 +114,9 @@ def write_synth_session(
     executor: Executor | None = None,
     jobs: int | None = None,
     lens: str = "radtan",
+    layout: str = "table",
+    image_scale: float = 1.0,
+    depth: tuple[str, ...] = (),
 ) -> Path:
     """Render a synthetic calibration session to disk.
 
@@ -129,6 +134,16 @@ def write_synth_session(
     lens : {"radtan", "rational", "fisheye"}
         The lens of every camera (`cellkit.core.synth.cell.default_rig`); cellkit.toml names it in
         ``[lens]`` and gives the factory coefficients in it.
+    layout : {"table", "arc"}
+        ``table``: the cell around a table (`synthesize_cell`, its 1280 x 720 cameras); ``arc``: cameras 35 deg
+        apart on an arc, every one seeing the board (60 mm squares) in every set
+        (`cellkit.core.synth.wide_angle.wide_angle_cell`): a small session that calibrates from a few sets.
+    image_scale : float
+        ``arc`` only: image size and focal length times this (0.5: 640 x 360).
+    depth : tuple of str
+        Cameras given a D455-like depth channel (`cellkit.io.synth.depth.write_cell_depth`): depth frames
+        ``<cam>/depth/<t_ms>.png``, ``[depth]`` and ``[depth.<cam>]`` in cellkit.toml, and their truth in
+        ``truth.json`` under ``depth``.
 
     Returns
     -------
@@ -139,14 +154,23 @@ def write_synth_session(
     Raises
     ------
     InputError
-        ``out_dir`` exists and is not an empty folder.
+        ``out_dir`` exists and is not an empty folder; an unknown layout, a depth camera that is not in the
+        rig, an image scale with the table layout.
     """
     root = Path(out_dir)
     if root.exists() and (not root.is_dir() or any(root.iterdir())):
         raise InputError(f"{root}: the output folder for a synthetic session must be new or empty")
-    cell = synthesize_cell(seed=seed, n_sets=n_sets, n_closeups=n_closeups, n_cameras=n_cameras, lens=lens)
+    names = [f"cam{i + 1}" for i in range(n_cameras)]  # as `default_rig` names them; checked before the rendering
+    unknown = [name for name in depth if name not in names]
+    if unknown:
+        raise InputError(f"depth camera {', '.join(unknown)}: no such camera in the synthetic rig "
+                         f"(cameras: {', '.join(names)})")
+    cell = _layout_cell(layout, image_scale, seed=seed, n_sets=n_sets, n_closeups=n_closeups, n_cameras=n_cameras,
+                        lens=lens)
     root.mkdir(parents=True, exist_ok=True)
-    (root / "cellkit.toml").write_text(tomli_w.dumps(_config(cell)))
+    config = _config(cell)
+    depth_truth = write_cell_depth(root, cell, tuple(dict.fromkeys(depth)), config) if depth else []
+    (root / "cellkit.toml").write_text(tomli_w.dumps(config))
 
     tasks = []  # (camera index, R, t, rng key, path)
     closeups = {}
@@ -162,7 +186,7 @@ def write_synth_session(
         closeups[cam.name] = entries
     sets = []
     for cam in cell.cameras:
-        (root / cam.name).mkdir()
+        (root / cam.name).mkdir(exist_ok=True)
     for s, cell_set in enumerate(cell.sets):
         views = {}
         for c, cam in enumerate(cell.cameras):
@@ -215,9 +239,21 @@ def write_synth_session(
         "cameras_in_reference": [{"name": c.name, **_pose(c.R, c.t)} for c in truth_in_reference_frame(cell.cameras, 0)],
         "sets": sets,
         "closeups": closeups,
+        **({"depth": depth_truth} if depth_truth else {}),
     }
     (root / TRUTH_NAME).write_text(json.dumps(truth, indent=1))
     return root
+
+
+def _layout_cell(layout: str, image_scale: float, **kwargs) -> SynthCell:
+    if layout == "arc":
+        return wide_angle_cell(kwargs.pop("lens"), image_scale=image_scale, **kwargs)
+    if layout != "table":
+        raise InputError(f"layout {layout!r}: expected table or arc")
+    if image_scale != 1.0:
+        raise InputError(f"image scale {image_scale:g}: only the arc layout's images can be scaled (the table's "
+                         "far boards would be too small to detect)")
+    return synthesize_cell(**kwargs)
 
 
 @dataclass(frozen=True)
