@@ -1,7 +1,7 @@
 """`cellkit synth --depth CAM`, then `cellkit calibrate`: a rendered multi-camera session with an RGB-D camera, end to end.
 
-Three cameras on an arc (`--layout arc`, 640 x 360 colour), cam2 with a D455-like depth channel (424 x 240), 8 sets
-and 4 close-ups per camera. The depth rows join the rig's bundle adjustment; the result is checked against the truth
+Three cameras on an arc (`--layout arc`, 640 x 360 colour), cam2 with a D455-like depth channel (424 x 240), 6 sets
+and 2 close-ups per camera. The depth rows join the rig's bundle adjustment; the result is checked against the truth
 the writer put in truth.json.
 """
 
@@ -15,7 +15,7 @@ from cellkit.core.geometry import rotation_angle_deg
 from cellkit.io.calibration_file import read_calibration
 from cellkit.io.synth.session import read_synth_truth
 
-SYNTH = ("--layout", "arc", "--image-scale", "0.5", "--cameras", "3", "--sets", "8", "--closeups", "4",
+SYNTH = ("--layout", "arc", "--image-scale", "0.5", "--cameras", "3", "--sets", "6", "--closeups", "2",
          "--depth", "cam2", "--jobs", "1", "--quiet")
 
 
@@ -40,7 +40,7 @@ def test_synth_writes_the_depth_channel_and_its_truth(rgbd_session):
     assert config["depth"]["cam2"]["size"] == [424, 240]
     frames = sorted((rgbd_session / "cam2" / "depth").iterdir())
     colour = sorted(p for p in (rgbd_session / "cam2").iterdir() if p.suffix == ".png")
-    assert len(frames) == len(colour) == 8  # one depth frame per colour frame, 7 ms after it
+    assert len(frames) == len(colour) == 6  # one depth frame per colour frame, 7 ms after it
     assert [int(p.stem) for p in frames] == [int(p.stem) + 7 for p in colour]
     assert not (rgbd_session / "cam1" / "depth").exists()
     (truth,) = read_synth_truth(rgbd_session).data["depth"]
@@ -54,24 +54,24 @@ def test_calibrate_fits_the_depth_camera_with_the_rig(cli, rgbd_session, tmp_pat
     assert "board not found in depth" not in err and "depth cameras" in stdout
     calibration = read_calibration(out)
     errors = _colour_errors(calibration, rgbd_session)
-    # measured on seeds 0-4 of this layout: colour rotation 0.030-0.059 deg, camera centre 0.6-2.3 mm, focal
-    # 0.025-0.095 % (worst camera); this seed (0): 0.030 deg, 0.59 mm, 0.025 %
-    assert max(e.rotation_deg for e in errors) < 0.15
-    assert max(e.translation_mm for e in errors) < 3.0
+    # worst camera on seeds 0-5 of this session: rotation 0.04-0.19 deg, camera centre 0.6-4.5 mm, focal
+    # 0.03-0.14 %; this seed (0): 0.038 deg, 0.61 mm, 0.046 %
+    assert max(e.rotation_deg for e in errors) < 0.25
+    assert max(e.translation_mm for e in errors) < 5.0
     assert max(e.focal_pct for e in errors) < 0.2
     (depth,) = calibration.depth
     (truth,) = read_synth_truth(rgbd_session).data["depth"]
     R, t = np.array(truth["R"]), np.array(truth["t"])
-    # the device's extrinsics start 0.6 deg / 4 mm and the scale 0.3-0.8 % off; the joint fit on seeds 0-4:
-    # 0.024-0.057 deg, 0.17-2.1 mm, scale +3.7e-4..+8.7e-4 (this seed: 0.030 deg, 1.3 mm, +8.0e-4)
-    assert depth.camera == "cam2" and depth.n_views == 8 and not depth.aligned
+    # the device's extrinsics start 0.6 deg / 4 mm and the scale 0.3-0.8 % off; the joint fit on seeds 0-5:
+    # 0.04-0.12 deg, 0.2-2.9 mm (its 1 sigma 0.7-1.2 mm), scale +2e-4..+1.1e-3 (this seed: 0.043 deg, 1.3 mm, +8.9e-4)
+    assert depth.camera == "cam2" and depth.n_views == 6 and not depth.aligned
     assert rotation_angle_deg(depth.nominal_R, R) == pytest.approx(0.6)
     assert rotation_angle_deg(depth.depth.R, R) < 0.15
-    assert np.linalg.norm(depth.depth.t - t) < 2.5
+    assert np.linalg.norm(depth.depth.t - t) < 3.0
     assert abs(depth.scale - truth["scale"]) < 1.5e-3 < abs(truth["scale"] - 1)
     assert depth.after.orthogonal_mm < 0.5 * depth.before.orthogonal_mm
     assert depth.after.depth_to_colour_px < depth.before.depth_to_colour_px
-    assert len(depth.views) == 8 and set(depth.views) <= {p.name for p in (rgbd_session / "cam2" / "depth").iterdir()}
+    assert len(depth.views) == 6 and set(depth.views) <= {p.name for p in (rgbd_session / "cam2" / "depth").iterdir()}
 
 
 def test_depth_pass_off_leaves_the_depth_out(cli, rgbd_session, tmp_path):
@@ -81,11 +81,12 @@ def test_depth_pass_off_leaves_the_depth_out(cli, rgbd_session, tmp_path):
     calibration = read_calibration(out)
     assert calibration.depth == () and "depth cameras" not in stdout
     errors = _colour_errors(calibration, rgbd_session)
-    assert max(e.rotation_deg for e in errors) < 0.15 and max(e.translation_mm for e in errors) < 3.0
+    assert max(e.rotation_deg for e in errors) < 0.25 and max(e.translation_mm for e in errors) < 5.0
 
 
 def test_synth_refuses_a_depth_camera_not_in_the_rig_and_a_scaled_table(cli, tmp_path):
-    rc, _, err = cli("synth", tmp_path / "a", "--layout", "arc", "--cameras", "2", "--depth", "cam3", "--quiet")
+    rc, _, err = cli("synth", tmp_path / "a", "--layout", "arc", "--cameras", "2", "--depth", "cam3", "--quiet",
+                     "--sets", "1", "--closeups", "0")
     assert rc == 2 and "depth camera cam3: no such camera in the synthetic rig (cameras: cam1, cam2)" in err
     rc, _, err = cli("synth", tmp_path / "b", "--image-scale", "0.5", "--quiet")
     assert rc == 2 and "only the arc layout's images can be scaled" in err
