@@ -1,4 +1,4 @@
-"""`cellkit synth --depth CAM`, then `cellkit calibrate`: a rendered multi-camera session with an RGB-D camera, end to end.
+"""`cellkit synth --depth CAM`, then `cellkit calibrate`: a rendered multi-camera RGB-D session, end to end.
 
 Three cameras on an arc (`--layout arc`, 640 x 360 colour), cam2 with a D455-like depth channel (424 x 240), 6 sets
 and 2 close-ups per camera. The depth rows join the rig's bundle adjustment; the result is checked against the truth

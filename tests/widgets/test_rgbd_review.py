@@ -49,7 +49,8 @@ def test_calibrating_in_the_app_refines_the_depth_camera_and_its_tab_shows_it(re
     assert len(rows) == 6 and {r["view"] for r in rows} == frames
     assert np.median([r["after_orthogonal_mm"] for r in rows]) < np.median([r["before_orthogonal_mm"] for r in rows])
     (after,) = [r for r in app.sensors.depth_rows if r["when"] == "after"]
-    assert after["scale"] == depth.scale and f"| cam2 | fitted | {after['orthogonal_mm']:.2f}" in app.sensors._depth.object
+    assert after["scale"] == depth.scale
+    assert f"| cam2 | fitted | {after['orthogonal_mm']:.2f}" in app.sensors._depth.object
     assert "stale" not in app.sensors._depth.object
 
     # a set rejected in the app: the rig and its depth camera are fitted again without it, the result stays fresh

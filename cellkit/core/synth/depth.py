@@ -182,7 +182,7 @@ def _lens(size: tuple[int, int], hfov: float, vfov: float, k1: float, rng: np.ra
 
 def d455_depth_camera(colour: CameraModel, depth_size: tuple[int, int], nominal_error: tuple[float, float],
                       rng: np.random.Generator) -> tuple[CameraModel, CameraModel]:
-    """The depth camera of a D455-like RGB-D camera whose colour camera is ``colour``: truth and as the device reports it.
+    """The depth camera of a D455-like RGB-D camera beside the colour camera ``colour``: truth and as the device says.
 
     Parameters
     ----------
@@ -208,7 +208,8 @@ def d455_depth_camera(colour: CameraModel, depth_size: tuple[int, int], nominal_
     axis = rng.normal(size=3)
     R_nom = rotvec_to_matrix(axis / np.linalg.norm(axis) * np.radians(nominal_error[0])) @ R_true
     shift = rng.normal(size=3)
-    nominal = CameraModel(colour.name, tuple(depth_size), K_d, dist_d, R_nom, t_true + shift / np.linalg.norm(shift) * nominal_error[1])
+    t_nom = t_true + shift / np.linalg.norm(shift) * nominal_error[1]
+    nominal = CameraModel(colour.name, tuple(depth_size), K_d, dist_d, R_nom, t_nom)
     return depth, nominal
 
 
@@ -286,5 +287,6 @@ def cell_rgbd_scene(cell, camera_index: int, depth_size: tuple[int, int], *,
     poses = [board_to_camera(cell, s, camera_index) for s in range(len(cell.sets))]
     n_c = ROOM_PLANES[:, :3] @ camera.R.T  # n . x_world = d -> (R n) . x_cam = d + (R n) . t
     planes = np.column_stack([n_c, ROOM_PLANES[:, 3] + n_c @ camera.t])
-    return RGBDScene(cell.board, cell.margin_mm, colour, depth, nominal, np.array([R for R, _ in poses]).reshape(-1, 3, 3),
-                     np.array([t for _, t in poses]).reshape(-1, 3), planes, errors, cell.seed)
+    board_R = np.array([R for R, _ in poses]).reshape(-1, 3, 3)
+    board_t = np.array([t for _, t in poses]).reshape(-1, 3)
+    return RGBDScene(cell.board, cell.margin_mm, colour, depth, nominal, board_R, board_t, planes, errors, cell.seed)
