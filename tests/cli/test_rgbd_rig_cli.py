@@ -7,6 +7,7 @@ the writer put in truth.json.
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
@@ -43,8 +44,20 @@ def test_synth_writes_the_depth_channel_and_its_truth(rgbd_session):
     assert len(frames) == len(colour) == 6  # one depth frame per colour frame, 7 ms after it
     assert [int(p.stem) for p in frames] == [int(p.stem) + 7 for p in colour]
     assert not (rgbd_session / "cam1" / "depth").exists()
-    (truth,) = read_synth_truth(rgbd_session).data["depth"]
+    synth = read_synth_truth(rgbd_session)
+    (truth,) = synth.data["depth"]
     assert truth["camera"] == "cam2" and 0.003 <= abs(truth["scale"] - 1) <= 0.008
+    # the depth pixels, through the true depth camera and scale, land on the room: the floor 800 mm below the table
+    # top along the bottom row, the wall 2.6 m away along the top row (depth std 4 mm at 2 m, 14 mm at 3.8 m)
+    image = cv2.imread(str(frames[0]), cv2.IMREAD_UNCHANGED)
+    colour = synth.cameras[1]
+    K, R, t = (np.array(truth[k]) for k in ("K", "R", "t"))
+    for row, axis, where in ((image.shape[0] - 1, 2, -800.0), (0, 1, 2600.0)):
+        u = np.flatnonzero(image[row])
+        rays = np.linalg.solve(K, np.stack([u, np.full(u.size, row), np.ones(u.size)])).T
+        x_depth = rays * (image[row, u] / truth["scale"])[:, None]
+        x_world = ((x_depth - t) @ R - colour.t) @ colour.R  # depth -> colour -> table frame
+        assert u.size > 0.25 * image.shape[1] and np.median(x_world[:, axis]) == pytest.approx(where, abs=5.0)
 
 
 def test_calibrate_fits_the_depth_camera_with_the_rig(cli, rgbd_session, tmp_path):

@@ -17,8 +17,6 @@ import tomli_w
 from cellkit.core.calib.board import Board
 from cellkit.core.calib.calibration import CameraModel
 from cellkit.core.errors import InputError
-from cellkit.core.synth.wide_angle import wide_angle_cell
-from cellkit.io.synth.depth import write_cell_depth
 from cellkit.core.synth.render import DEFAULT_LEVELS, render_background, render_view
 from cellkit.core.synth.cell import (
     JITTER_MS,
@@ -29,6 +27,8 @@ from cellkit.core.synth.cell import (
     truth_in_reference_frame,
     view_truth,
 )
+from cellkit.core.synth.wide_angle import wide_angle_cell
+from cellkit.io.synth.depth import write_cell_depth
 
 TRUTH_FORMAT = "cellkit.synth_truth/1"
 TRUTH_NAME = "truth.json"
