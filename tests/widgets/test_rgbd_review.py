@@ -7,6 +7,8 @@ Three cameras on an arc (640 x 360), cam2 with a D455-like depth channel (424 x 
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 import pytest
 
@@ -20,7 +22,8 @@ from cellkit.widgets.calib.calibration_review import SENSOR_TAB, CalibrationRevi
 def review(tmp_path_factory):
     root = write_synth_session(tmp_path_factory.mktemp("rgbd_review") / "cell", seed=0, n_sets=6, n_closeups=2,
                                n_cameras=3, layout="arc", image_scale=0.5, depth=("cam2",), jobs=1)
-    return ReviewSession.open(root)
+    with ThreadPoolExecutor(1) as pool:  # 24 small images: a pool of spawned processes costs more than it saves
+        return ReviewSession.open(root, executor=pool)
 
 
 def _require_near_truth(result, root) -> None:
