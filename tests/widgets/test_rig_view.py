@@ -203,3 +203,69 @@ def test_robot_base_of_an_eye_to_hand_result_is_drawn_where_the_transform_puts_i
     origin = view.actor_points("robot:base:x")[0]
     # x_base = X_R x_cam + X_t: the base origin in camera coordinates is -X_R^T X_t
     np.testing.assert_allclose(cam.R @ origin + cam.t, -X_R.T @ X_t, atol=1e-3)  # vtk keeps float32
+    _assert_triad(view, "base", cam.R.T @ X_R.T, cam.R.T @ (-X_R.T @ X_t - cam.t), view._depth())
+    assert not any("flange" in n for n in view.actor_names)  # it moves with the board: no pose of its own
+    assert "robot base (cam2 eye-to-hand)" in view._note.object
+
+
+def eye_in_hand_rig():
+    """``ring_rig(3)`` and a hand camera on a robot placed in its world: base -> world, the flange at the
+    hand camera's calibrated capture (flange -> base), the camera on the flange (camera -> flange)."""
+    from dataclasses import replace
+
+    from cellkit.core.calib.calibration import HandEye
+
+    calib, board_R, board_t = ring_rig(3, n_sets=2)
+    base = rotvec_to_matrix(np.array([-np.pi / 2, 0.0, 0.0])), np.array([0.0, -200.0, 900.0])  # base z up
+    flange = rotvec_to_matrix(np.array([2.6, 0.4, -0.3])), np.array([350.0, -150.0, 700.0])
+    X_R, X_t = rotvec_to_matrix(np.array([0.05, -0.1, 1.5])), np.array([60.0, -15.0, 90.0])
+    R_cw = base[0] @ flange[0] @ X_R                                     # camera -> world
+    t_cw = base[0] @ (flange[0] @ X_t + flange[1]) + base[1]
+    hand = CameraModel("hand", (1280, 720), calib.cameras[0].K, np.zeros(5), R_cw.T, -R_cw.T @ t_cw)
+    hand_eye = HandEye("hand", "eye-in-hand", X_R, X_t, base_in_world=base)
+    truth = {"base": base, "flange": (base[0] @ flange[0], base[0] @ flange[1] + base[1]), "camera": t_cw}
+    return replace(calib, cameras=(*calib.cameras, hand), hand_eye=hand_eye), board_R, board_t, truth
+
+
+def _assert_triad(view: RigView3D, name: str, R: np.ndarray, t: np.ndarray, depth: float) -> None:
+    """``robot:<name>:<x|y|z>`` start at ``t`` and run ``depth`` along R's columns (vtk keeps float32)."""
+    for letter, axis, color in zip("xyz", R.T, ("#d03030", "#30a030", "#3050d0")):
+        line = view.actor_points(f"robot:{name}:{letter}")
+        np.testing.assert_allclose(line[0], t, atol=1e-3)
+        np.testing.assert_allclose(line[-1] - line[0], axis * depth, atol=1e-3)
+        assert view.actor_color(f"robot:{name}:{letter}") == pytest.approx(_rgb(color), abs=1e-3)
+    assert view.label_text(f"label:robot:{name}") == name
+    label = view.actor_points(f"label:robot:{name}").mean(axis=0)
+    assert np.linalg.norm(label - t) < depth  # named by its own origin
+
+
+def test_eye_in_hand_with_the_base_in_world_draws_the_base_the_flange_and_the_hand_camera(tmp_path):
+    """The base where ``base_in_world`` puts it, the flange where the hand camera's pose and X put it (the
+    capture the camera was placed at), the hand camera's frustum on it, a line linking the two frames; the
+    same after the calibration file's round trip."""
+    from cellkit.io.calibration_file import read_calibration, write_calibration
+
+    calib, board_R, board_t, truth = eye_in_hand_rig()
+    write_calibration(calib, tmp_path / "calibration.json")
+    for c in (calib, read_calibration(tmp_path / "calibration.json")):
+        view = RigView3D(calibration=c, board_R=board_R, board_t=board_t, frustum_mm=120.0)
+        robot = {n for n in view.actor_names if "robot" in n}
+        assert robot == {f"robot:{f}:{a}" for f in ("base", "flange") for a in "xyz"} | {
+            "label:robot:base", "label:robot:flange", "robot:link"}
+        _assert_triad(view, "base", *truth["base"], 120.0)
+        _assert_triad(view, "flange", *truth["flange"], 120.0)
+        np.testing.assert_allclose(view.actor_points("robot:link")[[0, -1]], [truth["base"][1], truth["flange"][1]],
+                                   atol=1e-3)
+        np.testing.assert_allclose(view.actor_points("camera:hand")[0], truth["camera"], atol=1e-3)
+        assert view.label_text("label:hand") == "hand"
+        assert "robot base and flange where hand stands (hand eye-in-hand)" in view._note.object
+
+
+def test_eye_in_hand_without_the_base_in_world_draws_the_flange_alone():
+    from dataclasses import replace
+
+    calib, _, _, truth = eye_in_hand_rig()
+    view = RigView3D(calibration=replace(calib, hand_eye=replace(calib.hand_eye, base_in_world=None)), frustum_mm=80.0)
+    assert {n for n in view.actor_names if "robot" in n} == {f"robot:flange:{a}" for a in "xyz"} | {"label:robot:flange"}
+    _assert_triad(view, "flange", *truth["flange"], 80.0)
+    assert "base not placed in this world" in view._note.object

@@ -246,13 +246,13 @@ def pose_errors(R: np.ndarray, t: np.ndarray, R_true: np.ndarray, t_true: np.nda
     return float(rotation_angle_deg(R, R_true)), float(np.linalg.norm(np.asarray(t) - np.asarray(t_true)))
 
 
-def robot_frame_in_world(calibration) -> tuple[str, np.ndarray, np.ndarray] | None:
-    """The robot frame a calibration's hand-eye result places in its world frame.
+def robot_frames_in_world(calibration) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The robot frames a calibration's hand-eye result places in its world frame.
 
-    Eye-to-hand: the robot base (fixed), from the camera's world pose. Eye-in-hand: the robot base when
-    the result holds ``base_in_world`` (the board seen by the rig, `cellkit.core.sensors.robot_world`),
-    else the flange where it was when the camera stood at its calibrated world pose (for a single-camera
-    hand-eye calibration, the camera frame itself is the world).
+    Eye-to-hand: the robot base (fixed), from the camera's world pose. Eye-in-hand: the flange where it
+    was when the camera stood at its calibrated world pose (for a single-camera hand-eye calibration, the
+    camera frame itself is the world), and the robot base too when the result holds ``base_in_world``
+    (the board seen by the rig, `cellkit.core.sensors.robot_world`).
 
     Parameters
     ----------
@@ -260,16 +260,37 @@ def robot_frame_in_world(calibration) -> tuple[str, np.ndarray, np.ndarray] | No
 
     Returns
     -------
-    (name, R, t) or None
-        ``"base"`` or ``"flange"``, and its pose x_world = R x_frame + t (mm); None without a hand-eye result.
+    dict
+        ``"base"`` and / or ``"flange"`` -> (R (3, 3), t (3,)), the pose x_world = R x_frame + t (mm);
+        empty without a hand-eye result.
     """
     h = calibration.hand_eye
     if h is None:
-        return None
-    if h.mode == "eye-in-hand" and h.base_in_world is not None:
-        return "base", np.asarray(h.base_in_world[0]), np.asarray(h.base_in_world[1])
+        return {}
     cam = calibration.camera(h.camera)
     R_frame_cam, t_frame_cam = h.R.T, -h.R.T @ h.t          # frame -> camera
     R = cam.R.T @ R_frame_cam                                # camera -> world after frame -> camera
     t = cam.R.T @ (t_frame_cam - cam.t)
-    return ("base" if h.mode == "eye-to-hand" else "flange"), R, t
+    if h.mode == "eye-to-hand":
+        return {"base": (R, t)}
+    frames = {"flange": (R, t)}
+    if h.base_in_world is not None:
+        frames["base"] = (np.asarray(h.base_in_world[0], dtype=np.float64),
+                          np.asarray(h.base_in_world[1], dtype=np.float64).ravel())
+    return frames
+
+
+def robot_frame_in_world(calibration) -> tuple[str, np.ndarray, np.ndarray] | None:
+    """The robot frame that roots the robot in a calibration's world: the base where it is placed
+    (eye-to-hand, or eye-in-hand with ``base_in_world``), else the flange (`robot_frames_in_world`).
+
+    Returns
+    -------
+    (name, R, t) or None
+        ``"base"`` or ``"flange"``, and its pose x_world = R x_frame + t (mm); None without a hand-eye result.
+    """
+    frames = robot_frames_in_world(calibration)
+    for name in ("base", "flange"):
+        if name in frames:
+            return (name, *frames[name])
+    return None

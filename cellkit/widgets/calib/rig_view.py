@@ -11,7 +11,7 @@ import param
 from panel.viewable import Viewer
 
 from cellkit.core.calib.calibration import Calibration
-from cellkit.core.sensors.handeye import robot_frame_in_world
+from cellkit.core.sensors.handeye import robot_frames_in_world
 from cellkit.widgets._rig_geometry import (board_outline, convex_footprint, floor_rectangle, frustum_depth,
                                            frustum_points, nice_step, rig_up, view_axes)
 
@@ -26,6 +26,7 @@ BOARD = "#7a7a7a"
 FLOOR = "#c9b98f"
 GRID = "#9c8c66"
 ROBOT = "#444444"
+AXIS_COLORS = ("#d03030", "#30a030", "#3050d0")  # a robot frame's x, y, z
 LABEL_SIZE = 0.7  # height of a camera's name / frustum depth
 LABEL_GAP = 0.15  # space between the top of a frustum and the bottom of its camera's name / frustum depth
 ELEVATION_DEG = 40.0  # the first view looks down on the rig from this far above its floor
@@ -70,7 +71,8 @@ class RigView3D(Viewer):
     def actor_names(self) -> list[str]:
         """Names of the scene's actors: ``camera:<name>`` (frustum), ``apex:<name>``, ``label:<name>``
         (the 3-D name), ``board:<set>``, ``floor`` and ``floor:grid``; with a hand-eye result
-        ``robot:<base|flange>:<x|y|z>`` (axis lines) and ``label:robot:<base|flange>``."""
+        ``robot:<base|flange>:<x|y|z>`` (axis lines, origin first), ``label:robot:<base|flange>`` and, with
+        both, ``robot:link`` (base to flange)."""
         return sorted(self._plotter.actors)
 
     def actor_color(self, name: str) -> tuple[float, float, float]:
@@ -132,23 +134,40 @@ class RigView3D(Viewer):
             lift = max(float(((pts - pts[0]) @ axes[:, 1]).max()), 0.0) + depth * (LABEL_GAP + LABEL_SIZE / 2)
             self._plotter.add_mesh(_label_mesh(cam.name, depth * LABEL_SIZE, axes, pts[0] + lift * axes[:, 1]),
                                    color=color, name=f"label:{cam.name}")
-        robot = robot_frame_in_world(calib)
-        if robot is not None:  # the robot base (eye-to-hand) or flange (eye-in-hand) as an axis triad
-            name, R, t = robot
-            for letter, axis, color in zip("xyz", R.T, ("#d03030", "#30a030", "#3050d0")):
-                self._plotter.add_mesh(pv.Line(t, t + axis * depth), color=color, line_width=4,
-                                       name=f"robot:{name}:{letter}")
-            self._plotter.add_mesh(_label_mesh(name, depth * LABEL_SIZE * 0.7, axes, t - depth * 0.5 * axes[:, 1]),
-                                   color=ROBOT, name=f"label:robot:{name}")
+        robot = self._add_robot(depth, axes)
         self._plotter.view_vector(toward_eye, viewup=up)
         self._plotter.reset_camera()
         self._plotter.camera.Dolly(ZOOM)  # (not Zoom: Panel sends vtk.js no view angle, only the position)
         self._plotter.renderer.ResetCameraClippingRange()
         self._summary = (f"{len(calib.cameras)} cameras ({', '.join(calib.names)}), {len(poses)} board poses · "
                          f"reference **{calib.reference}** · frustum depth {depth:.0f} mm"
-                         + (f" · floor grid {grid:.0f} mm" if grid else ""))
+                         + (f" · floor grid {grid:.0f} mm" if grid else "") + robot)
         self._show_note()
         self._pane.synchronize()
+
+    def _add_robot(self, depth: float, axes: np.ndarray) -> str:
+        """The robot frames the hand-eye result places (`robot_frames_in_world`) as axis triads (x red,
+        y green, z blue, ``depth`` long), each named below its origin, and a straight grey line from the
+        base to the flange (where they link, not the arm's links); returns the note's part on them."""
+        import pyvista as pv
+
+        h = self.calibration.hand_eye
+        frames = robot_frames_in_world(self.calibration)
+        for name, (R, t) in frames.items():
+            for letter, axis, color in zip("xyz", R.T, AXIS_COLORS):
+                self._plotter.add_mesh(pv.Line(t, t + axis * depth), color=color, line_width=4,
+                                       name=f"robot:{name}:{letter}")
+            self._plotter.add_mesh(_label_mesh(name, depth * LABEL_SIZE * 0.7, axes, t - depth * 0.5 * axes[:, 1]),
+                                   color=ROBOT, name=f"label:robot:{name}")
+        if len(frames) == 2:
+            self._plotter.add_mesh(pv.Line(frames["base"][1], frames["flange"][1]), color=ROBOT, opacity=0.5,
+                                   line_width=1, name="robot:link")
+        if not frames:
+            return ""
+        if h.mode == "eye-to-hand":
+            return f" · robot base ({h.camera} eye-to-hand)"
+        flange = f"flange where {h.camera} stands ({h.camera} eye-in-hand)"
+        return f" · robot base and {flange}" if "base" in frames else f" · robot {flange}, base not placed in this world"
 
     def _toward_eye(self, middle: np.ndarray, up: np.ndarray) -> np.ndarray:
         """Unit direction from the scene's middle to the first view's eye: from behind the reference
