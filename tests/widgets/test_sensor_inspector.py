@@ -99,3 +99,48 @@ def test_hand_eye_summary_as_roll_pitch_yaw_and_mm(calibration):
     alone = SensorInspector(calibration=dataclasses.replace(calibration, depth=()))
     assert alone.depth_rows == [] and "No depth cameras" in alone._depth.object and alone.hand_eye_summary
     assert "No hand-eye" in SensorInspector(calibration=dataclasses.replace(calibration, hand_eye=None))._hand_eye.object
+
+
+def test_eye_in_hand_summary_shows_the_robot_base_in_the_rig_world_and_the_uncertainty(calibration):
+    """base_in_world as roll-pitch-yaw and mm on the same URDF axes (the angles rebuild its R), where it comes
+    from; the hand-eye 1 sigma as the result holds it, "not computed" where it holds none."""
+    base_R = _axis(2, -45.0) @ _axis(1, 10.0) @ _axis(0, 5.0)
+    hand_eye = dataclasses.replace(calibration.hand_eye, mode="eye-in-hand",
+                                   base_in_world=(base_R, np.array([1500.0, -250.0, 40.0])))
+    view = SensorInspector(calibration=dataclasses.replace(calibration, hand_eye=hand_eye))
+    s = view.hand_eye_summary
+    assert s["frame"] == "flange" and s["rotation_std_deg"] == (0.01, 0.02, 0.03)
+    base = s["base_in_world"]
+    np.testing.assert_allclose(base["rpy_deg"], (5.0, 10.0, -45.0), atol=1e-9)
+    assert base["t_mm"] == (1500.0, -250.0, 40.0) and "board seen by the rig" in base["source"]
+    text = view._hand_eye.object
+    assert "x_flange = R x_cam + t" in text
+    assert "| R as roll pitch yaw, deg | 100.000 | -20.000 | 30.000 | 0.010 0.020 0.030 (about the camera's axes) |" in text
+    assert "| t, mm | 120.00 | -1200.00 | 750.00 | 0.40 0.50 0.60 |" in text
+    assert "| robot base in world: R as roll pitch yaw, deg | 5.000 | 10.000 | -45.000 | not computed |" in text
+    assert "| robot base in world: t, mm | 1500.00 | -250.00 | 40.00 | not computed |" in text
+    assert "x_world = R x_base + t, from the fixed board seen by the rig's cameras" in text
+
+    unlinked = dataclasses.replace(hand_eye, base_in_world=None, rotation_std_deg=(NAN,) * 3,
+                                   translation_std_mm=(NAN,) * 3)
+    view.calibration = dataclasses.replace(calibration, hand_eye=unlinked)
+    assert view.hand_eye_summary["base_in_world"] is None
+    text = view._hand_eye.object
+    assert "Robot base not placed in the rig's world" in text and "robot base in world:" not in text
+    assert "| 100.000 | -20.000 | 30.000 | not computed (about the camera's axes) |" in text
+    assert "| t, mm | 120.00 | -1200.00 | 750.00 | not computed |" in text
+
+
+def test_eye_to_hand_summary_places_the_base_through_the_camera_world_pose(calibration):
+    """Eye-to-hand: x_base = R x_cam + t and the camera's world pose give the base in the world, x_world =
+    R_cam^T (R^T (x_base - t) - t_cam)."""
+    cam_R, cam_t = _axis(1, 90.0), np.array([0.0, 0.0, 500.0])
+    cams = tuple(dataclasses.replace(c, R=cam_R, t=cam_t) if c.name == "cam1" else c for c in calibration.cameras)
+    view = SensorInspector(calibration=dataclasses.replace(calibration, cameras=cams))
+    h = calibration.hand_eye
+    base = view.hand_eye_summary["base_in_world"]
+    want_R = cam_R.T @ h.R.T
+    roll, pitch, yaw = base["rpy_deg"]
+    np.testing.assert_allclose(_axis(2, yaw) @ _axis(1, pitch) @ _axis(0, roll), want_R, atol=1e-12)
+    np.testing.assert_allclose(base["t_mm"], cam_R.T @ (-h.R.T @ h.t - cam_t), atol=1e-9)
+    assert "from the camera's world pose" in view._hand_eye.object

@@ -14,6 +14,7 @@ from bokeh.transform import dodge
 from panel.viewable import Viewer
 
 from cellkit.core.calib.calibration import Calibration
+from cellkit.core.sensors.handeye import robot_frames_in_world
 from cellkit.io.calib.ros import StaticTransform
 
 BEFORE = "#b0b0b0"
@@ -28,6 +29,11 @@ def _fmt(value: float, digits: int = 2) -> str:
     return f"{round(value, digits) + 0.0:.{digits}f}"  # + 0.0: no "-0.000"
 
 
+def _rpy_deg(R: np.ndarray, t: np.ndarray) -> tuple[float, float, float]:
+    """R as roll, pitch, yaw in degrees: the same angles as the URDF joint of the ROS export."""
+    return tuple(float(v) for v in np.degrees(StaticTransform("", "", np.asarray(R, float), np.asarray(t, float)).rpy))
+
+
 def has_sensor_results(calibration: Calibration | None) -> bool:
     """True when ``calibration`` holds depth or hand-eye results (what this inspector shows)."""
     return calibration is not None and (bool(calibration.depth) or calibration.hand_eye is not None)
@@ -39,7 +45,9 @@ class SensorInspector(Viewer):
     edge) RMS in mm, and depth-to-colour RMS in px; a bar pair per labelled view of one camera's
     depth-plane (orthogonal) error, to find the view that does not fit. Below, the hand-eye result: the
     camera in the flange (eye-in-hand) or robot base (eye-to-hand) frame, R as roll-pitch-yaw in degrees
-    (URDF's fixed axes, as the ROS export writes it), t in mm and their 1 sigma.
+    (URDF's fixed axes, as the ROS export writes it), t in mm and their 1 sigma, and the robot base in the
+    rig's world where something places it (eye-to-hand: the camera's world pose; eye-in-hand: the result's
+    ``base_in_world``).
     """
 
     calibration = param.ClassSelector(class_=Calibration, default=None, allow_None=True,
@@ -120,16 +128,21 @@ class SensorInspector(Viewer):
     @property
     def hand_eye_summary(self) -> dict | None:
         """camera, mode, frame ("flange" / "robot base"), rpy_deg (3,), t_mm (3,), rotation_std_deg (3,),
-        translation_std_mm (3,), rms_px, n_views; None without a hand-eye result."""
+        translation_std_mm (3,), rms_px, n_views, and base_in_world: the robot base in the calibration's
+        world ({rpy_deg, t_mm, source}; eye-to-hand from the camera's world pose, eye-in-hand the stored
+        ``base_in_world``; None where nothing links them); None without a hand-eye result."""
         h = None if self.calibration is None else self.calibration.hand_eye
         if h is None:
             return None
-        # the same roll, pitch, yaw as the URDF joint of the ROS export
-        rpy = np.degrees(StaticTransform("", "", np.asarray(h.R, float), np.asarray(h.t, float)).rpy)
+        base = robot_frames_in_world(self.calibration).get("base")
+        source = ("the camera's world pose" if h.mode == "eye-to-hand" else
+                  "the fixed board seen by the rig's cameras")
         return dict(camera=h.camera, mode=h.mode, frame="flange" if h.mode == "eye-in-hand" else "robot base",
-                    rpy_deg=tuple(float(v) for v in rpy), t_mm=tuple(float(v) for v in np.ravel(h.t)),
+                    rpy_deg=_rpy_deg(h.R, h.t), t_mm=tuple(float(v) for v in np.ravel(h.t)),
                     rotation_std_deg=tuple(h.rotation_std_deg), translation_std_mm=tuple(h.translation_std_mm),
-                    rms_px=float(h.rms_px), n_views=int(h.n_views))
+                    rms_px=float(h.rms_px), n_views=int(h.n_views),
+                    base_in_world=None if base is None else dict(rpy_deg=_rpy_deg(*base), source=source,
+                                                                 t_mm=tuple(float(v) for v in base[1])))
 
     # ---- rendering ----
     def _view_data(self) -> dict:
@@ -188,11 +201,27 @@ class SensorInspector(Viewer):
         if s is None:
             return "No hand-eye result in this calibration (`cellkit handeye` adds one)."
         axis = s["frame"].split()[-1]
-        three = lambda v, d: " ".join(_fmt(x, d) for x in v)  # noqa: E731
-        return "\n".join([
+        lines = [
             f"**Hand-eye**{' ⚠ stale' if self.stale_notes.get('hand_eye') else ''} ({s['mode']}): camera {s['camera']} in the {s['frame']} frame, x_{axis} = R x_cam + t; "
             f"{s['n_views']} views, reprojection RMS {_fmt(s['rms_px'], 3)} px", "",
             "| | x | y | z | 1 sigma |", "|---|---|---|---|---|",
             f"| R as roll pitch yaw, deg | {' | '.join(_fmt(v, 3) for v in s['rpy_deg'])} | "
-            f"{three(s['rotation_std_deg'], 3)} (about the camera's axes) |",
-            f"| t, mm | {' | '.join(_fmt(v, 2) for v in s['t_mm'])} | {three(s['translation_std_mm'], 2)} |"])
+            f"{_sigma(s['rotation_std_deg'], 3)} (about the camera's axes) |",
+            f"| t, mm | {' | '.join(_fmt(v, 2) for v in s['t_mm'])} | {_sigma(s['translation_std_mm'], 2)} |"]
+        base = s["base_in_world"]
+        if base is None:
+            lines += ["", "Robot base not placed in the rig's world: no rig camera saw the board of the hand-eye "
+                          "captures (the ROS export's root is then base_link)."]
+        else:
+            lines += [f"| robot base in world: R as roll pitch yaw, deg | "
+                      f"{' | '.join(_fmt(v, 3) for v in base['rpy_deg'])} | not computed |",
+                      f"| robot base in world: t, mm | {' | '.join(_fmt(v, 2) for v in base['t_mm'])} | not computed |",
+                      "", f"Robot base in the rig's world: x_world = R x_base + t, from {base['source']}."]
+        return "\n".join(lines)
+
+
+def _sigma(values, digits: int) -> str:
+    """Three 1-sigma values, or "not computed" when none is known."""
+    if not any(v is not None and math.isfinite(v) for v in values):
+        return "not computed"
+    return " ".join(_fmt(v, digits) for v in values)
