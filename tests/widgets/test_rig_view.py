@@ -234,9 +234,13 @@ def _assert_triad(view: RigView3D, name: str, R: np.ndarray, t: np.ndarray, dept
         np.testing.assert_allclose(line[0], t, atol=1e-3)
         np.testing.assert_allclose(line[-1] - line[0], axis * depth, atol=1e-3)
         assert view.actor_color(f"robot:{name}:{letter}") == pytest.approx(_rgb(color), abs=1e-3)
-    assert view.label_text(f"label:robot:{name}") == name
-    label = view.actor_points(f"label:robot:{name}").mean(axis=0)
-    assert np.linalg.norm(label - t) < depth  # named by its own origin
+    assert view.label_text(f"label:robot:{name}") == {"base": "robot base", "flange": "flange"}[name]
+    label = view.actor_points(f"label:robot:{name}")
+    assert np.linalg.norm(label.mean(axis=0) - t) < 1.5 * depth  # named by its own origin
+    eye = np.subtract(view._plotter.camera.position, view._plotter.camera.focal_point)
+    screen_up = view_axes(rig_up(np.array([c.R for c in view.calibration.cameras])), eye)[:, 1]
+    triad = np.r_[[t], t + R.T * depth]
+    assert (label @ screen_up).max() < (triad @ screen_up).min()  # below the triad in the first view
 
 
 def test_eye_in_hand_with_the_base_in_world_draws_the_base_the_flange_and_the_hand_camera(tmp_path):

@@ -27,6 +27,7 @@ FLOOR = "#c9b98f"
 GRID = "#9c8c66"
 ROBOT = "#444444"
 AXIS_COLORS = ("#d03030", "#30a030", "#3050d0")  # a robot frame's x, y, z
+ROBOT_LABELS = {"base": "robot base", "flange": "flange"}
 LABEL_SIZE = 0.7  # height of a camera's name / frustum depth
 LABEL_GAP = 0.15  # space between the top of a frustum and the bottom of its camera's name / frustum depth
 ELEVATION_DEG = 40.0  # the first view looks down on the rig from this far above its floor
@@ -147,7 +148,7 @@ class RigView3D(Viewer):
 
     def _add_robot(self, depth: float, axes: np.ndarray) -> str:
         """The robot frames the hand-eye result places (`robot_frames_in_world`) as axis triads (x red,
-        y green, z blue, ``depth`` long), each named below its origin, and a straight grey line from the
+        y green, z blue, ``depth`` long), each named below it, and a straight grey line from the
         base to the flange (where they link, not the arm's links); returns the note's part on them."""
         import pyvista as pv
 
@@ -157,7 +158,10 @@ class RigView3D(Viewer):
             for letter, axis, color in zip("xyz", R.T, AXIS_COLORS):
                 self._plotter.add_mesh(pv.Line(t, t + axis * depth), color=color, line_width=4,
                                        name=f"robot:{name}:{letter}")
-            self._plotter.add_mesh(_label_mesh(name, depth * LABEL_SIZE * 0.7, axes, t - depth * 0.5 * axes[:, 1]),
+            # Below the triad as the first view shows it, so the name never crosses its axes there.
+            size = depth * LABEL_SIZE * 0.7
+            drop = max(float(-(R.T * depth @ axes[:, 1]).min()), 0.0) + depth * LABEL_GAP + size / 2
+            self._plotter.add_mesh(_label_mesh(ROBOT_LABELS[name], size, axes, t - drop * axes[:, 1]),
                                    color=ROBOT, name=f"label:robot:{name}")
         if len(frames) == 2:
             self._plotter.add_mesh(pv.Line(frames["base"][1], frames["flange"][1]), color=ROBOT, opacity=0.5,
