@@ -115,7 +115,7 @@ def run_handeye(args) -> int:
     print(f"started from OpenCV's {result.start_method}" + (f" ({', '.join(failed)} failed)" if failed else ""))
     hand_eye = HandEye(args.camera, args.mode, result.R, result.t, tuple(result.rotation_std_deg),
                        tuple(result.translation_std_mm), result.rms_px, result.n_views,
-                       _base_in_world(args, session, base, board, result))
+                       _base_in_world(args, session, base, board, result), (poses.R[index[use]], poses.t[index[use]]))
     if base is None:
         size = detections.image_sizes[args.camera]
         camera = CameraModel(args.camera, tuple(size), result.K, result.dist, rms_px=result.rms_px, n_views=result.n_views,

@@ -203,9 +203,15 @@ def test_robot_base_of_an_eye_to_hand_result_is_drawn_where_the_transform_puts_i
     origin = view.actor_points("robot:base:x")[0]
     # x_base = X_R x_cam + X_t: the base origin in camera coordinates is -X_R^T X_t
     np.testing.assert_allclose(cam.R @ origin + cam.t, -X_R.T @ X_t, atol=1e-3)  # vtk keeps float32
-    _assert_triad(view, "base", cam.R.T @ X_R.T, cam.R.T @ (-X_R.T @ X_t - cam.t), view._depth())
-    assert not any("flange" in n for n in view.actor_names)  # it moves with the board: no pose of its own
-    assert "robot base (cam2 eye-to-hand)" in view._note.object
+    base_R, base_t = cam.R.T @ X_R.T, cam.R.T @ (-X_R.T @ X_t - cam.t)
+    _assert_triad(view, "base", base_R, base_t, view._depth())
+    assert not any("flange" in n or "captures" in n for n in view.actor_names)  # it moves with the board
+    assert view._note.object.endswith("robot base (cam2 eye-to-hand) · highlighted **-**")
+    # with the robot's recorded poses, the flange (and the board on it) at each capture
+    F_R, F_t = rotvec_to_matrix(np.array([[0.0, 0.0, 0.0], [0.4, 0.0, 0.0], [0.0, -0.5, 0.2]])), np.eye(3) * 300.0
+    view.calibration = replace(view.calibration, hand_eye=replace(view.calibration.hand_eye, flange_poses=(F_R, F_t)))
+    _assert_captures(view, base_R @ F_R, F_t @ base_R.T + base_t, view._depth() * 0.5)
+    assert "robot base (cam2 eye-to-hand), the flange at its 3 captures" in view._note.object
 
 
 def eye_in_hand_rig():
@@ -222,8 +228,12 @@ def eye_in_hand_rig():
     R_cw = base[0] @ flange[0] @ X_R                                     # camera -> world
     t_cw = base[0] @ (flange[0] @ X_t + flange[1]) + base[1]
     hand = CameraModel("hand", (1280, 720), calib.cameras[0].K, np.zeros(5), R_cw.T, -R_cw.T @ t_cw)
-    hand_eye = HandEye("hand", "eye-in-hand", X_R, X_t, base_in_world=base)
-    truth = {"base": base, "flange": (base[0] @ flange[0], base[0] @ flange[1] + base[1]), "camera": t_cw}
+    # the robot's reported poses of the captures: the camera was placed at the first
+    F_R = np.stack([flange[0], *(rotvec_to_matrix(np.array([2.6, 0.4 + 0.2 * i, -0.3])) for i in (1, 2, 3))])
+    F_t = flange[1] + np.array([[0.0, 0, 0], [150.0, 0, 0], [0.0, 120.0, 0], [0.0, 0, -90.0]])
+    hand_eye = HandEye("hand", "eye-in-hand", X_R, X_t, n_views=4, base_in_world=base, flange_poses=(F_R, F_t))
+    truth = {"base": base, "flange": (base[0] @ flange[0], base[0] @ flange[1] + base[1]), "camera": t_cw,
+             "captures": (base[0] @ F_R, F_t @ base[0].T + base[1])}
     return replace(calib, cameras=(*calib.cameras, hand), hand_eye=hand_eye), board_R, board_t, truth
 
 
@@ -243,10 +253,18 @@ def _assert_triad(view: RigView3D, name: str, R: np.ndarray, t: np.ndarray, dept
     assert (label @ screen_up).max() < (triad @ screen_up).min()  # below the triad in the first view
 
 
+def _assert_captures(view: RigView3D, R: np.ndarray, t: np.ndarray, length: float) -> None:
+    """``robot:captures:<x|y|z>``: one line per capture from t_i along R_i's column, ``length`` mm."""
+    for k, letter in enumerate("xyz"):
+        ends = view.actor_points(f"robot:captures:{letter}").reshape(-1, 2, 3)
+        np.testing.assert_allclose(ends[:, 0], t, atol=1e-3)
+        np.testing.assert_allclose(ends[:, 1] - ends[:, 0], R[:, :, k] * length, atol=1e-3)
+
+
 def test_eye_in_hand_with_the_base_in_world_draws_the_base_the_flange_and_the_hand_camera(tmp_path):
     """The base where ``base_in_world`` puts it, the flange where the hand camera's pose and X put it (the
-    capture the camera was placed at), the hand camera's frustum on it, a line linking the two frames; the
-    same after the calibration file's round trip."""
+    capture the camera was placed at), the hand camera's frustum on it, a line linking the two frames, the
+    flange at every capture (base_in_world after the robot's poses); the same after the file's round trip."""
     from cellkit.io.calibration_file import read_calibration, write_calibration
 
     calib, board_R, board_t, truth = eye_in_hand_rig()
@@ -254,15 +272,18 @@ def test_eye_in_hand_with_the_base_in_world_draws_the_base_the_flange_and_the_ha
     for c in (calib, read_calibration(tmp_path / "calibration.json")):
         view = RigView3D(calibration=c, board_R=board_R, board_t=board_t, frustum_mm=120.0)
         robot = {n for n in view.actor_names if "robot" in n}
-        assert robot == {f"robot:{f}:{a}" for f in ("base", "flange") for a in "xyz"} | {
+        assert robot == {f"robot:{f}:{a}" for f in ("base", "flange", "captures") for a in "xyz"} | {
             "label:robot:base", "label:robot:flange", "robot:link"}
+        _assert_captures(view, *truth["captures"], 60.0)
+        np.testing.assert_allclose(truth["captures"][1][0], truth["flange"][1], atol=1e-9)  # the camera's capture
         _assert_triad(view, "base", *truth["base"], 120.0)
         _assert_triad(view, "flange", *truth["flange"], 120.0)
         np.testing.assert_allclose(view.actor_points("robot:link")[[0, -1]], [truth["base"][1], truth["flange"][1]],
                                    atol=1e-3)
         np.testing.assert_allclose(view.actor_points("camera:hand")[0], truth["camera"], atol=1e-3)
         assert view.label_text("label:hand") == "hand"
-        assert "robot base and flange where hand stands (hand eye-in-hand)" in view._note.object
+        assert "robot base and flange where hand stands (hand eye-in-hand), the flange at its 4 captures" in \
+            view._note.object
 
 
 def test_eye_in_hand_without_the_base_in_world_draws_the_flange_alone():
@@ -270,6 +291,7 @@ def test_eye_in_hand_without_the_base_in_world_draws_the_flange_alone():
 
     calib, _, _, truth = eye_in_hand_rig()
     view = RigView3D(calibration=replace(calib, hand_eye=replace(calib.hand_eye, base_in_world=None)), frustum_mm=80.0)
+    # nothing places the recorded poses: no flange at the captures either
     assert {n for n in view.actor_names if "robot" in n} == {f"robot:flange:{a}" for a in "xyz"} | {"label:robot:flange"}
     _assert_triad(view, "flange", *truth["flange"], 80.0)
     assert "base not placed in this world" in view._note.object

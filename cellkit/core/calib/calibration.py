@@ -162,6 +162,9 @@ class HandEye:
         links them: eye-to-hand, the camera's own world pose (`cellkit.core.sensors.handeye.robot_frame_in_world`
         derives it, it is not stored); eye-in-hand, the fixed board seen by the rig's cameras too
         (`cellkit.core.sensors.robot_world.robot_base_in_world`). None: not linked.
+    flange_poses : (R (n, 3, 3), t (n, 3)) or None
+        The robot's flange -> base poses (x_base = R_i x_flange + t_i, mm) of the fit's ``n_views``
+        captures, as the robot reported them. None: not recorded (files written before them).
     """
 
     camera: str
@@ -173,6 +176,7 @@ class HandEye:
     rms_px: float = float("nan")
     n_views: int = 0
     base_in_world: tuple[np.ndarray, np.ndarray] | None = None
+    flange_poses: tuple[np.ndarray, np.ndarray] | None = None
 
 
 @dataclass(frozen=True)

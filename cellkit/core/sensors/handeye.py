@@ -294,3 +294,25 @@ def robot_frame_in_world(calibration) -> tuple[str, np.ndarray, np.ndarray] | No
         if name in frames:
             return (name, *frames[name])
     return None
+
+
+def flange_poses_in_world(calibration) -> tuple[np.ndarray, np.ndarray] | None:
+    """The flange at each capture of a hand-eye result, in the calibration's world frame.
+
+    Parameters
+    ----------
+    calibration : cellkit.core.calib.calibration.Calibration
+
+    Returns
+    -------
+    (R (n, 3, 3), t (n, 3)) or None
+        Flange -> world, x_world = R_i x_flange + t_i (mm): the recorded flange -> base poses after the
+        base's world pose (`robot_frames_in_world`); None without recorded poses or a placed base.
+    """
+    h = calibration.hand_eye
+    base = robot_frames_in_world(calibration).get("base")
+    if h is None or h.flange_poses is None or base is None:
+        return None
+    R_bw, t_bw = base
+    F_R, F_t = (np.asarray(a, dtype=np.float64) for a in h.flange_poses)
+    return R_bw @ F_R, F_t @ R_bw.T + t_bw

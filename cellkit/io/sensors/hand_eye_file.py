@@ -4,11 +4,13 @@ Layout::
 
     hand_eye: {camera, mode: "eye-in-hand" | "eye-to-hand", R 3x3, t [3] (mm),
                std: {rotation_deg [3], translation_mm [3]}, rms_px, n_views,
-               base_in_world: {R 3x3, t [3] (mm)}}          (optional)
+               base_in_world: {R 3x3, t [3] (mm)},          (optional)
+               flange_poses: {R [n] 3x3, t [n] [3] (mm)}}   (optional)
 
 eye-in-hand: x_flange = R x_cam + t (camera on the flange); eye-to-hand: x_base = R x_cam + t (camera
 fixed, board on the flange). ``std`` holds 1-sigma values (degrees about the camera axes, mm); null = unknown.
 ``base_in_world`` (eye-in-hand, when the rig's cameras saw the board too): x_world = R x_base + t.
+``flange_poses``: the robot's reported flange -> base poses of the fit's captures, x_base = R_i x_flange + t_i.
 """
 
 from __future__ import annotations
@@ -33,7 +35,10 @@ def hand_eye_to_dict(hand_eye: HandEye) -> dict:
         "n_views": int(hand_eye.n_views),
     } | ({} if hand_eye.base_in_world is None else {"base_in_world": {
         "R": np.asarray(hand_eye.base_in_world[0], dtype=float).tolist(),
-        "t": np.asarray(hand_eye.base_in_world[1], dtype=float).ravel().tolist()}})
+        "t": np.asarray(hand_eye.base_in_world[1], dtype=float).ravel().tolist()}}) | (
+        {} if hand_eye.flange_poses is None else {"flange_poses": {
+            "R": np.asarray(hand_eye.flange_poses[0], dtype=float).tolist(),
+            "t": np.asarray(hand_eye.flange_poses[1], dtype=float).tolist()}})
 
 
 def hand_eye_from_dict(value: object, source: str, names: list[str]) -> HandEye:
@@ -73,4 +78,20 @@ def hand_eye_from_dict(value: object, source: str, names: list[str]) -> HandEye:
                 finite_array(base["t"], (3,), "hand_eye.base_in_world.t", source))
     return HandEye(value["camera"], value["mode"], rotation_matrix(value["R"], "hand_eye.R", source),
                    finite_array(value["t"], (3,), "hand_eye.t", source), vector("rotation_deg"),
-                   vector("translation_mm"), float("nan") if rms is None else float(rms), n_views, base)
+                   vector("translation_mm"), float("nan") if rms is None else float(rms), n_views, base,
+                   _flange_poses(value.get("flange_poses"), source))
+
+
+def _flange_poses(value: object, source: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """``hand_eye.flange_poses`` as (R (n, 3, 3), t (n, 3)), None when absent; `InputError` otherwise."""
+    from cellkit.io.calibration_file import finite_array, rotation_matrix
+
+    if value is None:
+        return None
+    if not (isinstance(value, dict) and isinstance(value.get("R"), list) and isinstance(value.get("t"), list)
+            and len(value["R"]) == len(value["t"])):
+        raise InputError(f"{source}: hand_eye.flange_poses must be an object {{R: [n 3x3], t: [n [3]]}} with "
+                         "as many rotations as translations, or absent")
+    R = [rotation_matrix(r, f"hand_eye.flange_poses.R[{i}]", source) for i, r in enumerate(value["R"])]
+    t = [finite_array(v, (3,), f"hand_eye.flange_poses.t[{i}]", source) for i, v in enumerate(value["t"])]
+    return np.array(R).reshape(-1, 3, 3), np.array(t).reshape(-1, 3)

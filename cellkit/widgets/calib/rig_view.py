@@ -11,7 +11,7 @@ import param
 from panel.viewable import Viewer
 
 from cellkit.core.calib.calibration import Calibration
-from cellkit.core.sensors.handeye import robot_frames_in_world
+from cellkit.core.sensors.handeye import flange_poses_in_world, robot_frames_in_world
 from cellkit.widgets._rig_geometry import (board_outline, convex_footprint, floor_rectangle, frustum_depth,
                                            frustum_points, nice_step, rig_up, view_axes)
 
@@ -28,6 +28,7 @@ GRID = "#9c8c66"
 ROBOT = "#444444"
 AXIS_COLORS = ("#d03030", "#30a030", "#3050d0")  # a robot frame's x, y, z
 ROBOT_LABELS = {"base": "robot base", "flange": "flange"}
+CAPTURE_TRIAD = 0.5  # length of the flange's triads at the hand-eye captures / frustum depth
 LABEL_SIZE = 0.7  # height of a camera's name / frustum depth
 LABEL_GAP = 0.15  # space between the top of a frustum and the bottom of its camera's name / frustum depth
 ELEVATION_DEG = 40.0  # the first view looks down on the rig from this far above its floor
@@ -72,8 +73,9 @@ class RigView3D(Viewer):
     def actor_names(self) -> list[str]:
         """Names of the scene's actors: ``camera:<name>`` (frustum), ``apex:<name>``, ``label:<name>``
         (the 3-D name), ``board:<set>``, ``floor`` and ``floor:grid``; with a hand-eye result
-        ``robot:<base|flange>:<x|y|z>`` (axis lines, origin first), ``label:robot:<base|flange>`` and, with
-        both, ``robot:link`` (base to flange)."""
+        ``robot:<base|flange>:<x|y|z>`` (axis lines, origin first), ``label:robot:<base|flange>``, with
+        both ``robot:link`` (base to flange), and with recorded flange poses ``robot:captures:<x|y|z>``
+        (one line per capture, origin first)."""
         return sorted(self._plotter.actors)
 
     def actor_color(self, name: str) -> tuple[float, float, float]:
@@ -149,7 +151,8 @@ class RigView3D(Viewer):
     def _add_robot(self, depth: float, axes: np.ndarray) -> str:
         """The robot frames the hand-eye result places (`robot_frames_in_world`) as axis triads (x red,
         y green, z blue, ``depth`` long), each named below it, and a straight grey line from the
-        base to the flange (where they link, not the arm's links); returns the note's part on them."""
+        base to the flange (where they link, not the arm's links); smaller triads where the flange was at
+        the hand-eye captures (when recorded and the base is placed); returns the note's part on them."""
         import pyvista as pv
 
         h = self.calibration.hand_eye
@@ -166,12 +169,22 @@ class RigView3D(Viewer):
         if len(frames) == 2:
             self._plotter.add_mesh(pv.Line(frames["base"][1], frames["flange"][1]), color=ROBOT, opacity=0.5,
                                    line_width=1, name="robot:link")
+        captures = flange_poses_in_world(self.calibration)
+        if captures is not None and len(captures[1]):  # one actor per axis: a few vtk.js actors, not 3 per capture
+            R_all, t_all = captures
+            n = len(t_all)
+            lines = np.c_[np.full(n, 2), np.arange(0, 2 * n, 2), np.arange(1, 2 * n, 2)].ravel()
+            for k, (letter, color) in enumerate(zip("xyz", AXIS_COLORS)):
+                ends = np.stack([t_all, t_all + R_all[:, :, k] * depth * CAPTURE_TRIAD], axis=1).reshape(-1, 3)
+                self._plotter.add_mesh(pv.PolyData(ends, lines=lines), color=color, opacity=0.6, line_width=2,
+                                       name=f"robot:captures:{letter}")
         if not frames:
             return ""
+        at = f", the flange at its {len(captures[1])} captures" if captures is not None else ""
         if h.mode == "eye-to-hand":
-            return f" · robot base ({h.camera} eye-to-hand)"
+            return f" · robot base ({h.camera} eye-to-hand){at}"
         flange = f"flange where {h.camera} stands ({h.camera} eye-in-hand)"
-        return f" · robot base and {flange}" if "base" in frames else f" · robot {flange}, base not placed in this world"
+        return f" · robot base and {flange}{at}" if "base" in frames else f" · robot {flange}, base not placed in this world"
 
     def _toward_eye(self, middle: np.ndarray, up: np.ndarray) -> np.ndarray:
         """Unit direction from the scene's middle to the first view's eye: from behind the reference
