@@ -60,3 +60,36 @@ def test_a_moved_board_or_no_view_is_refused(hand_eye):
         board_pose_in_world({"rig": moved}, calibration, s.board)
     with pytest.raises(HandEyeError, match="no view of rig shows the whole board"):
         board_pose_in_world({"rig": np.full_like(views, np.nan)}, calibration, s.board)
+
+
+def test_robot_frames_and_the_flange_at_each_capture_in_the_world():
+    """Eye-in-hand: the flange at the hand camera's pose (x_world = R_cam^T (R^T (x_flange - t) - t_cam)), the
+    base from base_in_world, the captures' flange = base after each robot pose; eye-to-hand: the base through
+    the camera; without base_in_world the captures stay unplaced."""
+    from dataclasses import replace
+
+    from cellkit.core.calib.calibration import HandEye
+    from cellkit.core.sensors.handeye import flange_poses_in_world, robot_frame_in_world, robot_frames_in_world
+
+    cam_R, cam_t = rotvec_to_matrix(np.array([0.3, 0.2, -0.1])), np.array([10.0, 200.0, 1500.0])
+    cam = CameraModel("hand", (640, 480), np.diag([500.0, 500.0, 1.0]), np.zeros(5), cam_R, cam_t)
+    X_R, X_t = rotvec_to_matrix(np.array([0.0, 0.5, 0.2])), np.array([30.0, 0.0, 80.0])
+    F_R, F_t = rotvec_to_matrix(np.array([[0.0, 0, 1], [1.0, 0, 0]])), np.array([[400.0, 0, 600], [0.0, 500, 300]])
+    he = HandEye("hand", "eye-in-hand", X_R, X_t, n_views=2, base_in_world=(BASE_R, BASE_T), flange_poses=(F_R, F_t))
+    calib = Calibration(None, "hand", (cam,), hand_eye=he)
+    frames = robot_frames_in_world(calib)
+    np.testing.assert_allclose(frames["flange"][0], cam_R.T @ X_R.T, atol=1e-12)
+    np.testing.assert_allclose(frames["flange"][1], cam_R.T @ (-X_R.T @ X_t - cam_t), atol=1e-9)
+    assert pose_errors(*frames["base"], BASE_R, BASE_T) == (0.0, 0.0)
+    assert robot_frame_in_world(calib)[0] == "base"  # the root of the ROS tree
+    R, t = flange_poses_in_world(calib)
+    np.testing.assert_allclose(R, BASE_R @ F_R, atol=1e-12)
+    np.testing.assert_allclose(t, F_t @ BASE_R.T + BASE_T, atol=1e-9)
+    unplaced = replace(calib, hand_eye=replace(he, base_in_world=None))
+    assert set(robot_frames_in_world(unplaced)) == {"flange"} and flange_poses_in_world(unplaced) is None
+    assert robot_frame_in_world(unplaced)[0] == "flange"
+    fixed = replace(calib, hand_eye=replace(he, mode="eye-to-hand", base_in_world=None))
+    assert set(robot_frames_in_world(fixed)) == {"base"}
+    np.testing.assert_allclose(flange_poses_in_world(fixed)[1], F_t @ frames["flange"][0].T + frames["flange"][1],
+                               atol=1e-9)  # eye-to-hand's base sits where eye-in-hand's flange did
+    assert robot_frames_in_world(replace(calib, hand_eye=None)) == {} and robot_frame_in_world(replace(calib, hand_eye=None)) is None
