@@ -81,8 +81,10 @@ def test_hand_eye_round_trips_through_the_calibration_file(tmp_path):
     np.testing.assert_allclose(back[1], base[1])
     assert read_calibration(tmp_path / "c.json").hand_eye.base_in_world is None
     # the robot's poses of the captures
-    F = (rotvec_to_matrix(np.array([[0.1, 0.2, 0.3], [-0.4, 0.0, 2.0]])), np.array([[500.0, 1.5, 300.0], [0.0, -2.0, 900.0]]))
-    path = write_calibration(replace(rig_calibration(), hand_eye=replace(hand_eye, flange_poses=F)), tmp_path / "f.json")
+    F = (rotvec_to_matrix(np.array([[0.1, 0.2, 0.3], [-0.4, 0.0, 2.0]])),
+         np.array([[500.0, 1.5, 300.0], [0.0, -2.0, 900.0]]))
+    path = write_calibration(replace(rig_calibration(), hand_eye=replace(hand_eye, flange_poses=F)),
+                             tmp_path / "f.json")
     back = read_calibration(path).hand_eye.flange_poses
     np.testing.assert_allclose(back[0], F[0], atol=1e-15)
     np.testing.assert_allclose(back[1], F[1])

@@ -292,6 +292,7 @@ def test_eye_in_hand_without_the_base_in_world_draws_the_flange_alone():
     calib, _, _, truth = eye_in_hand_rig()
     view = RigView3D(calibration=replace(calib, hand_eye=replace(calib.hand_eye, base_in_world=None)), frustum_mm=80.0)
     # nothing places the recorded poses: no flange at the captures either
-    assert {n for n in view.actor_names if "robot" in n} == {f"robot:flange:{a}" for a in "xyz"} | {"label:robot:flange"}
+    robot = {n for n in view.actor_names if "robot" in n}
+    assert robot == {f"robot:flange:{a}" for a in "xyz"} | {"label:robot:flange"}
     _assert_triad(view, "flange", *truth["flange"], 80.0)
     assert "base not placed in this world" in view._note.object

@@ -115,7 +115,8 @@ def test_eye_in_hand_summary_shows_the_robot_base_in_the_rig_world_and_the_uncer
     assert base["t_mm"] == (1500.0, -250.0, 40.0) and "board seen by the rig" in base["source"]
     text = view._hand_eye.object
     assert "x_flange = R x_cam + t" in text
-    assert "| R as roll pitch yaw, deg | 100.000 | -20.000 | 30.000 | 0.010 0.020 0.030 (about the camera's axes) |" in text
+    assert ("| R as roll pitch yaw, deg | 100.000 | -20.000 | 30.000 | 0.010 0.020 0.030 (about the camera's axes) |"
+            in text)
     assert "| t, mm | 120.00 | -1200.00 | 750.00 | 0.40 0.50 0.60 |" in text
     assert "| robot base in world: R as roll pitch yaw, deg | 5.000 | 10.000 | -45.000 | not computed |" in text
     assert "| robot base in world: t, mm | 1500.00 | -250.00 | 40.00 | not computed |" in text

@@ -184,7 +184,9 @@ class RigView3D(Viewer):
         if h.mode == "eye-to-hand":
             return f" · robot base ({h.camera} eye-to-hand){at}"
         flange = f"flange where {h.camera} stands ({h.camera} eye-in-hand)"
-        return f" · robot base and {flange}{at}" if "base" in frames else f" · robot {flange}, base not placed in this world"
+        if "base" in frames:
+            return f" · robot base and {flange}{at}"
+        return f" · robot {flange}, base not placed in this world"
 
     def _toward_eye(self, middle: np.ndarray, up: np.ndarray) -> np.ndarray:
         """Unit direction from the scene's middle to the first view's eye: from behind the reference

@@ -92,4 +92,5 @@ def test_robot_frames_and_the_flange_at_each_capture_in_the_world():
     assert set(robot_frames_in_world(fixed)) == {"base"}
     np.testing.assert_allclose(flange_poses_in_world(fixed)[1], F_t @ frames["flange"][0].T + frames["flange"][1],
                                atol=1e-9)  # eye-to-hand's base sits where eye-in-hand's flange did
-    assert robot_frames_in_world(replace(calib, hand_eye=None)) == {} and robot_frame_in_world(replace(calib, hand_eye=None)) is None
+    bare = replace(calib, hand_eye=None)
+    assert robot_frames_in_world(bare) == {} and robot_frame_in_world(bare) is None
