@@ -180,7 +180,7 @@ class RigView3D(Viewer):
                                        name=f"robot:captures:{letter}")
         if not frames:
             return ""
-        at = f", the flange at its {len(captures[1])} captures" if captures is not None else ""
+        at = f", the flange at its {len(captures[1])} captures" if captures is not None and len(captures[1]) else ""
         if h.mode == "eye-to-hand":
             return f" · robot base ({h.camera} eye-to-hand){at}"
         flange = f"flange where {h.camera} stands ({h.camera} eye-in-hand)"
