@@ -1,10 +1,10 @@
 """Refine camera extrinsics from the operator's keypoints: bundle adjustment with people as the target.
 
 Unknowns: the pose of every camera being refined (6 each), every joint of every frame (3 each) and one
-length per bone for the whole clip. Residuals: the confidence-weighted reprojection error of every
-confident detection (Cauchy loss, robust to wrong detections) and, per frame and bone, the deviation of
-the bone from its clip length. The cameras not refined stay where the calibration puts them: they keep
-its world frame and scale, so at least two must stay fixed.
+length per bone and operator (a clip may hold several people in turn). Residuals: the confidence-weighted
+reprojection error of every confident detection (Cauchy loss, robust to wrong detections) and, per frame
+and bone, the deviation of the bone from its operator's length. The cameras not refined stay where the
+calibration puts them: they keep its world frame and scale, so at least two must stay fixed.
 """
 
 from __future__ import annotations
@@ -62,7 +62,7 @@ def _cauchy(r: np.ndarray, scale: float) -> np.ndarray:
     return np.sign(r) * scale * np.sqrt(np.log1p((r / scale) ** 2))
 
 
-def refine_extrinsics(cameras, keypoints: np.ndarray, refine: list[str], bones=(),
+def refine_extrinsics(cameras, keypoints: np.ndarray, refine: list[str], bones=(), operators=None,
                       min_confidence: float = 0.3, loss_scale_px: float = 8.0, bone_weight: float = 1.0,
                       max_frames: int | None = None, max_iterations: int = 100, prior_weight: float | None = None,
                       prior_scale_mm: float = 2.0) -> Refinement:
@@ -76,10 +76,12 @@ def refine_extrinsics(cameras, keypoints: np.ndarray, refine: list[str], bones=(
     refine : list of str
         Cameras whose pose is refined; the others hold the world frame and scale.
     bones : sequence of (int, int)
-        Joint pairs whose length is constant over the clip (e.g. the schema's bones): one operator per clip.
-        Several operators of different heights make one length per bone wrong (by +-6% on the synthetic
-        cell) and the joints it holds biased; the refined cameras that did not move then follow them
-        (benchmarks/drift.py: 0.045 deg where one operator's clip, or no bone term, leaves 0.003 deg).
+        Joint pairs whose length is constant for one person (e.g. the schema's bones).
+    operators : array-like (F,), optional
+        Who the operator is in each frame (a track or person id, any labels): one length per bone and
+        operator. Default: one operator for the whole clip. Several operators of different heights under
+        one length per bone make it wrong (by +-6% on the synthetic cell) and the joints it holds biased;
+        the refined cameras that did not move then follow them (benchmarks/drift.py).
     min_confidence : float
         Detections below it are not used.
     loss_scale_px : float
@@ -105,7 +107,8 @@ def refine_extrinsics(cameras, keypoints: np.ndarray, refine: list[str], bones=(
     Raises
     ------
     RefinementError
-        A camera name not in the rig, fewer than two fixed cameras, or fewer than 20 frames with joints.
+        A camera name not in the rig, fewer than two fixed cameras, fewer than 20 frames with joints, or
+        ``operators`` of another length than the clip.
     """
     names = [c.name for c in cameras]
     refine = list(refine)
@@ -119,15 +122,20 @@ def refine_extrinsics(cameras, keypoints: np.ndarray, refine: list[str], bones=(
                               "cameras keep the calibration's world frame and scale, two at least are needed")
     kp = np.asarray(keypoints, dtype=np.float64)
     C, F, J = kp.shape[:3]
+    operators = np.zeros(F, int) if operators is None else np.asarray(operators)
+    if operators.shape != (F,):
+        raise RefinementError(f"operators must name the operator of each of the {F} frames, got shape {operators.shape}")
+    operators = np.unique(operators, return_inverse=True)[1].ravel()
     if max_frames is not None and F > max_frames:
-        kp = kp[:, np.linspace(0, F - 1, max_frames).round().astype(int)]
+        pick = np.linspace(0, F - 1, max_frames).round().astype(int)
+        kp, operators = kp[:, pick], operators[pick]
         F = kp.shape[1]
     start = triangulate_clip(cameras, kp, min_confidence=min_confidence).joints
     obs = (kp[..., 2] >= min_confidence) & np.isfinite(start).all(-1)[None]
     frames = np.flatnonzero(obs.any(0).any(1))
     if len(frames) < 20:
         raise RefinementError(f"only {len(frames)} frames have joints seen by two cameras; 20 at least are needed")
-    kp, start, obs = kp[:, frames], start[frames], obs[:, frames]
+    kp, start, obs, operators = kp[:, frames], start[frames], obs[:, frames], operators[frames]
     F = len(frames)
     und = np.stack([undistort_pixels(kp[c, ..., :2].reshape(-1, 2), cam.K, cam.dist).reshape(F, J, 2)
                     for c, cam in enumerate(cameras)])
@@ -139,15 +147,20 @@ def refine_extrinsics(cameras, keypoints: np.ndarray, refine: list[str], bones=(
     w_obs = kp[oc, of, oj, 2]
     uv_obs = und[oc, of, oj]
     bones = [(a, b) for a, b in bones if a < J and b < J]
-    bf, bk = [], []
-    for k, (a, b) in enumerate(bones):
-        both = np.flatnonzero(placed[:, a] & placed[:, b])
-        bf.append(both)
-        bk.append(np.full(len(both), k))
+    # one length unknown per (operator, bone) that the clip shows: bk indexes them, kb names their bone
+    bf, bk, kb, lengths0 = [], [], [], []
+    for op in np.unique(operators):
+        for a, b in bones:
+            both = np.flatnonzero(placed[:, a] & placed[:, b] & (operators == op))
+            if len(both):
+                bf.append(both)
+                bk.append(np.full(len(both), len(kb)))
+                kb.append((a, b))
+                lengths0.append(np.median(np.linalg.norm(start[both, a] - start[both, b], axis=-1)))
     bf, bk = (np.concatenate(v) if v else np.zeros(0, int) for v in (bf, bk))
-    ba = np.array([bones[k][0] for k in bk], dtype=int)
-    bb = np.array([bones[k][1] for k in bk], dtype=int)
-    lengths0 = np.array([np.nanmedian(np.linalg.norm(start[:, a] - start[:, b], axis=-1)) for a, b in bones])
+    ba = np.array([kb[k][0] for k in bk], dtype=int)
+    bb = np.array([kb[k][1] for k in bk], dtype=int)
+    lengths0 = np.array(lengths0)
     n_cam = 6 * len(free)
     slot = {c: i for i, c in enumerate(free)}
     sw = np.sqrt(bone_weight)
@@ -203,9 +216,9 @@ def refine_extrinsics(cameras, keypoints: np.ndarray, refine: list[str], bones=(
         r_b = sw * (np.linalg.norm(X[pidx[bf, ba]] - X[pidx[bf, bb]], axis=-1) - L[bk]) if n_b else np.zeros(0)
         return np.concatenate([_cauchy(r, loss_scale_px), r_b, _cauchy(prior(x, cams, jacs)[0], prior_scale_mm)])
 
-    G = n_cam + len(bones)                                  # global unknowns: free poses, bone lengths
+    G = n_cam + len(kb)                                     # global unknowns: free poses, bone lengths
     by_camera = [np.flatnonzero(oc == c) for c in range(C)]
-    by_bone = [np.flatnonzero(bk == k) for k in range(len(bones))]
+    by_bone = [np.flatnonzero(bk == k) for k in range(len(kb))]
 
     def linearised(x):
         """Residuals and the Jacobian's blocks: per frame (points) and global (poses, lengths), accumulated

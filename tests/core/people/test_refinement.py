@@ -39,3 +39,19 @@ def test_refinement_refuses_what_it_cannot_do(bumped):
         refine_extrinsics(cameras, kp, ["cam9"])
     with pytest.raises(RefinementError, match="20 at least"):
         refine_extrinsics(cameras, kp[:, :10], ["cam4"])
+
+
+def test_several_operators_each_keep_their_own_bones():
+    """Three operators of different heights (40 frames each): cam4 bumped and refined with cam6, which did
+    not move; with one length per bone and operator cam6 stays where it was (one length per bone for all
+    three moves it 1.4 mm here, up to 0.18 deg on longer clips: benchmarks/drift.py)."""
+    cell = synthesize_people(seed=3, n_users=3, frames_per_zone=10)
+    data, truth = bump_camera(cell, "cam4", 2.0, 50.0, from_frame=0, seed=1)
+    result = refine_extrinsics(cell.cameras, data.keypoints, ["cam4", "cam6"], bones=OPENPOSE18.bones,
+                               operators=cell.users, max_frames=60)
+    bumped, kept = result.cameras[3], result.cameras[5]
+    assert rotation_angle_deg(bumped.R, truth.R) < 0.25 and np.linalg.norm(bumped.center - truth.center) < 12.0
+    assert rotation_angle_deg(kept.R, cell.cameras[5].R) < 0.02
+    assert np.linalg.norm(kept.center - cell.cameras[5].center) < 0.5
+    with pytest.raises(RefinementError, match="operator of each of the 120 frames"):
+        refine_extrinsics(cell.cameras, data.keypoints, ["cam4"], operators=cell.users[:50])
