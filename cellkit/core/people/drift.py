@@ -8,7 +8,11 @@ another shape, is set aside as a mismatch). Over a sliding window of frames a sm
 is fitted by weighted least squares (`cellkit.core.people.residual_field`; a small move of a camera 2-4 m
 from the operator looks like one) and compared with the clip's first window (or the calibration); it
 counts when it is significant against its frame-to-frame spread (a sandwich covariance with frames as the
-independent units) and large enough to matter (``min_shift_px`` of displacement). A camera is `moved` once
+independent units) and large enough to matter (``min_shift_px`` of displacement). Frames are not
+independent (the correction wanders with the pose), so the statistic is calibrated on the clip's start:
+the dispersion of consecutive reference blocks, pooled over the cameras, scales it and an F test (its
+degrees of freedom from the reference's length) judges it; until a camera has enough reference blocks
+the statistic is not trusted and the displacement must exceed the keypoint noise instead. A camera is `moved` once
 ``persist`` consecutive windows count; its move is then estimated robustly (rotation and translation, or a
 rotation only where the clip cannot tell them apart) from every usable frame after that, against the
 frames before it.
@@ -24,11 +28,17 @@ from cellkit.core.errors import CellkitError
 from cellkit.core.people.keypoints import normalise_missing
 from cellkit.core.people.pose_correction import correction_jacobian, correction_size, fit_correction, project_pinhole
 from cellkit.core.people.residual_field import (REFERENCES, NOISE_SHARE, ResidualField, outside_ring,
-                                                residual_field, triangulate_views, undistorted_detections,
-                                                window_scan)
+                                                pool_dispersion, residual_field, triangulate_views,
+                                                undistorted_detections, window_scan)
 from cellkit.core.triangulate import REJECT_THRESHOLD_PX
 
 MOVED, STEADY, NO_EVIDENCE = "moved", "steady", "not enough evidence"
+#: Window statistic (chi-square, 3 degrees of freedom under frames as independent units) above which a
+#: change counts where the camera's reference is too short to calibrate it (there the magnitude threshold
+#: decides); calibrated windows have their own F-test threshold (`residual_field.window_scan`).
+CRITICAL = 40.0
+#: Smallest displacement that matters, as a share of the image diagonal, where the statistic is calibrated.
+FLOOR_SHARE = 0.0015
 #: Largest standard deviation (mm) of a move's translation for it to be reported; beyond, rotation only.
 TRANSLATION_STD_MM = 15.0
 
@@ -176,7 +186,7 @@ def _first_run(flags: np.ndarray, persist: int) -> int | None:
 
 
 def detect_drift(cameras, keypoints: np.ndarray, window: int = 30, min_confidence: float = 0.3,
-                 critical: float = 40.0, min_shift_px: float | None = None, persist: int = 5,
+                 critical: float = CRITICAL, min_shift_px: float | None = None, persist: int = 5,
                  min_frames: int | None = None, min_joints: int = 6,
                  reproj_threshold_px: float = REJECT_THRESHOLD_PX, reference: str = "start") -> DriftReport:
     """Check every camera of a clip against the others with the operator's keypoints.
@@ -192,11 +202,12 @@ def detect_drift(cameras, keypoints: np.ndarray, window: int = 30, min_confidenc
         Detections below it are not used.
     critical : float
         Window statistic (chi-square, 3 degrees of freedom under no move) above which a correction is
-        significant; high, since consecutive frames are not independent.
+        significant where the camera's reference blocks are too few to calibrate it; high, since frames
+        are not independent (a calibrated window has its own F-test threshold).
     min_shift_px : float, optional
         Smallest displacement (px, RMS over the window's detections) of a correction that counts as a
-        move; default `threshold_px`: the larger of 0.25% of the image diagonal (3.7 px at 1280 x 720)
-        and the camera's keypoint noise.
+        move; default `threshold_px`: 0.15% of the image diagonal once the camera's reference calibrates
+        the statistic, before that the larger of 0.25% of the diagonal and the camera's keypoint noise.
     persist : int
         Consecutive counting windows that make a camera `moved`.
     min_frames : int, optional
@@ -246,20 +257,22 @@ def detect_drift(cameras, keypoints: np.ndarray, window: int = 30, min_confidenc
     cache: dict[tuple, tuple] = {}
 
     def check(left_out):
-        """Verdict, field and window scan of every camera, the cameras ``left_out`` out of the others' joints."""
-        out = {}
+        """Verdict, field and window scan of every camera, the cameras ``left_out`` out of the others' joints
+        (the reference's dispersion pooled over the cameras, `pool_dispersion`)."""
+        raw = []
         for c in range(C):
             use = ~left_out
             use[c] = False
             key = (c,) + tuple(np.flatnonzero(use))
             if key not in cache:
                 views = [(cameras[e].projection_matrix, und[e], conf[e]) for e in np.flatnonzero(use)]
-                field = residual_field(cameras[c], triangulate_views(views, reproj_threshold_px, conf[c] > 0), und[c], conf[c],
-                               min_joints)
-                scan = window_scan(cameras[c], field, window, min_frames, reference)
-                cache[key] = (_verdict(cameras[c], field, scan, window, critical, min_shift_px, persist), field, scan)
-            out[c] = cache[key]
-        return out
+                field = residual_field(cameras[c], triangulate_views(views, reproj_threshold_px, conf[c] > 0), und[c],
+                                       conf[c], min_joints)
+                cache[key] = (field, window_scan(cameras[c], field, window, min_frames, reference))
+            raw.append(cache[key])
+        scans = pool_dispersion([scan for _, scan in raw])
+        return {c: (_verdict(cameras[c], raw[c][0], scans[c], window, critical, min_shift_px, persist), raw[c][0],
+                    scans[c]) for c in range(C)}
 
     # A moved camera shows in the others too (diluted among their views). Which of the flagged cameras
     # moved: the one whose leaving the others' triangulations (for the whole clip, so that their baseline
@@ -276,37 +289,56 @@ def detect_drift(cameras, keypoints: np.ndarray, window: int = 30, min_confidenc
             trial[c] = True
             result = check(trial)
             still = sum(result[d][0].status == MOVED for d in range(C) if not trial[d])
-            ratio = verdicts[c][0].shift_px / threshold_px(cameras[c], verdicts[c][2][3], min_shift_px)
+            ratio = verdicts[c][0].shift_px / threshold_px(cameras[c], verdicts[c][2].sigma, min_shift_px)
             trials.append((still, -ratio, c, trial, result))
         _, _, c, left_out, verdicts = min(trials, key=lambda t: t[:3])
     results = tuple(verdicts[c][0] for c in range(C))
     fields = [verdicts[c][1] for c in range(C)]
     scans = [verdicts[c][2] for c in range(C)]
-    shift = np.stack([s[0] for s in scans])
-    stat = np.stack([s[1] for s in scans])
+    shift = np.stack([s.shift for s in scans])
+    stat = np.stack([s.statistic for s in scans])
+    limits = np.stack([_limits(cam, s, min_shift_px) for cam, s in zip(cameras, scans)])
     return DriftReport(results, window, np.stack([f.residual for f in fields]), shift, stat,
-                       _counting([threshold_px(cam, s[3], min_shift_px) for cam, s in zip(cameras, scans)], shift, stat,
-                                 critical), np.stack([f.mismatch for f in fields]),
+                       _counting(limits, shift, stat, np.stack([_critical(s, critical) for s in scans])),
+                       np.stack([f.mismatch for f in fields]),
                        bystander)
 
 
-def threshold_px(camera, sigma_px: float, min_shift_px: float | None = None) -> float:
-    """Smallest window displacement (px) that counts as a move: ``min_shift_px`` when given, else the larger
-    of 0.25% of the image diagonal and `NOISE_SHARE` of the camera's robust keypoint noise ``sigma_px``
-    (on real detections the correction of an unmoved camera wanders with the pose: up to half a noise
-    sigma, 5-7 px, on Pose2Sim's trial, more where a moved camera is left out and two views remain;
-    0.4 sigma on the synthetic cell)."""
+def threshold_px(camera, sigma_px: float, min_shift_px: float | None = None, calibrated: bool = False) -> float:
+    """Smallest window displacement (px) that counts as a move.
+
+    ``min_shift_px`` when given. Else, for a ``calibrated`` window (its statistic scaled by the dispersion
+    the camera's own reference blocks show, `cellkit.core.people.residual_field.window_scan`), the
+    statistic carries the evidence and the threshold is only what matters: `FLOOR_SHARE` of the image
+    diagonal (2.2 px at 1280 x 720). Otherwise the statistic is not trusted (on real detections the
+    correction of an unmoved camera wanders with the pose: up to half a noise sigma, 5-7 px, on Pose2Sim's
+    trial, more where a moved camera is left out and two views remain) and the threshold is the larger of
+    0.25% of the diagonal and `NOISE_SHARE` of the camera's robust keypoint noise ``sigma_px``."""
     if min_shift_px is not None:
         return float(min_shift_px)
-    return max(0.0025 * float(np.hypot(*camera.image_size)), NOISE_SHARE * float(np.nan_to_num(sigma_px)))
+    diagonal = float(np.hypot(*camera.image_size))
+    if calibrated:
+        return FLOOR_SHARE * diagonal
+    return max(0.0025 * diagonal, NOISE_SHARE * float(np.nan_to_num(sigma_px)))
+
+
+def _limits(camera, scan, min_shift_px) -> np.ndarray:
+    """Per window (F,): the displacement threshold (`threshold_px`) that applies to it."""
+    return np.where(scan.calibrated, threshold_px(camera, scan.sigma, min_shift_px, True),
+                    threshold_px(camera, scan.sigma, min_shift_px))
 
 
 def _counting(limits, shift, stat, critical):
-    return (np.nan_to_num(stat) > critical) & (np.nan_to_num(shift) > np.asarray(limits)[:, None])
+    return (np.nan_to_num(stat) > critical) & (np.nan_to_num(shift) > limits)
+
+
+def _critical(scan, critical) -> np.ndarray:
+    """Per window (F,): the window's own F-test threshold where its reference calibrates it, else ``critical``."""
+    return np.where(scan.calibrated, scan.critical, critical)
 
 
 def _verdict(camera, field: ResidualField, scan, window, critical, min_shift_px, persist) -> CameraDrift:
-    shift, stat, base_end, noise = scan
+    shift, stat, base_end = scan.shift, scan.statistic, scan.base_end
     n = int(field.usable.sum())
     n_mis = int(field.mismatch.sum())
     ok = field.weights > 0
@@ -325,7 +357,7 @@ def _verdict(camera, field: ResidualField, scan, window, critical, min_shift_px,
         return no_evidence(f"{n} usable frames (operator seen here with enough joints and placed by the other "
                            f"cameras), at least {need} needed" + (f"; {n_mis} frames with another person picked"
                                                                   if n_mis else ""))
-    counting = _counting([threshold_px(camera, noise, min_shift_px)], shift[None], stat[None], critical)[0]
+    counting = _counting(_limits(camera, scan, min_shift_px), shift, stat, _critical(scan, critical))
     idx = np.flatnonzero(np.isfinite(stat))
     start = _first_run(counting[idx], persist)
     first = None if start is None else int(idx[start + persist - 1])

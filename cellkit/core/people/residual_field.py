@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
+from scipy.stats import f as f_dist
 
 from cellkit.core.people.pose_correction import (CAUCHY_SIGMAS, correction_jacobian, frame_normal_equations,
                                                  project_pinhole, robust_sigma)
@@ -100,11 +102,76 @@ DETECTION_DOF = 3
 #: on an unmoved synthetic clip: 14 px of shift where a rotation's window sees 1-2 px).
 TRANSLATION_RIDGE = 0.01
 NOISE_SHARE = 1.0
+#: Pairs of consecutive reference blocks the camera's own dispersion needs before it stands in for the
+#: conservative magnitude threshold (`NOISE_SHARE` of the keypoint noise); fewer (a short reference), and
+#: the window statistic is not trusted.
+MIN_REFERENCE_PAIRS = 3
+#: Tail probability per window of the window test (a clip tests a few hundred windows, strongly overlapping).
+WINDOW_ALPHA = 1e-4
+
+
+class WindowScan(NamedTuple):
+    """`window_scan`'s result; every array (F,) is indexed by the window's last frame (NaN where none)."""
+
+    shift: np.ndarray        # px, RMS displacement of the window's change of correction
+    statistic: np.ndarray    # chi-square (``dof`` degrees of freedom under no move), divided by ``dispersion``
+    base_end: int            # last frame of the baseline (-1: compared with the calibration)
+    sigma: float             # robust keypoint noise per coordinate, px
+    dispersion: np.ndarray   # the reference blocks' dispersion (>= 1), 1 where not calibrated
+    calibrated: np.ndarray   # bool: enough reference blocks before the window to estimate the dispersion
+    critical: np.ndarray     # the statistic's threshold at `WINDOW_ALPHA`: dof times an F quantile where
+                             # calibrated (the dispersion is estimated), else NaN (the caller's own)
+    raw: np.ndarray          # the statistic with frames as independent units (not divided)
+    starts: np.ndarray       # int (F,): first frame of the window ending there, -1 where none
+    pair_ends: np.ndarray    # (P,) last frame of the later block of each pair of consecutive reference blocks
+    q: np.ndarray            # (P,) each pair's dispersion, d^T (S_k + S_k-1)^-1 d / dof
+    dof: int
+
+
+def pool_dispersion(scans) -> list[WindowScan]:
+    """The scans with their windows scored against the dispersion of every scan's reference blocks.
+
+    The excess over frame-independent noise (detector biases and calibration errors that vary with the
+    pose) is a property of the rig and detector more than of one camera, so the cameras' reference pairs
+    are pooled: a window starting at frame s is divided by the mean ``q`` of every camera's pairs that end
+    before s (at least 1), and its F test has their degrees of freedom. A camera whose own pairs are
+    significantly more dispersed than the others' (an F test at 1%) is scored against its own. A window is
+    calibrated once its camera has `MIN_REFERENCE_PAIRS` pairs of its own before it.
+    """
+    out = []
+    for c, scan in enumerate(scans):
+        ends = np.flatnonzero(scan.starts >= 0)
+        s = scan.starts[ends]
+        own_n = np.searchsorted(scan.pair_ends, s, side="left")
+        own_q = np.r_[0.0, np.cumsum(scan.q)][own_n]
+        other_n, other_q = np.zeros(len(s), int), np.zeros(len(s))
+        for d, other in enumerate(scans):
+            if d != c:
+                n = np.searchsorted(other.pair_ends, s, side="left")
+                other_n += n
+                other_q += np.r_[0.0, np.cumsum(other.q)][n]
+        dof = scan.dof
+        own = own_q / np.maximum(own_n, 1)
+        pooled = (own_q + other_q) / np.maximum(own_n + other_n, 1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            apart = (other_n > 0) & (own / np.maximum(other_q / np.maximum(other_n, 1), 1e-12)
+                                     > f_dist.isf(0.01, dof * np.maximum(own_n, 1), dof * np.maximum(other_n, 1)))
+        disp = np.where(apart, own, pooled)
+        dfs = dof * np.where(apart, own_n, own_n + other_n)
+        cal = own_n >= MIN_REFERENCE_PAIRS
+        disp = np.where(cal, np.maximum(disp, 1.0), 1.0)
+        F = len(scan.starts)
+        dispersion, calibrated, critical, statistic = np.ones(F), np.zeros(F, bool), np.full(F, np.nan), scan.raw.copy()
+        dispersion[ends], calibrated[ends] = disp, cal
+        critical[ends] = np.where(cal, dof * f_dist.isf(WINDOW_ALPHA, dof, np.maximum(dfs, 1)), np.nan)
+        statistic[ends] = scan.raw[ends] / disp
+        out.append(scan._replace(statistic=statistic, dispersion=dispersion, calibrated=calibrated, critical=critical))
+    return out
 
 
 def window_scan(camera, field: ResidualField, window: int, min_frames: int, reference: str,
                 dof: int = DETECTION_DOF, ridge: float = TRANSLATION_RIDGE):
-    """Window corrections ending at every frame: (shift px (F,), statistic (F,), baseline end or -1, noise px).
+    """Window corrections ending at every frame, scored against the camera's own reference: a `WindowScan`.
 
     ``dof`` 6 fits rotation and translation (the translation held by a ridge of ``ridge`` times a pure
     translation's own weight, f^2 per unit of translation over the joints' median depth), 3 a rotation only.
@@ -114,6 +181,17 @@ def window_scan(camera, field: ResidualField, window: int, min_frames: int, refe
     shift (a move shifts a frame's joints together, an outlier alone). With ``reference="start"`` a
     window is compared with the correction of the clip's first ``window`` usable frames (the baseline:
     how far the calibration and the detector disagree anyway), and only windows after it are scored.
+
+    The frames' sandwich covariance treats frames as independent; on real detections the correction also
+    wanders with the pose (detector biases and calibration errors that vary slowly over the clip: on
+    Pose2Sim's unmoved trial the statistic reaches 44-191). That excess is measured on the clip's start:
+    blocks of ``window`` usable frames before the window, each block's correction against the one before
+    it, ``q = d^T (S_k + S_k-1)^-1 d / dof`` (1 under independent frames, a quasi-likelihood dispersion).
+    With `MIN_REFERENCE_PAIRS` pairs or more the window is ``calibrated``: its statistic is divided by the
+    dispersion (at least 1) and, the dispersion being estimated from ``dof`` x pairs degrees of freedom,
+    compared with ``dof`` times the F quantile at `WINDOW_ALPHA` (an F test, as a t test stands in for a z
+    test: a short reference asks for more evidence). A move hidden in the reference inflates the
+    dispersion, which makes the check more cautious, never less.
     """
     F = len(field.usable)
     ok = field.weights > 0
@@ -153,12 +231,23 @@ def window_scan(camera, field: ResidualField, window: int, min_frames: int, refe
         return delta, cov, H, cW[end + 1] - cW[start]
 
     out_shift, out_stat = np.full(F, np.nan), np.full(F, np.nan)
+    out_start = -np.ones(F, int)
     base_end, base, base_cov = -1, np.zeros(dof), np.zeros((dof, dof))
+    if reference == "start" and cU[-1] < window:
+        return _scan(out_shift, out_stat, -1, sigma, out_start, np.zeros(0, int), np.zeros(0), dof)
+    # reference blocks: consecutive runs of `window` usable frames from the clip's start
+    block_ends = np.searchsorted(cU, window * np.arange(1, int(cU[-1] // window) + 1)) - 1
+    block_starts = np.r_[0, block_ends[:-1] + 1]
     if reference == "start":
-        if cU[-1] < window:
-            return out_shift, out_stat, -1, sigma
-        base_end = int(np.searchsorted(cU, window) - 1)
-        base, base_cov, _, _ = (v[0] for v in solve(np.array([0]), np.array([base_end])))
+        base_end = int(block_ends[0])
+    q = np.zeros(0)
+    if len(block_ends):
+        d_blocks, S_blocks, _, _ = solve(block_starts, block_ends)
+        if reference == "start":
+            base, base_cov = d_blocks[0], S_blocks[0]
+        diff = np.diff(d_blocks, axis=0)
+        S_pair = S_blocks[1:] + S_blocks[:-1] + eye
+        q = np.einsum("ni,ni->n", diff, np.linalg.solve(S_pair, diff[..., None])[..., 0]) / dof
     ends = np.arange(base_end + 1, F)
     starts = np.maximum(base_end + 1, ends + 1 - window)
     keep = field.usable[ends] & (cU[ends + 1] - cU[starts] >= min_frames)
@@ -169,6 +258,13 @@ def window_scan(camera, field: ResidualField, window: int, min_frames: int, refe
         total = cov + base_cov
         good = np.linalg.cond(total) < 1e12
         ends, change, total, H, weight = ends[good], change[good], total[good], H[good], weight[good]
+        out_start[ends] = starts[good]
         out_stat[ends] = np.einsum("ni,ni->n", change, np.linalg.solve(total, change[..., None])[..., 0])
         out_shift[ends] = np.sqrt(np.maximum(np.einsum("ni,nij,nj->n", change, H, change), 0.0) / np.maximum(weight, 1e-12))
-    return out_shift, out_stat, base_end, sigma
+    return pool_dispersion([_scan(out_shift, out_stat, base_end, sigma, out_start, block_ends[1:], q, dof)])[0]
+
+
+def _scan(shift, raw, base_end, sigma, starts, pair_ends, q, dof) -> WindowScan:
+    F = len(shift)
+    return WindowScan(shift, raw.copy(), base_end, sigma, np.ones(F), np.zeros(F, bool), np.full(F, np.nan), raw,
+                      starts, pair_ends, q, dof)

@@ -60,7 +60,8 @@ def test_the_window_takes_up_a_translation_a_rotation_cannot(cell):
     still = np.zeros(F, bool)
     for observed, after in ((noisy, slice(BUMP_AT + 30, None)), (project_pinhole(points, cam.K) + noisy - exact, None)):
         field = ResidualField(points, observed, ok.astype(float), ok.sum(1) >= 6, still, np.zeros(F))
-        (shift6, stat6, _, sigma), (shift3, _, _, _) = (window_scan(cam, field, 30, 15, "start", dof=d) for d in (6, 3))
+        six, three = (window_scan(cam, field, 30, 15, "start", dof=d) for d in (6, 3))
+        shift6, stat6, sigma, shift3 = six.shift, six.raw, six.sigma, three.shift
         if after is None:                                       # unmoved: nothing significant nor large
             assert np.nanmax(shift6) < 0.3 * truth and np.nanmax(stat6) < 40
             continue
@@ -127,3 +128,16 @@ def test_a_clip_of_bystanders_only_is_an_error(cell):
     kp, _ = observe(cell.cameras, joints, np.full(F, a + np.pi), robot_arm(F, 30.0), 0.85, np.random.default_rng(0))
     with pytest.raises(DriftError, match="everyone is a bystander"):
         detect_drift(cell.cameras, kp, window=30)
+
+
+def test_a_20_mm_move_is_flagged_within_30_frames_once_the_reference_calibrates_the_statistic():
+    """240 frames, cam3 moved 20 mm (no turn) at frame 180: the 150 frames before give every camera four
+    pairs of reference blocks, whose dispersion (pooled over the cameras) calibrates the window statistic,
+    so a shift of ~4 px (under the keypoint noise, 5 px) counts; nothing else is flagged."""
+    cell = synthesize_people(seed=5, n_users=2, frames_per_zone=30)
+    data, _ = bump_camera(cell, "cam3", 0.0, 20.0, from_frame=180, seed=2)
+    report = detect_drift(cell.cameras, data.keypoints, window=30)
+    cam = report.camera("cam3")
+    assert cam.status == MOVED and 180 <= cam.first_flagged <= 210
+    assert cam.shift_px < cam.sigma_px                  # below the noise threshold of an uncalibrated window
+    assert [c.name for c in report.cameras if c.moved] == ["cam3"]
