@@ -103,6 +103,12 @@ class CameraDrift:
     reason: str
     model: str = ""
     """How the move was fitted: ``rotation and translation`` or ``rotation only`` ('' without evidence)."""
+    calibrated_from: int | None = None
+    """First frame whose window statistic the reference calibrates (None: the clip's start is too short;
+    before it only a move displacing the detections by more than the keypoint noise is flagged)."""
+    dispersion: float = float("nan")
+    """The reference's dispersion (window statistic's scale, 1 = frames as independent as assumed) at the
+    flag, or at the clip's last calibrated window; NaN where none is calibrated."""
 
     @property
     def moved(self) -> bool | None:
@@ -131,6 +137,8 @@ class DriftReport:
         Frames whose operator pick disagreed with the other cameras.
     bystander : ndarray (F,) bool
         Frames whose operator stands outside the ring of cameras (a bystander, not the operator).
+    calibrated : ndarray (C, F) bool
+        Windows whose statistic the reference calibrates (`cellkit.core.people.residual_field.pool_dispersion`).
     """
 
     cameras: tuple[CameraDrift, ...]
@@ -141,6 +149,7 @@ class DriftReport:
     flagged: np.ndarray
     mismatch: np.ndarray
     bystander: np.ndarray
+    calibrated: np.ndarray
 
     @property
     def names(self) -> list[str]:
@@ -301,7 +310,7 @@ def detect_drift(cameras, keypoints: np.ndarray, window: int = 30, min_confidenc
     return DriftReport(results, window, np.stack([f.residual for f in fields]), shift, stat,
                        _counting(limits, shift, stat, np.stack([_critical(s, critical) for s in scans])),
                        np.stack([f.mismatch for f in fields]),
-                       bystander)
+                       bystander, np.stack([s.calibrated for s in scans]))
 
 
 def threshold_px(camera, sigma_px: float, min_shift_px: float | None = None, calibrated: bool = False) -> float:
@@ -395,5 +404,9 @@ def _verdict(camera, field: ResidualField, scan, window, critical, min_shift_px,
                f"{fit.n_frames} frames" + (" against the clip's first frames" if base_end >= 0 else
                                            " against the calibration")
                + f"; largest window statistic {np.nanmax(stat):.0f}")
+    calibrated = np.flatnonzero(scan.calibrated)
+    at = first if first is not None else (calibrated[-1] if len(calibrated) else None)
     return CameraDrift(camera.name, status, first, change, rot, move, shift_px, float(np.nanmax(stat)), n, n_mis,
-                       residual, direction, fit.sigma_px, baseline, summary, model)
+                       residual, direction, fit.sigma_px, baseline, summary, model,
+                       int(calibrated[0]) if len(calibrated) else None,
+                       float(scan.dispersion[at]) if at is not None and scan.calibrated[at] else float("nan"))

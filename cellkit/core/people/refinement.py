@@ -124,7 +124,8 @@ def refine_extrinsics(cameras, keypoints: np.ndarray, refine: list[str], bones=(
     C, F, J = kp.shape[:3]
     operators = np.zeros(F, int) if operators is None else np.asarray(operators)
     if operators.shape != (F,):
-        raise RefinementError(f"operators must name the operator of each of the {F} frames, got shape {operators.shape}")
+        raise RefinementError(f"operators must name the operator of each of the {F} frames, "
+                              f"got shape {operators.shape}")
     operators = np.unique(operators, return_inverse=True)[1].ravel()
     if max_frames is not None and F > max_frames:
         pick = np.linspace(0, F - 1, max_frames).round().astype(int)

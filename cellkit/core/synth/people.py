@@ -176,8 +176,9 @@ def robot_arm(n_frames: int, rate_hz: float) -> np.ndarray:
 
 
 def observe(cameras, joints: np.ndarray, yaw: np.ndarray, arm: np.ndarray, quality: float,
-            rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """Detected skeletons (C, F, J, 3) and occlusion flags (C, F, J) of 3-D joints (F, J, 3) mm."""
+            rng: np.random.Generator, noise_scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """Detected skeletons (C, F, J, 3) and occlusion flags (C, F, J) of 3-D joints (F, J, 3) mm; every
+    detection's pixel noise is ``noise_scale`` times the confidence model's."""
     F, J = joints.shape[:2]
     centers = np.stack([c.center for c in cameras])
     fwd = np.stack([np.cos(yaw), np.sin(yaw), np.zeros(F)], axis=1)
@@ -204,7 +205,7 @@ def observe(cameras, joints: np.ndarray, yaw: np.ndarray, arm: np.ndarray, quali
     dropped = occluded & (rng.random(dist.shape) < 0.6)
     conf = np.where(occluded, rng.uniform(0.05, 0.3, dist.shape), conf)
     pixels = np.stack([cam.project(joints.reshape(-1, 3)).reshape(F, J, 2) for cam in cameras])
-    sigma = 1.5 + 6.0 * (1.0 - np.clip(conf, 0.0, 1.0)) + 20.0 * occluded
+    sigma = noise_scale * (1.5 + 6.0 * (1.0 - np.clip(conf, 0.0, 1.0)) + 20.0 * occluded)
     pixels = pixels + rng.normal(size=pixels.shape) * sigma[..., None]
     w, h = cameras[0].image_size
     inside = (pixels[..., 0] >= 0) & (pixels[..., 0] <= w - 1) & (pixels[..., 1] >= 0) & (pixels[..., 1] <= h - 1)
@@ -217,7 +218,7 @@ def observe(cameras, joints: np.ndarray, yaw: np.ndarray, arm: np.ndarray, quali
 
 def synthesize_people(seed: int = 0, n_users: int = 13, frames_per_zone: int = 25, bystander: bool = False,
                       cameras: tuple | None = None, zone_map: dict | None = None,
-                      rate_hz: float = 30.0, walk_fraction: float = 0.3) -> PeopleDataset:
+                      rate_hz: float = 30.0, walk_fraction: float = 0.3, noise_scale: float = 1.0) -> PeopleDataset:
     """Generate the synthetic people dataset (13 users x 4 zones x 25 frames = 1300 frames by default).
 
     Parameters
@@ -233,6 +234,9 @@ def synthesize_people(seed: int = 0, n_users: int = 13, frames_per_zone: int = 2
         Default the seed's map.
     walk_fraction : float
         Share of each zone's clip spent walking in from the previous zone (labelled with the new zone).
+    noise_scale : float
+        Factor on every detection's pixel noise (1: 4.6 px median error, about 1.1% of the operator's
+        apparent height; Pose2Sim's real trial shows about 1.5%, see benchmarks/drift.py).
     """
     rng = np.random.default_rng(seed)
     cameras = people_rig() if cameras is None else tuple(cameras)
@@ -272,13 +276,13 @@ def synthesize_people(seed: int = 0, n_users: int = 13, frames_per_zone: int = 2
     F = len(joints)
     arm = robot_arm(F, rate_hz)
     quality = rng.uniform(0.75, 0.92)
-    keypoints, occluded = observe(cameras, joints, yaw, arm, quality, rng)
+    keypoints, occluded = observe(cameras, joints, yaw, arm, quality, rng, noise_scale)
     extra = None
     if bystander:
         angle = np.radians(100.0) + np.arange(F) / rate_hz * 0.05
         root = np.stack([4300.0 * np.cos(angle), 4300.0 * np.sin(angle), np.full(F, FLOOR_Z_MM)], 1)
         walk = _skeleton(1750.0, root, angle + np.pi / 2, np.zeros(F), root, np.zeros(F), 1.0)
-        extra, _ = observe(cameras, walk, angle + np.pi / 2, arm, quality, rng)
+        extra, _ = observe(cameras, walk, angle + np.pi / 2, arm, quality, rng, noise_scale)
         absent = rng.random(F) < 0.3
         extra[:, absent] = (np.nan, np.nan, 0.0)
     return PeopleDataset(cameras, np.arange(F), np.array(users), np.array(zones), zone_map, joints, keypoints,

@@ -33,6 +33,9 @@ def drift_document(report: DriftReport, frames: list[int], calibration_names: li
                 "median_residual_px": _number(cam.residual_px),
                 "median_residual_direction_px": [_number(v) for v in cam.residual_direction],
                 "noise_sigma_px": _number(cam.sigma_px),
+                "statistic_calibrated_from_frame": (None if cam.calibrated_from is None
+                                                    else int(frames[cam.calibrated_from])),
+                "reference_dispersion": _number(cam.dispersion),
                 "correction_rotvec_rad": [_number(v) for v in cam.delta[:3]],
                 "correction_translation_mm": [_number(v) for v in cam.delta[3:]],
                 "baseline_rotvec_rad": [_number(v) for v in cam.baseline[:3]],
@@ -42,6 +45,7 @@ def drift_document(report: DriftReport, frames: list[int], calibration_names: li
             "per_frame": {"residual_px": [_number(v) for v in report.residual_px[c]],
                           "window_shift_px": [_number(v) for v in report.shift_px[c]],
                           "flagged": [bool(v) for v in report.flagged[c]],
+                          "calibrated": [bool(v) for v in report.calibrated[c]],
                           "mismatch": [bool(v) for v in report.mismatch[c]]},
         }
     return {"format": "cellkit.drift/1", "window": report.window, "frames": [int(f) for f in frames],

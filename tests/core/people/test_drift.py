@@ -140,4 +140,6 @@ def test_a_20_mm_move_is_flagged_within_30_frames_once_the_reference_calibrates_
     cam = report.camera("cam3")
     assert cam.status == MOVED and 180 <= cam.first_flagged <= 210
     assert cam.shift_px < cam.sigma_px                  # below the noise threshold of an uncalibrated window
+    assert cam.calibrated_from is not None and cam.calibrated_from < 180 and cam.dispersion >= 1.0
+    assert not report.calibrated[:, :120].any()         # the first four blocks are the reference
     assert [c.name for c in report.cameras if c.moved] == ["cam3"]
