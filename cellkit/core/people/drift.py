@@ -20,7 +20,7 @@ frames before it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -283,24 +283,56 @@ def detect_drift(cameras, keypoints: np.ndarray, window: int = 30, min_confidenc
         return {c: (_verdict(cameras[c], raw[c][0], scans[c], window, critical, min_shift_px, persist), raw[c][0],
                     scans[c]) for c in range(C)}
 
-    # A moved camera shows in the others too (diluted among their views). Which of the flagged cameras
-    # moved: the one whose leaving the others' triangulations (for the whole clip, so that their baseline
-    # and windows are triangulated alike) explains the most, i.e. leaves the fewest others flagged.
+    # A moved camera shows in the others too (diluted among their views; on a 4-camera rig one of the two
+    # views left to each other camera: as large as in itself). Which camera moved: the one whose leaving the
+    # others' triangulations (for the whole clip, so that their baseline and windows are triangulated alike)
+    # leaves the fewest flagged (or silenced: without evidence once it is out). Leaving out the flagged
+    # camera itself always removes its flag; the one unflagged camera that clears it explains it, and is
+    # preferred: the flag came from its detections (it may have moved with too few usable frames or too much
+    # noise of its own to show it). Such a camera is then a suspect, not enough evidence, never steady.
     left_out = np.zeros(C, bool)
     verdicts = check(left_out)
+    suspects = {}
     while True:
         found = [c for c in range(C) if verdicts[c][0].status == MOVED and not left_out[c]]
         if not found or left_out.sum() >= C - 3:   # two cameras must be left to triangulate
             break
         trials = []
-        for c in found:
+        for c in np.flatnonzero(~left_out):
             trial = left_out.copy()
             trial[c] = True
             result = check(trial)
-            still = sum(result[d][0].status == MOVED for d in range(C) if not trial[d])
+            # a flagged camera left without evidence is silenced, not explained: it counts as still flagged
+            still = sum(result[d][0].status == MOVED or (d in found and result[d][0].status == NO_EVIDENCE)
+                        for d in range(C) if not trial[d])
             ratio = verdicts[c][0].shift_px / threshold_px(cameras[c], verdicts[c][2].sigma, min_shift_px)
-            trials.append((still, -ratio, c, trial, result))
-        _, _, c, left_out, verdicts = min(trials, key=lambda t: t[:3])
+            trials.append((still, c in found, -np.nan_to_num(ratio), c, trial, result))
+        best = [t for t in trials if t[0] == min(t[0] for t in trials)]
+        explaining = [t for t in best if not t[1]]
+        # an unflagged camera explains the flags only if it alone does: where several do, the evidence is
+        # fragile (any view less and it falls below), and the flagged cameras' own sizes decide
+        still, flagged, _, c, trial, result = (explaining[0] if len(explaining) == 1 else
+                                               min([t for t in best if t[1]] or best, key=lambda t: t[:4]))
+        if not flagged:
+            cleared = [cameras[d].name for d in found if result[d][0].status == STEADY]
+            if not cleared:
+                break
+            suspects[c] = cleared
+        left_out, verdicts = trial, result
+    if left_out.any() and C - left_out.sum() == 3:
+        # each camera still flagged rests on two views: a move of either would show in it alike
+        gone = ", ".join(cameras[d].name for d in np.flatnonzero(left_out))
+        for c in np.flatnonzero(~left_out):
+            if verdicts[c][0].status == MOVED:
+                verdict = replace(verdicts[c][0], status=NO_EVIDENCE, first_flagged=None,
+                                  reason=f"flagged beside {gone}, which moved: with it out of the triangulation two "
+                                         "views remain, and a move of either would show here alike")
+                verdicts[c] = (verdict,) + verdicts[c][1:]
+    for c, cleared in suspects.items():
+        verdict = replace(verdicts[c][0], status=NO_EVIDENCE, first_flagged=None,
+                          reason=f"suspect: its own windows are not significant, but leaving it out of the others' "
+                                 f"triangulation clears {', '.join(cleared)}, flagged with it in")
+        verdicts[c] = (verdict,) + verdicts[c][1:]
     results = tuple(verdicts[c][0] for c in range(C))
     fields = [verdicts[c][1] for c in range(C)]
     scans = [verdicts[c][2] for c in range(C)]

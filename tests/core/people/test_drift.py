@@ -143,3 +143,15 @@ def test_a_20_mm_move_is_flagged_within_30_frames_once_the_reference_calibrates_
     assert cam.calibrated_from is not None and cam.calibrated_from < 180 and cam.dispersion >= 1.0
     assert not report.calibrated[:, :120].any()         # the first four blocks are the reference
     assert [c.name for c in report.cameras if c.moved] == ["cam3"]
+
+
+def test_a_camera_whose_move_shows_only_in_a_neighbour_is_a_suspect_not_the_neighbour(cell):
+    """Four cameras, cam4 turned 2 deg at frame 60: cam4 itself has too few usable frames to tell, and its
+    move shows in cam6's residuals (one of cam6's three views). Leaving cam4 out clears cam6, so cam6 is
+    steady and cam4 a suspect (not enough evidence), never a flag on the wrong camera."""
+    data, _ = bump_camera(cell, "cam4", 2.0, 0.0, from_frame=BUMP_AT, seed=1)
+    idx = [cell.names.index(n) for n in ("cam1", "cam3", "cam4", "cam6")]
+    report = detect_drift([cell.cameras[i] for i in idx], data.keypoints[idx], window=30)
+    assert not any(c.moved for c in report.cameras)
+    assert report.camera("cam4").status == NO_EVIDENCE and "suspect" in report.camera("cam4").reason
+    assert report.camera("cam6").status == STEADY
