@@ -172,9 +172,11 @@ def detect_drift(cameras, keypoints: np.ndarray, window: int = 30, min_confidenc
             trial = left_out.copy()
             trial[c] = True
             result = check(trial)
-            # a flagged camera left without evidence is silenced, not explained: it counts as still flagged
-            still = sum(result[d][0].status == MOVED or (d in found and result[d][0].status == NO_EVIDENCE)
-                        for d in range(C) if not trial[d])
+            # a flagged camera left without evidence is silenced, not explained: it counts as still flagged;
+            # a camera newly flagged where it rests on two views (a 4-camera rig, one out) is not evidence
+            views = C - trial.sum() - 1
+            still = sum(result[d][0].status in (MOVED, NO_EVIDENCE) if d in found else
+                        (result[d][0].status == MOVED and views >= 3) for d in range(C) if not trial[d])
             ratio = verdicts[c][0].shift_px / threshold_px(cameras[c], verdicts[c][2].sigma, min_shift_px)
             trials.append((still, c in found, -np.nan_to_num(ratio), c, trial, result))
         best = [t for t in trials if t[0] == min(t[0] for t in trials)]

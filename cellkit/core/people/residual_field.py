@@ -134,11 +134,11 @@ def pool_dispersion(scans) -> list[WindowScan]:
     The excess over frame-independent noise (detector biases and calibration errors that vary with the
     pose) is a property of the rig and detector more than of one camera, so the cameras' reference pairs
     are pooled: a window starting at frame s is divided by the mean ``q`` of every camera's pairs that end
-    before s (at least 1), and its F test has their degrees of freedom. A camera whose own pairs are more
-    dispersed than the pool is scored against its own (with its own degrees of freedom): on Pose2Sim's
-    4-camera trial a camera left with two views when a moved one leaves them wanders more than the rest,
-    and pooled alone it raised false alarms. A window is calibrated once its camera has
-    `MIN_REFERENCE_PAIRS` pairs of its own before it.
+    before s (at least 1), and its F test has their degrees of freedom. A camera whose own pairs are
+    significantly more dispersed than the others' (an F test at 1%) is scored against its own, with its
+    own degrees of freedom. (Scoring every camera against the larger of its own and the pool costs power:
+    benchmarks/drift.py, synthetic 20 mm flagged in 20 / 16 frames pooled, missed / 24 with the larger.)
+    A window is calibrated once its camera has `MIN_REFERENCE_PAIRS` pairs of its own before it.
     """
     out = []
     for c, scan in enumerate(scans):
@@ -155,8 +155,10 @@ def pool_dispersion(scans) -> list[WindowScan]:
         dof = scan.dof
         own = own_q / np.maximum(own_n, 1)
         pooled = (own_q + other_q) / np.maximum(own_n + other_n, 1)
-        apart = own > pooled
-        disp = np.maximum(own, pooled)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            apart = (other_n > 0) & (own / np.maximum(other_q / np.maximum(other_n, 1), 1e-12)
+                                     > f_dist.isf(0.01, dof * np.maximum(own_n, 1), dof * np.maximum(other_n, 1)))
+        disp = np.where(apart, own, pooled)
         dfs = dof * np.where(apart, own_n, own_n + other_n)
         cal = own_n >= MIN_REFERENCE_PAIRS
         disp = np.where(cal, np.maximum(disp, 1.0), 1.0)
