@@ -35,6 +35,11 @@ from cellkit.core.people.residual_field import (REFERENCES, outside_ring, pool_d
 from cellkit.core.triangulate import REJECT_THRESHOLD_PX
 
 
+#: Of flagged cameras each of which explains the others, one is taken for the moved camera only when its
+#: move (displacement over its threshold) is at least this many times the next one's; else all are ambiguous.
+AMBIGUOUS_RATIO = 1.2
+
+
 class DriftError(CellkitError):
     """The keypoints cannot say whether a camera moved (wrong rig, too few frames, nobody in the cell)."""
 
@@ -183,8 +188,19 @@ def detect_drift(cameras, keypoints: np.ndarray, window: int = 30, min_confidenc
         explaining = [t for t in best if not t[1]]
         # an unflagged camera explains the flags only if it alone does: where several do, the evidence is
         # fragile (any view less and it falls below), and the flagged cameras' own sizes decide
-        still, flagged, _, c, trial, result = (explaining[0] if len(explaining) == 1 else
-                                               min([t for t in best if t[1]] or best, key=lambda t: t[:4]))
+        still, flagged, size, c, trial, result = (explaining[0] if len(explaining) == 1 else
+                                                  min([t for t in best if t[1]] or best, key=lambda t: t[:4]))
+        rivals = [t[3] for t in best if t[1] and t[3] != c and -t[2] * AMBIGUOUS_RATIO > -size]
+        if flagged and rivals:
+            # flagged cameras each of which, left out, clears the others, none clearly the larger move:
+            # which one moved the clip cannot say
+            for d in [c] + rivals:
+                others = ", ".join(cameras[e].name for e in [c] + rivals if e != d)
+                verdicts[d] = (replace(verdicts[d][0], status=NO_EVIDENCE, first_flagged=None,
+                                       reason=f"ambiguous: flagged with {others}, and leaving either out of the "
+                                              "triangulation clears the other; neither move clearly the larger"),
+                               ) + verdicts[d][1:]
+            break
         if not flagged:
             cleared = [cameras[d].name for d in found if result[d][0].status == STEADY]
             if not cleared:
