@@ -35,7 +35,9 @@ one run each (python benchmarks/drift.py --skip-refine):
       1 deg 20 mm              18, 16      18, 16        missed / 17 / 19 / 20     missed / 17 / 19 / 20
       2 deg 50 mm              8, 12       8, 11         missed / 10 / 14 / 20     missed / 10 / 14 / 20
       false alarms             0 in 24,800 0 in 24,800   0 in 6,400                0 in 6,400
-    after, seeds 2, 3 (--first-seed 2): SEEDS23
+    after, seeds 2, 3 (--first-seed 2): 0.5 deg 10 mm not-enough-evidence (ambiguous with cam1) / 18,
+    1 deg 11 / 8, 20 mm 12 / 17, 1 deg 20 mm 8 / 12, 2 deg 50 mm 9 / 12; 0 false alarms in 24,800 (before
+    the ambiguity rule, 1: cam1 flagged for cam3's 0.5 deg 10 mm).
     The synthetic estimates (after): 20 mm as 19.2 / 18.0 mm (0.13 / 0.05 deg), 1 deg as 1.10 / 1.09 deg,
     2 deg 50 mm as 2.09 deg 51.1 mm / 1.96 deg 47.3 mm. On Pose2Sim's 100 frames a 30-frame window never
     has the four reference blocks a calibration needs, so the check stays with the keypoint-noise threshold
