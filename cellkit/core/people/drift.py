@@ -8,136 +8,40 @@ another shape, is set aside as a mismatch). Over a sliding window of frames a sm
 is fitted by weighted least squares (`cellkit.core.people.residual_field`; a small move of a camera 2-4 m
 from the operator looks like one) and compared with the clip's first window (or the calibration); it
 counts when it is significant against its frame-to-frame spread (a sandwich covariance with frames as the
-independent units) and large enough to matter (``min_shift_px`` of displacement). A camera is `moved` once
-``persist`` consecutive windows count; its move is then estimated robustly (rotation and translation, or a
-rotation only where the clip cannot tell them apart) from every usable frame after that, against the
-frames before it.
+independent units) and large enough to matter (``min_shift_px`` of displacement). Frames are not
+independent (the correction wanders with the pose), so the statistic is calibrated on the clip's start:
+the dispersion of consecutive reference blocks, pooled over the cameras, scales it and an F test (its
+degrees of freedom from the reference's length) judges it; until a camera has enough reference blocks
+the statistic is not trusted and the displacement must exceed the keypoint noise instead. A camera is
+`moved` once ``persist`` consecutive windows count (`cellkit.core.people.drift_verdict`); its move is
+then estimated robustly (rotation and translation, or a rotation only where the clip cannot tell them
+apart) from every usable frame after that, against the frames before it.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import replace
 
 import numpy as np
 
 from cellkit.core.errors import CellkitError
 from cellkit.core.people.keypoints import normalise_missing
-from cellkit.core.people.pose_correction import correction_jacobian, correction_size, fit_correction, project_pinhole
-from cellkit.core.people.residual_field import (REFERENCES, NOISE_SHARE, ResidualField, outside_ring,
-                                                residual_field, triangulate_views, undistorted_detections,
-                                                window_scan)
+# the verdict's names are the drift check's too (CameraDrift for callers, the statuses, threshold_px)
+from cellkit.core.people.drift_verdict import (CRITICAL, MOVED, NO_EVIDENCE, STEADY, CameraDrift,  # noqa: F401
+                                               DriftReport, camera_verdict, counting_windows, threshold_px,
+                                               window_critical, window_limits)
+from cellkit.core.people.residual_field import (REFERENCES, outside_ring, pool_dispersion, residual_field,
+                                                triangulate_views, undistorted_detections, window_scan)
 from cellkit.core.triangulate import REJECT_THRESHOLD_PX
 
-MOVED, STEADY, NO_EVIDENCE = "moved", "steady", "not enough evidence"
-#: Largest standard deviation (mm) of a move's translation for it to be reported; beyond, rotation only.
-TRANSLATION_STD_MM = 15.0
+
+#: Of flagged cameras each of which explains the others, one is taken for the moved camera only when its
+#: move (displacement over its threshold) is at least this many times the next one's; else all are ambiguous.
+AMBIGUOUS_RATIO = 1.2
 
 
 class DriftError(CellkitError):
     """The keypoints cannot say whether a camera moved (wrong rig, too few frames, nobody in the cell)."""
-
-
-@dataclass(frozen=True)
-class CameraDrift:
-    """The verdict on one camera.
-
-    Parameters
-    ----------
-    name : str
-    status : {"moved", "steady", "not enough evidence"}
-    first_flagged : int or None
-        Index (into the clip's frames) of the frame at which the move was first known: the last frame of
-        the first window of the ``persist`` consecutive windows that counted.
-    delta : ndarray (6,)
-        Estimated pose correction (w rad in the camera frame, tau mm) over the frames after
-        ``first_flagged`` (moved) or over the whole clip (steady); NaN without evidence.
-    rotation_deg, translation_mm : float
-        Size of the move: rotation angle and displacement of the camera centre. Where the translation's
-        standard deviation exceeds `TRANSLATION_STD_MM` (the operator too far away, too few frames) the
-        move is fitted as a rotation only and ``translation_mm`` is NaN.
-    shift_px : float
-        RMS displacement the correction causes on the camera's detections, px.
-    statistic : float
-        Largest window statistic (chi-square, 3 degrees of freedom under no move: the window fits a rotation).
-    n_frames : int
-        Frames usable for this camera (its operator and the others' triangulation both there).
-    n_mismatched : int
-        Frames set aside because this camera's operator skeleton did not match the others' (wrong pick).
-    residual_px : float
-        Median residual length over the usable frames before any correction, px.
-    residual_direction : ndarray (2,)
-        Median residual vector (detection minus projection) over the usable frames, px.
-    sigma_px : float
-        Robust noise per coordinate after the correction, px.
-    baseline : ndarray (6,)
-        The correction of the frames before the move (or the clip's first window) against the calibration
-        (zero with ``reference="calibration"``): how far calibration and detections disagree anyway.
-    reason : str
-        Why ``not enough evidence``, or a short summary.
-    """
-
-    name: str
-    status: str
-    first_flagged: int | None
-    delta: np.ndarray
-    rotation_deg: float
-    translation_mm: float
-    shift_px: float
-    statistic: float
-    n_frames: int
-    n_mismatched: int
-    residual_px: float
-    residual_direction: np.ndarray
-    sigma_px: float
-    baseline: np.ndarray
-    reason: str
-    model: str = ""
-    """How the move was fitted: ``rotation and translation`` or ``rotation only`` ('' without evidence)."""
-
-    @property
-    def moved(self) -> bool | None:
-        """True / False, or None when there is not enough evidence to say."""
-        return None if self.status == NO_EVIDENCE else self.status == MOVED
-
-
-@dataclass(frozen=True)
-class DriftReport:
-    """The drift check of a clip.
-
-    Parameters
-    ----------
-    cameras : tuple of CameraDrift
-    window : int
-        Frames per window.
-    residual_px : ndarray (C, F)
-        Median residual length per camera and frame, px (NaN where the frame is not usable).
-    shift_px : ndarray (C, F)
-        Displacement of the window correction ending at each frame, px (NaN where no window).
-    statistic : ndarray (C, F)
-        The window's significance statistic (NaN where no window).
-    flagged : ndarray (C, F) bool
-        Windows that counted (significant and large).
-    mismatch : ndarray (C, F) bool
-        Frames whose operator pick disagreed with the other cameras.
-    bystander : ndarray (F,) bool
-        Frames whose operator stands outside the ring of cameras (a bystander, not the operator).
-    """
-
-    cameras: tuple[CameraDrift, ...]
-    window: int
-    residual_px: np.ndarray
-    shift_px: np.ndarray
-    statistic: np.ndarray
-    flagged: np.ndarray
-    mismatch: np.ndarray
-    bystander: np.ndarray
-
-    @property
-    def names(self) -> list[str]:
-        return [c.name for c in self.cameras]
-
-    def camera(self, name: str) -> CameraDrift:
-        return self.cameras[self.names.index(name)]
 
 
 def check_keypoints(cameras, keypoints: np.ndarray) -> np.ndarray:
@@ -165,18 +69,8 @@ def check_keypoints(cameras, keypoints: np.ndarray) -> np.ndarray:
     return kp
 
 
-def _first_run(flags: np.ndarray, persist: int) -> int | None:
-    """Index where ``persist`` consecutive True (over the frames that have a window) first complete."""
-    run = 0
-    for i, f in enumerate(flags):
-        run = run + 1 if f else 0
-        if run >= persist:
-            return i - persist + 1
-    return None
-
-
 def detect_drift(cameras, keypoints: np.ndarray, window: int = 30, min_confidence: float = 0.3,
-                 critical: float = 40.0, min_shift_px: float | None = None, persist: int = 5,
+                 critical: float = CRITICAL, min_shift_px: float | None = None, persist: int = 5,
                  min_frames: int | None = None, min_joints: int = 6,
                  reproj_threshold_px: float = REJECT_THRESHOLD_PX, reference: str = "start") -> DriftReport:
     """Check every camera of a clip against the others with the operator's keypoints.
@@ -192,11 +86,12 @@ def detect_drift(cameras, keypoints: np.ndarray, window: int = 30, min_confidenc
         Detections below it are not used.
     critical : float
         Window statistic (chi-square, 3 degrees of freedom under no move) above which a correction is
-        significant; high, since consecutive frames are not independent.
+        significant where the camera's reference blocks are too few to calibrate it; high, since frames
+        are not independent (a calibrated window has its own F-test threshold).
     min_shift_px : float, optional
         Smallest displacement (px, RMS over the window's detections) of a correction that counts as a
-        move; default `threshold_px`: the larger of 0.25% of the image diagonal (3.7 px at 1280 x 720)
-        and the camera's keypoint noise.
+        move; default `threshold_px`: 0.15% of the image diagonal once the camera's reference calibrates
+        the statistic, before that the larger of 0.25% of the diagonal and the camera's keypoint noise.
     persist : int
         Consecutive counting windows that make a camera `moved`.
     min_frames : int, optional
@@ -246,122 +141,93 @@ def detect_drift(cameras, keypoints: np.ndarray, window: int = 30, min_confidenc
     cache: dict[tuple, tuple] = {}
 
     def check(left_out):
-        """Verdict, field and window scan of every camera, the cameras ``left_out`` out of the others' joints."""
-        out = {}
+        """Verdict, field and window scan of every camera, the cameras ``left_out`` out of the others' joints
+        (the reference's dispersion pooled over the cameras, `pool_dispersion`)."""
+        raw = []
         for c in range(C):
             use = ~left_out
             use[c] = False
             key = (c,) + tuple(np.flatnonzero(use))
             if key not in cache:
                 views = [(cameras[e].projection_matrix, und[e], conf[e]) for e in np.flatnonzero(use)]
-                field = residual_field(cameras[c], triangulate_views(views, reproj_threshold_px, conf[c] > 0), und[c], conf[c],
-                               min_joints)
-                scan = window_scan(cameras[c], field, window, min_frames, reference)
-                cache[key] = (_verdict(cameras[c], field, scan, window, critical, min_shift_px, persist), field, scan)
-            out[c] = cache[key]
-        return out
+                field = residual_field(cameras[c], triangulate_views(views, reproj_threshold_px, conf[c] > 0), und[c],
+                                       conf[c], min_joints)
+                cache[key] = (field, window_scan(cameras[c], field, window, min_frames, reference))
+            raw.append(cache[key])
+        scans = pool_dispersion([scan for _, scan in raw])
+        return {c: (camera_verdict(cameras[c], raw[c][0], scans[c], window, critical, min_shift_px, persist), raw[c][0],
+                    scans[c]) for c in range(C)}
 
-    # A moved camera shows in the others too (diluted among their views). Which of the flagged cameras
-    # moved: the one whose leaving the others' triangulations (for the whole clip, so that their baseline
-    # and windows are triangulated alike) explains the most, i.e. leaves the fewest others flagged.
+    # A moved camera shows in the others too (diluted among their views; on a 4-camera rig one of the two
+    # views left to each other camera: as large as in itself). Which camera moved: the one whose leaving the
+    # others' triangulations (for the whole clip, so that their baseline and windows are triangulated alike)
+    # leaves the fewest flagged (or silenced: without evidence once it is out). Leaving out the flagged
+    # camera itself always removes its flag; the one unflagged camera that clears it explains it, and is
+    # preferred: the flag came from its detections (it may have moved with too few usable frames or too much
+    # noise of its own to show it). Such a camera is then a suspect, not enough evidence, never steady.
     left_out = np.zeros(C, bool)
     verdicts = check(left_out)
+    suspects = {}
     while True:
         found = [c for c in range(C) if verdicts[c][0].status == MOVED and not left_out[c]]
         if not found or left_out.sum() >= C - 3:   # two cameras must be left to triangulate
             break
         trials = []
-        for c in found:
+        for c in np.flatnonzero(~left_out):
             trial = left_out.copy()
             trial[c] = True
             result = check(trial)
-            still = sum(result[d][0].status == MOVED for d in range(C) if not trial[d])
-            ratio = verdicts[c][0].shift_px / threshold_px(cameras[c], verdicts[c][2][3], min_shift_px)
-            trials.append((still, -ratio, c, trial, result))
-        _, _, c, left_out, verdicts = min(trials, key=lambda t: t[:3])
+            # a flagged camera left without evidence is silenced, not explained: it counts as still flagged;
+            # a camera newly flagged where it rests on two views (a 4-camera rig, one out) is not evidence
+            views = C - trial.sum() - 1
+            still = sum(result[d][0].status in (MOVED, NO_EVIDENCE) if d in found else
+                        (result[d][0].status == MOVED and views >= 3) for d in range(C) if not trial[d])
+            ratio = verdicts[c][0].shift_px / threshold_px(cameras[c], verdicts[c][2].sigma, min_shift_px)
+            trials.append((still, c in found, -np.nan_to_num(ratio), c, trial, result))
+        best = [t for t in trials if t[0] == min(t[0] for t in trials)]
+        explaining = [t for t in best if not t[1]]
+        # an unflagged camera explains the flags only if it alone does: where several do, the evidence is
+        # fragile (any view less and it falls below), and the flagged cameras' own sizes decide
+        still, flagged, size, c, trial, result = (explaining[0] if len(explaining) == 1 else
+                                                  min([t for t in best if t[1]] or best, key=lambda t: t[:4]))
+        rivals = [t[3] for t in best if t[1] and t[3] != c and -t[2] * AMBIGUOUS_RATIO > -size]
+        if flagged and rivals:
+            # flagged cameras each of which, left out, clears the others, none clearly the larger move:
+            # which one moved the clip cannot say
+            for d in [c] + rivals:
+                others = ", ".join(cameras[e].name for e in [c] + rivals if e != d)
+                verdicts[d] = (replace(verdicts[d][0], status=NO_EVIDENCE, first_flagged=None,
+                                       reason=f"ambiguous: flagged with {others}, and leaving either out of the "
+                                              "triangulation clears the other; neither move clearly the larger"),
+                               ) + verdicts[d][1:]
+            break
+        if not flagged:
+            cleared = [cameras[d].name for d in found if result[d][0].status == STEADY]
+            if not cleared:
+                break
+            suspects[c] = cleared
+        left_out, verdicts = trial, result
+    if left_out.any() and C - left_out.sum() == 3:
+        # each camera still flagged rests on two views: a move of either would show in it alike
+        gone = ", ".join(cameras[d].name for d in np.flatnonzero(left_out))
+        for c in np.flatnonzero(~left_out):
+            if verdicts[c][0].status == MOVED:
+                verdict = replace(verdicts[c][0], status=NO_EVIDENCE, first_flagged=None,
+                                  reason=f"flagged beside {gone}, which moved: with it out of the triangulation two "
+                                         "views remain, and a move of either would show here alike")
+                verdicts[c] = (verdict,) + verdicts[c][1:]
+    for c, cleared in suspects.items():
+        verdict = replace(verdicts[c][0], status=NO_EVIDENCE, first_flagged=None,
+                          reason=f"suspect: its own windows are not significant, but leaving it out of the others' "
+                                 f"triangulation clears {', '.join(cleared)}, flagged with it in")
+        verdicts[c] = (verdict,) + verdicts[c][1:]
     results = tuple(verdicts[c][0] for c in range(C))
     fields = [verdicts[c][1] for c in range(C)]
     scans = [verdicts[c][2] for c in range(C)]
-    shift = np.stack([s[0] for s in scans])
-    stat = np.stack([s[1] for s in scans])
+    shift = np.stack([s.shift for s in scans])
+    stat = np.stack([s.statistic for s in scans])
+    limits = np.stack([window_limits(cam, s, min_shift_px) for cam, s in zip(cameras, scans)])
     return DriftReport(results, window, np.stack([f.residual for f in fields]), shift, stat,
-                       _counting([threshold_px(cam, s[3], min_shift_px) for cam, s in zip(cameras, scans)], shift, stat,
-                                 critical), np.stack([f.mismatch for f in fields]),
-                       bystander)
-
-
-def threshold_px(camera, sigma_px: float, min_shift_px: float | None = None) -> float:
-    """Smallest window displacement (px) that counts as a move: ``min_shift_px`` when given, else the larger
-    of 0.25% of the image diagonal and `NOISE_SHARE` of the camera's robust keypoint noise ``sigma_px``
-    (on real detections the correction of an unmoved camera wanders with the pose: up to half a noise
-    sigma, 5-7 px, on Pose2Sim's trial, more where a moved camera is left out and two views remain;
-    0.4 sigma on the synthetic cell)."""
-    if min_shift_px is not None:
-        return float(min_shift_px)
-    return max(0.0025 * float(np.hypot(*camera.image_size)), NOISE_SHARE * float(np.nan_to_num(sigma_px)))
-
-
-def _counting(limits, shift, stat, critical):
-    return (np.nan_to_num(stat) > critical) & (np.nan_to_num(shift) > np.asarray(limits)[:, None])
-
-
-def _verdict(camera, field: ResidualField, scan, window, critical, min_shift_px, persist) -> CameraDrift:
-    shift, stat, base_end, noise = scan
-    n = int(field.usable.sum())
-    n_mis = int(field.mismatch.sum())
-    ok = field.weights > 0
-    P = np.where(ok[..., None], field.points, 1.0)
-    r = np.where(ok[..., None], field.observed - project_pinhole(P, camera.K), np.nan)
-    direction = np.nanmedian(r[ok], axis=0) if ok.any() else np.full(2, np.nan)
-    residual = float(np.nanmedian(field.residual)) if n else float("nan")
-    nothing = np.full(6, np.nan)
-
-    def no_evidence(why):
-        return CameraDrift(camera.name, NO_EVIDENCE, None, nothing, np.nan, np.nan, np.nan, np.nan, n, n_mis,
-                           residual, direction, np.nan, nothing, why)
-
-    if not np.isfinite(stat).any():
-        need = window if base_end < 0 else 2 * window
-        return no_evidence(f"{n} usable frames (operator seen here with enough joints and placed by the other "
-                           f"cameras), at least {need} needed" + (f"; {n_mis} frames with another person picked"
-                                                                  if n_mis else ""))
-    counting = _counting([threshold_px(camera, noise, min_shift_px)], shift[None], stat[None], critical)[0]
-    idx = np.flatnonzero(np.isfinite(stat))
-    start = _first_run(counting[idx], persist)
-    first = None if start is None else int(idx[start + persist - 1])
-    frames = np.arange(len(field.usable))
-    before = np.zeros(len(frames), bool)
-    if base_end >= 0:
-        # every frame surely before the move (it happened within the window before it was known)
-        before = frames <= (max(base_end, first - window - persist) if first is not None else base_end)
-    # the move: from the frames after it was known (surely moved); no move: every frame after the baseline
-    after = frames >= (first if first is not None else base_end + 1)
-    fits = {}
-    for dof in (6, 3):
-        fit0 = fit_correction(field.points, field.observed, np.where(before[:, None], field.weights, 0.0), camera.K,
-                              dof=dof) if before.any() else None
-        fit = fit_correction(field.points, field.observed, np.where(after[:, None], field.weights, 0.0), camera.K,
-                             dof=dof)
-        fits[dof] = (fit0, fit)
-    fit0, fit = fits[6]
-    if fit is None:
-        return no_evidence("too few joints after the baseline to fit a correction")
-    cov = fit.covariance + (0.0 if fit0 is None else fit0.covariance)
-    model = "rotation and translation"
-    if np.sqrt(np.trace(cov[3:, 3:])) > TRANSLATION_STD_MM:
-        # the operator too far from the camera (or too few frames) to tell a translation from a rotation
-        fit0, fit = fits[3]
-        model = "rotation only"
-    baseline = np.zeros(6) if fit0 is None else fit0.delta
-    rot, move = correction_size(camera, fit.delta, baseline)
-    if model == "rotation only":
-        move = float("nan")
-    change = fit.delta - baseline
-    shift_px = float(np.sqrt(np.nanmean(np.sum((correction_jacobian(P, camera.K)[ok] @ change) ** 2, -1))))
-    status = MOVED if first is not None else STEADY
-    summary = (f"{status}: apparent change {rot:.2f} deg / {move:.1f} mm ({model}; {shift_px:.1f} px) over "
-               f"{fit.n_frames} frames" + (" against the clip's first frames" if base_end >= 0 else
-                                           " against the calibration")
-               + f"; largest window statistic {np.nanmax(stat):.0f}")
-    return CameraDrift(camera.name, status, first, change, rot, move, shift_px, float(np.nanmax(stat)), n, n_mis,
-                       residual, direction, fit.sigma_px, baseline, summary, model)
+                       counting_windows(limits, shift, stat, np.stack([window_critical(s, critical) for s in scans])),
+                       np.stack([f.mismatch for f in fields]),
+                       bystander, np.stack([s.calibrated for s in scans]))

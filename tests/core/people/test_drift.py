@@ -60,7 +60,8 @@ def test_the_window_takes_up_a_translation_a_rotation_cannot(cell):
     still = np.zeros(F, bool)
     for observed, after in ((noisy, slice(BUMP_AT + 30, None)), (project_pinhole(points, cam.K) + noisy - exact, None)):
         field = ResidualField(points, observed, ok.astype(float), ok.sum(1) >= 6, still, np.zeros(F))
-        (shift6, stat6, _, sigma), (shift3, _, _, _) = (window_scan(cam, field, 30, 15, "start", dof=d) for d in (6, 3))
+        six, three = (window_scan(cam, field, 30, 15, "start", dof=d) for d in (6, 3))
+        shift6, stat6, sigma, shift3 = six.shift, six.raw, six.sigma, three.shift
         if after is None:                                       # unmoved: nothing significant nor large
             assert np.nanmax(shift6) < 0.3 * truth and np.nanmax(stat6) < 40
             continue
@@ -127,3 +128,30 @@ def test_a_clip_of_bystanders_only_is_an_error(cell):
     kp, _ = observe(cell.cameras, joints, np.full(F, a + np.pi), robot_arm(F, 30.0), 0.85, np.random.default_rng(0))
     with pytest.raises(DriftError, match="everyone is a bystander"):
         detect_drift(cell.cameras, kp, window=30)
+
+
+def test_a_20_mm_move_is_flagged_within_30_frames_once_the_reference_calibrates_the_statistic():
+    """240 frames, cam3 moved 20 mm (no turn) at frame 180: the 150 frames before give every camera four
+    pairs of reference blocks, whose dispersion (pooled over the cameras) calibrates the window statistic,
+    so a shift of ~4 px (under the keypoint noise, 5 px) counts; nothing else is flagged."""
+    cell = synthesize_people(seed=5, n_users=2, frames_per_zone=30)
+    data, _ = bump_camera(cell, "cam3", 0.0, 20.0, from_frame=180, seed=2)
+    report = detect_drift(cell.cameras, data.keypoints, window=30)
+    cam = report.camera("cam3")
+    assert cam.status == MOVED and 180 <= cam.first_flagged <= 210
+    assert cam.shift_px < cam.sigma_px                  # below the noise threshold of an uncalibrated window
+    assert cam.calibrated_from is not None and cam.calibrated_from < 180 and cam.dispersion >= 1.0
+    assert not report.calibrated[:, :120].any()         # the first four blocks are the reference
+    assert [c.name for c in report.cameras if c.moved] == ["cam3"]
+
+
+def test_a_camera_whose_move_shows_only_in_a_neighbour_is_a_suspect_not_the_neighbour(cell):
+    """Four cameras, cam4 turned 2 deg at frame 60: cam4 itself has too few usable frames to tell, and its
+    move shows in cam6's residuals (one of cam6's three views). Leaving cam4 out clears cam6, so cam6 is
+    steady and cam4 a suspect (not enough evidence), never a flag on the wrong camera."""
+    data, _ = bump_camera(cell, "cam4", 2.0, 0.0, from_frame=BUMP_AT, seed=1)
+    idx = [cell.names.index(n) for n in ("cam1", "cam3", "cam4", "cam6")]
+    report = detect_drift([cell.cameras[i] for i in idx], data.keypoints[idx], window=30)
+    assert not any(c.moved for c in report.cameras)
+    assert report.camera("cam4").status == NO_EVIDENCE and "suspect" in report.camera("cam4").reason
+    assert report.camera("cam6").status == STEADY
