@@ -27,16 +27,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
 
-from sqlalchemy import Table, and_, delete, func, insert, select, text, update
+from sqlalchemy import Table, and_, delete, insert, select, text, update
 from sqlalchemy.engine import Connection
 from sqlalchemy.exc import DBAPIError
 
 from cellkit.core.errors import CellkitError, InputError
-from cellkit.core.people.zones import Zone
 from cellkit.core.people.handout import next_block
+from cellkit.io.people._label_zones import ZoneRows
 from cellkit.io.people._label_schema import (ANNOTATORS, BUMP, EVENTS, INFO, LABEL_DEL, LABEL_OF, LABEL_SET, LABELS,
                                              LEASE_DROP, LEASE_RENEW, LEASES, META, PG_RECORD, REVISIONS, SETTINGS,
-                                             TOUCH, ZONES, driver_reason, open_engine, zone_from, zone_row)
+                                             TOUCH, driver_reason, open_engine)
 
 DB_NAME = "labels.db"
 SCHEMA_VERSION = 1
@@ -72,7 +72,7 @@ class Ack:
     revision: int
 
 
-class LabelStore:
+class LabelStore(ZoneRows):
     """Zones, labels, annotators and leases of one session in a SQLite or PostgreSQL database.
 
     Parameters
@@ -198,68 +198,6 @@ class LabelStore:
         if int(n) < 1:
             raise InputError(f"overlap must be at least 1, got {n}")
         self.set_setting("overlap", str(int(n)))
-
-    # ---- zones ----
-    def zones(self) -> list[Zone]:
-        """Every zone of the session, in the order the rows were made."""
-        with self._read() as con:
-            rows = con.execute(select(ZONES).where(self._s(ZONES)).order_by(ZONES.c.id)).all()
-        return [zone_from(r) for r in rows]
-
-    def zones_initialised(self) -> bool:
-        """Whether zones were ever stored or imported for this session (an empty list may be on purpose)."""
-        return self.setting("zones_initialised") == "1"
-
-    def import_zones(self, zones: list[Zone]) -> bool:
-        """Store ``zones`` unless the session's zones were initialised before; True when they were stored."""
-        with self._write() as con:
-            if self._setting(con, "zones_initialised") == "1":
-                return False
-            for zone in zones:
-                con.execute(insert(ZONES).values(session=self.session, time=time.time(), **zone_row(zone)))
-            self._put_setting(con, "zones_initialised", "1")
-        return True
-
-    def save_zone(self, zone: Zone, old_name: str | None = None) -> None:
-        """Create or update a zone; with ``old_name`` rename that zone (its labels follow).
-
-        Raises
-        ------
-        InputError
-            A rename onto a name another zone has, or ``old_name`` not a zone.
-        """
-        old_name = zone.name if old_name is None else old_name
-        with self._write() as con:
-            self._put_setting(con, "zones_initialised", "1")
-            names = set(con.execute(select(ZONES.c.name).where(self._s(ZONES))).scalars())
-            if old_name != zone.name:
-                if old_name not in names:
-                    raise InputError(f"there is no zone {old_name!r} to rename")
-                if zone.name in names:
-                    raise InputError(f"a zone named {zone.name!r} exists already")
-                for table, col in ((LABELS, "zone"), (EVENTS, "zone"), (EVENTS, "previous")):
-                    con.execute(update(table).where(self._s(table), table.c[col] == old_name)
-                                .values({col: zone.name}))
-            values = dict(time=time.time(), **zone_row(zone))
-            if old_name in names:
-                con.execute(update(ZONES).where(self._s(ZONES), ZONES.c.name == old_name).values(**values))
-            else:
-                con.execute(insert(ZONES).values(session=self.session, **values))
-
-    def delete_zone(self, name: str) -> None:
-        """Delete a zone nobody's labels use.
-
-        Raises
-        ------
-        InputError
-            Labels use the zone (the message says how many).
-        """
-        with self._write() as con:
-            used = con.execute(select(func.count()).select_from(LABELS)
-                               .where(self._s(LABELS), LABELS.c.zone == name)).scalar_one()
-            if used:
-                raise InputError(f"zone {name!r} is the label of {used} frame(s): relabel them first")
-            con.execute(delete(ZONES).where(self._s(ZONES), ZONES.c.name == name))
 
     # ---- annotators and places ----
     def join(self, annotator: str) -> int | None:
