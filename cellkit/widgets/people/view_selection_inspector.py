@@ -16,8 +16,6 @@ import traceback
 import numpy as np
 import panel as pn
 import param
-from bokeh.models import ColumnDataSource, FactorRange, Range1d, Span
-from bokeh.plotting import figure
 from panel.viewable import Viewer
 
 from cellkit.core.errors import CellkitError
@@ -28,6 +26,7 @@ from cellkit.io.people.people_session import PeopleSession
 from cellkit.widgets.people._tile_maker import TileMaker
 from cellkit.widgets.people._timeline import Timeline
 from cellkit.widgets.people._inspector_tiles import InspectorTiles
+from cellkit.widgets.people._probability_bars import ProbabilityBars
 from cellkit.widgets.keyboard import KeyListener
 from cellkit.widgets.people.skeleton_view import SkeletonView3D
 
@@ -110,17 +109,8 @@ class ViewSelectionInspector(Viewer):
                                          visible_buttons=["slower", "reverse", "pause", "play", "faster"])
         self._player.param.watch(self._on_player, "value")
         self._threshold = pn.widgets.FloatSlider.from_param(self.param.threshold, width=220, name="threshold")
-        self._bars_src = ColumnDataSource(dict(camera=[], p=[], color=[]))
-        self._marks_src = ColumnDataSource(dict(camera=[], y=[]))
-        self._bars = figure(x_range=FactorRange(*self._cameras), y_range=Range1d(0, 1.12), height=230, width=420,
-                            tools="", title="p(camera) per view")
-        self._bars.toolbar.logo = None
-        self._bars.vbar(x="camera", top="p", width=0.75, source=self._bars_src, fill_color="color", line_color=None)
-        self._bars.scatter(x="camera", y="y", source=self._marks_src, marker="inverted_triangle", size=12,
-                           fill_color="#28aa3c", line_color="#1a6e28")
-        self._span = Span(location=self.threshold, dimension="width", line_color="#d01c1c", line_dash="dashed",
-                          line_width=2)
-        self._bars.add_layout(self._span)
+        self._bars = ProbabilityBars(cameras=self._cameras, threshold=self.threshold, plot_width=420,
+                                     plot_height=190, margin=(0, 10))
         models = s.camera_models
         self._view3d = SkeletonView3D(cameras=list(models) if models else [], size=420)
         self._timeline: Timeline | None = None  # built with the scores (its rows depend on the labels)
@@ -214,7 +204,7 @@ class ViewSelectionInspector(Viewer):
         labels = bool(self.scores.has_label.any())
         self._timeline = Timeline(self._cameras, len(self._frames), self._jump, labels=labels)
         self._layout.objects = [self._title, self._warnings, self._alert, self._controls,
-                                pn.Row(self._views, pn.Column(pn.pane.Bokeh(self._bars), self._view3d)),
+                                pn.Row(self._views, pn.Column(self._bars, self._view3d)),
                                 pn.pane.Bokeh(self._timeline.figure, css_classes=["ck-timeline"])]
         self._reselect()
 
@@ -227,7 +217,6 @@ class ViewSelectionInspector(Viewer):
         disagree = self.scores.disagreements(self.threshold, self.top_k)
         with param.edit_constant(self):
             self.param.update(selected=sel, disagreements=[self._frames[i] for i in np.flatnonzero(disagree)])
-        self._span.location = self.threshold
         self._timeline.update(sel, self.scores.labelled, self.scores.has_label, disagree, self._ndcg)
         self._show()
 
@@ -243,12 +232,10 @@ class ViewSelectionInspector(Viewer):
         with pn.io.hold():
             self._views.param.update(tiles=[self._tile(c, f, sel[c], lab[c], has) for c in range(len(names))],
                                      camera=self.camera, status=self._status_text(f, sel, lab, has))
-            self._bars_src.data = dict(camera=self._cameras, p=sc.proba[f].tolist(),
-                                       color=["#2878fa" if x else "#b4b4b4" for x in sel])
-            self._marks_src.data = dict(camera=names[lab].tolist(), y=[1.06] * int(lab.sum()))
-            # no frame number (the status line has it): a title that changes makes the whole plot repaint
-            self._bars.title.text = (f"p(camera) · threshold {self.threshold:.2f}"
-                                     + (" · ▼ labelled" if sc.has_label.any() else ""))
+            self._bars.param.update(proba=np.round(sc.proba[f], 3).tolist(), selected=sel.tolist(),
+                                    labelled=lab.tolist(), threshold=self.threshold,
+                                    title=f"p(camera) · threshold {self.threshold:.2f}"
+                                          + (" · ▼ labelled" if sc.has_label.any() else ""))
             self._timeline.move(f)
             if self._player.value != f:
                 self._player.value = f
