@@ -22,6 +22,7 @@ class TileMaker:
         self._cache: OrderedDict = OrderedDict()
         self._size = cache_size
         self._lock = threading.Lock()
+        self._more = threading.Condition(self._lock)
         self._wanted: list[int] = []
         self._worker: threading.Thread | None = None
         self._also = None
@@ -77,17 +78,16 @@ class TileMaker:
         with self._lock:
             self._wanted = [f % n for f in frames]
             self._also = also
-            if self._worker is not None and self._worker.is_alive():
-                return
-            self._worker = threading.Thread(target=self._work, daemon=True, name="cellkit-views-prefetch")
-            self._worker.start()
+            if self._worker is None:  # one worker for good: starting a thread per step costs a GIL hand-over
+                self._worker = threading.Thread(target=self._work, daemon=True, name="cellkit-views-prefetch")
+                self._worker.start()
+            self._more.notify()
 
     def _work(self) -> None:
         while True:
             with self._lock:
-                if not self._wanted:
-                    self._worker = None
-                    return
+                while not self._wanted:
+                    self._more.wait()
                 f, also = self._wanted.pop(0), self._also
             for c in range(len(self.session.cameras)):
                 if not self.has(c, f):

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import html
 import threading
+from functools import partial
 import traceback
 
 import numpy as np
@@ -244,7 +245,14 @@ class ViewSelectionInspector(Viewer):
                                       camera=to_rig.get(self.camera, self.camera))
         if self.prefetch:  # the frames one may step to next: tiles and lifted skeleton ready before the key
             n = len(self._frames)
-            self._tiles.prefetch([f + 1, f + 2, f - 1], also=lambda i: self._lift(i % n, self.selected[i % n]))
+            ahead = partial(self._tiles.prefetch, [f + 1, f + 2, f - 1],
+                            also=lambda i: self._lift(i % n, self.selected[i % n]))
+            doc = pn.state.curdoc
+            if doc is not None and doc.session_context is not None:
+                # after this step's changes have left: a worker holding the GIL would delay their sending
+                doc.add_next_tick_callback(ahead)
+            else:
+                ahead()
 
     def _tile(self, c: int, f: int, sel: bool, lab: bool, has: bool) -> dict:
         state = ("both" if sel and lab else "extra" if sel else "missed" if lab else "none") if has \
