@@ -73,3 +73,13 @@ def jpeg_bytes(image: np.ndarray, quality: int = 80) -> bytes:
 def jpeg_data_url(image: np.ndarray, quality: int = 80) -> str:
     """``data:image/jpeg;base64,...`` of an RGB image, for <img src> and bokeh ``image_url``."""
     return "data:image/jpeg;base64," + base64.b64encode(jpeg_bytes(image, quality)).decode("ascii")
+
+
+def png_data_url(image: np.ndarray) -> str:
+    """``data:image/png;base64,...`` of an RGB or RGBA image (lossless: for cells of flat colour)."""
+    image = np.ascontiguousarray(image)
+    code = cv2.COLOR_RGBA2BGRA if image.ndim == 3 and image.shape[2] == 4 else cv2.COLOR_RGB2BGR
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(image, code))
+    if not ok:
+        raise ValueError("PNG encoding failed")
+    return "data:image/png;base64," + base64.b64encode(buf.tobytes()).decode("ascii")

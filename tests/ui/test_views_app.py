@@ -16,13 +16,12 @@ pytestmark = pytest.mark.ui
 
 SAMPLE = Path(__file__).parents[2] / "sample_data"
 
-# Where a frame of the timeline is on the page (its Bokeh view maps data x to canvas px).
-TIMELINE_XY = """(index) => {
-  const view = Bokeh.index.find_one(Bokeh.documents[0].get_model_by_name('ck-timeline'));
-  view.el.scrollIntoView({block: 'center'});
-  const box = view.el.getBoundingClientRect();
-  return {x: box.left + view.frame.x_scale.compute(index), y: box.top + view.frame.bbox.vcenter};
-}"""
+def timeline_xy(page, index: int, n_frames: int = 48) -> dict:
+    """Where frame ``index`` of the timeline is on the page (the whole clip shown: frames side by side)."""
+    frame = page.locator(".ck-timeline-frame")
+    frame.scroll_into_view_if_needed()
+    box = frame.bounding_box()
+    return {"x": box["x"] + (index + 0.5) * box["width"] / n_frames, "y": box["y"] + box["height"] / 2}
 
 
 @pytest.fixture(scope="module")
@@ -117,11 +116,11 @@ def test_arrow_keys_step_and_space_plays(app_url, page):
 def test_clicking_the_timeline_jumps_to_the_frame(app_url, page):
     open_app(page, app_url)
     wait_for(lambda: status(page).startswith("frame 0 "), what="frame 0")
-    for index in (37, 5, 44):  # one click after the other: Bokeh calls a click within 300 ms a double tap
-        xy = page.evaluate(TIMELINE_XY, index)
+    for index in (37, 5, 44):  # one click after the other
+        xy = timeline_xy(page, index)
         page.mouse.click(xy["x"], xy["y"])
         wait_for(lambda: status(page).startswith(f"frame {index} ({index + 1} of 48)"), what=f"a jump to frame {index}")
-    xy = page.evaluate(TIMELINE_XY, 20)
+    xy = timeline_xy(page, 20)
     page.mouse.dblclick(xy["x"], xy["y"])
     wait_for(lambda: status(page).startswith("frame 20 (21 of 48)"), what="a double click to jump to frame 20")
     page.keyboard.press("n")  # the next frame whose selection disagrees with its labels, if any

@@ -171,15 +171,14 @@ def test_the_drift_check_comes_after_the_session_opened_and_reports_where_it_sta
     assert len(params["report"].names) == len(job.result[0].cameras) == 6  # the synthetic cell's cameras
 
 
-def test_a_tap_or_a_double_tap_on_the_timeline_jumps_to_the_frame_under_it(cell):
-    from bokeh.events import DoubleTap, Tap
-
+def test_a_click_on_the_timeline_jumps_to_the_frame_under_it(cell):
     insp = ViewSelectionInspector(session=cell, scores=fixed_scores(cell), hotkeys=False)
-    fig = insp._timeline.figure
-    fig._trigger_event(Tap(fig, x=12.4, y=1.0))
+    view = insp._timeline.view
+    view._handle_msg({"x": 12.4})  # what the page sends: the frame index (data x) under the click
     assert insp.frame_index == 12
-    fig._trigger_event(DoubleTap(fig, x=26.6, y=0.0))  # a second click within 300 ms
+    view._handle_msg({"x": 26.6})
     assert insp.frame_index == 27
-    fig._trigger_event(Tap(fig, x=40.0, y=0.0))  # right of the last frame: nothing
+    view._handle_msg({"x": 40.0})  # right of the last frame: nothing
     assert insp.frame_index == 27
+    assert view.cursor == 27
 

@@ -206,7 +206,7 @@ class ViewSelectionInspector(Viewer):
         self._timeline = Timeline(self._cameras, len(self._frames), self._jump, labels=labels)
         self._layout.objects = [self._title, self._warnings, self._alert, self._controls,
                                 pn.Row(self._views, pn.Column(self._bars, self._view3d)),
-                                pn.pane.Bokeh(self._timeline.figure, css_classes=["ck-timeline"])]
+                                self._timeline.view]
         self._reselect()
 
     # ---- selection over the clip (threshold, top-k) and the frame shown ----
