@@ -48,7 +48,10 @@ class OrbitSketch(JSComponent):
       }
       function pool(layer, n, tag, attrs) {  // the layer's first n children, made as needed, the rest hidden
         while (layer.children.length < n) layer.append(make(tag, attrs));
-        [...layer.children].forEach((c, i) => { c.style.display = i < n ? '' : 'none'; });
+        if (layer.shown !== n) {  // the count changes seldom: leave the elements' style alone otherwise
+          [...layer.children].forEach((c, i) => { c.style.display = i < n ? '' : 'none'; });
+          layer.shown = n;
+        }
         return layer.children;
       }
       function line(e, x0, y0, x1, y1, attrs) {
