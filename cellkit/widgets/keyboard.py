@@ -39,6 +39,7 @@ class KeyListener(JSComponent):
     presses = param.Integer(default=0, doc="Presses received; watch it to act on every press.")
     status = param.String(default="", doc="Text of the badge (what the last acknowledged press did).")
     acked = param.Integer(default=0, doc="Number of the last press the page acknowledged (set by `acknowledge`).")
+    rendered = param.Integer(default=0, doc="Times the browser drew the component (it counts up on each render).")
     leaving = param.Event(doc="Fires when the browser closes or reloads the page (pagehide); the websocket may "
                           "not carry it every time, so keep a slower fallback (the session's end).")
 
@@ -106,6 +107,11 @@ class KeyListener(JSComponent):
       });
       show();
       el.appendChild(badge);
+      // Bokeh marks the models a server patch brings as new until the browser sends a patch of its own, and
+      // serialises a new model in full inside an event: the first key would reach the server as a full copy
+      // of this component, which the server refuses with a "reference already known" warning. A property
+      // change (always sent as a reference) right away ends that state before any key.
+      model.rendered = model.rendered + 1;
     }
     """
 
