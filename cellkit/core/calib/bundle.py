@@ -29,87 +29,15 @@ import numpy as np
 
 from cellkit.core.calib.board import Board
 from cellkit.core.calib.board_points import PointSensor, joint_sensor_problem, sensor_fits
+from cellkit.core.calib.bundle_result import BundleResult, assemble_result
 from cellkit.core.errors import CalibrationError
-from cellkit.core.geometry import matrix_to_rotvec, rotvec_to_matrix
+from cellkit.core.geometry import matrix_to_rotvec
 from cellkit.core.calib.noise import group_noise, noise_weights
-from cellkit.core.calib.jacobian import SparseProblem, intrinsics_matrices, intrinsics_vector, intrinsics_width
+from cellkit.core.calib.jacobian import SparseProblem, intrinsics_vector, intrinsics_width
 from cellkit.core.calib.pose import initial_board_poses  # noqa: F401  (its home was this module)
 from cellkit.core.lens import DEFAULT_MODEL, n_coefficients, require_coefficients
 from cellkit.core.calib.solver import solve_levenberg_marquardt
 from cellkit.core.calib.uncertainty import camera_std, covariance
-
-
-@dataclass(frozen=True)
-class BundleResult:
-    """Refined rig from `bundle_adjust`.
-
-    Attributes
-    ----------
-    K : ndarray, shape (C, 3, 3)
-    dist : ndarray, shape (C, n), or tuple of C vectors
-        Each camera's coefficients of its lens model (``models``; radtan: k1, k2, p1, p2, k3): an
-        array when all cameras share one model, a tuple of vectors when their lengths differ.
-    R, t : ndarray, shapes (C, 3, 3) and (C, 3), mm
-        World -> camera; the world is the reference camera's frame (R = I, t = 0 there).
-    board_R, board_t : ndarray, shapes (S, 3, 3) and (S, 3), mm
-        Board -> world pose per set; NaN for sets no camera saw.
-    residuals : ndarray, shape (C, S, P, 2), pixels
-        Projection minus detection for every observation (outliers included); NaN where unseen.
-    outliers : ndarray of bool, shape (C, S, P)
-        Observations left out of the final least-squares pass.
-    closeup_residuals : dict of int -> ndarray (V, P, 2)
-        The same for the close-up views of each camera.
-    rms_px : ndarray, shape (C,)
-        Per-camera RMS of the residual length over its inlier observations (sets and close-ups).
-    overall_rms_px : float
-        The same over every inlier observation.
-    n_iterations : int
-        Trust-region iterations over both passes.
-    cost : float
-        Final least-squares cost, 0.5 * sum of squared inlier residuals, px^2.
-    success : bool
-        Both passes converged (`solve_levenberg_marquardt`); False when either hit the iteration cap
-        or its damping blew up away from a minimum.
-    message : str
-        What each pass ended on.
-    robust_converged, final_converged : bool
-        The same per pass: the final pass makes the estimate, the robust one only picks the outliers.
-    std : tuple of CameraStd
-        Per-camera standard deviations from the final pass's covariance (reference pose fixed).
-    sigma_px : float
-        Residual standard deviation per coordinate at unit weight, px (scales the covariance).
-    models : tuple of str
-        Lens model of each camera.
-    sensors : tuple of SensorFit
-        One per point sensor given (`cellkit.core.calib.board_points.SensorFit`), in their order.
-    noise_px : ndarray, shape (C, 2)
-        Noise per image coordinate of each camera's synchronised views (column 0) and close-ups
-        (column 1), px, from the robust pass's residuals: what the outlier gate and the final
-        pass's weights use (the pooled level where a group has fewer than `cellkit.core.calib.noise.MIN_GROUP_CORNERS` corners).
-    """
-
-    K: np.ndarray
-    dist: np.ndarray
-    R: np.ndarray
-    t: np.ndarray
-    board_R: np.ndarray
-    board_t: np.ndarray
-    residuals: np.ndarray
-    outliers: np.ndarray
-    closeup_residuals: dict
-    rms_px: np.ndarray
-    overall_rms_px: float
-    n_iterations: int
-    cost: float
-    success: bool
-    message: str
-    std: tuple = ()
-    sigma_px: float = float("nan")
-    noise_px: np.ndarray | None = None
-    robust_converged: bool = True
-    final_converged: bool = True
-    models: tuple = ()
-    sensors: tuple = ()
 
 
 def _require_finite(name: str, value: np.ndarray, shape: tuple) -> np.ndarray:
@@ -340,7 +268,7 @@ def bundle_adjust(
     cov, sigma2 = covariance(final_problem, final.x)
     std = camera_std(cov, final_problem.intr_col, final_problem.pose_col[:n_cam], cam[:n_cam], models)
     fits = () if not sensors else sensor_fits(sensors, set_slot, n_cam, final_problem, final.x, cov, joint, outlier_sigma)
-    result = _result(full, problem.index[0], inlier, intr, cam, board, first, final, corners.shape, seen, used,
+    result = assemble_result(full, problem.index[0], inlier, intr, cam, board, first, final, corners.shape, seen, used,
                      closeup_slices, std, float(np.sqrt(sigma2)), noise.reshape(n_cam, 2), models)
     return result if not sensors else dataclasses.replace(result, sensors=fits)
 
@@ -375,38 +303,3 @@ def _solve(problem: SparseProblem, loss: str, f_scale: float, progress, stage: s
         callback=None if progress is None else (lambda it, c: progress(stage, it, c)),
     )
     return _Pass(x, cost, nit, ok, msg)
-
-
-def _result(res, cam_i, inlier, intr, cam, board, first, final, shape, seen, used, closeup_slices, std,
-            sigma_px, noise_px, models) -> BundleResult:
-    n_cam, n_sets, n_pts, _ = shape
-    n_set_obs = int(seen.sum())
-    residuals = np.full(shape, np.nan)
-    residuals[seen] = res[:n_set_obs]
-    outliers = np.zeros(shape[:3], dtype=bool)
-    outliers[seen] = ~inlier[:n_set_obs]
-    closeup_residuals = {}
-    for c, (start, v_i, q_i, n_views) in closeup_slices.items():
-        block = np.full((n_views, n_pts, 2), np.nan)
-        block[v_i, q_i] = res[start : start + len(v_i)]
-        closeup_residuals[c] = block
-    sq = np.sum(res**2, axis=1)
-    counts = np.bincount(cam_i[inlier], minlength=n_cam)
-    sums = np.bincount(cam_i[inlier], weights=sq[inlier], minlength=n_cam)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        rms = np.sqrt(sums / counts)
-    K, dist = intrinsics_matrices(intr, models)
-    board_R = np.full((n_sets, 3, 3), np.nan)
-    board_t = np.full((n_sets, 3), np.nan)
-    board_R[used] = rotvec_to_matrix(board[: len(used), :3])
-    board_t[used] = board[: len(used), 3:]
-    return BundleResult(
-        K=K, dist=dist, R=rotvec_to_matrix(cam[:n_cam, :3]), t=cam[:n_cam, 3:].copy(),
-        board_R=board_R, board_t=board_t, residuals=residuals, outliers=outliers,
-        closeup_residuals=closeup_residuals, rms_px=rms, overall_rms_px=float(np.sqrt(np.mean(sq[inlier]))),
-        n_iterations=first.n_iterations + final.n_iterations, cost=final.cost,
-        success=first.success and final.success,
-        message=f"robust pass: {first.message}; final pass: {final.message}",
-        std=std, sigma_px=sigma_px, noise_px=noise_px, robust_converged=first.success, final_converged=final.success,
-        models=models,
-    )
