@@ -20,7 +20,7 @@ import time
 import cv2
 import numpy as np
 
-from cellkit.core.calib.bundle import bundle_adjust
+from cellkit.core.calib.adjustment.bundle import bundle_adjust
 from cellkit.core.geometry import camera_center, rotation_angle_deg
 from cellkit.core.calib.intrinsics import IntrinsicsResult, estimate_board_poses
 from cellkit.core.calib.observations import Observations

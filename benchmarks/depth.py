@@ -28,7 +28,7 @@ import time
 
 import numpy as np
 
-from cellkit.core.calib.bundle import bundle_adjust
+from cellkit.core.calib.adjustment.bundle import bundle_adjust
 from cellkit.core.sensors.depth_fit import depth_errors, fit_depth_extrinsics
 from cellkit.core.sensors.depth_joint import depth_point_sensor
 from cellkit.core.sensors.depth_label import label_board

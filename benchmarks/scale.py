@@ -22,7 +22,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from cellkit.core.calib.board import Board  # noqa: E402
-from cellkit.core.calib.jacobian import CHUNK_ROWS, SparseProblem  # noqa: E402
+from cellkit.core.calib.adjustment.jacobian import CHUNK_ROWS, SparseProblem  # noqa: E402
 from cellkit.core.geometry import matrix_to_rotvec  # noqa: E402
 
 

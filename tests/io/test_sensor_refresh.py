@@ -56,7 +56,7 @@ def test_depth_is_re_run_and_hand_eye_kept_stale(rgbd):
 def test_rig_depth_rows_fit_the_truth_in_the_bundle_adjustment(rgbd):
     # what calibrate_rig(point_sensors=RigDepth(...)) does, on this one-camera session: the colour solution (here
     # PnP, the camera at the world's origin) in, depth rows out, the bundle adjustment, DepthResults
-    from cellkit.core.calib.bundle import bundle_adjust
+    from cellkit.core.calib.adjustment.bundle import bundle_adjust
     from cellkit.core.calib.pose import solve_board_pose
     from cellkit.core.geometry import rotvec_to_matrix
     from cellkit.io.calib.detection import build_observations

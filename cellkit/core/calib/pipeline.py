@@ -19,7 +19,7 @@ from cellkit.core.calib.metrics import cross_camera_mse, per_camera_rms, rms
 from cellkit.core.calib.observations import Observations
 from cellkit.core.calib.refinement import bundle_with_sensors, bundle_with_view_rejection
 from cellkit.core.calib.evaluation.rigidity import board_rigidity
-from cellkit.core.calib.uncertainty import tilt_spread_deg, uncertainty_warnings
+from cellkit.core.calib.adjustment.uncertainty import tilt_spread_deg, uncertainty_warnings
 from cellkit.core.lens import DEFAULT_MODEL
 
 METHODS = ("ba", "pso")
@@ -51,7 +51,7 @@ class CalibrationRun:
     intrinsics : tuple of IntrinsicsResult
         Per-camera intrinsics before refinement, in camera order.
     sensors : tuple of SensorFit
-        The point sensors' fits (`cellkit.core.calib.board_points.SensorFit`) when ``point_sensors`` gave any.
+        The point sensors' fits (`cellkit.core.calib.adjustment.board_points.SensorFit`) when ``point_sensors`` gave any.
     """
 
     calibration: Calibration
@@ -163,13 +163,13 @@ def calibrate_rig(
         when it returns sensors, the bundle adjustment is run once more from that solution with them
         (`bundle_adjust(sensors=..., sensor_pass=...)`) and their fits are ``CalibrationRun.sensors``.
     sensor_pass : {"joint", "second_stage"}
-        See `cellkit.core.calib.bundle.bundle_adjust`.
+        See `cellkit.core.calib.adjustment.bundle.bundle_adjust`.
 
     Returns
     -------
     CalibrationRun
         Its calibration's ``metrics["warnings"]`` names cameras whose focal length is poorly
-        determined or whose views lack tilt diversity (`cellkit.core.calib.uncertainty`), whose lens
+        determined or whose views lack tilt diversity (`cellkit.core.calib.adjustment.uncertainty`), whose lens
         model misfits the lens or folds inside the image (`cellkit.core.calib.lens_fit`), and says
         when the bundle adjustment's robust pass or a pair's stereo fit did not converge (kind
         "not_converged").

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from cellkit.core.calib.board import Board
-from cellkit.core.calib.bundle import to_reference_frame
+from cellkit.core.calib.adjustment.bundle import to_reference_frame
 from cellkit.core.errors import CalibrationError
 from cellkit.core.geometry import distort_normalized, rotvec_to_matrix
 

@@ -21,7 +21,7 @@ def bundle_with_view_rejection(corners, board, K0, dist0, rig, closeups, ref, fi
     """
 
     # looked up at each call (tests stand a capped bundle adjustment in for it)
-    from cellkit.core.calib.bundle import bundle_adjust
+    from cellkit.core.calib.adjustment.bundle import bundle_adjust
     from cellkit.core.calib.intrinsics import robust_threshold
 
     start = (K0, dist0, rig.R, rig.t, rig.board_R, rig.board_t)
@@ -53,7 +53,7 @@ def bundle_with_sensors(result, rejected, point_sensors, sensor_pass, cameras, c
                         fit_k3, models):
     """The colour solution ``result`` refined once more with the point sensors ``point_sensors(cameras(result),
     board_R, board_t)`` returns (``result`` itself when none), the views ``rejected`` left out."""
-    from cellkit.core.calib.bundle import bundle_adjust
+    from cellkit.core.calib.adjustment.bundle import bundle_adjust
 
     sensors = tuple(point_sensors(cameras(result), result.board_R, result.board_t) or ())
     if not sensors:

@@ -4,7 +4,7 @@
 Every shared set gives a relative pose from the two per-camera board poses (PnP with the intrinsics
 fixed); a trimmed chordal rotation mean and the median translation start a joint fit of the relative
 pose and one board pose per set to the reprojection in both cameras, intrinsics fixed: Levenberg-
-Marquardt with analytic derivatives (`cellkit.core.calib.jacobian`), the per-set blocks eliminated by a
+Marquardt with analytic derivatives (`cellkit.core.calib.adjustment.jacobian`), the per-set blocks eliminated by a
 Schur complement, soft-L1 loss with a 1 px scale (IRLS).  Sets whose stereo RMS is an outlier
 (`cellkit.core.calib.intrinsics.robust_threshold`, e.g. a board that moved between the two exposures) are
 dropped and the fit repeated.
@@ -26,7 +26,7 @@ from cellkit.core.calib.calibration import PairResult
 from cellkit.core.errors import CalibrationError
 from cellkit.core.geometry import matrix_to_rotvec, rotvec_to_matrix
 from cellkit.core.calib.intrinsics import IntrinsicsResult, estimate_board_poses, robust_threshold
-from cellkit.core.calib.jacobian import intrinsics_vector, project_observations
+from cellkit.core.calib.adjustment.jacobian import intrinsics_vector, project_observations
 
 F_SCALE_PX = 1.0
 #: Iteration cap of `refine_stereo` as `estimate_pair` runs it.
@@ -134,7 +134,7 @@ def refine_stereo(obj, pa, pb, intr, rv, t, board_rv, board_t, max_iter: int = 1
     obj : ndarray, shape (P, 3), mm
     pa, pb : ndarray, shape (S, P, 2), px
     intr : ndarray, shape (2, 9)
-        Intrinsics of a and b (`cellkit.core.calib.jacobian.intrinsics_vector`).
+        Intrinsics of a and b (`cellkit.core.calib.adjustment.jacobian.intrinsics_vector`).
     rv, t : ndarray, shape (3,)
         Relative pose a -> b (rotation vector, radians; mm).
     board_rv, board_t : ndarray, shape (S, 3)

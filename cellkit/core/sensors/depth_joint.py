@@ -1,5 +1,5 @@
 """The depth camera of an RGB-D camera in the joint bundle adjustment: ATOM's depth residuals as point-sensor rows
-(`cellkit.core.calib.board_points`), so that the board poses feel the colour corners and the depth points at once.
+(`cellkit.core.calib.adjustment.board_points`), so that the board poses feel the colour corners and the depth points at once.
 
 Why a joint fit came out worse than the second stage (`cellkit.core.sensors.depth_fit`) at first, and what fixed it
 (``python benchmarks/depth.py --seeds 3``): not the weights (each residual kind is weighted by its own measured
@@ -19,7 +19,7 @@ from typing import Sequence
 import numpy as np
 
 from cellkit.core.calib.board import Board
-from cellkit.core.calib.board_points import PointSensor
+from cellkit.core.calib.adjustment.board_points import PointSensor
 from cellkit.core.calib.calibration import CameraModel
 from cellkit.core.sensors.depth_fit import _to_board
 from cellkit.core.sensors.depth_label import DepthLabel, DepthNoise, border_rectangle
@@ -160,7 +160,7 @@ def fit_depth_joint(labels: Sequence[DepthLabel], corners: np.ndarray, board_R: 
     -------
     JointDepthFit
     """
-    from cellkit.core.calib.bundle import bundle_adjust
+    from cellkit.core.calib.adjustment.bundle import bundle_adjust
 
     sensor = depth_point_sensor(0, labels, range(len(labels)), board_R, board_t, board, margin_mm, depth, scale, noise,
                                 fit_scale=fit_scale)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from cellkit.core.calib.board import Board
-from cellkit.core.calib.bundle import bundle_adjust, initial_board_poses
+from cellkit.core.calib.adjustment.bundle import bundle_adjust, initial_board_poses
 from cellkit.core.errors import CalibrationError
 from cellkit.core.geometry import project_points, rotation_angle_deg, rotvec_to_matrix
 
@@ -172,7 +172,7 @@ def test_fix_intrinsics_per_camera(rig):
 
 
 def test_analytic_jacobian_matches_finite_differences():
-    from cellkit.core.calib import bundle as bundle_module
+    from cellkit.core.calib.adjustment import bundle as bundle_module
 
     small = make_rig(n_cam=3, n_sets=4, n_closeups=2, seed=5)
     start = perturbed_start(small, 0.3)
@@ -245,7 +245,7 @@ def test_unusable_views_are_left_out_and_blind_cameras_refused(rig):
 def test_normal_equations_in_chunks_are_the_same_and_their_memory_does_not_grow(rig):
     import tracemalloc
 
-    from cellkit.core.calib.jacobian import SparseProblem
+    from cellkit.core.calib.adjustment.jacobian import SparseProblem
     from cellkit.core.geometry import matrix_to_rotvec
 
     # rig's 4 cameras and 60 sets x 54 corners: ~12 000 observations, in chunks of 1024

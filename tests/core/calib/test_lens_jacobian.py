@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from cellkit.core.calib.jacobian import SparseProblem, intrinsics_vector, intrinsics_width
+from cellkit.core.calib.adjustment.jacobian import SparseProblem, intrinsics_vector, intrinsics_width
 
 from rigs import jacobian_mismatch
 

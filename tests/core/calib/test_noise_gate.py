@@ -4,7 +4,7 @@ views) is gated with its own noise level, at the number of standard deviations i
 import numpy as np
 import pytest
 
-from cellkit.core.calib.bundle import bundle_adjust
+from cellkit.core.calib.adjustment.bundle import bundle_adjust
 from cellkit.core.calib.observations import Observations
 from cellkit.core.calib.pipeline import calibrate_rig
 from cellkit.core.synth.cell import synthesize_cell, true_observations

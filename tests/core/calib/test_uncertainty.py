@@ -5,14 +5,14 @@ import functools
 import numpy as np
 import pytest
 
-from cellkit.core.calib import bundle as bundle_module
-from cellkit.core.calib.bundle import bundle_adjust
-from cellkit.core.calib.jacobian import SparseProblem, intrinsics_vector
-from cellkit.core.calib.solver import solve_levenberg_marquardt
+from cellkit.core.calib.adjustment import bundle as bundle_module
+from cellkit.core.calib.adjustment.bundle import bundle_adjust
+from cellkit.core.calib.adjustment.jacobian import SparseProblem, intrinsics_vector
+from cellkit.core.calib.adjustment.solver import solve_levenberg_marquardt
 from cellkit.core.calib.observations import Observations
 from cellkit.core.calib.pipeline import calibrate_rig
 from cellkit.core.calib.report import format_report
-from cellkit.core.calib.uncertainty import TILT_SPREAD_MIN_DEG, tilt_spread_deg
+from cellkit.core.calib.adjustment.uncertainty import TILT_SPREAD_MIN_DEG, tilt_spread_deg
 from cellkit.core.errors import CalibrationError
 from cellkit.core.geometry import matrix_to_rotvec, rotvec_to_matrix
 from rigs import (BOARD, DIST, TrueCamera, board_poses_facing, closeup_views, intrinsic_matrix, ring_cameras,

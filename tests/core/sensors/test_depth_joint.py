@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from cellkit.core.calib.board import Board
-from cellkit.core.calib.bundle import bundle_adjust
+from cellkit.core.calib.adjustment.bundle import bundle_adjust
 from cellkit.core.calib.calibration import CameraModel
 from cellkit.core.errors import CalibrationError
 from cellkit.core.geometry import compose, project_points, rotation_angle_deg, rotvec_to_matrix

@@ -6,8 +6,8 @@ Everything here is vectorised over observations: one row per (camera, board pose
 Rotations are rotation vectors; their derivative uses the left Jacobian of SO(3),
 ``d(R(r) v)/dr = -[R(r) v]_x J_l(r)``. `SparseProblem` lays the parameters out and assembles the
 normal equations block by block and eliminates the board poses (the Schur complement the solver in
-`cellkit.core.calib.solver` steps with; the same reduced system gives the covariance,
-`cellkit.core.calib.uncertainty.covariance`).
+`cellkit.core.calib.adjustment.solver` steps with; the same reduced system gives the covariance,
+`cellkit.core.calib.adjustment.uncertainty.covariance`).
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import numpy as np
 import scipy.sparse
 
 from cellkit.core.geometry import rotvec_to_matrix
-from cellkit.core.calib.normal_equations import CHUNK_ROWS, BlockLayout
+from cellkit.core.calib.adjustment.normal_equations import CHUNK_ROWS, BlockLayout
 from cellkit.core.lens import COEFFICIENT_NAMES, DEFAULT_MODEL, distort, n_coefficients, require_model
 
 #: Order of the nine intrinsic parameters of one radtan camera (other models: `intrinsic_names`).
@@ -209,7 +209,7 @@ class SparseProblem:
                  models=None, sensors=None):
         self.models = tuple(models or (DEFAULT_MODEL,) * len(intr))
         self.points, self.uv, self.index = points, uv, index
-        self.sensors = sensors  # SensorRows (`cellkit.core.calib.board_points`) or None: colour corners only
+        self.sensors = sensors  # SensorRows (`cellkit.core.calib.adjustment.board_points`) or None: colour corners only
         n_rows = len(uv) + (0 if sensors is None else len(sensors))
         self.obs_weight = np.ones(n_rows) if obs_weight is None else np.asarray(obs_weight, dtype=np.float64)
         #: Per row, the scale of a soft-L1 loss it keeps in every pass (NaN: the pass's loss); None: none does.
@@ -273,7 +273,7 @@ class SparseProblem:
         return params
 
     def _sensor_terms(self, x: np.ndarray, with_jacobian: bool = False):
-        from cellkit.core.calib.board_points import board_point_residuals
+        from cellkit.core.calib.adjustment.board_points import board_point_residuals
 
         _, cam, board = self.unpack(x)
         return board_point_residuals(self.sensors, self.unpack_sensors(x), cam, board, with_jacobian)

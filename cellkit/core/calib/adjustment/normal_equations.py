@@ -2,7 +2,7 @@
 
 `BlockLayout` groups observations by (camera intrinsics, camera pose) and by board pose, sums
 J^T W J and J^T W e block by block in chunks (`CHUNK_ROWS`), and forms the Schur complement over the
-board poses that `cellkit.core.calib.solver` steps with and `cellkit.core.calib.uncertainty` inverts.
+board poses that `cellkit.core.calib.adjustment.solver` steps with and `cellkit.core.calib.adjustment.uncertainty` inverts.
 """
 
 from __future__ import annotations

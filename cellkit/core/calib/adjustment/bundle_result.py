@@ -1,4 +1,4 @@
-"""What `cellkit.core.calib.bundle.bundle_adjust` returns, and its assembly from the solver's blocks."""
+"""What `cellkit.core.calib.adjustment.bundle.bundle_adjust` returns, and its assembly from the solver's blocks."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from cellkit.core.calib.jacobian import intrinsics_matrices
+from cellkit.core.calib.adjustment.jacobian import intrinsics_matrices
 from cellkit.core.geometry import rotvec_to_matrix
 
 
@@ -52,11 +52,11 @@ class BundleResult:
     models : tuple of str
         Lens model of each camera.
     sensors : tuple of SensorFit
-        One per point sensor given (`cellkit.core.calib.board_points.SensorFit`), in their order.
+        One per point sensor given (`cellkit.core.calib.adjustment.board_points.SensorFit`), in their order.
     noise_px : ndarray, shape (C, 2)
         Noise per image coordinate of each camera's synchronised views (column 0) and close-ups
         (column 1), px, from the robust pass's residuals: what the outlier gate and the final
-        pass's weights use (the pooled level where a group has fewer than `cellkit.core.calib.noise.MIN_GROUP_CORNERS` corners).
+        pass's weights use (the pooled level where a group has fewer than `cellkit.core.calib.adjustment.noise.MIN_GROUP_CORNERS` corners).
     """
 
     K: np.ndarray

@@ -8,7 +8,7 @@ board: the residual is ``n . X - offset`` (mm), with n a unit board-frame direct
 for a point on the board's plane (ATOM's orthogonal residual), an edge's inward normal and its position
 for a point on the board's border (the longitudinal residual). The sensor's parameters are 8 per sensor:
 rotation vector, translation, log scale and an optional common offset of its edge rows (``bias_gain``). The board poses stay the only per-set unknowns, so the Schur
-complement over them is unchanged (`cellkit.core.calib.normal_equations`): a sensor's residuals belong to
+complement over them is unchanged (`cellkit.core.calib.adjustment.normal_equations`): a sensor's residuals belong to
 the group (sensor, camera pose), its 8 parameters taking the place of a camera's intrinsics.
 
 This module knows no sensor: `cellkit.core.sensors.depth_fit` turns labelled depth views into these rows.
@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cellkit.core.calib.jacobian import left_jacobian
+from cellkit.core.calib.adjustment.jacobian import left_jacobian
 from cellkit.core.errors import CalibrationError
 from cellkit.core.geometry import rotvec_to_matrix
 
@@ -131,7 +131,7 @@ class SensorFit:
 
 @dataclass(frozen=True)
 class SensorRows:
-    """Every point sensor's rows, concatenated, as `cellkit.core.calib.jacobian.SparseProblem` uses them.
+    """Every point sensor's rows, concatenated, as `cellkit.core.calib.adjustment.jacobian.SparseProblem` uses them.
 
     ``sensor``, ``pose`` and ``board`` index the sensor parameters, the camera pose and the board pose of
     each row; ``params`` (K, 8) the current sensor parameters and ``free`` (K, 8) which are refined.
@@ -311,12 +311,12 @@ def joint_sensor_problem(problem, x, sensors, set_slot, n_cam: int, noise: np.nd
 
     The sensors start from a fit with the camera and board poses held (`fit_sensors_alone`); each residual
     kind's noise is measured there and its rows beyond ``outlier_sigma`` times it are gated. Weights are
-    1 / (measured sigma)^2 on the corners' scale (`cellkit.core.calib.noise.noise_weights` divides the
+    1 / (measured sigma)^2 on the corners' scale (`cellkit.core.calib.adjustment.noise.noise_weights` divides the
     corners' 1 / sigma_px^2 by the geometric mean G over the camera groups; the sensor rows' 1 / sigma_mm^2
     by the same G), so that a corner and a depth point count by their own noise. The robust kinds keep a
     soft-L1 loss whose knee is at twice their noise.
     """
-    from cellkit.core.calib.jacobian import SparseProblem
+    from cellkit.core.calib.adjustment.jacobian import SparseProblem
 
     rows, used, sigma, kind = sensor_rows(sensors, set_slot, n_cam)
     intr, cam, board = problem.unpack(x)

@@ -6,7 +6,7 @@ identity (it defines the world frame) and the board size fixing the scale. Close
 camera add residuals ``project(K_c, dist_c, R_v X_p + t_v)`` with a free board -> camera pose each, so
 they constrain only that camera's intrinsics.
 
-The solver is Levenberg-Marquardt with the analytic Jacobian of `cellkit.core.calib.jacobian`, eliminating
+The solver is Levenberg-Marquardt with the analytic Jacobian of `cellkit.core.calib.adjustment.jacobian`, eliminating
 the 6 x 6 board-pose blocks by Schur complement (scipy's ``least_squares`` with the same sparse
 Jacobian converged to the same optimum but 20-50x slower). Two passes: a robust one (``soft_l1`` by
 default, applied to each corner's residual length), then, after dropping observations further than
@@ -14,7 +14,7 @@ default, applied to each corner's residual length), then, after dropping observa
 close-ups apart), a least-squares pass on the inliers weighted by those noise levels, which is the
 maximum-likelihood estimate under Gaussian noise.
 
-Point sensors on cameras (depth cameras, `cellkit.core.calib.board_points`) can join the final pass: their
+Point sensors on cameras (depth cameras, `cellkit.core.calib.adjustment.board_points`) can join the final pass: their
 board-point residuals, weighted by each kind's measured noise on the corners' scale, make the board poses feel
 the depth points too (``sensors``, ``sensor_pass``).
 """
@@ -28,16 +28,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from cellkit.core.calib.board import Board
-from cellkit.core.calib.board_points import PointSensor, joint_sensor_problem, sensor_fits
-from cellkit.core.calib.bundle_result import BundleResult, assemble_result
+from cellkit.core.calib.adjustment.board_points import PointSensor, joint_sensor_problem, sensor_fits
+from cellkit.core.calib.adjustment.bundle_result import BundleResult, assemble_result
 from cellkit.core.errors import CalibrationError
 from cellkit.core.geometry import matrix_to_rotvec
-from cellkit.core.calib.noise import group_noise, noise_weights
-from cellkit.core.calib.jacobian import SparseProblem, intrinsics_vector, intrinsics_width
+from cellkit.core.calib.adjustment.noise import group_noise, noise_weights
+from cellkit.core.calib.adjustment.jacobian import SparseProblem, intrinsics_vector, intrinsics_width
 from cellkit.core.calib.pose import initial_board_poses  # noqa: F401  (its home was this module)
 from cellkit.core.lens import DEFAULT_MODEL, n_coefficients, require_coefficients
-from cellkit.core.calib.solver import solve_levenberg_marquardt
-from cellkit.core.calib.uncertainty import camera_std, covariance
+from cellkit.core.calib.adjustment.solver import solve_levenberg_marquardt
+from cellkit.core.calib.adjustment.uncertainty import camera_std, covariance
 
 
 def _require_finite(name: str, value: np.ndarray, shape: tuple) -> np.ndarray:
@@ -131,7 +131,7 @@ def bundle_adjust(
     progress : callable(stage, iteration, cost), optional
         Called after each iteration with stage "robust" or "final".
     sensors : sequence of PointSensor, optional
-        Sensors on cameras that measure board points (depth cameras, `cellkit.core.calib.board_points`):
+        Sensors on cameras that measure board points (depth cameras, `cellkit.core.calib.adjustment.board_points`):
         their pose relative to their camera and their scale join the unknowns. The robust pass stays the
         colour corners' alone; the sensors are then fitted with its poses held, each residual kind's noise
         is measured and its outliers gated like the corners'.

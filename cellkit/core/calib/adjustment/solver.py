@@ -1,7 +1,7 @@
 """Levenberg-Marquardt over a `SparseProblem`, with robust losses, board poses eliminated by a Schur complement.
 
 Each step solves the damped normal equations of `SparseProblem.normal_equations` through its block
-layout (`cellkit.core.calib.jacobian`), so an iteration costs one Jacobian and a dense solve of the
+layout (`cellkit.core.calib.adjustment.jacobian`), so an iteration costs one Jacobian and a dense solve of the
 small camera system; the robust loss acts on each corner's residual length (iteratively reweighted).
 """
 
@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cellkit.core.calib.jacobian import SparseProblem
+from cellkit.core.calib.adjustment.jacobian import SparseProblem
 
 #: Cost change per observation (px^2) that is rounding: a fit this close to exact has nothing left to gain.
 ZERO_COST_PX2 = 1e-20
