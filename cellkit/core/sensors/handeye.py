@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from cellkit.core.errors import DegenerateMotionError, HandEyeError
-from cellkit.core.geometry import matrix_to_rotvec, rotation_angle_deg
+from cellkit.core.geometry import compose, invert, matrix_to_rotvec, rotation_angle_deg
 
 MODES = ("eye-in-hand", "eye-to-hand")
 HAND_EYE_METHODS = {
@@ -268,9 +268,7 @@ def robot_frames_in_world(calibration) -> dict[str, tuple[np.ndarray, np.ndarray
     if h is None:
         return {}
     cam = calibration.camera(h.camera)
-    R_frame_cam, t_frame_cam = h.R.T, -h.R.T @ h.t          # frame -> camera
-    R = cam.R.T @ R_frame_cam                                # camera -> world after frame -> camera
-    t = cam.R.T @ (t_frame_cam - cam.t)
+    R, t = compose(*invert(cam.R, cam.t), *invert(h.R, h.t))  # camera -> world after frame -> camera
     if h.mode == "eye-to-hand":
         return {"base": (R, t)}
     frames = {"flange": (R, t)}

@@ -16,6 +16,7 @@ import numpy as np
 from cellkit.core.calib.board import Board
 from cellkit.core.calib.intrinsics import estimate_board_poses
 from cellkit.core.errors import HandEyeError
+from cellkit.core.geometry import compose, invert
 from cellkit.core.sensors.handeye import mean_pose
 
 #: Largest spread (mm, RMS of the board origin about its mean) of the board's world positions across
@@ -85,5 +86,4 @@ def robot_base_in_world(board_in_world: tuple[np.ndarray, np.ndarray],
     """
     R_w, t_w = (np.asarray(a, dtype=np.float64) for a in board_in_world)
     R_b, t_b = (np.asarray(a, dtype=np.float64) for a in board_in_base)
-    R = R_w @ R_b.T
-    return R, t_w - R @ t_b
+    return compose(R_w, t_w, *invert(R_b, t_b))
