@@ -149,14 +149,15 @@ def _with_hand_camera(args, source, base, hand_eye, result, size, first_pose):
     """``base`` with the eye-in-hand camera added where it stood at the first capture, when the robot base is
     placed in its world; else a `HandEyeError` (the hand-eye entry must name a camera of the calibration)."""
     from cellkit.core.calib.calibration import CameraModel
+    from cellkit.core.geometry import compose, invert
 
     if hand_eye.mode != "eye-in-hand" or hand_eye.base_in_world is None:
         _refuse_unplaced(args, source)
     R_bw, t_bw = hand_eye.base_in_world
     F_R, F_t = first_pose                                                 # flange -> base at the first capture
-    R_cw = R_bw @ F_R @ hand_eye.R                                        # camera -> world
-    t_cw = R_bw @ (F_R @ hand_eye.t + F_t) + t_bw
-    camera = CameraModel(args.camera, tuple(size), result.K, result.dist, R_cw.T, -R_cw.T @ t_cw,
+    # camera -> flange -> base -> world, and the camera model holds its inverse (world -> camera)
+    R_wc, t_wc = invert(*compose(*compose(R_bw, t_bw, F_R, F_t), hand_eye.R, hand_eye.t))
+    camera = CameraModel(args.camera, tuple(size), result.K, result.dist, R_wc, t_wc,
                          rms_px=result.rms_px, n_views=result.n_views, model=result.model)
     print(f"{args.camera} added to {source.name} where it stood at the first capture (it moves with the flange)")
     return dataclasses.replace(base, cameras=(*base.cameras, camera))

@@ -11,6 +11,7 @@ import tomli_w
 
 from cellkit.core.calib.calibration import Calibration
 from cellkit.core.errors import InputError
+from cellkit.core.geometry import invert
 from cellkit.core.synth.depth import RGBDScene, render_depth
 from cellkit.core.synth.render import render_view
 from cellkit.io.calibration_file import write_calibration
@@ -22,7 +23,7 @@ FIRST_MS, SPACING_MS, DEPTH_LAG_MS = 1000, 500, 7
 def device_entry(nominal) -> dict:
     """``[depth.<cam>]`` of cellkit.toml for a depth camera as the device reports it (x_depth = R x_colour + t, mm):
     its size, K, dist and its depth -> colour extrinsics, as rs2 gives them."""
-    R_dc, t_dc = nominal.R.T, -nominal.R.T @ nominal.t
+    R_dc, t_dc = invert(nominal.R, nominal.t)
     return {"size": list(nominal.image_size), "K": nominal.K.tolist(), "dist": nominal.dist.tolist(),
             "R": R_dc.tolist(), "t": t_dc.tolist()}
 
