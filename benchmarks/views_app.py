@@ -89,7 +89,7 @@ def python_steps(session, scores, steps: int, prefetch: bool, pause: float) -> l
     return out
 
 
-def browser_steps(session, scores, steps: int) -> list[float]:
+def browser_steps(session, scores, steps: int, route: bool = False) -> list[float]:
     import panel as pn
     from playwright.sync_api import sync_playwright
 
@@ -98,8 +98,13 @@ def browser_steps(session, scores, steps: int) -> list[float]:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    pn.serve({"/": lambda: ViewSelectionInspector(session=session, scores=scores)}, port=port, address="127.0.0.1",
-             threaded=True, show=False, websocket_origin=[f"127.0.0.1:{port}"])
+    extra = {}
+    if route:
+        from cellkit.widgets.people.tile_route import tile_patterns
+
+        extra = dict(extra_patterns=tile_patterns())
+    pn.serve({"/": lambda: ViewSelectionInspector(session=session, scores=scores, tile_route=route)}, port=port,
+             address="127.0.0.1", threaded=True, show=False, websocket_origin=[f"127.0.0.1:{port}"], **extra)
     time.sleep(1.0)
     out = []
     try:
@@ -130,8 +135,10 @@ def main() -> None:
     from cellkit.core.people.view_scores import score_views
     from cellkit.io.people.people_session import read_people_session
 
+    import importlib.util
     import os
 
+    has_route = importlib.util.find_spec("cellkit.widgets.people.tile_route") is not None  # (older commits)
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     with tempfile.TemporaryDirectory() as tmp:
         rows = []
@@ -147,7 +154,9 @@ def main() -> None:
             if pictures:
                 rows.append((f"{name}, Python, prefetched", python_steps(session, scores, args.steps, True, 0.25)))
             if not args.no_browser:
-                rows.append((f"{name}, browser round trip", browser_steps(session, scores, args.steps)))
+                rows.append((f"{name}, browser, in the messages", browser_steps(session, scores, args.steps)))
+                if has_route:
+                    rows.append((f"{name}, browser, tile route", browser_steps(session, scores, args.steps, True)))
         print(f"\nframe step, {len(session.frames)} frames, 6 cameras ({args.steps} steps each)")
         for label, ms in rows:
             print(f"{label:<52}{stats(ms)}")

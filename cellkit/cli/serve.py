@@ -107,6 +107,7 @@ def run_serve_views(args) -> int:
                          f"(got {args.trees})")
     import panel as pn
 
+    from cellkit.widgets.people.tile_route import tile_patterns
     from cellkit.widgets.people.views_page import ViewsOptions, views_app, views_job
 
     pn.extension()
@@ -115,9 +116,10 @@ def run_serve_views(args) -> int:
 
     def app():
         return views_app(root, model=args.model, calibration=args.calibration, n_folds=args.folds,
-                         n_estimators=args.trees)
+                         n_estimators=args.trees, tile_route=True)
 
-    pn.serve(app, **{**serve_options(args), "title": "cellkit · view selection"}, threaded=False)
+    pn.serve(app, **{**serve_options(args), "title": "cellkit · view selection"}, extra_patterns=tile_patterns(),
+             threaded=False)
     return 0
 
 

@@ -6,6 +6,7 @@ import os
 import subprocess
 import sys
 import time
+import urllib.error
 import urllib.request
 from pathlib import Path
 
@@ -37,13 +38,21 @@ def people_session(tmp_path_factory) -> Path:
 def app_url(people_session):
     import panel as pn
 
+    from cellkit.widgets.people.tile_route import tile_patterns
     from cellkit.widgets.people.views_page import views_app
 
     port = free_port()
-    pn.serve({"/": lambda: views_app(people_session, n_folds=2, n_estimators=5)}, port=port, address="127.0.0.1",
-             threaded=True, show=False, websocket_origin=[f"127.0.0.1:{port}"])
+    pn.serve({"/": lambda: views_app(people_session, n_folds=2, n_estimators=5, tile_route=True)}, port=port,
+             address="127.0.0.1", threaded=True, show=False, websocket_origin=[f"127.0.0.1:{port}"],
+             extra_patterns=tile_patterns())
     wait_for(lambda: listens(port), timeout=20, what="the server to listen")
     return f"http://127.0.0.1:{port}/"
+
+
+def all_pictures_shown(page) -> bool:
+    """Every view's picture is loaded and decoded (the views live in a shadow root)."""
+    return page.locator(".ck-view img").evaluate_all("imgs => imgs.length > 0 && imgs.every(i => i.complete && "
+                                                     "i.naturalWidth > 0)")
 
 
 def status(page) -> str:
@@ -97,7 +106,16 @@ def test_arrow_keys_step_and_space_plays(app_url, page):
     first = page.locator(".ck-view img").first.get_attribute("src")
     page.keyboard.press("ArrowRight")
     wait_for(lambda: status(page).startswith("frame 1 (2 of 48)"), what="the arrow key to step")
-    assert page.locator(".ck-view img").first.get_attribute("src") != first
+    src = page.locator(".ck-view img").first.get_attribute("src")
+    assert src != first and src.startswith("cellkit-tiles/")  # the pictures come over HTTP, beside the websocket
+    wait_for(lambda: all_pictures_shown(page), what="the pictures to load")
+    with urllib.request.urlopen(app_url + src, timeout=10) as reply:
+        assert reply.headers["Content-Type"] == "image/jpeg" and reply.read(3) == b"\xff\xd8\xff"
+    token = src.split("/")[1]
+    for wrong in (src.replace(token, "x" * len(token)), src.replace("/0.jpg", "/999.jpg").replace("/1.jpg", "/999.jpg")):
+        with pytest.raises(urllib.error.HTTPError) as err:  # another page's token, a frame the clip lacks
+            urllib.request.urlopen(app_url + wrong, timeout=10)
+        assert err.value.code == 404
     page.keyboard.press("Shift+ArrowRight")
     wait_for(lambda: status(page).startswith("frame 11 (12 of 48)"), what="Shift+arrow to step 10")
     page.keyboard.press("ArrowLeft")

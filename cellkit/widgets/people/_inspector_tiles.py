@@ -1,7 +1,13 @@
 """The views of one frame for the view-selection inspector: JPEG tiles with a coloured frame and a
-caption under a status line; a click picks a camera. One message per frame step carries every tile."""
+caption under a status line; a click picks a camera. One message per frame step carries every tile.
+
+With pictures at URLs (`cellkit.widgets.people.tile_route`) the browser also loads and decodes the
+pictures of ``ahead`` (the frames one may step to next) and keeps them, so a step shows pictures it has.
+"""
 
 from __future__ import annotations
+
+import json
 
 import param
 from panel.custom import JSComponent
@@ -10,12 +16,22 @@ from panel.custom import JSComponent
 class InspectorTiles(JSComponent):
     """Tiles in ``n_cols`` columns; ``on_pick(camera)`` is called when one is clicked."""
 
-    tiles = param.List(default=[], doc="Dicts with src (data URL), camera, label (caption), color (frame "
-                       "colour), state (a CSS class suffix) and title (tooltip).")
+    frame = param.String(default='{"tiles": [], "camera": "", "status": "", "ahead": []}', doc="JSON of what "
+                         "is shown (set with `show`, one value for Panel and Bokeh to send per step): tiles, "
+                         "dicts with src (URL), camera, label (caption), color (frame colour), state (a CSS class "
+                         "suffix) and title (tooltip); camera, the one outlined; status, a line of HTML above the "
+                         "tiles (built by cellkit, names escaped); ahead, picture URLs the browser loads and "
+                         "decodes before they are shown (data URLs are left alone: they are already here).")
     n_cols = param.Integer(default=3, bounds=(1, None), doc="Columns of the grid.")
     tile_width = param.Integer(default=300, doc="Width of one tile, px.")
-    camera = param.String(default="", doc="The highlighted camera (outlined).")
-    status = param.String(default="", doc="A line of HTML above the tiles (built by cellkit, names escaped).")
+
+    def show(self, tiles: list[dict], camera: str, status: str, ahead: list[str]) -> None:
+        """Show one frame (see ``frame``)."""
+        self.frame = json.dumps(dict(tiles=tiles, camera=camera, status=status, ahead=ahead), separators=(",", ":"))
+
+    @property
+    def status(self) -> str:
+        return json.loads(self.frame)["status"]
 
     _esm = """
     export function render({ model, el }) {
@@ -35,32 +51,45 @@ class InspectorTiles(JSComponent):
         fig.onclick = () => model.send_msg({camera: fig.dataset.camera});
         return fig;
       }
+      let shown = {tiles: [], camera: '', status: '', ahead: []};
       function draw() {  // the figures are kept from step to step; only their contents change
-        const w = model.tile_width;
-        status.innerHTML = model.status;
+        shown = JSON.parse(model.frame);
+        const w = model.tile_width, tiles = shown.tiles;
+        if (status.dataset.html !== shown.status) { status.innerHTML = shown.status; status.dataset.html = shown.status; }
         root.style.cssText = `display:grid;grid-template-columns:repeat(${model.n_cols}, ${w}px);gap:6px`;
-        if (figs.length !== model.tiles.length) {
-          figs = model.tiles.map(build);
+        if (figs.length !== tiles.length) {
+          figs = tiles.map(build);
           root.replaceChildren(...figs);
         }
-        model.tiles.forEach((t, i) => {
+        tiles.forEach((t, i) => {
           const fig = figs[i], img = fig.firstChild, cap = fig.lastChild;
-          const picked = t.camera === model.camera;
+          const picked = t.camera === shown.camera;
           fig.className = 'ck-view ck-view-' + t.state + (picked ? ' ck-view-picked' : '');
           fig.dataset.camera = t.camera;
           fig.title = t.title || t.label;
           fig.style.cssText = 'margin:0;cursor:pointer;border:4px solid ' + t.color +
             ';outline:' + (picked ? '3px solid #e0562a' : 'none') + ';outline-offset:1px';
-          if (img.src !== t.src) img.src = t.src;
+          if (img.getAttribute('src') !== t.src) img.src = t.src;  // (.src is absolute)
           img.width = w - 8; img.alt = t.camera;
           cap.textContent = t.label;
           cap.style.background = t.color + '22';
         });
       }
-      let pending = false;  // several properties change in one step: draw once
-      const schedule = () => { if (!pending) { pending = true; queueMicrotask(() => { pending = false; draw(); }); } };
-      model.on(['tiles', 'n_cols', 'tile_width', 'camera', 'status'], schedule);
-      draw();
+      const held = new Map();  // URL -> decoded Image, oldest first: the browser's memory cache keeps them
+      function fetchAhead() {
+        for (const url of shown.ahead) {
+          if (held.has(url) || url.startsWith('data:')) continue;
+          const im = new Image();
+          im.src = url;
+          im.decode().catch(() => {});
+          held.set(url, im);
+        }
+        const keep = 8 * Math.max(1, shown.tiles.length);
+        for (const url of held.keys()) { if (held.size <= keep) break; held.delete(url); }
+      }
+      const redraw = () => { draw(); fetchAhead(); };  // this frame's pictures are asked for before the next's
+      model.on(['frame', 'n_cols', 'tile_width'], redraw);
+      redraw();
       el.append(status, root);
     }
     """

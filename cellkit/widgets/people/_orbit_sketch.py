@@ -8,6 +8,8 @@ the pointer, a drag pans, a double click resets the view.
 
 from __future__ import annotations
 
+import json
+
 import param
 from panel.custom import JSComponent
 
@@ -18,12 +20,31 @@ class OrbitSketch(JSComponent):
     bounds = param.List(default=[-1.0, 1.0, -1.0, 1.0], doc="Shown box x0, x1, y0, y1 (mm, screen axes).")
     floor = param.List(default=[], doc="Floor polygon [[x, y], ...].")
     grid = param.List(default=[], doc="Floor grid lines [[x0, y0, x1, y1], ...].")
-    frusta = param.List(default=[], doc="Camera lines [[x0, y0, x1, y1, colour, width px], ...].")
-    names = param.List(default=[], doc="Camera names [[x, y, text, colour], ...] (text drawn as text, not HTML).")
-    bones = param.List(default=[], doc="Skeleton bones [[x0, y0, x1, y1, colour], ...].")
-    joints = param.List(default=[], doc="Skeleton joints [[x, y, colour], ...].")
-    title = param.String(default="", doc="The line above the drawing.")
+    rig = param.String(default='{"frusta": [], "names": []}', doc="JSON of the cameras (set with `show_rig`): "
+                       "frusta [[x0, y0, x1, y1, colour, width px], ...], names [[x, y, text, colour], ...] "
+                       "(text drawn as text, not HTML).")
+    pose = param.String(default='{"bones": [], "joints": [], "title": ""}', doc="JSON of the skeleton (set with "
+                        "`show_pose`): bones [[x0, y0, x1, y1, colour], ...], joints [[x, y, colour], ...] and the "
+                        "title line above the drawing.")
     size = param.Integer(default=420, doc="Width and height of the drawing, px.")
+
+    # What changes on a frame step travels as one JSON string per kind: Panel and Bokeh walk and encode
+    # a nested list element by element (about 1,300 elements a step), a string as one value.
+    def show_rig(self, frusta: list, names: list) -> None:
+        """Draw the cameras (see ``rig``)."""
+        self.rig = json.dumps({"frusta": frusta, "names": names}, separators=(",", ":"))
+
+    def show_pose(self, bones: list, joints: list, title: str) -> None:
+        """Draw the skeleton (see ``pose``)."""
+        self.pose = json.dumps({"bones": bones, "joints": joints, "title": title}, separators=(",", ":"))
+
+    @property
+    def title(self) -> str:
+        return json.loads(self.pose)["title"]
+
+    @property
+    def bones(self) -> list:
+        return json.loads(self.pose)["bones"]
 
     _esm = """
     const NS = 'http://www.w3.org/2000/svg';
@@ -72,18 +93,23 @@ class OrbitSketch(JSComponent):
         floor.setAttribute('points', model.floor.map(([x, y]) => `${x},${-y}`).join(' '));
         floor.style.display = model.floor.length ? '' : 'none';
         drawLines(layers.grid, model.grid, () => ({'stroke-width': 1}));
-        drawLines(layers.frusta, model.frusta, (r) => ({stroke: r[4], 'stroke-width': r[5]}));
-        const texts = pool(layers.names, model.names.length, 'text',
-                           {'text-anchor': 'middle', 'font-family': 'sans-serif'});
-        model.names.forEach((r, i) => { set(texts[i], {x: r[0], y: -r[1], fill: r[3]}); texts[i].textContent = r[2]; });
+        drawRig();
         drawView();
       }
+      function drawRig() {
+        const rig = JSON.parse(model.rig);
+        drawLines(layers.frusta, rig.frusta, (r) => ({stroke: r[4], 'stroke-width': r[5]}));
+        const texts = pool(layers.names, rig.names.length, 'text',
+                           {'text-anchor': 'middle', 'font-family': 'sans-serif'});
+        rig.names.forEach((r, i) => { set(texts[i], {x: r[0], y: -r[1], fill: r[3]}); texts[i].textContent = r[2]; });
+      }
       function drawSkeleton() {
-        drawLines(layers.bones, model.bones, (r) => ({stroke: r[4], 'stroke-width': 4}));
+        const pose = JSON.parse(model.pose);
+        drawLines(layers.bones, pose.bones, (r) => ({stroke: r[4], 'stroke-width': 4}));
         // a joint: a zero-length line with round caps, a dot of the same size at every zoom
-        drawLines(layers.joints, model.joints.map(([x, y, c]) => [x, y, x, y, c]),
+        drawLines(layers.joints, pose.joints.map(([x, y, c]) => [x, y, x, y, c]),
                   (r) => ({stroke: r[4], 'stroke-width': 7}));
-        title.textContent = model.title;
+        title.textContent = pose.title;
       }
       let drag = null;
       const scale = () => view[2] / model.size;  // SVG units per px
@@ -106,8 +132,9 @@ class OrbitSketch(JSComponent):
       svg.style.cssText = 'display:block;border:1px solid #e5e5e5;background:#fff;cursor:grab;touch-action:none';
       home(); drawScene(); drawSkeleton();
       model.on(['bounds'], () => { home(); drawView(); });
-      model.on(['floor', 'grid', 'frusta', 'names', 'size'], drawScene);
-      model.on(['bones', 'joints', 'title'], drawSkeleton);
+      model.on(['floor', 'grid', 'size'], drawScene);
+      model.on(['rig'], () => { drawRig(); drawView(); });
+      model.on(['pose'], drawSkeleton);
       el.append(title, svg);
     }
     """

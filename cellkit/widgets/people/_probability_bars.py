@@ -7,6 +7,9 @@ plot repainted its canvas, axes and text on every step.
 
 from __future__ import annotations
 
+import json
+import math
+
 import param
 from panel.custom import JSComponent
 
@@ -18,13 +21,18 @@ class ProbabilityBars(JSComponent):
     """One bar per camera (its probability), a dashed line at the threshold, ▼ over labelled cameras."""
 
     cameras = param.List(default=[], doc="Camera names, left to right (shown as text).")
-    proba = param.List(default=[], doc="Probability of every camera (0-1).")
-    selected = param.List(default=[], doc="Whether every camera is selected (its bar blue, else grey).")
-    labelled = param.List(default=[], doc="Whether every camera is labelled (a ▼ over its bar).")
-    threshold = param.Number(default=0.5, doc="Where the dashed line is.")
-    title = param.String(default="", doc="The line above the bars.")
+    frame = param.String(default='{"proba": [], "selected": [], "labelled": [], "threshold": 0.5, "title": ""}',
+                         doc="JSON of one frame (set with `show`): proba of every camera (0-1), selected (its bar "
+                         "blue, else grey), labelled (a ▼ over its bar), the threshold (the dashed line), title.")
     plot_width = param.Integer(default=420, doc="Width of the chart, px.")
     plot_height = param.Integer(default=200, doc="Height of the bars' area, px.")
+
+    def show(self, proba: list, selected: list, labelled: list, threshold: float, title: str) -> None:
+        """Draw one frame (one JSON string: a step is one value for Panel and Bokeh to send)."""
+        proba = [round(float(p), 3) if math.isfinite(p) else None for p in proba]
+        self.frame = json.dumps(dict(proba=proba, selected=[bool(v) for v in selected],
+                                     labelled=[bool(v) for v in labelled], threshold=float(threshold), title=title),
+                                separators=(",", ":"))
 
     _esm = f"""
     const TOP = {TOP};
@@ -73,20 +81,19 @@ class ProbabilityBars(JSComponent):
         plot.replaceChildren(...ticks, ...cols, line);
       }}
       function draw() {{
-        title.textContent = model.title;
-        line.style.bottom = `${{100 * model.threshold / TOP}}%`;
+        const f = JSON.parse(model.frame);
+        title.textContent = f.title;
+        line.style.bottom = `${{100 * f.threshold / TOP}}%`;
         cols.forEach((col, i) => {{
-          const [bar, mark] = col.children, p = model.proba[i] ?? 0;
+          const [bar, mark] = col.children, p = f.proba[i] ?? 0;
           bar.style.height = `${{100 * Math.max(0, Math.min(1, p)) / TOP}}%`;
-          bar.style.background = model.selected[i] ? '{SELECTED}' : '{UNSELECTED}';
+          bar.style.background = f.selected[i] ? '{SELECTED}' : '{UNSELECTED}';
           bar.title = `${{model.cameras[i]}}: p ${{p.toFixed(2)}}`;
-          mark.style.visibility = model.labelled[i] ? 'visible' : 'hidden';
+          mark.style.visibility = f.labelled[i] ? 'visible' : 'hidden';
         }});
       }}
-      let pending = false;  // several properties change in one step: draw once
-      const schedule = () => {{ if (!pending) {{ pending = true; queueMicrotask(() => {{ pending = false; draw(); }}); }} }};
       model.on(['cameras', 'plot_width', 'plot_height'], () => {{ layout(); draw(); }});
-      model.on(['proba', 'selected', 'labelled', 'threshold', 'title'], schedule);
+      model.on(['frame'], draw);
       layout(); draw();
       el.append(title, plot);
     }}

@@ -1,8 +1,10 @@
 """The picture of one camera at one frame for the view-selection inspector: the image (or an empty
-canvas) with the skeletons drawn, as RGB and as a cached JPEG data URL."""
+canvas) with the skeletons drawn, as RGB and as cached JPEG bytes, shown through a data URL or, on a
+served page, a URL of `cellkit.widgets.people.tile_route`."""
 
 from __future__ import annotations
 
+import base64
 import threading
 from collections import OrderedDict
 
@@ -10,15 +12,17 @@ import numpy as np
 
 from cellkit.core.errors import CellkitError
 from cellkit.core.people.keypoints import OPENPOSE18, to_openpose18
-from cellkit.widgets._images import jpeg_data_url, placeholder
+from cellkit.widgets._images import jpeg_bytes, placeholder
 from cellkit.widgets.people._skeletons import base_tile, draw_people
+from cellkit.widgets.people.tile_route import register, tile_url
 
 
 class TileMaker:
     """Tiles of a `PeopleSession` with the operator's OpenPose-18 keypoints (C, F, 18, 3)."""
 
-    def __init__(self, session, operator: np.ndarray, width: int, cache_size: int = 256):
+    def __init__(self, session, operator: np.ndarray, width: int, cache_size: int = 256, route: bool = False):
         self.session, self.operator, self.width = session, operator, int(width)
+        self.n_cameras, self.n_frames = len(session.cameras), len(session.frames)
         self._cache: OrderedDict = OrderedDict()
         self._size = cache_size
         self._lock = threading.Lock()
@@ -27,6 +31,9 @@ class TileMaker:
         self._worker: threading.Thread | None = None
         self._also = None
         self.errors: dict = {}
+        self.token: str | None = None
+        if route:  # served: the page fetches the pictures over HTTP
+            self.token = register(self)
 
     def others(self, c: int, f: int) -> list[np.ndarray]:
         """Everyone but the operator in camera ``c`` at frame index ``f``, OpenPose-18."""
@@ -52,19 +59,25 @@ class TileMaker:
             scale *= reduced  # tile px per picture px x picture px per image px
         return draw_people(tile, self.operator[c, f], self.others(c, f), OPENPOSE18.bones, scale)
 
-    def url(self, c: int, f: int) -> str:
-        """The JPEG data URL of `picture` (cached)."""
+    def jpeg(self, c: int, f: int) -> bytes:
+        """The JPEG of `picture` (cached)."""
         key = (c, f)
         with self._lock:
             if key in self._cache:
                 self._cache.move_to_end(key)
                 return self._cache[key]
-        url = jpeg_data_url(self.picture(c, f), 80)
+        data = jpeg_bytes(self.picture(c, f), 80)
         with self._lock:
-            self._cache[key] = url
+            self._cache[key] = data
             while len(self._cache) > self._size:
                 self._cache.popitem(last=False)
-        return url
+        return data
+
+    def url(self, c: int, f: int) -> str:
+        """Where the page finds `picture`: its URL on the tile route, else a JPEG data URL."""
+        if self.token is not None:
+            return tile_url(self.token, c, f)
+        return "data:image/jpeg;base64," + base64.b64encode(self.jpeg(c, f)).decode("ascii")
 
     def has(self, c: int, f: int) -> bool:
         with self._lock:
@@ -90,7 +103,7 @@ class TileMaker:
                     self._more.wait()
                 f, also = self._wanted.pop(0), self._also
             for c in range(len(self.session.cameras)):
-                if not self.has(c, f):
-                    self.url(c, f)
+                if self.token is None and not self.has(c, f):  # on the route the page asks for them itself
+                    self.jpeg(c, f)
             if also is not None:
                 also(f)

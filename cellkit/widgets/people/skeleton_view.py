@@ -52,7 +52,8 @@ class SkeletonView3D(Viewer):
 
     def __init__(self, **params):
         super().__init__(**params)
-        self._sketch = OrbitSketch(size=self.size, title="3-D: lifted from the selected views")
+        self._sketch = OrbitSketch(size=self.size)
+        self._sketch.show_pose([], [], "3-D: lifted from the selected views")
         self._layout = pn.Column(
             self._sketch,
             pn.Row(pn.widgets.FloatSlider.from_param(self.param.azimuth, step=5, width=self.size // 2 - 10),
@@ -82,7 +83,7 @@ class SkeletonView3D(Viewer):
         """Floor, frusta, names and the plot's ranges (they change only with the rig or the viewpoint)."""
         axes = self._axes()
         if axes is None:
-            self._sketch.title = "3-D: no calibration"
+            self._sketch.show_pose([], [], "3-D: no calibration")
             return
         up = rig_up(np.array([c.R for c in self.cameras]))
         scene = self._scene()
@@ -121,7 +122,7 @@ class SkeletonView3D(Viewer):
             top = pts[np.argmax(pts[:, 1])]
             names.append(_rows(top) + [cam.name, color])
         # unchanged lists are not sent again (param compares them): a step that keeps the selection costs nothing
-        self._sketch.param.update(frusta=frusta, names=names)
+        self._sketch.show_rig(frusta, names)
 
     @param.depends("joints", "bones", "joint_names", watch=True)
     def _draw_joints(self) -> None:
@@ -136,10 +137,10 @@ class SkeletonView3D(Viewer):
         side = [_side(names[b]) if _side(names[a]) == MIDDLE else _side(names[a]) for a, b in bones]
         ends = _rows(np.hstack([flat[[a for a, _ in bones]], flat[[b for _, b in bones]]]).reshape(-1, 4))
         idx = np.flatnonzero(ok)
-        self._sketch.param.update(
-            bones=[row + [c] for row, c in zip(ends, side)],
-            joints=[row + [_side(names[i])] for row, i in zip(_rows(flat[idx]), idx)],
-            title=f"3-D: {int(ok.sum())} of {len(joints)} joints lifted" if len(joints) else "3-D: no skeleton")
+        self._sketch.show_pose(
+            [row + [c] for row, c in zip(ends, side)],
+            [row + [_side(names[i])] for row, i in zip(_rows(flat[idx]), idx)],
+            f"3-D: {int(ok.sum())} of {len(joints)} joints lifted" if len(joints) else "3-D: no skeleton")
 
     @property
     def title(self) -> str:

@@ -36,6 +36,7 @@ from cellkit.widgets.people.skeleton_view import SkeletonView3D
 STATES = {"both": "#28aa3c", "extra": "#fa9600", "missed": "#e12828", "none": "#555555", "chosen": "#2878fa",
           "unlabelled": "#555555"}
 KEYS = ["ArrowLeft", "ArrowRight", "ArrowUp", "ArrowDown", "Home", "End", " ", "n", "p"]
+NEXT_FRAMES = (lambda f: [f + 1, f + 2, f - 1])  # the frames one may step to next, nearest first
 HELP = ("keys: ←/→ step (Shift: 10), space play/pause, ↑/↓ threshold ±0.05, n/p next/previous disagreement, "
         "Home/End first/last · click a view to highlight its camera in 3-D")
 
@@ -73,6 +74,9 @@ class ViewSelectionInspector(Viewer):
                                "views, 230 for portrait ones).")
     n_cols = param.Integer(default=0, bounds=(0, None), doc="Views per row (0: 3 landscape or 4 portrait views).")
     prefetch = param.Boolean(default=True, doc="Prepare the next frames' pictures in a background thread.")
+    tile_route = param.Boolean(default=False, constant=True, doc="Serve the pictures at URLs of "
+                               "cellkit.widgets.people.tile_route, whose patterns the server must have; the "
+                               "browser then fetches the next frames' pictures ahead. False: in the messages.")
     min_confidence = param.Number(default=0.3, bounds=(0.0, 1.0), doc="Joints below it are not lifted to 3-D.")
     status = param.Selector(default="opening", objects=["opening", "training", "ready", "failed"], constant=True,
                             doc="Where the inspector stands: scores being computed, ready, or failed (message shown).")
@@ -96,7 +100,7 @@ class ViewSelectionInspector(Viewer):
         self._labelled, self._has_label, self._users = s.labelled()
         if not self.tile_width:
             self.tile_width = 230 if self._portrait() else 290
-        self._tiles = TileMaker(s, self._kp, self.tile_width)
+        self._tiles = TileMaker(s, self._kp, self.tile_width, route=self.tile_route)
         self._lifted: dict = {}
         cols = self._columns()
         self._views = InspectorTiles(on_pick=self._pick, tile_width=self.tile_width, n_cols=cols,
@@ -110,7 +114,7 @@ class ViewSelectionInspector(Viewer):
                                          visible_buttons=["slower", "reverse", "pause", "play", "faster"])
         self._player.param.watch(self._on_player, "value")
         self._threshold = pn.widgets.FloatSlider.from_param(self.param.threshold, width=220, name="threshold")
-        self._bars = ProbabilityBars(cameras=self._cameras, threshold=self.threshold, plot_width=420,
+        self._bars = ProbabilityBars(cameras=self._cameras, plot_width=420,
                                      plot_height=190, margin=(0, 10))
         models = s.camera_models
         self._view3d = SkeletonView3D(cameras=list(models) if models else [], size=420)
@@ -231,12 +235,10 @@ class ViewSelectionInspector(Viewer):
         sel, lab, has = self.selected[f], sc.labelled[f], bool(sc.has_label[f])
         names = np.array(self._cameras)
         with pn.io.hold():
-            self._views.param.update(tiles=[self._tile(c, f, sel[c], lab[c], has) for c in range(len(names))],
-                                     camera=self.camera, status=self._status_text(f, sel, lab, has))
-            self._bars.param.update(proba=np.round(sc.proba[f], 3).tolist(), selected=sel.tolist(),
-                                    labelled=lab.tolist(), threshold=self.threshold,
-                                    title=f"p(camera) · threshold {self.threshold:.2f}"
-                                          + (" · ▼ labelled" if sc.has_label.any() else ""))
+            self._views.show([self._tile(c, f, sel[c], lab[c], has) for c in range(len(names))], self.camera,
+                             self._status_text(f, sel, lab, has), self._ahead(f))
+            self._bars.show(sc.proba[f].tolist(), sel.tolist(), lab.tolist(), self.threshold,
+                            f"p(camera) · threshold {self.threshold:.2f}" + (" · ▼ labelled" if sc.has_label.any() else ""))
             self._timeline.move(f)
             if self._player.value != f:
                 self._player.value = f
@@ -245,7 +247,7 @@ class ViewSelectionInspector(Viewer):
                                       camera=to_rig.get(self.camera, self.camera))
         if self.prefetch:  # the frames one may step to next: tiles and lifted skeleton ready before the key
             n = len(self._frames)
-            ahead = partial(self._tiles.prefetch, [f + 1, f + 2, f - 1],
+            ahead = partial(self._tiles.prefetch, NEXT_FRAMES(f),
                             also=lambda i: self._lift(i % n, self.selected[i % n]))
             doc = pn.state.curdoc
             if doc is not None and doc.session_context is not None:
@@ -263,6 +265,13 @@ class ViewSelectionInspector(Viewer):
         return dict(src=self._tiles.url(c, f), camera=cam, state=state, color=STATES[state],
                     label=f"{cam} · p {p:.2f} · {marks}",
                     title=f"{cam}: {int((conf > 0).sum())} of {len(conf)} joints, mean confidence {conf.mean():.2f}")
+
+    def _ahead(self, f: int) -> list[str]:
+        """Picture URLs of the frames one may step to next, for the browser to hold (on the tile route)."""
+        if self._tiles.token is None:
+            return []
+        n = len(self._frames)
+        return [self._tiles.url(c, i % n) for i in NEXT_FRAMES(f) for c in range(len(self._cameras))]
 
     def _lift(self, f: int, sel: np.ndarray) -> np.ndarray | None:
         models = self.session.camera_models

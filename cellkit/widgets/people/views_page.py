@@ -135,11 +135,12 @@ def views_job(options: ViewsOptions) -> ViewsJob:
 
 
 def views_app(root, *, model=None, calibration=None, n_folds: int = 3, n_estimators: int = 100,
-              poll_ms: int = 250) -> pn.Column:
+              poll_ms: int = 250, tile_route: bool = False) -> pn.Column:
     """The served page of people session ``root``: a progress bar while the session opens (the first
     time in this process), then the `ViewSelectionInspector`, or the error that stopped it. The camera
     health panel shows a progress bar while the drift check (tens of seconds on a long clip) runs on in
-    the background, and its strips once it is done; outside a server the page waits for both."""
+    the background, and its strips once it is done; outside a server the page waits for both.
+    ``tile_route``: the server has `cellkit.widgets.people.tile_route.tile_patterns` (pictures over HTTP)."""
     from panel.io.state import set_curdoc
 
     from cellkit.widgets.people.camera_health import CameraHealthMonitor
@@ -160,7 +161,8 @@ def views_app(root, *, model=None, calibration=None, n_folds: int = 3, n_estimat
             return
         session, kp, scores = job.result
         shown["monitor"] = CameraHealthMonitor(frames=list(session.frames), **job.health_params())
-        page.objects = [ViewSelectionInspector(session=session, keypoints=kp, scores=scores), shown["monitor"]]
+        page.objects = [ViewSelectionInspector(session=session, keypoints=kp, scores=scores, tile_route=tile_route),
+                        shown["monitor"]]
 
     doc = pn.state.curdoc
     if job.finished.is_set() and job.health_finished.is_set() or doc is None or doc.session_context is None:
