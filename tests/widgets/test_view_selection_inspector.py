@@ -4,6 +4,7 @@ skeletons, scoring on open, Pose2Sim's trial with its videos, and the served pag
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +37,29 @@ def fixed_scores(session, seed: int = 0) -> ViewScores:
     labelled, has, _ = session.labelled()
     proba = np.random.default_rng(seed).random((len(session.frames), len(session.cameras)))
     return ViewScores(session.cameras, proba, labelled, has, "fixed for the test")
+
+
+def test_on_the_tile_route_a_step_names_urls_and_the_next_frames_pictures(cell):
+    import gc
+
+    import cv2
+
+    from cellkit.widgets.people import tile_route
+
+    insp = ViewSelectionInspector(session=cell, scores=fixed_scores(cell), hotkeys=False, tile_route=True)
+    insp.step(3)  # (no page: Panel would keep a drawn page's objects until its session ends)
+    shown = json.loads(insp._views.frame)
+    token = insp._tiles.token
+    assert [t["src"] for t in shown["tiles"]] == [tile_route.tile_url(token, c, 3) for c in range(len(cell.cameras))]
+    # the browser holds frames 4, 5 and 2 ahead, every camera's
+    assert shown["ahead"] == [tile_route.tile_url(token, c, f) for f in (4, 5, 2) for c in range(len(cell.cameras))]
+    served = tile_route._MAKERS[token].jpeg(1, 3)  # what GET .../<token>/1/3.jpg answers
+    picture = cv2.cvtColor(cv2.imdecode(np.frombuffer(served, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+    assert np.abs(picture.astype(int) - insp.tile_image(cell.cameras[1])).mean() < 4  # the same view, JPEG-coded
+    del insp, served
+    time.sleep(0.8)  # the prefetch worker lets go of its maker between jobs
+    gc.collect()
+    assert token not in tile_route._MAKERS  # the route forgets a page's pictures with the page
 
 
 def test_stepping_changes_the_frame_the_views_and_the_3d_skeleton(cell):

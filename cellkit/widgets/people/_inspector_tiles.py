@@ -87,7 +87,9 @@ class InspectorTiles(JSComponent):
         const keep = 8 * Math.max(1, shown.tiles.length);
         for (const url of held.keys()) { if (held.size <= keep) break; held.delete(url); }
       }
-      const redraw = () => { draw(); fetchAhead(); };  // this frame's pictures are asked for before the next's
+      // the next frames' pictures are asked for once this frame is painted and the page is idle
+      const later = window.requestIdleCallback || ((f) => setTimeout(f, 50));
+      const redraw = () => { draw(); later(fetchAhead, {timeout: 300}); };
       model.on(['frame', 'n_cols', 'tile_width'], redraw);
       redraw();
       el.append(status, root);

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import base64
 import threading
+import weakref
 from collections import OrderedDict
 
 import numpy as np
@@ -15,6 +16,11 @@ from cellkit.core.people.keypoints import OPENPOSE18, to_openpose18
 from cellkit.widgets._images import jpeg_bytes, placeholder
 from cellkit.widgets.people._skeletons import base_tile, draw_people
 from cellkit.widgets.people.tile_route import register, tile_url
+
+
+def next_frames(f: int) -> list[int]:
+    """The frame indices one may step to next from ``f``, nearest first (not wrapped round)."""
+    return [f + 1, f + 2, f - 1]
 
 
 class TileMaker:
@@ -79,6 +85,12 @@ class TileMaker:
             return tile_url(self.token, c, f)
         return "data:image/jpeg;base64," + base64.b64encode(self.jpeg(c, f)).decode("ascii")
 
+    def ahead_urls(self, f: int) -> list[str]:
+        """On the tile route: the picture URLs of `next_frames`, for the browser to fetch and hold; else []."""
+        if self.token is None:
+            return []
+        return [self.url(c, i % self.n_frames) for i in next_frames(f) for c in range(self.n_cameras)]
+
     def has(self, c: int, f: int) -> bool:
         with self._lock:
             return (c, f) in self._cache
@@ -89,21 +101,37 @@ class TileMaker:
         each frame after its tiles (e.g. to lift its skeleton)."""
         n = len(self.session.frames)
         with self._lock:
-            self._wanted = [f % n for f in frames]
+            self._wanted[:] = [f % n for f in frames]  # in place: the worker holds this list
             self._also = also
             if self._worker is None:  # one worker for good: starting a thread per step costs a GIL hand-over
-                self._worker = threading.Thread(target=self._work, daemon=True, name="cellkit-views-prefetch")
+                self._worker = threading.Thread(target=_prefetch_loop, args=(weakref.ref(self), self._more,
+                                                self._wanted), daemon=True, name="cellkit-views-prefetch")
                 self._worker.start()
             self._more.notify()
 
-    def _work(self) -> None:
-        while True:
-            with self._lock:
-                while not self._wanted:
-                    self._more.wait()
-                f, also = self._wanted.pop(0), self._also
-            for c in range(len(self.session.cameras)):
-                if self.token is None and not self.has(c, f):  # on the route the page asks for them itself
-                    self.jpeg(c, f)
-            if also is not None:
-                also(f)
+    def _next_wanted(self):
+        """The next (frame index, also) to prepare, or None."""
+        with self._lock:
+            return (self._wanted.pop(0), self._also) if self._wanted else None
+
+    def _prepare(self, f: int, also) -> None:
+        for c in range(self.n_cameras):
+            if self.token is None and not self.has(c, f):  # on the route the page asks for them itself
+                self.jpeg(c, f)
+        if also is not None:
+            also(f)
+
+
+def _prefetch_loop(ref: weakref.ref, more: threading.Condition, wanted: list) -> None:
+    """The prefetch worker. It waits without holding its TileMaker, so a closed page's maker (and its
+    pictures) can go, and the worker with it."""
+    while True:
+        with more:
+            if not wanted:
+                more.wait(0.5)
+        maker = ref()
+        if maker is None:
+            return
+        while (job := maker._next_wanted()) is not None:
+            maker._prepare(*job)
+        del maker, job

@@ -24,7 +24,7 @@ from cellkit.core.people.lifting import triangulate_clip
 from cellkit.core.people.operator import operator_keypoints
 from cellkit.core.people.view_scores import ViewScores, score_views
 from cellkit.io.people.people_session import PeopleSession
-from cellkit.widgets.people._tile_maker import TileMaker
+from cellkit.widgets.people._tile_maker import TileMaker, next_frames
 from cellkit.widgets.people._timeline import Timeline
 from cellkit.widgets.people._inspector_tiles import InspectorTiles
 from cellkit.widgets.people._probability_bars import ProbabilityBars
@@ -36,7 +36,6 @@ from cellkit.widgets.people.skeleton_view import SkeletonView3D
 STATES = {"both": "#28aa3c", "extra": "#fa9600", "missed": "#e12828", "none": "#555555", "chosen": "#2878fa",
           "unlabelled": "#555555"}
 KEYS = ["ArrowLeft", "ArrowRight", "ArrowUp", "ArrowDown", "Home", "End", " ", "n", "p"]
-NEXT_FRAMES = (lambda f: [f + 1, f + 2, f - 1])  # the frames one may step to next, nearest first
 HELP = ("keys: ←/→ step (Shift: 10), space play/pause, ↑/↓ threshold ±0.05, n/p next/previous disagreement, "
         "Home/End first/last · click a view to highlight its camera in 3-D")
 
@@ -114,8 +113,7 @@ class ViewSelectionInspector(Viewer):
                                          visible_buttons=["slower", "reverse", "pause", "play", "faster"])
         self._player.param.watch(self._on_player, "value")
         self._threshold = pn.widgets.FloatSlider.from_param(self.param.threshold, width=220, name="threshold")
-        self._bars = ProbabilityBars(cameras=self._cameras, plot_width=420,
-                                     plot_height=190, margin=(0, 10))
+        self._bars = ProbabilityBars(cameras=self._cameras, plot_width=420, plot_height=190, margin=(0, 10))
         models = s.camera_models
         self._view3d = SkeletonView3D(cameras=list(models) if models else [], size=420)
         self._timeline: Timeline | None = None  # built with the scores (its rows depend on the labels)
@@ -236,7 +234,7 @@ class ViewSelectionInspector(Viewer):
         names = np.array(self._cameras)
         with pn.io.hold():
             self._views.show([self._tile(c, f, sel[c], lab[c], has) for c in range(len(names))], self.camera,
-                             self._status_text(f, sel, lab, has), self._ahead(f))
+                             self._status_text(f, sel, lab, has), self._tiles.ahead_urls(f))
             self._bars.show(sc.proba[f].tolist(), sel.tolist(), lab.tolist(), self.threshold,
                             f"p(camera) · threshold {self.threshold:.2f}" + (" · ▼ labelled" if sc.has_label.any() else ""))
             self._timeline.move(f)
@@ -247,7 +245,7 @@ class ViewSelectionInspector(Viewer):
                                       camera=to_rig.get(self.camera, self.camera))
         if self.prefetch:  # the frames one may step to next: tiles and lifted skeleton ready before the key
             n = len(self._frames)
-            ahead = partial(self._tiles.prefetch, NEXT_FRAMES(f),
+            ahead = partial(self._tiles.prefetch, next_frames(f),
                             also=lambda i: self._lift(i % n, self.selected[i % n]))
             doc = pn.state.curdoc
             if doc is not None and doc.session_context is not None:
@@ -265,13 +263,6 @@ class ViewSelectionInspector(Viewer):
         return dict(src=self._tiles.url(c, f), camera=cam, state=state, color=STATES[state],
                     label=f"{cam} · p {p:.2f} · {marks}",
                     title=f"{cam}: {int((conf > 0).sum())} of {len(conf)} joints, mean confidence {conf.mean():.2f}")
-
-    def _ahead(self, f: int) -> list[str]:
-        """Picture URLs of the frames one may step to next, for the browser to hold (on the tile route)."""
-        if self._tiles.token is None:
-            return []
-        n = len(self._frames)
-        return [self._tiles.url(c, i % n) for i in NEXT_FRAMES(f) for c in range(len(self._cameras))]
 
     def _lift(self, f: int, sel: np.ndarray) -> np.ndarray | None:
         models = self.session.camera_models
