@@ -12,7 +12,10 @@ scored by held-out forests (10 trees, 3 folds), in two variants: no pictures (si
    next frames prepared in the background.
 2. In the browser: from the ArrowRight key press (page-wide hotkey) to the new pictures decoded and
    painted (performance.now() around the key event, a MutationObserver on the views, img.decode(), one
-   animation frame), served in this process on a free loopback port.
+   animation frame), served in this process on a free loopback port; once with the pictures inside the
+   page's messages (data URLs, as in a notebook or under ``panel serve apps/views.py``) and once over the
+   tile route (`cellkit.widgets.people.tile_route`, as ``cellkit serve views`` serves it: the browser
+   fetches the next frames' pictures ahead). An older commit without the route measures the first only.
 Target (issue #8): step < 100 ms with six views.
 """
 
@@ -98,12 +101,12 @@ def browser_steps(session, scores, steps: int, route: bool = False) -> list[floa
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    extra = {}
+    extra, options = {}, {}
     if route:
         from cellkit.widgets.people.tile_route import tile_patterns
 
-        extra = dict(extra_patterns=tile_patterns())
-    pn.serve({"/": lambda: ViewSelectionInspector(session=session, scores=scores, tile_route=route)}, port=port,
+        extra, options = dict(extra_patterns=tile_patterns()), dict(tile_route=True)
+    pn.serve({"/": lambda: ViewSelectionInspector(session=session, scores=scores, **options)}, port=port,
              address="127.0.0.1", threaded=True, show=False, websocket_origin=[f"127.0.0.1:{port}"], **extra)
     time.sleep(1.0)
     out = []
@@ -159,7 +162,7 @@ def main() -> None:
                     rows.append((f"{name}, browser, tile route", browser_steps(session, scores, args.steps, True)))
         print(f"\nframe step, {len(session.frames)} frames, 6 cameras ({args.steps} steps each)")
         for label, ms in rows:
-            print(f"{label:<52}{stats(ms)}")
+            print(f"{label:<56}{stats(ms)}")
     sys.stdout.flush()
 
 
