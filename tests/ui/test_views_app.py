@@ -115,6 +115,7 @@ def test_arrow_keys_step_and_space_plays(app_url, page):
     for wrong in (src.replace(token, "x" * len(token)), src.replace("/0.jpg", "/999.jpg").replace("/1.jpg", "/999.jpg")):
         with pytest.raises(urllib.error.HTTPError) as err:  # another page's token, a frame the clip lacks
             urllib.request.urlopen(app_url + wrong, timeout=10)
+        err.value.close()  # (an HTTPError holds the reply open)
         assert err.value.code == 404
     page.keyboard.press("Shift+ArrowRight")
     wait_for(lambda: status(page).startswith("frame 11 (12 of 48)"), what="Shift+arrow to step 10")
