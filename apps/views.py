@@ -1,5 +1,6 @@
 """View-selection inspector app: ``panel serve apps/views.py --args SESSION [--model FILE] [--calibration FILE]``
-(or ``cellkit serve views SESSION``)."""
+(or ``cellkit serve views SESSION``). The pictures over HTTP, as ``cellkit serve views`` serves them:
+``panel serve apps/views.py --plugins cellkit.widgets.people.tile_route --args SESSION --tile-route``."""
 
 import sys
 

@@ -15,7 +15,9 @@ from ui_support import ConsoleLog, free_port, listens, screenshot, wait_for
 
 pytestmark = pytest.mark.ui
 
-SAMPLE = Path(__file__).parents[2] / "sample_data"
+REPO = Path(__file__).parents[2]
+SAMPLE = REPO / "sample_data"
+
 
 def timeline_xy(page, index: int, n_frames: int = 48) -> dict:
     """Where frame ``index`` of the timeline is on the page (the whole clip shown: frames side by side)."""
@@ -94,6 +96,31 @@ def test_cellkit_serve_views_loads_pose2sim_trial_without_console_errors(page, t
         screenshot(page, "views_pose2sim_trial")
         assert log.errors == []
         assert "Traceback" not in out.read_text()
+    finally:
+        proc.terminate()
+        proc.wait(10)
+
+
+def test_panel_serve_apps_views_with_the_tile_route_plugin(page, people_session, tmp_path):
+    port = free_port()
+    out = tmp_path / "panel.log"
+    command = [sys.executable, "-m", "panel", "serve", str(REPO / "apps" / "views.py"), "--plugins",
+               "cellkit.widgets.people.tile_route", "--port", str(port), "--address", "127.0.0.1",
+               "--allow-websocket-origin", f"127.0.0.1:{port}", "--liveness",
+               "--args", str(people_session), "--folds", "2", "--trees", "5", "--tile-route"]
+    with out.open("wb") as log_file:
+        proc = subprocess.Popen(command, cwd=tmp_path, env={**os.environ, "PYTHONUNBUFFERED": "1"}, stdout=log_file,
+                                stderr=subprocess.STDOUT)
+    try:
+        wait_for(lambda: _answers(f"http://127.0.0.1:{port}/liveness") or proc.poll() is not None, timeout=60,
+                 what="panel serve apps/views.py to answer /liveness")
+        assert proc.poll() is None, out.read_text()
+        log = ConsoleLog(page)
+        open_app(page, f"http://127.0.0.1:{port}/views")
+        wait_for(lambda: status(page).startswith("frame 0 (1 of 48)"), what="frame 0")
+        assert page.locator(".ck-view img").first.get_attribute("src").startswith("cellkit-tiles/")
+        wait_for(lambda: all_pictures_shown(page), what="the pictures over the plugin's route")
+        assert log.errors == [] and "Traceback" not in out.read_text()
     finally:
         proc.terminate()
         proc.wait(10)

@@ -3,8 +3,10 @@
 Inside the page's messages a frame step carries six JPEG data URLs (30-80 KB of base64) that the
 browser must parse and decode before it can paint; over this route a step carries six short URLs, and
 the browser fetches the next frames' pictures ahead and holds them decoded, so a step paints pictures it
-already has. Pass `tile_patterns` to ``panel.serve(extra_patterns=...)`` and ``tile_route=True`` to the
-inspector; without them (a notebook, ``panel serve apps/views.py``) the pictures stay in the messages.
+already has. Pass `tile_patterns` to ``panel.serve(extra_patterns=...)`` (``cellkit serve views`` does) or
+name this module as a Panel plugin (``panel serve apps/views.py --plugins cellkit.widgets.people.tile_route
+--args SESSION --tile-route``, which reads ``ROUTES``), and ``tile_route=True`` to the inspector; without
+them (a notebook) the pictures stay in the messages.
 
 A URL names a random token of one open inspector, a camera index and a frame index, and nothing else:
 the route reads no file a page could name, and answers 404 once the inspector is gone. The token is the
@@ -65,3 +67,6 @@ class TileHandler(RequestHandler):
 def tile_patterns() -> list[tuple]:
     """Tornado routes to pass to ``panel.serve(extra_patterns=...)``."""
     return [(rf"/{ROUTE}/([A-Za-z0-9_-]{{16,64}})/(\d{{1,6}})/(\d{{1,9}})\.jpg", TileHandler)]
+
+
+ROUTES = tile_patterns()  # what ``panel serve --plugins cellkit.widgets.people.tile_route`` adds

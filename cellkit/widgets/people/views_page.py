@@ -195,12 +195,15 @@ def views_app(root, *, model=None, calibration=None, n_folds: int = 3, n_estimat
 
 def views_app_from_args(argv: list[str]) -> pn.Column:
     """`views_app` from ``panel serve apps/views.py --args SESSION [--model FILE] [--calibration FILE]
-    [--folds N] [--trees N]``."""
+    [--folds N] [--trees N] [--tile-route]`` (``--tile-route`` with ``--plugins cellkit.widgets.people.tile_route``
+    before ``--args``: the pictures over HTTP)."""
     p = argparse.ArgumentParser(prog="apps/views.py")
     p.add_argument("session", nargs="?", default=".")
     p.add_argument("--model", default=None)
     p.add_argument("--calibration", default=None)
     p.add_argument("--folds", type=int, default=3)
     p.add_argument("--trees", type=int, default=100)
+    p.add_argument("--tile-route", action="store_true")
     a = p.parse_args(argv)
-    return views_app(a.session, model=a.model, calibration=a.calibration, n_folds=a.folds, n_estimators=a.trees)
+    return views_app(a.session, model=a.model, calibration=a.calibration, n_folds=a.folds, n_estimators=a.trees,
+                     tile_route=a.tile_route)
