@@ -64,9 +64,12 @@ def run_refine(args) -> int:
             start = min(first for _, first in moved)
         refine = [name for name, _ in moved]
         print(f"refining the camera(s) the drift check flags: {', '.join(refine)}, from frame {frames[start]}")
-    kp = kp[:, start:]
+    kp, operators = kp[:, start:], None
+    if args.operators:
+        kp, operators = _by_operator(args.operators, frames[start:], kp)
     try:
-        result = refine_extrinsics(models, kp, refine, bones=schema.bones, max_frames=args.max_frames)
+        result = refine_extrinsics(models, kp, refine, bones=schema.bones, operators=operators,
+                                   max_frames=args.max_frames)
     except RefinementError as exc:
         raise InputError(f"{args.calibration}: {exc}") from None
     before, after = result.rms_px
@@ -79,6 +82,25 @@ def run_refine(args) -> int:
     out = write_calibration(replace(calibration, cameras=cameras, metrics=metrics), Path(args.out))
     print(f"wrote {out}")
     return 0
+
+
+def _by_operator(path: str, frames: list[int], kp):
+    """The frames ``path`` names an operator for, and who it is (frames it leaves out are not used: under
+    another person's bone lengths they would bias the refinement)."""
+    import numpy as np
+
+    from cellkit.io.people.keypoints import read_operators
+
+    table = read_operators(path)
+    keep = np.array([f in table for f in frames], dtype=bool)
+    if not keep.any():
+        raise InputError(f"{path}: names no operator for any of the {len(frames)} frames used "
+                         f"({frames[0]}-{frames[-1]})")
+    operators = [table[f] for f, k in zip(frames, keep) if k]
+    left = len(frames) - int(keep.sum())
+    print(f"{len(set(operators))} operator(s) in {int(keep.sum())} frames, one length per bone each"
+          + (f"; {left} frames without an operator left out" if left else ""))
+    return kp[:, keep], operators
 
 
 def _options(p) -> None:
@@ -110,5 +132,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     r.add_argument("--from-frame", type=int, default=None, metavar="N",
                    help="use the frames from N on (default: all with --cameras; after the first flagged move without)")
     r.add_argument("--max-frames", type=int, default=1000, help="use at most this many frames (default 1000)")
+    r.add_argument("--operators", default=None, metavar="CSV",
+                   help="who the operator is in each frame: a CSV with columns frame and operator (or user, as "
+                        "labels.csv has them); one length per bone and operator (default: one operator)")
     r.add_argument("--out", required=True, metavar="NEW", help="the refined calibration (cellkit JSON)")
     r.set_defaults(func=run_refine)

@@ -199,26 +199,55 @@ def read_labels(path: str | Path) -> dict[int, tuple[str, str]]:
     -------
     dict frame -> (user, zone), both as strings.
     """
+    return {f: (row["user"], row["zone"]) for f, row in _read_frame_csv(path, "labels", ("user", "zone")).items()}
+
+
+def read_operators(path: str | Path) -> dict[int, str]:
+    """Who the operator is in each frame, from a CSV with columns ``frame`` and ``operator`` (or ``user``,
+    as a labels CSV has it; extra columns ignored).
+
+    Returns
+    -------
+    dict frame -> operator (a track or person id, as a string).
+
+    Raises
+    ------
+    InputError
+        The file cannot be read, lacks the columns, has a frame that is not an integer, or has no rows.
+    """
     path = Path(path)
+    with _open_csv(path, "operators") as fh:
+        fields = [f.strip() for f in (csv.DictReader(fh).fieldnames or [])]
+    column = "operator" if "operator" in fields or "user" not in fields else "user"
+    return {f: row[column] for f, row in _read_frame_csv(path, "operators", (column,)).items()}
+
+
+def _open_csv(path: Path, what: str):
     try:
-        with path.open(newline="") as fh:
-            reader = csv.DictReader(fh)
-            fields = [f.strip() for f in (reader.fieldnames or [])]
-            missing = [c for c in ("frame", "user", "zone") if c not in fields]
-            if missing:
-                raise InputError(f"{path}: labels CSV lacks column(s) {', '.join(missing)} (has {', '.join(fields) or 'none'})")
-            labels = {}
-            for line, row in enumerate(reader, start=2):
-                row = {k.strip(): (v or "").strip() for k, v in row.items() if k}
-                try:
-                    labels[int(row["frame"])] = (row["user"], row["zone"])
-                except ValueError:
-                    raise InputError(f"{path}:{line}: frame {row['frame']!r} is not an integer") from None
+        return path.open(newline="")
     except OSError as exc:
-        raise InputError(f"{path}: cannot read labels ({exc.strerror or exc})") from None
-    if not labels:
-        raise InputError(f"{path}: labels CSV has no rows")
-    return labels
+        raise InputError(f"{path}: cannot read {what} ({exc.strerror or exc})") from None
+
+
+def _read_frame_csv(path: str | Path, what: str, columns: tuple[str, ...]) -> dict[int, dict[str, str]]:
+    """Rows of a CSV keyed by its integer ``frame`` column, with ``columns`` (stripped strings)."""
+    path = Path(path)
+    with _open_csv(path, what) as fh:
+        reader = csv.DictReader(fh)
+        fields = [f.strip() for f in (reader.fieldnames or [])]
+        missing = [c for c in ("frame", *columns) if c not in fields]
+        if missing:
+            raise InputError(f"{path}: {what} CSV lacks column(s) {', '.join(missing)} (has {', '.join(fields) or 'none'})")
+        rows = {}
+        for line, row in enumerate(reader, start=2):
+            row = {k.strip(): (v or "").strip() for k, v in row.items() if k}
+            try:
+                rows[int(row["frame"])] = {c: row[c] for c in columns}
+            except ValueError:
+                raise InputError(f"{path}:{line}: frame {row['frame']!r} is not an integer") from None
+    if not rows:
+        raise InputError(f"{path}: {what} CSV has no rows")
+    return rows
 
 
 def write_labels(path: str | Path, frames, users, zones) -> None:
