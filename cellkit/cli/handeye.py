@@ -39,27 +39,30 @@ def _intrinsics(args, session, base, detections, views):
 
 
 def _base_in_world(args, session, base, board, result):
-    """Eye-in-hand: the robot base in the rig's world from the board the rig's other calibrated cameras see."""
-    from cellkit.core.sensors.robot_world import board_pose_in_world, robot_base_in_world
+    """Eye-in-hand: the robot base in the rig's world from the board the rig's other calibrated cameras see,
+    and its 1 sigma ((rotation deg, translation mm) about / along the world axes); (None, None) otherwise."""
+    from cellkit.core.sensors.robot_world import base_in_world_std, board_pose_in_world, robot_base_in_world
 
     if args.mode != "eye-in-hand":
-        return None
+        return None, None
     rig = [c for c in (base.names if base is not None else ()) if c != args.camera and c in session.cameras]
     if not rig:
         print("robot base not placed in the rig's world: no other calibrated camera of the session sees the board "
               "(the URDF's root is then base_link)")
-        return None
+        return None, None
     others = dataclasses.replace(session, cameras=tuple(rig), frames={c: session.frames[c] for c in rig}, closeups={})
     detections = _detect(args, others, board)
     views = {c: np.stack([d.corners if d is not None and d.found else np.full((board.n_corners, 2), np.nan)
                           for d in detections.detections[c]]) for c in rig}
     try:
-        R_w, t_w, n = board_pose_in_world(views, base, board)
+        R_w, t_w, n, cov = board_pose_in_world(views, base, board)
     except HandEyeError as error:
         print(f"warning: robot base not placed in the rig's world: {error}", file=sys.stderr)
-        return None
-    print(f"robot base placed in the rig's world through the board seen in {n} views of {', '.join(rig)}")
-    return robot_base_in_world((R_w, t_w), (result.board_R, result.board_t))
+        return None, None
+    rot, trans = base_in_world_std((R_w, t_w), cov, (result.board_R, result.board_t), result.board_cov)
+    print(f"robot base placed in the rig's world through the board seen in {n} views of {', '.join(rig)}: "
+          f"1 sigma {np.linalg.norm(rot):.3f} deg, {np.linalg.norm(trans):.2f} mm")
+    return robot_base_in_world((R_w, t_w), (result.board_R, result.board_t)), (tuple(rot), tuple(trans))
 
 
 def _detect(args, session, board):
@@ -113,9 +116,10 @@ def run_handeye(args) -> int:
                                 model=model, view_sigma=tuple(args.view_noise) if args.view_noise else None)
     failed = [name for name, est in result.starts.items() if est is None]
     print(f"started from OpenCV's {result.start_method}" + (f" ({', '.join(failed)} failed)" if failed else ""))
+    base_in_world, base_std = _base_in_world(args, session, base, board, result)
     hand_eye = HandEye(args.camera, args.mode, result.R, result.t, tuple(result.rotation_std_deg),
-                       tuple(result.translation_std_mm), result.rms_px, result.n_views,
-                       _base_in_world(args, session, base, board, result), (poses.R[index[use]], poses.t[index[use]]))
+                       tuple(result.translation_std_mm), result.rms_px, result.n_views, base_in_world,
+                       (poses.R[index[use]], poses.t[index[use]]), base_std)
     if base is None:
         size = detections.image_sizes[args.camera]
         camera = CameraModel(args.camera, tuple(size), result.K, result.dist, rms_px=result.rms_px, n_views=result.n_views,

@@ -82,6 +82,8 @@ def test_eye_in_hand_places_the_robot_base_in_the_rig_world_through_the_board_th
     assert "robot base placed in the rig's world through the board seen in 2 views of rig" in stdout
     result = read_calibration(tmp_path / "out.json")
     rot, trans = pose_errors(*result.hand_eye.base_in_world, base_R, base_t)
+    rot_std, trans_std = (np.linalg.norm(v) for v in result.hand_eye.base_in_world_std)  # written with it
+    assert rot < 3 * rot_std and trans < 3 * trans_std and f"1 sigma {rot_std:.3f} deg, {trans_std:.2f} mm" in stdout
     np.testing.assert_allclose(result.hand_eye.flange_poses[0], s.robot_R, atol=1e-6)  # the CSV's poses, kept
     np.testing.assert_allclose(result.hand_eye.flange_poses[1], s.robot_t, atol=1e-3)
     assert rot < 0.3 and trans < 5.0    # 0.10 deg, 1.6 mm: the board pose of 6 poses with 1 mm robot noise

@@ -15,6 +15,8 @@ from cellkit.io.calibration_file import read_calibration, write_calibration
 
 from test_calibration_file import rig_calibration
 
+NAN = float("nan")
+
 HEADER = "time_ms,x,y,z,qx,qy,qz,qw\n"
 HALF_TURN_Z = f"0,0,{float(np.sin(np.pi / 4))!r},{float(np.cos(np.pi / 4))!r}"
 
@@ -74,11 +76,14 @@ def test_hand_eye_round_trips_through_the_calibration_file(tmp_path):
     with pytest.raises(InputError, match="hand_eye.mode must be one of"):
         read_calibration(tmp_path / "bad.json")
     base = (rotvec_to_matrix(np.array([0.0, 0.1, 1.0])), np.array([900.0, 5.0, -2.0]))
-    path = write_calibration(replace(rig_calibration(), hand_eye=replace(hand_eye, mode="eye-in-hand", base_in_world=base)),
+    std = ((0.08, 0.07, NAN), (1.5, 1.4, 2.1))
+    path = write_calibration(replace(rig_calibration(), hand_eye=replace(hand_eye, mode="eye-in-hand", base_in_world=base,
+                                                                         base_in_world_std=std)),
                              tmp_path / "in_hand.json")
-    back = read_calibration(path).hand_eye.base_in_world
-    np.testing.assert_allclose(back[0], base[0], atol=1e-15)
-    np.testing.assert_allclose(back[1], base[1])
+    back = read_calibration(path).hand_eye
+    np.testing.assert_allclose(back.base_in_world[0], base[0], atol=1e-15)
+    np.testing.assert_allclose(back.base_in_world[1], base[1])
+    np.testing.assert_allclose(np.array(back.base_in_world_std), np.array(std))  # NaN -> null -> NaN
     assert read_calibration(tmp_path / "c.json").hand_eye.base_in_world is None
     # the robot's poses of the captures
     F = (rotvec_to_matrix(np.array([[0.1, 0.2, 0.3], [-0.4, 0.0, 2.0]])),

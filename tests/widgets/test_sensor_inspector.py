@@ -118,9 +118,15 @@ def test_eye_in_hand_summary_shows_the_robot_base_in_the_rig_world_and_the_uncer
     assert ("| R as roll pitch yaw, deg | 100.000 | -20.000 | 30.000 | 0.010 0.020 0.030 (about the camera's axes) |"
             in text)
     assert "| t, mm | 120.00 | -1200.00 | 750.00 | 0.40 0.50 0.60 |" in text
-    assert "| robot base in world: R as roll pitch yaw, deg | 5.000 | 10.000 | -45.000 | not computed |" in text
+    assert ("| robot base in world: R as roll pitch yaw, deg | 5.000 | 10.000 | -45.000 | not computed (about the "
+            "world's axes) |" in text)
     assert "| robot base in world: t, mm | 1500.00 | -250.00 | 40.00 | not computed |" in text
     assert "x_world = R x_base + t, from the fixed board seen by the rig's cameras" in text
+    with_std = dataclasses.replace(hand_eye, base_in_world_std=((0.08, 0.07, 0.09), (1.5, 1.4, 2.1)))
+    view.calibration = dataclasses.replace(calibration, hand_eye=with_std)
+    assert view.hand_eye_summary["base_in_world"]["translation_std_mm"] == (1.5, 1.4, 2.1)
+    text = view._hand_eye.object
+    assert "| -45.000 | 0.080 0.070 0.090 (about the world's axes) |" in text and "| 40.00 | 1.50 1.40 2.10 |" in text
 
     unlinked = dataclasses.replace(hand_eye, base_in_world=None, rotation_std_deg=(NAN,) * 3,
                                    translation_std_mm=(NAN,) * 3)

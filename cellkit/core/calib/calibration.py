@@ -165,6 +165,10 @@ class HandEye:
     flange_poses : (R (n, 3, 3), t (n, 3)) or None
         The robot's flange -> base poses (x_base = R_i x_flange + t_i, mm) of the fit's ``n_views``
         captures, as the robot reported them. None: not recorded (files written before them).
+    base_in_world_std : (rotation_deg (3,), translation_mm (3,)) or None
+        1 sigma of an eye-in-hand ``base_in_world``: its rotation about the world's axes (degrees) and
+        ``t`` (mm), from the hand-eye fit's board pose and the rig's view of the board
+        (`cellkit.core.sensors.robot_world.base_in_world_std`). None: not computed.
     """
 
     camera: str
@@ -177,6 +181,7 @@ class HandEye:
     n_views: int = 0
     base_in_world: tuple[np.ndarray, np.ndarray] | None = None
     flange_poses: tuple[np.ndarray, np.ndarray] | None = None
+    base_in_world_std: tuple[tuple[float, ...], tuple[float, ...]] | None = None
 
 
 @dataclass(frozen=True)

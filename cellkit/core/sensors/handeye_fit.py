@@ -52,6 +52,9 @@ class HandEyeResult:
         1 sigma of ``t``, mm.
     board_R, board_t : ndarray, shapes (3, 3), (3,)
         Board -> base (eye-in-hand) or board -> flange (eye-to-hand), mm.
+    board_cov : ndarray, shape (6, 6)
+        Covariance of the board pose: its rotation about the board's own axes (rad, board_R exp([d]x)),
+        then ``board_t`` (mm).
     K : ndarray, shape (3, 3)
     dist : ndarray, shape (n_coefficients,)
         The intrinsics used (refined when asked).
@@ -87,6 +90,7 @@ class HandEyeResult:
     translation_std_mm: np.ndarray
     board_R: np.ndarray
     board_t: np.ndarray
+    board_cov: np.ndarray
     K: np.ndarray
     dist: np.ndarray
     model: str
@@ -263,11 +267,12 @@ def calibrate_hand_eye(views: np.ndarray, board: Board, K: np.ndarray, dist: np.
         fit = _solve(problem, fit.x)
     (XR, Xt), (BR, Bt), local, K_fit, dist_fit = problem.unpack(fit.x)
     delta = local[:, :6]
-    std = _parameter_std(fit)
+    cov = _parameter_cov(fit)
+    std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     pix = (problem.project(fit.x) - problem.obs)[problem.seen]
     return HandEyeResult(
         mode=mode, R=XR, t=Xt, rotation_std_deg=np.degrees(std[:3]), translation_std_mm=std[3:6],
-        board_R=BR, board_t=Bt, K=K_fit, dist=np.asarray(dist_fit, dtype=np.float64), model=model,
+        board_R=BR, board_t=Bt, board_cov=cov[6:12, 6:12].copy(), K=K_fit, dist=np.asarray(dist_fit, dtype=np.float64), model=model,
         rms_px=float(np.sqrt(np.mean(np.sum(pix**2, axis=1)))), corner_sigma_px=float(np.median(sigma_px)),
         view_sigma_px=sigma_px, robot_correction_rms=(float(np.degrees(np.sqrt(np.mean(delta[:, :3] ** 2)))),
                                                       float(np.sqrt(np.mean(delta[:, 3:] ** 2)))),
@@ -283,8 +288,8 @@ def _remaining_decrease(fit: _Solution) -> float:
     return 0.5 * float(gs @ np.linalg.pinv(Js.T @ Js) @ gs)
 
 
-def _parameter_std(fit) -> np.ndarray:
-    """1-sigma of every parameter from (J^T J)^-1 of the whitened residuals.
+def _parameter_cov(fit) -> np.ndarray:
+    """Covariance of every parameter, (J^T J)^-1 of the whitened residuals.
 
     The weights are the noise model (corner sigma measured, robot and view sigma given), so the a-priori
     variance factor 1 is used, raised to the a-posteriori one 2 cost / (m - n) when the data are noisier.
@@ -294,7 +299,6 @@ def _parameter_std(fit) -> np.ndarray:
     s2 = max(1.0, 2.0 * fit.cost / max(m - n, 1))
     JtJ = J.T @ J
     try:
-        cov = np.linalg.inv(JtJ) * s2
+        return np.linalg.inv(JtJ) * s2
     except np.linalg.LinAlgError:
-        cov = np.linalg.pinv(JtJ) * s2
-    return np.sqrt(np.clip(np.diag(cov), 0.0, None))
+        return np.linalg.pinv(JtJ) * s2

@@ -129,20 +129,24 @@ class SensorInspector(Viewer):
     def hand_eye_summary(self) -> dict | None:
         """camera, mode, frame ("flange" / "robot base"), rpy_deg (3,), t_mm (3,), rotation_std_deg (3,),
         translation_std_mm (3,), rms_px, n_views, and base_in_world: the robot base in the calibration's
-        world ({rpy_deg, t_mm, source}; eye-to-hand from the camera's world pose, eye-in-hand the stored
-        ``base_in_world``; None where nothing links them); None without a hand-eye result."""
+        world ({rpy_deg, t_mm, source, rotation_std_deg, translation_std_mm (NaN: not computed)};
+        eye-to-hand from the camera's world pose, eye-in-hand the stored ``base_in_world``; None where
+        nothing links them); None without a hand-eye result."""
         h = None if self.calibration is None else self.calibration.hand_eye
         if h is None:
             return None
         base = robot_frames_in_world(self.calibration).get("base")
         source = ("the camera's world pose" if h.mode == "eye-to-hand" else
                   "the fixed board seen by the rig's cameras")
+        unknown = ((math.nan,) * 3, (math.nan,) * 3)
+        base_std = h.base_in_world_std if h.mode == "eye-in-hand" and h.base_in_world_std is not None else unknown
         return dict(camera=h.camera, mode=h.mode, frame="flange" if h.mode == "eye-in-hand" else "robot base",
                     rpy_deg=_rpy_deg(h.R, h.t), t_mm=tuple(float(v) for v in np.ravel(h.t)),
                     rotation_std_deg=tuple(h.rotation_std_deg), translation_std_mm=tuple(h.translation_std_mm),
                     rms_px=float(h.rms_px), n_views=int(h.n_views),
-                    base_in_world=None if base is None else dict(rpy_deg=_rpy_deg(*base), source=source,
-                                                                 t_mm=tuple(float(v) for v in base[1])))
+                    base_in_world=None if base is None else dict(
+                        rpy_deg=_rpy_deg(*base), source=source, t_mm=tuple(float(v) for v in base[1]),
+                        rotation_std_deg=base_std[0], translation_std_mm=base_std[1]))
 
     # ---- rendering ----
     def _view_data(self) -> dict:
@@ -214,8 +218,10 @@ class SensorInspector(Viewer):
                           "captures (the ROS export's root is then base_link)."]
         else:
             lines += [f"| robot base in world: R as roll pitch yaw, deg | "
-                      f"{' | '.join(_fmt(v, 3) for v in base['rpy_deg'])} | not computed |",
-                      f"| robot base in world: t, mm | {' | '.join(_fmt(v, 2) for v in base['t_mm'])} | not computed |",
+                      f"{' | '.join(_fmt(v, 3) for v in base['rpy_deg'])} | "
+                      f"{_sigma(base['rotation_std_deg'], 3)} (about the world's axes) |",
+                      f"| robot base in world: t, mm | {' | '.join(_fmt(v, 2) for v in base['t_mm'])} | "
+                      f"{_sigma(base['translation_std_mm'], 2)} |",
                       "", f"Robot base in the rig's world: x_world = R x_base + t, from {base['source']}."]
         return "\n".join(lines)
 

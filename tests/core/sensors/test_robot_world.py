@@ -39,7 +39,7 @@ def test_robot_base_in_world_from_the_board_the_rig_sees(hand_eye):
     s, fit = hand_eye
     rig, views = _rig_views(s, s.camera, 3, 0.1, np.random.default_rng(0))
     calibration = Calibration(s.board, "rig", (rig,))
-    R_w, t_w, n = board_pose_in_world({"rig": views}, calibration, s.board)
+    R_w, t_w, n, _ = board_pose_in_world({"rig": views}, calibration, s.board)
     assert n == 3
     R, t = robot_base_in_world((R_w, t_w), (fit.board_R, fit.board_t))
     rot, trans = pose_errors(R, t, BASE_R, BASE_T)
@@ -48,6 +48,32 @@ def test_robot_base_in_world_from_the_board_the_rig_sees(hand_eye):
     assert rot < truth_rot + 0.02 and trans < truth_trans + 1.0 and trans < 5.0
     exact = robot_base_in_world((R_w, t_w), (s.board_R, s.board_t))  # with the true board pose: the rig's PnP only
     assert pose_errors(*exact, BASE_R, BASE_T) < (0.02, 1.0)
+
+
+def test_the_base_in_world_std_matches_its_errors_against_the_truth():
+    """Ten synthetic cells (6 robot poses, 1 mm robot noise; 3 rig views at 0.1 px): the errors over their
+    1 sigma have an RMS near 1 (0.77-1.2 per component over 40 cells); a rig camera's own pose std adds in."""
+    from dataclasses import replace
+
+    from cellkit.core.calib.calibration import CameraStd
+    from cellkit.core.geometry import matrix_to_rotvec
+    from cellkit.core.sensors.robot_world import base_in_world_std
+
+    z = []
+    for seed in range(10):
+        s = synthesize_hand_eye("eye-in-hand", 6, seed=seed, pixel_noise_px=0.05)
+        fit = calibrate_hand_eye(s.views, s.board, s.camera.K, s.camera.dist, s.robot_R, s.robot_t, s.mode)
+        rig, views = _rig_views(s, s.camera, 3, 0.1, np.random.default_rng(seed))
+        R_w, t_w, _, cov = board_pose_in_world({"rig": views}, Calibration(s.board, "rig", (rig,)), s.board)
+        R, t = robot_base_in_world((R_w, t_w), (fit.board_R, fit.board_t))
+        rot, trans = base_in_world_std((R_w, t_w), cov, (fit.board_R, fit.board_t), fit.board_cov)
+        z.append(np.r_[np.degrees(matrix_to_rotvec(R @ BASE_R.T)) / rot, (t - BASE_T) / trans])
+    assert 0.7 < np.sqrt(np.mean(np.square(z))) < 1.5
+    # the rig camera known to 0.05 deg and 3 mm: its error moves the board, so the base, alike in every view
+    known = replace(rig, std=CameraStd(1.0, 1.0, 1.0, 1.0, rotation_deg=(0.05,) * 3, center_mm=(3.0,) * 3))
+    _, _, _, cov_known = board_pose_in_world({"rig": views}, Calibration(s.board, "rig", (known,)), s.board)
+    rot_k, trans_k = base_in_world_std((R_w, t_w), cov_known, (fit.board_R, fit.board_t), fit.board_cov)
+    assert (rot_k > rot).all() and (trans_k ** 2 > trans ** 2 + 3.0 ** 2).all()  # the turn swings it ~0.8 m out
 
 
 def test_a_moved_board_or_no_view_is_refused(hand_eye):
