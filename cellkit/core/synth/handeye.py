@@ -173,3 +173,26 @@ def render_hand_eye_views(session: HandEyeSession, seed: int = 0) -> np.ndarray:
         if found.found:
             views[i] = found.corners
     return views
+
+
+def rig_views_of_board(session: HandEyeSession, base_R: np.ndarray, base_t: np.ndarray, n_views: int,
+                       noise_px: float, rng: np.random.Generator) -> tuple[CameraModel, np.ndarray]:
+    """A rig camera 900 mm in front of an eye-in-hand session's fixed board, with the robot base at
+    ``base_R``, ``base_t`` in the world (x_world = R x_base + t, mm).
+
+    Returns
+    -------
+    rig : CameraModel
+        Named "rig", the session camera's intrinsics, its world pose.
+    views : ndarray, shape (n_views, P, 2), px
+        Its views of the board, with Gaussian noise of ``noise_px`` per axis.
+    """
+    camera, board = session.camera, session.board
+    center = board.object_points().mean(axis=0)
+    R_bc = rotvec_to_matrix(np.array([0.2, -0.3, 0.1]))                  # board -> camera
+    t_bc = np.array([20.0, -10.0, 900.0]) - R_bc @ center
+    R_bw, t_bw = base_R @ session.board_R, base_R @ session.board_t + base_t  # board -> world (truth)
+    R_cw = R_bw @ R_bc.T                                                  # camera -> world
+    rig = CameraModel("rig", camera.image_size, camera.K, camera.dist, R_cw.T, -R_cw.T @ (t_bw - R_cw @ t_bc))
+    view = project_points(board.object_points(), camera.K, camera.dist, R_bc, t_bc)
+    return rig, view[None] + rng.normal(size=(n_views, *view.shape)) * noise_px

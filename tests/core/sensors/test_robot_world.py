@@ -5,27 +5,15 @@ import pytest
 
 from cellkit.core.calib.calibration import Calibration, CameraModel
 from cellkit.core.errors import HandEyeError
-from cellkit.core.geometry import project_points, rotvec_to_matrix
+from cellkit.core.geometry import rotvec_to_matrix
 from cellkit.core.sensors.handeye import pose_errors
 from cellkit.core.sensors.handeye_fit import calibrate_hand_eye
 from cellkit.core.sensors.robot_world import board_pose_in_world, robot_base_in_world
-from cellkit.core.synth.handeye import synthesize_hand_eye
+from cellkit.core.synth.handeye import rig_views_of_board, synthesize_hand_eye
 
 # the robot base in the rig's world: x_world = R x_base + t (mm)
 BASE_R = rotvec_to_matrix(np.array([0.1, -0.2, 2.5]))
 BASE_T = np.array([1500.0, -300.0, 20.0])
-
-
-def _rig_views(s, camera, n, noise_px, rng):
-    """A rig camera 900 mm in front of the board, its views of it, and the world <- camera pose."""
-    center = s.board.object_points().mean(axis=0)
-    R_bc = rotvec_to_matrix(np.array([0.2, -0.3, 0.1]))                  # board -> camera
-    t_bc = np.array([20.0, -10.0, 900.0]) - R_bc @ center
-    R_bw, t_bw = BASE_R @ s.board_R, BASE_R @ s.board_t + BASE_T         # board -> world (truth)
-    R_cw = R_bw @ R_bc.T                                                  # camera -> world
-    rig = CameraModel("rig", camera.image_size, camera.K, camera.dist, R_cw.T, -R_cw.T @ (t_bw - R_cw @ t_bc))
-    view = project_points(s.board.object_points(), camera.K, camera.dist, R_bc, t_bc)
-    return rig, view[None] + rng.normal(size=(n, *view.shape)) * noise_px
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +25,7 @@ def hand_eye():
 
 def test_robot_base_in_world_from_the_board_the_rig_sees(hand_eye):
     s, fit = hand_eye
-    rig, views = _rig_views(s, s.camera, 3, 0.1, np.random.default_rng(0))
+    rig, views = rig_views_of_board(s, BASE_R, BASE_T, 3, 0.1, np.random.default_rng(0))
     calibration = Calibration(s.board, "rig", (rig,))
     R_w, t_w, n, _ = board_pose_in_world({"rig": views}, calibration, s.board)
     assert n == 3
@@ -63,7 +51,7 @@ def test_the_base_in_world_std_matches_its_errors_against_the_truth():
     for seed in range(10):
         s = synthesize_hand_eye("eye-in-hand", 6, seed=seed, pixel_noise_px=0.05)
         fit = calibrate_hand_eye(s.views, s.board, s.camera.K, s.camera.dist, s.robot_R, s.robot_t, s.mode)
-        rig, views = _rig_views(s, s.camera, 3, 0.1, np.random.default_rng(seed))
+        rig, views = rig_views_of_board(s, BASE_R, BASE_T, 3, 0.1, np.random.default_rng(seed))
         R_w, t_w, _, cov = board_pose_in_world({"rig": views}, Calibration(s.board, "rig", (rig,)), s.board)
         R, t = robot_base_in_world((R_w, t_w), (fit.board_R, fit.board_t))
         rot, trans = base_in_world_std((R_w, t_w), cov, (fit.board_R, fit.board_t), fit.board_cov)
@@ -78,7 +66,7 @@ def test_the_base_in_world_std_matches_its_errors_against_the_truth():
 
 def test_a_moved_board_or_no_view_is_refused(hand_eye):
     s, _ = hand_eye
-    rig, views = _rig_views(s, s.camera, 2, 0.0, np.random.default_rng(1))
+    rig, views = rig_views_of_board(s, BASE_R, BASE_T, 2, 0.0, np.random.default_rng(1))
     calibration = Calibration(s.board, "rig", (rig,))
     moved = views.copy()
     moved[1] += 40.0                                                     # the board shifted ~50 mm in one view
