@@ -134,6 +134,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     r.add_argument("--max-frames", type=int, default=1000, help="use at most this many frames (default 1000)")
     r.add_argument("--operators", default=None, metavar="CSV",
                    help="who the operator is in each frame: a CSV with columns frame and operator (or user, as "
-                        "labels.csv has them); one length per bone and operator (default: one operator)")
+                        "labels.csv has them); one length per bone and operator; frames it names nobody for "
+                        "(or with an empty operator) are left out (default: one operator for the clip)")
     r.add_argument("--out", required=True, metavar="NEW", help="the refined calibration (cellkit JSON)")
     r.set_defaults(func=run_refine)

@@ -72,19 +72,23 @@ def test_refine_restores_the_flagged_camera(session, tmp_path, capsys):
 
 def test_refine_takes_who_the_operator_is_per_frame(session, tmp_path, capsys):
     root, truth = session
-    ops = tmp_path / "operators.csv"  # two ids (one length per bone each); frames 90-99 named by nobody
-    ops.write_text("frame,operator\n" + "".join(f"{f},{'a' if f < 75 else 'b'}\n" for f in range(50, 90)))
+    ops = tmp_path / "operators.csv"  # two ids (one length per bone each); frames 88-99 named by nobody
+    ops.write_text("frame,operator\n" + "".join(f"{f},{'a' if f < 75 else 'b'}\n" for f in range(50, 88))
+                   + "88,\n89, \n")  # empty: nobody
     out = tmp_path / "refined.json"
     assert main(["refine", *args(root), "--cameras", "cam4", "--from-frame", "50", "--operators", str(ops),
                  "--out", str(out)]) == 0
     text = capsys.readouterr().out
-    assert "2 operator(s) in 40 frames, one length per bone each; 10 frames without an operator left out" in text
+    assert "2 operator(s) in 38 frames, one length per bone each; 12 frames without an operator left out" in text
     cam4 = read_calibration(out).camera("cam4")
     assert rotation_angle_deg(cam4.R, truth.R) < 0.3 and np.linalg.norm(cam4.center - truth.center) < 15.0
     ops.write_text("frame,user,zone\n1,u1,z1\n2,u1,z1\n")  # a labels CSV: its user column; none of frames 50-99
     assert main(["refine", *args(root), "--cameras", "cam4", "--from-frame", "50", "--operators", str(ops),
                  "--out", str(out)]) == 2
     assert f"{ops}: names no operator for any of the 50 frames used (50-99)" in capsys.readouterr().err
+    ops.write_text("frame,operator\n50,a\n51,b\n50,b\n")
+    assert main(["refine", *args(root), "--cameras", "cam4", "--operators", str(ops), "--out", str(out)]) == 2
+    assert f"{ops}:4: frame 50 is listed twice" in capsys.readouterr().err
 
 
 def test_keypoints_of_another_rig_are_a_clear_error(short, tmp_path, capsys):

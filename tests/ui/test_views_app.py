@@ -128,8 +128,13 @@ def test_panel_serve_apps_views_with_the_tile_route_plugin(page, people_session,
 
 def test_arrow_keys_step_and_space_plays(app_url, page):
     log = ConsoleLog(page)
+    asked: list[str] = []
+    page.on("request", lambda request: asked.append(request.url))
     open_app(page, app_url)
     wait_for(lambda: status(page).startswith("frame 0 (1 of 48)"), what="frame 0")
+    # before any key: the browser has asked for frame index 1 of every camera (ahead), and it got them
+    wait_for(lambda: len({u for u in asked if u.endswith("/1.jpg") and "cellkit-tiles/" in u}) == 6,
+             what="the next frame's six pictures fetched ahead")
     first = page.locator(".ck-view img").first.get_attribute("src")
     page.keyboard.press("ArrowRight")
     wait_for(lambda: status(page).startswith("frame 1 (2 of 48)"), what="the arrow key to step")
@@ -176,3 +181,19 @@ def test_clicking_the_timeline_jumps_to_the_frame(app_url, page):
     page.locator(".ck-health-table").wait_for(timeout=60_000)
     assert not page.locator("div.ck-camera-health-progress").is_visible()  # the progress bar went
     screenshot(page, "views_timeline_jump")
+
+
+def test_the_tile_route_asks_for_the_pages_login():
+    """Under Panel's --basic-auth a picture needs the login too (the token alone is not enough)."""
+    import panel as pn
+
+    from cellkit.widgets.people.tile_route import tile_patterns
+
+    port = free_port()
+    pn.serve({"/": lambda: pn.pane.Markdown("a page")}, port=port, address="127.0.0.1", threaded=True, show=False,
+             websocket_origin=[f"127.0.0.1:{port}"], basic_auth="a-long-password", cookie_secret="cellkit-test-secret",
+             extra_patterns=tile_patterns())
+    wait_for(lambda: listens(port), timeout=20, what="the server to listen")
+    url = f"http://127.0.0.1:{port}/cellkit-tiles/{'x' * 24}/0/0.jpg"
+    with urllib.request.urlopen(url, timeout=10) as reply:  # redirected to the login page, not served
+        assert "/login" in reply.geturl() and reply.headers["Content-Type"].startswith("text/html")

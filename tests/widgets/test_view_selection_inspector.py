@@ -39,26 +39,32 @@ def fixed_scores(session, seed: int = 0) -> ViewScores:
     return ViewScores(session.cameras, proba, labelled, has, "fixed for the test")
 
 
-def test_on_the_tile_route_a_step_names_urls_and_the_next_frames_pictures(cell):
+def test_on_the_tile_route_a_view_is_a_url_and_the_next_frames_are_named_ahead(cell):
     import gc
 
     import cv2
 
     from cellkit.widgets.people import tile_route
+    from cellkit.widgets.people._tile_maker import TileMaker
 
     insp = ViewSelectionInspector(session=cell, scores=fixed_scores(cell), hotkeys=False, tile_route=True)
-    insp.step(3)  # (no page: Panel would keep a drawn page's objects until its session ends)
+    insp.step(3)  # no server (a notebook): the pictures stay data URLs, nothing is named ahead
     shown = json.loads(insp._views.frame)
-    token = insp._tiles.token
-    assert [t["src"] for t in shown["tiles"]] == [tile_route.tile_url(token, c, 3) for c in range(len(cell.cameras))]
-    # the browser holds frames 4, 5 and 2 ahead, every camera's
-    assert shown["ahead"] == [tile_route.tile_url(token, c, f) for f in (4, 5, 2) for c in range(len(cell.cameras))]
+    assert all(t["src"].startswith("data:image/jpeg;base64,") for t in shown["tiles"]) and shown["ahead"] == []
+    kp = insp._kp
+    maker = TileMaker(cell, kp, 290, route=True)  # as a served inspector makes it
+    token, n = maker.token, len(cell.cameras)
+    assert maker.url(1, 3) == tile_route.tile_url(token, 1, 3) == f"cellkit-tiles/{token}/1/3.jpg"
+    assert maker.ahead_urls(31) == [tile_route.tile_url(token, c, f) for f in (0, 1, 30) for c in range(n)]  # wraps
     served = tile_route._MAKERS[token].jpeg(1, 3)  # what GET .../<token>/1/3.jpg answers
     picture = cv2.cvtColor(cv2.imdecode(np.frombuffer(served, np.uint8), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
-    assert np.abs(picture.astype(int) - insp.tile_image(cell.cameras[1])).mean() < 4  # the same view, JPEG-coded
-    del insp, served
-    time.sleep(0.8)  # the prefetch worker lets go of its maker between jobs
-    gc.collect()
+    assert np.abs(picture.astype(int) - maker.picture(1, 3)).mean() < 4  # the same view, JPEG-coded
+    maker.prefetch([4, 5], also=lambda f: None)  # its worker must let it go between jobs
+    del maker, served
+    deadline = time.monotonic() + 10
+    while token in tile_route._MAKERS and time.monotonic() < deadline:
+        time.sleep(0.1)
+        gc.collect()
     assert token not in tile_route._MAKERS  # the route forgets a page's pictures with the page
 
 

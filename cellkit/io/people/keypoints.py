@@ -204,47 +204,46 @@ def read_labels(path: str | Path) -> dict[int, tuple[str, str]]:
 
 def read_operators(path: str | Path) -> dict[int, str]:
     """Who the operator is in each frame, from a CSV with columns ``frame`` and ``operator`` (or ``user``,
-    as a labels CSV has it; extra columns ignored).
+    as a labels CSV has it; extra columns ignored). A row with an empty operator names nobody.
 
     Returns
     -------
-    dict frame -> operator (a track or person id, as a string).
+    dict frame -> operator (a track or person id, as a string), for the frames that name one.
 
     Raises
     ------
     InputError
-        The file cannot be read, lacks the columns, has a frame that is not an integer, or has no rows.
+        The file cannot be read, lacks the columns, has a frame that is not an integer or twice, or no rows.
     """
+    rows = _read_frame_csv(path, "operators", (("operator", "user"),), unique=True)
+    return {f: who for f, row in rows.items() if (who := next(iter(row.values())))}
+
+
+def _read_frame_csv(path: str | Path, what: str, columns: tuple, unique: bool = False) -> dict[int, dict[str, str]]:
+    """Rows of a CSV keyed by its integer ``frame`` column, with ``columns`` (stripped strings); a column given
+    as a tuple of names is the first of them the file has. ``unique``: a frame twice is an error."""
     path = Path(path)
-    with _open_csv(path, "operators") as fh:
-        fields = [f.strip() for f in (csv.DictReader(fh).fieldnames or [])]
-    column = "operator" if "operator" in fields or "user" not in fields else "user"
-    return {f: row[column] for f, row in _read_frame_csv(path, "operators", (column,)).items()}
-
-
-def _open_csv(path: Path, what: str):
     try:
-        return path.open(newline="")
+        fh = path.open(newline="")
     except OSError as exc:
         raise InputError(f"{path}: cannot read {what} ({exc.strerror or exc})") from None
-
-
-def _read_frame_csv(path: str | Path, what: str, columns: tuple[str, ...]) -> dict[int, dict[str, str]]:
-    """Rows of a CSV keyed by its integer ``frame`` column, with ``columns`` (stripped strings)."""
-    path = Path(path)
-    with _open_csv(path, what) as fh:
+    with fh:
         reader = csv.DictReader(fh)
         fields = [f.strip() for f in (reader.fieldnames or [])]
-        missing = [c for c in ("frame", *columns) if c not in fields]
+        names = [next((n for n in c if n in fields), c[0]) if isinstance(c, tuple) else c for c in columns]
+        missing = [c for c in ("frame", *names) if c not in fields]
         if missing:
             raise InputError(f"{path}: {what} CSV lacks column(s) {', '.join(missing)} (has {', '.join(fields) or 'none'})")
         rows = {}
         for line, row in enumerate(reader, start=2):
             row = {k.strip(): (v or "").strip() for k, v in row.items() if k}
             try:
-                rows[int(row["frame"])] = {c: row[c] for c in columns}
+                frame = int(row["frame"])
             except ValueError:
                 raise InputError(f"{path}:{line}: frame {row['frame']!r} is not an integer") from None
+            if unique and frame in rows:
+                raise InputError(f"{path}:{line}: frame {frame} is listed twice")
+            rows[frame] = {c: row[c] for c in names}
     if not rows:
         raise InputError(f"{path}: {what} CSV has no rows")
     return rows

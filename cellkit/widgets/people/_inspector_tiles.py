@@ -12,25 +12,30 @@ import json
 import param
 from panel.custom import JSComponent
 
+from cellkit.widgets._state_json import state_json
+
 
 class InspectorTiles(JSComponent):
     """Tiles in ``n_cols`` columns; ``on_pick(camera)`` is called when one is clicked."""
 
-    frame = param.String(default='{"tiles": [], "camera": "", "status": "", "ahead": []}', doc="JSON of what "
-                         "is shown (set with `show`, one value for Panel and Bokeh to send per step): tiles, "
-                         "dicts with src (URL), camera, label (caption), color (frame colour), state (a CSS class "
-                         "suffix) and title (tooltip); camera, the one outlined; status, a line of HTML above the "
-                         "tiles (built by cellkit, names escaped); ahead, picture URLs the browser loads and "
-                         "decodes before they are shown (data URLs are left alone: they are already here).")
+    frame = param.String(default='{"tiles": [], "status": "", "ahead": []}', doc="JSON of what is shown (set "
+                         "with `show`, one value for Panel and Bokeh to send per step): tiles, dicts with src (URL), "
+                         "camera, label (caption), color (frame colour), state (a CSS class suffix) and title "
+                         "(tooltip); status, a line of HTML above the tiles (built by cellkit, names escaped); "
+                         "ahead, picture URLs the browser loads and decodes before they are shown (data URLs are "
+                         "left alone: they are already here).")
+    camera = param.String(default="", doc="The highlighted camera (outlined). Apart from ``frame``: picking a "
+                          "camera does not send the pictures again.")
     n_cols = param.Integer(default=3, bounds=(1, None), doc="Columns of the grid.")
     tile_width = param.Integer(default=300, doc="Width of one tile, px.")
 
-    def show(self, tiles: list[dict], camera: str, status: str, ahead: list[str]) -> None:
+    def show(self, tiles: list[dict], status: str, ahead: list[str]) -> None:
         """Show one frame (see ``frame``)."""
-        self.frame = json.dumps(dict(tiles=tiles, camera=camera, status=status, ahead=ahead), separators=(",", ":"))
+        self.frame = state_json(dict(tiles=tiles, status=status, ahead=ahead))
 
     @property
     def status(self) -> str:
+        """The status line shown (HTML, from ``frame``)."""
         return json.loads(self.frame)["status"]
 
     _esm = """
@@ -51,7 +56,7 @@ class InspectorTiles(JSComponent):
         fig.onclick = () => model.send_msg({camera: fig.dataset.camera});
         return fig;
       }
-      let shown = {tiles: [], camera: '', status: '', ahead: []};
+      let shown = {tiles: [], status: '', ahead: []};
       function draw() {  // the figures are kept from step to step; only their contents change
         shown = JSON.parse(model.frame);
         const w = model.tile_width, tiles = shown.tiles;
@@ -63,7 +68,7 @@ class InspectorTiles(JSComponent):
         }
         tiles.forEach((t, i) => {
           const fig = figs[i], img = fig.firstChild, cap = fig.lastChild;
-          const picked = t.camera === shown.camera;
+          const picked = t.camera === model.camera;
           fig.className = 'ck-view ck-view-' + t.state + (picked ? ' ck-view-picked' : '');
           fig.dataset.camera = t.camera;
           fig.title = t.title || t.label;
@@ -85,12 +90,17 @@ class InspectorTiles(JSComponent):
           held.set(url, im);
         }
         const keep = 8 * Math.max(1, shown.tiles.length);
-        for (const url of held.keys()) { if (held.size <= keep) break; held.delete(url); }
+        for (const [url, im] of held) {  // the oldest go; one still loading stops loading
+          if (held.size <= keep) break;
+          if (!im.complete) im.src = '';
+          held.delete(url);
+        }
       }
       // the next frames' pictures are asked for once this frame is painted and the page is idle
       const later = window.requestIdleCallback || ((f) => setTimeout(f, 50));
       const redraw = () => { draw(); later(fetchAhead, {timeout: 300}); };
       model.on(['frame', 'n_cols', 'tile_width'], redraw);
+      model.on(['camera'], draw);
       redraw();
       el.append(status, root);
     }

@@ -13,6 +13,8 @@ import json
 import param
 from panel.custom import JSComponent
 
+from cellkit.widgets._state_json import state_json
+
 
 class OrbitSketch(JSComponent):
     """Screen coordinates in mm (x right, y up) of the rig and the skeleton, drawn into ``size`` px."""
@@ -32,18 +34,20 @@ class OrbitSketch(JSComponent):
     # a nested list element by element (about 1,300 elements a step), a string as one value.
     def show_rig(self, frusta: list, names: list) -> None:
         """Draw the cameras (see ``rig``)."""
-        self.rig = json.dumps({"frusta": frusta, "names": names}, separators=(",", ":"))
+        self.rig = state_json({"frusta": frusta, "names": names})
 
     def show_pose(self, bones: list, joints: list, title: str) -> None:
         """Draw the skeleton (see ``pose``)."""
-        self.pose = json.dumps({"bones": bones, "joints": joints, "title": title}, separators=(",", ":"))
+        self.pose = state_json({"bones": bones, "joints": joints, "title": title})
 
     @property
     def title(self) -> str:
+        """The title line shown (from ``pose``)."""
         return json.loads(self.pose)["title"]
 
     @property
     def bones(self) -> list:
+        """The bones drawn (from ``pose``)."""
         return json.loads(self.pose)["bones"]
 
     _esm = """

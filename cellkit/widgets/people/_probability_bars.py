@@ -7,11 +7,10 @@ plot repainted its canvas, axes and text on every step.
 
 from __future__ import annotations
 
-import json
-import math
-
 import param
 from panel.custom import JSComponent
+
+from cellkit.widgets._state_json import state_json
 
 SELECTED, UNSELECTED, LABELLED = "#2878fa", "#b4b4b4", "#28aa3c"
 TOP = 1.12  # the plot's top, in probability (room for the marks over p = 1)
@@ -29,10 +28,8 @@ class ProbabilityBars(JSComponent):
 
     def show(self, proba: list, selected: list, labelled: list, threshold: float, title: str) -> None:
         """Draw one frame (one JSON string: a step is one value for Panel and Bokeh to send)."""
-        proba = [round(float(p), 3) if math.isfinite(p) else None for p in proba]
-        self.frame = json.dumps(dict(proba=proba, selected=[bool(v) for v in selected],
-                                     labelled=[bool(v) for v in labelled], threshold=float(threshold), title=title),
-                                separators=(",", ":"))
+        self.frame = state_json(dict(proba=[round(float(p), 3) for p in proba], selected=[bool(v) for v in selected],
+                                     labelled=[bool(v) for v in labelled], threshold=float(threshold), title=title))
 
     _esm = f"""
     const TOP = {TOP};

@@ -5,6 +5,7 @@ served page, a URL of `cellkit.widgets.people.tile_route`."""
 from __future__ import annotations
 
 import base64
+import logging
 import threading
 import weakref
 from collections import OrderedDict
@@ -18,13 +19,17 @@ from cellkit.widgets.people._skeletons import base_tile, draw_people
 from cellkit.widgets.people.tile_route import register, tile_url
 
 
+log = logging.getLogger(__name__)
+
+
 def next_frames(f: int) -> list[int]:
     """The frame indices one may step to next from ``f``, nearest first (not wrapped round)."""
     return [f + 1, f + 2, f - 1]
 
 
 class TileMaker:
-    """Tiles of a `PeopleSession` with the operator's OpenPose-18 keypoints (C, F, 18, 3)."""
+    """Tiles of a `PeopleSession` with the operator's OpenPose-18 keypoints (C, F, 18, 3); ``route``:
+    registered on the tile route, which serves them (else data URLs)."""
 
     def __init__(self, session, operator: np.ndarray, width: int, cache_size: int = 256, route: bool = False):
         self.session, self.operator, self.width = session, operator, int(width)
@@ -37,8 +42,9 @@ class TileMaker:
         self._worker: threading.Thread | None = None
         self._also = None
         self.errors: dict = {}
+        self.current_frame = 0  # the frame index the page shows (the tile route draws nearest it first)
         self.token: str | None = None
-        if route:  # served: the page fetches the pictures over HTTP
+        if route:  # the page fetches the pictures over HTTP
             self.token = register(self)
 
     def others(self, c: int, f: int) -> list[np.ndarray]:
@@ -99,9 +105,8 @@ class TileMaker:
         """Prepare the tiles of frame indices ``frames`` in a background thread (decoding, resizing, drawing
         and encoding release the GIL), so that stepping on finds them ready; ``also(f)`` is called for
         each frame after its tiles (e.g. to lift its skeleton)."""
-        n = len(self.session.frames)
         with self._lock:
-            self._wanted[:] = [f % n for f in frames]  # in place: the worker holds this list
+            self._wanted[:] = [f % self.n_frames for f in frames]  # in place: the worker holds this list
             self._also = also
             if self._worker is None:  # one worker for good: starting a thread per step costs a GIL hand-over
                 self._worker = threading.Thread(target=_prefetch_loop, args=(weakref.ref(self), self._more,
@@ -133,5 +138,8 @@ def _prefetch_loop(ref: weakref.ref, more: threading.Condition, wanted: list) ->
         if maker is None:
             return
         while (job := maker._next_wanted()) is not None:
-            maker._prepare(*job)
+            try:
+                maker._prepare(*job)
+            except Exception:  # one frame that cannot be prepared must not end prefetching for the page
+                log.exception("cellkit views: preparing frame index %s ahead failed", job[0])
         del maker, job

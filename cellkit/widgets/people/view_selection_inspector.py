@@ -73,9 +73,10 @@ class ViewSelectionInspector(Viewer):
                                "views, 230 for portrait ones).")
     n_cols = param.Integer(default=0, bounds=(0, None), doc="Views per row (0: 3 landscape or 4 portrait views).")
     prefetch = param.Boolean(default=True, doc="Prepare the next frames' pictures in a background thread.")
-    tile_route = param.Boolean(default=False, constant=True, doc="Serve the pictures at URLs of "
+    tile_route = param.Boolean(default=False, constant=True, doc="On a served page, the pictures at URLs of "
                                "cellkit.widgets.people.tile_route, whose patterns the server must have; the "
-                               "browser then fetches the next frames' pictures ahead. False: in the messages.")
+                               "browser then fetches the next frames' pictures ahead. False, or no server (a "
+                               "notebook): in the messages.")
     min_confidence = param.Number(default=0.3, bounds=(0.0, 1.0), doc="Joints below it are not lifted to 3-D.")
     status = param.Selector(default="opening", objects=["opening", "training", "ready", "failed"], constant=True,
                             doc="Where the inspector stands: scores being computed, ready, or failed (message shown).")
@@ -99,7 +100,8 @@ class ViewSelectionInspector(Viewer):
         self._labelled, self._has_label, self._users = s.labelled()
         if not self.tile_width:
             self.tile_width = 230 if self._portrait() else 290
-        self._tiles = TileMaker(s, self._kp, self.tile_width, route=self.tile_route)
+        served = pn.state.curdoc is not None and pn.state.curdoc.session_context is not None  # (a notebook: not)
+        self._tiles = TileMaker(s, self._kp, self.tile_width, route=self.tile_route and served)
         self._lifted: dict = {}
         cols = self._columns()
         self._views = InspectorTiles(on_pick=self._pick, tile_width=self.tile_width, n_cols=cols,
@@ -114,8 +116,7 @@ class ViewSelectionInspector(Viewer):
         self._player.param.watch(self._on_player, "value")
         self._threshold = pn.widgets.FloatSlider.from_param(self.param.threshold, width=220, name="threshold")
         self._bars = ProbabilityBars(cameras=self._cameras, plot_width=420, plot_height=190, margin=(0, 10))
-        models = s.camera_models
-        self._view3d = SkeletonView3D(cameras=list(models) if models else [], size=420)
+        self._view3d = SkeletonView3D(cameras=list(s.camera_models or []), size=420)
         self._timeline: Timeline | None = None  # built with the scores (its rows depend on the labels)
         self._progress = pn.indicators.Progress(value=0, max=100, width=400, css_classes=["ck-views-progress"])
         self._note = pn.pane.Markdown("", css_classes=["ck-views-loading"])
@@ -233,8 +234,10 @@ class ViewSelectionInspector(Viewer):
         sel, lab, has = self.selected[f], sc.labelled[f], bool(sc.has_label[f])
         names = np.array(self._cameras)
         with pn.io.hold():
-            self._views.show([self._tile(c, f, sel[c], lab[c], has) for c in range(len(names))], self.camera,
+            self._tiles.current_frame = f
+            self._views.show([self._tile(c, f, sel[c], lab[c], has) for c in range(len(names))],
                              self._status_text(f, sel, lab, has), self._tiles.ahead_urls(f))
+            self._views.camera = self.camera
             self._bars.show(sc.proba[f].tolist(), sel.tolist(), lab.tolist(), self.threshold,
                             f"p(camera) · threshold {self.threshold:.2f}" + (" · ▼ labelled" if sc.has_label.any() else ""))
             self._timeline.move(f)
