@@ -2,15 +2,13 @@
 
 from __future__ import annotations
 
-import os
-import subprocess
 import sys
 import time
 import urllib.request
 from pathlib import Path
 
 import pytest
-from ui_support import ConsoleLog, clear_store, free_port, listens, screenshot, wait_for
+from ui_support import ConsoleLog, clear_store, free_port, listens, screenshot, served, wait_for
 
 from cellkit.io.calib.store import DecisionStore
 
@@ -32,14 +30,6 @@ def app_url(rig_session):
     # a TCP connect, not a GET of "/": a GET builds a whole page, which takes seconds on a loaded machine
     wait_for(lambda: listens(port), timeout=20, what="the server to listen")
     return f"http://127.0.0.1:{port}/"
-
-
-def _answers(url: str) -> bool:
-    try:
-        with urllib.request.urlopen(url, timeout=2):
-            return True
-    except OSError:
-        return False
 
 
 def open_app(page, url: str) -> None:
@@ -67,21 +57,15 @@ APP = Path(__file__).parents[2] / "apps" / "calibrate.py"
 @pytest.mark.parametrize("how", ["cellkit serve", "panel serve"])
 def test_served_the_page_loads_without_console_errors(rig_session, page, tmp_path, how):
     port = free_port()
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     out = tmp_path / "serve.log"
-    served = ["--port", str(port), "--liveness"]
+    where = ["--port", str(port), "--liveness"]
     if how == "cellkit serve":
-        command, path = [sys.executable, "-m", "cellkit", "serve", "calibrate", str(rig_session), *served], "/"
+        command, path = [sys.executable, "-m", "cellkit", "serve", "calibrate", str(rig_session), *where], "/"
     else:  # everything after --args goes to the app
-        command = [sys.executable, "-m", "panel", "serve", str(APP), "--address", "127.0.0.1", *served,
+        command = [sys.executable, "-m", "panel", "serve", str(APP), "--address", "127.0.0.1", *where,
                    "--args", str(rig_session)]
         path = "/calibrate"
-    with out.open("wb") as log_file:
-        proc = subprocess.Popen(command, env=env, stdout=log_file, stderr=subprocess.STDOUT)
-    try:
-        wait_for(lambda: _answers(f"http://127.0.0.1:{port}/liveness") or proc.poll() is not None, timeout=60,
-                 what="cellkit serve to answer /liveness")
-        assert proc.poll() is None, out.read_text()
+    with served(command, port, out):
         log = ConsoleLog(page)
         open_app(page, f"http://127.0.0.1:{port}{path}")
         page.locator(".ck-title", has_text="3 cameras · 12 sets").wait_for()
@@ -94,9 +78,6 @@ def test_served_the_page_loads_without_console_errors(rig_session, page, tmp_pat
         screenshot(page, f"app_loaded_{how.split()[0]}")
         assert log.errors == []
         assert "Traceback" not in out.read_text()
-    finally:
-        proc.terminate()
-        proc.wait(10)
 
 
 def test_stepping_frames_updates_the_view(app_url, page):

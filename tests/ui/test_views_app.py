@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import os
-import subprocess
 import sys
 import time
 import urllib.error
@@ -11,7 +9,7 @@ import urllib.request
 from pathlib import Path
 
 import pytest
-from ui_support import ConsoleLog, free_port, listens, screenshot, wait_for
+from ui_support import ConsoleLog, free_port, listens, screenshot, served, wait_for
 
 pytestmark = pytest.mark.ui
 
@@ -66,26 +64,12 @@ def open_app(page, url: str) -> None:
     page.locator(".ck-view").first.wait_for(timeout=120_000)  # the first open trains the forests
 
 
-def _answers(url: str) -> bool:
-    try:
-        with urllib.request.urlopen(url, timeout=2):
-            return True
-    except OSError:
-        return False
-
-
 def test_cellkit_serve_views_loads_pose2sim_trial_without_console_errors(page, tmp_path):
     port = free_port()
     out = tmp_path / "serve.log"
     command = [sys.executable, "-m", "cellkit", "serve", "views", str(SAMPLE / "pose2sim_trial"), "--calibration",
                str(SAMPLE / "pose2sim_calibration" / "Calib_qualisys.toml"), "--port", str(port), "--liveness"]
-    with out.open("wb") as log_file:
-        proc = subprocess.Popen(command, env={**os.environ, "PYTHONUNBUFFERED": "1"}, stdout=log_file,
-                                stderr=subprocess.STDOUT)
-    try:
-        wait_for(lambda: _answers(f"http://127.0.0.1:{port}/liveness") or proc.poll() is not None, timeout=60,
-                 what="cellkit serve views to answer /liveness")
-        assert proc.poll() is None, out.read_text()
+    with served(command, port, out):
         log = ConsoleLog(page)
         open_app(page, f"http://127.0.0.1:{port}/")
         page.locator(".ck-title", has_text="pose2sim_trial · 4 cameras · 100 frames").wait_for()
@@ -96,9 +80,6 @@ def test_cellkit_serve_views_loads_pose2sim_trial_without_console_errors(page, t
         screenshot(page, "views_pose2sim_trial")
         assert log.errors == []
         assert "Traceback" not in out.read_text()
-    finally:
-        proc.terminate()
-        proc.wait(10)
 
 
 def test_panel_serve_apps_views_with_the_tile_route_plugin(page, people_session, tmp_path):
@@ -108,22 +89,13 @@ def test_panel_serve_apps_views_with_the_tile_route_plugin(page, people_session,
                "cellkit.widgets.people.tile_route", "--port", str(port), "--address", "127.0.0.1",
                "--allow-websocket-origin", f"127.0.0.1:{port}", "--liveness",
                "--args", str(people_session), "--folds", "2", "--trees", "5", "--tile-route"]
-    with out.open("wb") as log_file:
-        proc = subprocess.Popen(command, cwd=tmp_path, env={**os.environ, "PYTHONUNBUFFERED": "1"}, stdout=log_file,
-                                stderr=subprocess.STDOUT)
-    try:
-        wait_for(lambda: _answers(f"http://127.0.0.1:{port}/liveness") or proc.poll() is not None, timeout=60,
-                 what="panel serve apps/views.py to answer /liveness")
-        assert proc.poll() is None, out.read_text()
+    with served(command, port, out, cwd=tmp_path):
         log = ConsoleLog(page)
         open_app(page, f"http://127.0.0.1:{port}/views")
         wait_for(lambda: status(page).startswith("frame 0 (1 of 48)"), what="frame 0")
         assert page.locator(".ck-view img").first.get_attribute("src").startswith("cellkit-tiles/")
         wait_for(lambda: all_pictures_shown(page), what="the pictures over the plugin's route")
         assert log.errors == [] and "Traceback" not in out.read_text()
-    finally:
-        proc.terminate()
-        proc.wait(10)
 
 
 def test_arrow_keys_step_and_space_plays(app_url, page):

@@ -5,8 +5,11 @@ from __future__ import annotations
 import os
 import socket
 import sqlite3
+import subprocess
 import tempfile
 import time
+import urllib.request
+from contextlib import contextmanager
 from pathlib import Path
 
 # Not under test-results/: pytest-playwright empties that folder.
@@ -37,6 +40,32 @@ def wait_for(predicate, timeout: float = 20.0, interval: float = 0.1, what: str 
             return value
         time.sleep(interval)
     raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+
+
+def answers(url: str) -> bool:
+    """Whether ``url`` answers a GET at all."""
+    try:
+        with urllib.request.urlopen(url, timeout=2):
+            return True
+    except OSError:
+        return False
+
+
+@contextmanager
+def served(command: list[str], port: int, log: Path, cwd: Path | None = None):
+    """Run a server command (started with ``--liveness``) until it answers /liveness on ``port``; yields the
+    process, and stops it after. Its output goes to ``log`` (read it when the server fails)."""
+    with log.open("wb") as log_file:
+        proc = subprocess.Popen(command, cwd=cwd, env={**os.environ, "PYTHONUNBUFFERED": "1"}, stdout=log_file,
+                                stderr=subprocess.STDOUT)
+    try:
+        wait_for(lambda: answers(f"http://127.0.0.1:{port}/liveness") or proc.poll() is not None, timeout=60,
+                 what=f"{' '.join(command[1:4])} to answer /liveness")
+        assert proc.poll() is None, log.read_text()
+        yield proc
+    finally:
+        proc.terminate()
+        proc.wait(10)
 
 
 def screenshot(page, name: str) -> Path:
