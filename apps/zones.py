@@ -3,7 +3,7 @@
 
 import sys
 
-from cellkit.widgets.people.zones_page import zones_app
+from cellkit.widgets.people.zones.zones_page import zones_app
 
 args = sys.argv[1:]
 db = args[args.index("--db") + 1] if "--db" in args[:-1] else None

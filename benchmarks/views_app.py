@@ -14,7 +14,7 @@ scored by held-out forests (10 trees, 3 folds), in two variants: no pictures (si
    painted (performance.now() around the key event, a MutationObserver on the views, img.decode(), one
    animation frame), served in this process on a free loopback port; once with the pictures inside the
    page's messages (data URLs, as in a notebook or under ``panel serve apps/views.py``) and once over the
-   tile route (`cellkit.widgets.people.tile_route`, as ``cellkit serve views`` serves it: the browser
+   tile route (`cellkit.widgets.people.views.tile_route`, as ``cellkit serve views`` serves it: the browser
    fetches the next frames' pictures ahead). An older commit without the route measures the first only.
 Target (issue #8): step < 100 ms with six views.
 """
@@ -72,6 +72,16 @@ def make_session(root: Path, frames_per_zone: int, pictures: bool) -> Path:
     return root
 
 
+def inspector_class():
+    """The inspector, where the measured tree has it (`benchmarks/versus.py` runs commits before
+    widgets/people/ was split into views/ and zones/)."""
+    try:
+        from cellkit.widgets.people.views.view_selection_inspector import ViewSelectionInspector
+    except ImportError:
+        from cellkit.widgets.people.view_selection_inspector import ViewSelectionInspector
+    return ViewSelectionInspector
+
+
 def stats(ms: list[float]) -> str:
     ms = sorted(ms)
     p95 = ms[min(len(ms) - 1, int(round(0.95 * (len(ms) - 1))))]
@@ -79,8 +89,7 @@ def stats(ms: list[float]) -> str:
 
 
 def python_steps(session, scores, steps: int, prefetch: bool, pause: float) -> list[float]:
-    from cellkit.widgets.people.view_selection_inspector import ViewSelectionInspector
-
+    ViewSelectionInspector = inspector_class()
     insp = ViewSelectionInspector(session=session, scores=scores, prefetch=prefetch, hotkeys=False)
     insp.__panel__().get_root()  # the bokeh models exist, as on a page
     out = []
@@ -96,14 +105,13 @@ def browser_steps(session, scores, steps: int, route: bool = False) -> list[floa
     import panel as pn
     from playwright.sync_api import sync_playwright
 
-    from cellkit.widgets.people.view_selection_inspector import ViewSelectionInspector
-
+    ViewSelectionInspector = inspector_class()
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     extra, options = {}, {}
     if route:
-        from cellkit.widgets.people.tile_route import tile_patterns
+        from cellkit.widgets.people.views.tile_route import tile_patterns
 
         extra, options = dict(extra_patterns=tile_patterns()), dict(tile_route=True)
     pn.serve({"/": lambda: ViewSelectionInspector(session=session, scores=scores, **options)}, port=port,
@@ -141,7 +149,10 @@ def main() -> None:
     import importlib.util
     import os
 
-    has_route = importlib.util.find_spec("cellkit.widgets.people.tile_route") is not None  # (older commits)
+    try:  # (older commits have no tile route, nor a views/ package)
+        has_route = importlib.util.find_spec("cellkit.widgets.people.views.tile_route") is not None
+    except ModuleNotFoundError:
+        has_route = False
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     with tempfile.TemporaryDirectory() as tmp:
         rows = []

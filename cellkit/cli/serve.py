@@ -107,8 +107,8 @@ def run_serve_views(args) -> int:
                          f"(got {args.trees})")
     import panel as pn
 
-    from cellkit.widgets.people.tile_route import tile_patterns
-    from cellkit.widgets.people.views_page import ViewsOptions, views_app, views_job
+    from cellkit.widgets.people.views.tile_route import tile_patterns
+    from cellkit.widgets.people.views.views_page import ViewsOptions, views_app, views_job
 
     pn.extension()
     views_job(ViewsOptions(str(root), args.model, args.calibration, args.folds, args.trees))  # starts now
@@ -139,7 +139,7 @@ def run_serve_zones(args) -> int:
         raise InputError(f"{root}: the people session folder does not exist")
     import panel as pn
 
-    from cellkit.widgets.people.zones_page import open_zones, zones_app
+    from cellkit.widgets.people.zones.zones_page import open_zones, zones_app
 
     pn.extension()
     session, store = open_zones(root, args.db)  # a bad session or database fails here, not on the page

@@ -70,9 +70,14 @@ def jpeg_bytes(image: np.ndarray, quality: int = 80) -> bytes:
     return buf.tobytes()
 
 
+def data_url(data: bytes, mime: str = "image/jpeg") -> str:
+    """``data:<mime>;base64,...`` of encoded bytes, for <img src> and bokeh ``image_url``."""
+    return f"data:{mime};base64," + base64.b64encode(data).decode("ascii")
+
+
 def jpeg_data_url(image: np.ndarray, quality: int = 80) -> str:
-    """``data:image/jpeg;base64,...`` of an RGB image, for <img src> and bokeh ``image_url``."""
-    return "data:image/jpeg;base64," + base64.b64encode(jpeg_bytes(image, quality)).decode("ascii")
+    """``data:image/jpeg;base64,...`` of an RGB image."""
+    return data_url(jpeg_bytes(image, quality))
 
 
 def png_data_url(image: np.ndarray) -> str:
@@ -82,4 +87,4 @@ def png_data_url(image: np.ndarray) -> str:
     ok, buf = cv2.imencode(".png", cv2.cvtColor(image, code))
     if not ok:
         raise ValueError("PNG encoding failed")
-    return "data:image/png;base64," + base64.b64encode(buf.tobytes()).decode("ascii")
+    return data_url(buf.tobytes(), "image/png")

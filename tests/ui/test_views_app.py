@@ -38,8 +38,8 @@ def people_session(tmp_path_factory) -> Path:
 def app_url(people_session):
     import panel as pn
 
-    from cellkit.widgets.people.tile_route import tile_patterns
-    from cellkit.widgets.people.views_page import views_app
+    from cellkit.widgets.people.views.tile_route import tile_patterns
+    from cellkit.widgets.people.views.views_page import views_app
 
     port = free_port()
     pn.serve({"/": lambda: views_app(people_session, n_folds=2, n_estimators=5, tile_route=True)}, port=port,
@@ -86,7 +86,7 @@ def test_panel_serve_apps_views_with_the_tile_route_plugin(page, people_session,
     port = free_port()
     out = tmp_path / "panel.log"
     command = [sys.executable, "-m", "panel", "serve", str(REPO / "apps" / "views.py"), "--plugins",
-               "cellkit.widgets.people.tile_route", "--port", str(port), "--address", "127.0.0.1",
+               "cellkit.widgets.people.views.tile_route", "--port", str(port), "--address", "127.0.0.1",
                "--allow-websocket-origin", f"127.0.0.1:{port}", "--liveness",
                "--args", str(people_session), "--folds", "2", "--trees", "5", "--tile-route"]
     with served(command, port, out, cwd=tmp_path):
@@ -159,7 +159,7 @@ def test_the_tile_route_asks_for_the_pages_login():
     """Under Panel's --basic-auth a picture needs the login too (the token alone is not enough)."""
     import panel as pn
 
-    from cellkit.widgets.people.tile_route import tile_patterns
+    from cellkit.widgets.people.views.tile_route import tile_patterns
 
     port = free_port()
     pn.serve({"/": lambda: pn.pane.Markdown("a page")}, port=port, address="127.0.0.1", threaded=True, show=False,

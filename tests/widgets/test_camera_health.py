@@ -6,7 +6,7 @@ import pytest
 from cellkit.core.people.drift import detect_drift
 from cellkit.core.synth.drift import bump_camera
 from cellkit.core.synth.people import synthesize_people
-from cellkit.widgets.people.camera_health import CameraHealthMonitor
+from cellkit.widgets.people.views.camera_health import CameraHealthMonitor
 
 
 @pytest.fixture(scope="module")

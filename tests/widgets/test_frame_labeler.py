@@ -9,7 +9,7 @@ from cellkit.core.people.zones import Zone
 from cellkit.io.people.label_store import LabelStore, StoreError
 from cellkit.io.people.zone_session import ZoneSession
 from cellkit.io.people.zones_file import read_zones
-from cellkit.widgets.people.frame_labeler import FrameLabeler
+from cellkit.widgets.people.zones.frame_labeler import FrameLabeler
 
 
 @pytest.fixture

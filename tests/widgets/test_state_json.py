@@ -7,7 +7,7 @@ import numpy as np
 
 from cellkit.widgets._state_json import state_json
 from cellkit.widgets.people._orbit_sketch import OrbitSketch
-from cellkit.widgets.people._probability_bars import ProbabilityBars
+from cellkit.widgets.people.views._probability_bars import ProbabilityBars
 
 
 def test_non_finite_numbers_travel_as_null():

@@ -15,9 +15,9 @@ from cellkit.core.synth.people import synthesize_people
 from cellkit.io.people.keypoints import read_labels, read_zone_map, write_openpose_json
 from cellkit.io.people.people_session import read_people_session
 from cellkit.io.synth.people import write_people_dataset
-from cellkit.widgets.people._skeletons import CANVAS, OTHERS, confidence_color
-from cellkit.widgets.people.view_selection_inspector import ViewSelectionInspector
-from cellkit.widgets.people.views_page import ViewsJob, ViewsOptions, views_app
+from cellkit.widgets.people.views._skeletons import CANVAS, OTHERS, confidence_color
+from cellkit.widgets.people.views.view_selection_inspector import ViewSelectionInspector
+from cellkit.widgets.people.views.views_page import ViewsJob, ViewsOptions, views_app
 
 SAMPLE = Path(__file__).parents[2] / "sample_data"
 
@@ -44,8 +44,8 @@ def test_on_the_tile_route_a_view_is_a_url_and_the_next_frames_are_named_ahead(c
 
     import cv2
 
-    from cellkit.widgets.people import tile_route
-    from cellkit.widgets.people._tile_maker import TileMaker
+    from cellkit.widgets.people.views import tile_route
+    from cellkit.widgets.people.views._tile_maker import TileMaker
 
     insp = ViewSelectionInspector(session=cell, scores=fixed_scores(cell), hotkeys=False, tile_route=True)
     insp.step(3)  # no server (a notebook): the pictures stay data URLs, nothing is named ahead

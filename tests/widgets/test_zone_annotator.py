@@ -8,10 +8,10 @@ from people_sessions import people_session
 from cellkit.core.people.agreement import cohen_kappa, confusion_matrix
 from cellkit.io.people.keypoints import read_labels
 from cellkit.io.people.label_store import LabelStore
-from cellkit.widgets.people.agreement_report import AgreementReport
+from cellkit.widgets.people.zones.agreement_report import AgreementReport
 from cellkit.widgets.keyboard import KeyListener
-from cellkit.widgets.people.zone_annotator import ZoneAnnotator
-from cellkit.widgets.people.zones_page import annotator_page, open_zones, zones_app
+from cellkit.widgets.people.zones.zone_annotator import ZoneAnnotator
+from cellkit.widgets.people.zones.zones_page import annotator_page, open_zones, zones_app
 
 
 @pytest.fixture

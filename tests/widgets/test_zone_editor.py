@@ -12,7 +12,7 @@ from cellkit.io.people.keypoints import read_zone_map
 from cellkit.io.people.label_store import LabelStore
 from cellkit.io.people.zone_session import ZoneSession
 from cellkit.io.people.zones_file import read_zones
-from cellkit.widgets.people.zone_editor import ZoneEditor
+from cellkit.widgets.people.zones.zone_editor import ZoneEditor
 
 
 @pytest.fixture

@@ -1,1 +1,2 @@
-"""People widgets: the view-selection inspector, zone editing and labeling, agreement, the served pages."""
+"""People widgets: `views/` (the view-selection inspector and its page), `zones/` (zone editing, labeling by a
+team, agreement, their page) and, shared, the 3-D skeleton view (`skeleton_view`, drawn by `_orbit_sketch`)."""

@@ -15,7 +15,7 @@ import numpy as np
 
 from cellkit.core.errors import CellkitError
 from cellkit.widgets._images import jpeg_data_url
-from cellkit.widgets.people._zone_tiles import view_tile
+from cellkit.widgets.people.zones._zone_tiles import view_tile
 
 CACHE_FRAMES = 40
 

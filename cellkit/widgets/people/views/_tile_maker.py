@@ -1,10 +1,9 @@
 """The picture of one camera at one frame for the view-selection inspector: the image (or an empty
 canvas) with the skeletons drawn, as RGB and as cached JPEG bytes, shown through a data URL or, on a
-served page, a URL of `cellkit.widgets.people.tile_route`."""
+served page, a URL of `cellkit.widgets.people.views.tile_route`."""
 
 from __future__ import annotations
 
-import base64
 import logging
 import threading
 import weakref
@@ -14,9 +13,9 @@ import numpy as np
 
 from cellkit.core.errors import CellkitError
 from cellkit.core.people.keypoints import OPENPOSE18, to_openpose18
-from cellkit.widgets._images import jpeg_bytes, placeholder
-from cellkit.widgets.people._skeletons import base_tile, draw_people
-from cellkit.widgets.people.tile_route import register, tile_url
+from cellkit.widgets._images import data_url, jpeg_bytes, placeholder
+from cellkit.widgets.people.views._skeletons import base_tile, draw_people
+from cellkit.widgets.people.views.tile_route import register, tile_url
 
 
 log = logging.getLogger(__name__)
@@ -89,7 +88,7 @@ class TileMaker:
         """Where the page finds `picture`: its URL on the tile route, else a JPEG data URL."""
         if self.token is not None:
             return tile_url(self.token, c, f)
-        return "data:image/jpeg;base64," + base64.b64encode(self.jpeg(c, f)).decode("ascii")
+        return data_url(self.jpeg(c, f))
 
     def ahead_urls(self, f: int) -> list[str]:
         """On the tile route: the picture URLs of `next_frames`, for the browser to fetch and hold; else []."""

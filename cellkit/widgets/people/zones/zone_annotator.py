@@ -19,10 +19,10 @@ from panel.viewable import Viewer
 
 from cellkit.core.errors import CellkitError
 from cellkit.core.people.zones import zone_order
-from cellkit.widgets.people.agreement_report import AgreementReport
-from cellkit.widgets.people.frame_labeler import KEYS, FrameLabeler
+from cellkit.widgets.people.zones.agreement_report import AgreementReport
+from cellkit.widgets.people.zones.frame_labeler import KEYS, FrameLabeler
 from cellkit.widgets.keyboard import KeyListener
-from cellkit.widgets.people.zone_editor import ZoneEditor
+from cellkit.widgets.people.zones.zone_editor import ZoneEditor
 
 TABS = ("Label", "Zones", "Agreement")
 _LIVE: Counter = Counter()  # open pages per (store, annotator) in this process

@@ -4,7 +4,7 @@ Inside the page's messages a frame step carries six JPEG data URLs (30-80 KB of 
 browser must parse and decode before it can paint; over this route a step carries six short URLs, and
 the browser fetches the next frames' pictures ahead and holds them decoded, so a step paints pictures it
 already has. Pass `tile_patterns` to ``panel.serve(extra_patterns=...)`` (``cellkit serve views`` does) or
-name this module as a Panel plugin (``panel serve apps/views.py --plugins cellkit.widgets.people.tile_route
+name this module as a Panel plugin (``panel serve apps/views.py --plugins cellkit.widgets.people.views.tile_route
 --args SESSION --tile-route``, which reads ``ROUTES``), and ``tile_route=True`` to the inspector; without
 them (a notebook) the pictures stay in the messages.
 
@@ -130,4 +130,4 @@ def tile_patterns() -> list[tuple]:
     return [(rf"/{ROUTE}/([A-Za-z0-9_-]{{16,64}})/([0-9]{{1,6}})/([0-9]{{1,9}})\.jpg", TileHandler)]
 
 
-ROUTES = tile_patterns()  # what ``panel serve --plugins cellkit.widgets.people.tile_route`` adds
+ROUTES = tile_patterns()  # what ``panel serve --plugins cellkit.widgets.people.views.tile_route`` adds

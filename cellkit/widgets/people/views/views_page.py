@@ -92,7 +92,7 @@ class ViewsJob:
         return session, kp, scores
 
     def _check(self) -> tuple:
-        from cellkit.widgets.people.camera_health import health_report
+        from cellkit.widgets.people.views.camera_health import health_report
 
         session, kp, _ = self.result
         self.health_started = time.monotonic()
@@ -140,11 +140,11 @@ def views_app(root, *, model=None, calibration=None, n_folds: int = 3, n_estimat
     time in this process), then the `ViewSelectionInspector`, or the error that stopped it. The camera
     health panel shows a progress bar while the drift check (tens of seconds on a long clip) runs on in
     the background, and its strips once it is done; outside a server the page waits for both.
-    ``tile_route``: the server has `cellkit.widgets.people.tile_route.tile_patterns` (pictures over HTTP)."""
+    ``tile_route``: the server has `cellkit.widgets.people.views.tile_route.tile_patterns` (pictures over HTTP)."""
     from panel.io.state import set_curdoc
 
-    from cellkit.widgets.people.camera_health import CameraHealthMonitor
-    from cellkit.widgets.people.view_selection_inspector import ViewSelectionInspector
+    from cellkit.widgets.people.views.camera_health import CameraHealthMonitor
+    from cellkit.widgets.people.views.view_selection_inspector import ViewSelectionInspector
 
     job = views_job(ViewsOptions(str(root), model and str(model), calibration and str(calibration), n_folds,
                                  n_estimators))
@@ -195,7 +195,7 @@ def views_app(root, *, model=None, calibration=None, n_folds: int = 3, n_estimat
 
 def views_app_from_args(argv: list[str]) -> pn.Column:
     """`views_app` from ``panel serve apps/views.py --args SESSION [--model FILE] [--calibration FILE]
-    [--folds N] [--trees N] [--tile-route]`` (``--tile-route`` with ``--plugins cellkit.widgets.people.tile_route``
+    [--folds N] [--trees N] [--tile-route]`` (``--tile-route`` with ``--plugins cellkit.widgets.people.views.tile_route``
     before ``--args``: the pictures over HTTP)."""
     p = argparse.ArgumentParser(prog="apps/views.py")
     p.add_argument("session", nargs="?", default=".")

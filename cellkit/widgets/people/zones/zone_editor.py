@@ -17,8 +17,8 @@ from cellkit.core.errors import CellkitError
 from cellkit.core.people.zones import PLAN, Zone, clean_name, next_zone_name, zone_order
 from cellkit.io.people.zones_file import write_zones
 from cellkit.widgets._images import jpeg_data_url
-from cellkit.widgets.people._zone_plan import camera_figure, plan_figure, plan_geometry
-from cellkit.widgets.people._zone_tiles import view_tile, zone_hex
+from cellkit.widgets.people.zones._zone_plan import camera_figure, plan_figure, plan_geometry
+from cellkit.widgets.people.zones._zone_tiles import view_tile, zone_hex
 
 NEW = "+ new zone"
 
@@ -261,7 +261,7 @@ class ZoneEditor(Viewer):
         self._rebuild_matrix()
 
     def _update_labels(self) -> None:
-        from cellkit.widgets.people._zone_plan import _zone_columns
+        from cellkit.widgets.people.zones._zone_plan import _zone_columns
 
         _, labels = _zone_columns(self.zones, self.surface)
         self._figure.labels.data = labels

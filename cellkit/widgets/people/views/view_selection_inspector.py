@@ -24,10 +24,10 @@ from cellkit.core.people.lifting import triangulate_clip
 from cellkit.core.people.operator import operator_keypoints
 from cellkit.core.people.view_scores import ViewScores, score_views
 from cellkit.io.people.people_session import PeopleSession
-from cellkit.widgets.people._tile_maker import TileMaker, next_frames
-from cellkit.widgets.people._timeline import Timeline
-from cellkit.widgets.people._inspector_tiles import InspectorTiles
-from cellkit.widgets.people._probability_bars import ProbabilityBars
+from cellkit.widgets.people.views._tile_maker import TileMaker, next_frames
+from cellkit.widgets.people.views._timeline import Timeline
+from cellkit.widgets.people.views._inspector_tiles import InspectorTiles
+from cellkit.widgets.people.views._probability_bars import ProbabilityBars
 from cellkit.widgets.keyboard import KeyListener
 from cellkit.widgets.people.skeleton_view import SkeletonView3D
 
@@ -74,7 +74,7 @@ class ViewSelectionInspector(Viewer):
     n_cols = param.Integer(default=0, bounds=(0, None), doc="Views per row (0: 3 landscape or 4 portrait views).")
     prefetch = param.Boolean(default=True, doc="Prepare the next frames' pictures in a background thread.")
     tile_route = param.Boolean(default=False, constant=True, doc="On a served page, the pictures at URLs of "
-                               "cellkit.widgets.people.tile_route, whose patterns the server must have; the "
+                               "cellkit.widgets.people.views.tile_route, whose patterns the server must have; the "
                                "browser then fetches the next frames' pictures ahead. False, or no server (a "
                                "notebook): in the messages.")
     min_confidence = param.Number(default=0.3, bounds=(0.0, 1.0), doc="Joints below it are not lifted to 3-D.")

@@ -12,8 +12,8 @@ from panel.viewable import Viewer
 from cellkit.core.errors import CellkitError
 from cellkit.core.people.zones import Zone, key_for_zone, zone_for_key
 from cellkit.widgets._tile_grid import TileGrid
-from cellkit.widgets.people._labeler_tiles import LabelerTiles
-from cellkit.widgets.people._zone_tiles import zone_hex
+from cellkit.widgets.people.zones._labeler_tiles import LabelerTiles
+from cellkit.widgets.people.zones._zone_tiles import zone_hex
 
 KEYS = [*"123456789", "ArrowLeft", "ArrowRight", " ", "z", "Z", "Backspace", "Enter"]
 HELP = ("<b>1–9</b> label the zone · <b>←/→</b> step (Shift: 10) · <b>Space</b> same zone as the frame before · "

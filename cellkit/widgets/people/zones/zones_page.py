@@ -57,7 +57,7 @@ def zones_app(root, db: str | None = None, *, poll_ms: int = 1000):
 
 def annotator_page(root, annotator: str, db: str | None = None, *, poll_ms: int = 1000) -> pn.Column:
     """The `ZoneAnnotator` of ``annotator`` on session ``root``, or the error that stopped it."""
-    from cellkit.widgets.people.zone_annotator import ZoneAnnotator
+    from cellkit.widgets.people.zones.zone_annotator import ZoneAnnotator
 
     try:
         session, store = open_zones(root, db)

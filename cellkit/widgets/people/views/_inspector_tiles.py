@@ -1,7 +1,7 @@
 """The views of one frame for the view-selection inspector: JPEG tiles with a coloured frame and a
 caption under a status line; a click picks a camera. One message per frame step carries every tile.
 
-With pictures at URLs (`cellkit.widgets.people.tile_route`) the browser also loads and decodes the
+With pictures at URLs (`cellkit.widgets.people.views.tile_route`) the browser also loads and decodes the
 pictures of ``ahead`` (the frames one may step to next) and keeps them, so a step shows pictures it has.
 """
 
