@@ -202,10 +202,10 @@ def test_wrong_board_never_found_gets_a_hint_naming_the_real_size(fresh):
         require_board_seen(det)
 
 
-def test_ambiguous_board_is_refused_before_any_work(fresh):
+def test_square_board_is_refused_before_any_work(fresh):
     root, _ = fresh
-    with pytest.raises(BoardError, match="half turn"):
-        detect_session(read_session(root), Board(8, 6, 30.0))
+    with pytest.raises(BoardError, match="quarter turn"):
+        detect_session(read_session(root), Board(6, 6, 30.0))
     assert not (root / ".cellkit").exists()
 
 
@@ -216,4 +216,7 @@ def test_written_detections_hold_every_view(fresh, tmp_path):
     assert doc["format"] == "cellkit.detections/1" and doc["cameras"] == ["camA", "camB"]
     view = doc["views"]["camB"][0]
     assert view["found"] and np.allclose(view["corners"], det.detections["camB"][0].corners)
+    assert view["reason"] is None
+    missed = [v for cam in doc["views"].values() for v in cam if not v["found"] and not v["error"]]
+    assert all(v["reason"] for v in missed)  # every view not found says why
     assert doc["views"]["camA"][2]["error"] and len(doc["closeups"]["camA"]) == 2

@@ -125,3 +125,12 @@ def test_views_calibration_leaves_out_say_why(rig):
     tiles = {tuple(t["key"]): t for t in _tiles(cur)}
     assert tiles[(1, "C3")]["label"] == "C3 · set 1 · unused: board moving" and tiles[(1, "C3")]["status"] == "none"
     assert tiles[(0, "C3")]["label"] == labels[(0, "C3")]
+
+
+def test_views_detection_missed_say_why(rig):
+    """A capture without a found board says whether no board was found or a grid was refused, and why."""
+    cur = FrameCurator(observations=rig.observations, rows=2, thumb_width=96)
+    why = "a grid was found (small pass) but refused: the squares between the corners found do not alternate"
+    cur.missed = {("C3", 1): why}
+    tile = {tuple(t["key"]): t for t in _tiles(cur)}[(1, "C3")]
+    assert tile["label"] == "C3 · set 1 · grid refused" and tile["title"] == why and tile["status"] == "none"

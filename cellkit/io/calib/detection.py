@@ -160,7 +160,7 @@ def detect_session(session, board: Board, *, executor: Executor | None = None, p
         captured within the sync tolerance of its camera's previous or next frame (continuous video,
         `continuous_frames`) can be.
     """
-    board.require_unambiguous()
+    board.require_orderable()
     cams = tuple(session.cameras)
     offsets = clock_offsets(session, clock_offsets_ms)  # a bad offset is refused before any work
     views = [("frames", c, i, f) for c in cams for i, f in enumerate(session.frames[c])]
@@ -211,19 +211,17 @@ def detect_session(session, board: Board, *, executor: Executor | None = None, p
             det = results[("frames", cams[c], int(i))][0] if i >= 0 else None
             found[s, c] = det is not None and det.found
     for s, row in enumerate(sets):
-        if found[s].any():
+        if found[s].any() or len(cams) == 1:  # one camera alone: each of its captures is meant to show the board
             retry += [("frames", cams[c], int(i)) for c, i in enumerate(row)
                       if i >= 0 and not found[s, c] and missed("frames", cams[c], int(i))]
-    # the thorough pass for synchronised captures works on the ROI candidates: none board-like, nothing to try
-    for r in [r for r in retry if r[0] == "frames" and candidates.get(r) is not None
-              and not any(looks_like_board(box) for box in candidates[r])]:
-        _, size, _ = results[r]
-        results[r] = (Detection(None, None, "", True), size, None)
-        retry.remove(r)
+    # the SB retry works on the ROI candidates: none board-like, only plain OpenCV's full-frame call is left
+    plain_only = {r for r in retry if r[0] == "frames" and candidates.get(r) is not None
+                  and not any(looks_like_board(box) for box in candidates[r])}
     if retry:
         frames_of = {"frames": session.frames, "closeups": session.closeups}
-        items = [(frames_of[k][c][i], CLOSEUP_PASSES if k == "closeups" else THOROUGH_PASSES, candidates.get((k, c, i)))
-                 for k, c, i in retry]
+        passes = {r: CLOSEUP_PASSES if r[0] == "closeups" else ("classic",) if r in plain_only else THOROUGH_PASSES
+                  for r in retry}
+        items = [(frames_of[k][c][i], passes[(k, c, i)], candidates.get((k, c, i))) for k, c, i in retry]
         total += len(items)
         for r, res in zip(retry, _run(items, board, executor, progress, done, total)):
             results[r] = res[:3]
@@ -275,12 +273,16 @@ def _assemble(session, board, cams, results, sets, times_ms) -> SessionDetection
                              sizes, sets, times_ms, dict(session.closeups))
 
 
-def require_board_seen(detections: SessionDetections, board: Board | None = None) -> None:
+def require_board_seen(detections: SessionDetections, board: Board | None = None, *,
+                       only_with_hint: bool = False) -> None:
     """Raise `BoardError` naming every camera that never found the board, with a hint when a different
     board size is visible in its images (e.g. ``--board`` given as 7x4 for a 9 x 6 board).
+
+    With ``only_with_hint``, raise only when some camera's images show another board size (a wrong
+    ``--board``); images without any board are then no error.
     """
     board = board or detections.board
-    problems = []
+    problems, hinted = [], False
     for cam in detections.cameras:
         n_frames, n_close = detections.n_found(cam)
         if n_frames + n_close:
@@ -304,5 +306,6 @@ def require_board_seen(detections: SessionDetections, board: Board | None = None
         what = board.describe() if board.is_charuco else f"{board.cols} x {board.rows}"
         problems.append(f"camera {cam}: the {what} board was never found in its "
                         f"{len(frames)} images ({where})" + (f"; {hint}" if hint else ""))
-    if problems:
+        hinted = hinted or bool(hint)
+    if problems and (hinted or not only_with_hint):
         raise BoardError("; ".join(problems))

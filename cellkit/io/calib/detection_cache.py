@@ -14,7 +14,7 @@ from cellkit.core.calib.detection.detect import Detection, ViewQuality
 from cellkit.io.calib.session_detections import UNUSED_REASONS
 
 # Bump when detection results change, so stale caches are rebuilt instead of trusted.
-CACHE_FORMAT = "cellkit.detection_cache/3"  # 3: gated SB retry, smaller crops (detect.py of 2026-12-14)
+CACHE_FORMAT = "cellkit.detection_cache/4"  # 4: half-turn boards, local grid check, classic retry, miss reasons
 CACHE_NAME = "detections.json"
 EXPORT_FORMAT = "cellkit.detections/1"
 
@@ -43,6 +43,7 @@ def _encode(det: Detection | None, size, error: str | None) -> dict:
     if det is not None:
         entry["pass"] = det.pass_name
         entry["thorough"] = det.thorough
+        entry["reason"] = det.reason
         entry["corners"] = det.corners.tolist() if det.found else None
         entry["quality"] = asdict(det.quality) if det.quality is not None else None
     return entry
@@ -62,7 +63,8 @@ def _decode(entry: dict, n_points: int) -> tuple:
         q = dict(quality)
         q["coverage_cell"] = tuple(int(v) for v in q["coverage_cell"])
         quality = ViewQuality(**q)
-    det = Detection(corners, quality if corners is not None else None, str(entry["pass"]), bool(entry["thorough"]))
+    det = Detection(corners, quality if corners is not None else None, str(entry["pass"]), bool(entry["thorough"]),
+                    str(entry.get("reason", "")))
     return det, size, error
 
 
@@ -124,6 +126,7 @@ def _view_record(frame, det: Detection | None, error: str | None) -> dict:
     return {"file": str(frame.path), "video_index": frame.video_index,
             "time_ms": None if not np.isfinite(frame.time_ms) else float(frame.time_ms),
             "found": bool(det is not None and det.found), "pass": det.pass_name if det is not None else None,
+            "reason": (det.reason or None) if det is not None else None,
             "corners": det.corners.tolist() if det is not None and det.found else None,
             "quality": asdict(det.quality) if det is not None and det.quality is not None else None,
             "error": error}
@@ -170,6 +173,17 @@ def write_detections(detections, path: str | Path) -> Path:
     return out
 
 
+def _miss_reasons(detections, cam: str) -> list[tuple[str, int]]:
+    """(reason, count) of a camera's captures and close-ups where the board was not found, commonest first;
+    the pass list of "no board found" is left out so that those misses count as one reason."""
+    counts: dict[str, int] = {}
+    for det in list(detections.detections[cam]) + list(detections.closeups.get(cam, ())):
+        if det is not None and not det.found:
+            why = (det.reason or "not found").split(" (passes tried")[0]
+            counts[why] = counts.get(why, 0) + 1
+    return sorted(counts.items(), key=lambda kv: -kv[1])
+
+
 def summarize_detections(detections) -> str:
     """A few lines for people: per camera how many captures and close-ups show the board, and what failed."""
     b = detections.board
@@ -183,6 +197,7 @@ def summarize_detections(detections) -> str:
             text += f", {n_close} / {len(detections.closeups[cam])} close-ups"
         text += f", {size[0]} x {size[1]} px" if size else ", no readable image"
         lines.append(text)
+        lines += [f"    {n} not found: {why}" for why, n in _miss_reasons(detections, cam)]
     errors = list(detections.errors.values()) + list(detections.closeup_errors.values())
     for message in errors[:10]:
         lines.append(f"  unreadable: {message}")

@@ -87,6 +87,18 @@ def unused_views(detections: SessionDetections) -> dict[tuple[str, int], str]:
     return out
 
 
+def missed_views(detections: SessionDetections) -> dict[tuple[str, int], str]:
+    """{(camera, set index): why the board was not found} for the captures of the synchronised sets in which
+    detection found no board (`cellkit.core.calib.detection.detect.Detection.reason`)."""
+    out = {}
+    for s, row in enumerate(np.asarray(detections.sets)):
+        for c, cam in enumerate(detections.cameras):
+            det = detections.detections[cam][int(row[c])] if row[c] >= 0 else None
+            if det is not None and not det.found and det.reason:
+                out[(cam, s)] = det.reason
+    return out
+
+
 def frame_corners(detections: SessionDetections, camera: str) -> np.ndarray:
     """Corners (n_frames, P, 2) of every synchronisation capture of ``camera``, NaN where not found."""
     n_points = detections.board.n_corners

@@ -17,7 +17,7 @@ import param
 from panel.viewable import Viewer
 
 from cellkit.core.errors import CellkitError, DisconnectedGraphError
-from cellkit.io.calib.session_detections import unused_views
+from cellkit.io.calib.session_detections import missed_views, unused_views
 from cellkit.io.calib.store import Decisions
 from cellkit.widgets.calib.corner_inspector import CornerInspector
 from cellkit.widgets.calib.frame_curator import FrameCurator
@@ -51,7 +51,7 @@ class CalibrationReview(Viewer):
         common = dict(observations=rv.observations, decisions=self.decisions)
         first = rv.observations.cameras[0]
         self.curator = FrameCurator(images=rv.image, quality=rv.quality, flags=dict(rv.flags), camera=first,
-                                    unused=unused_views(rv.detections), **common)
+                                    unused=unused_views(rv.detections), missed=missed_views(rv.detections), **common)
         self.inspector = CornerInspector(images=rv.image, camera=first, **common)
         self.uncertainty = UncertaintyTable()
         self.sensors: SensorInspector | None = None  # its tab appears with the first depth or hand-eye result

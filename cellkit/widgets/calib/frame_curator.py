@@ -36,6 +36,9 @@ class FrameCurator(Viewer):
                        "image...); the curator adds the views its loader could not read.")
     unused = param.Dict(default={}, doc="{(camera, set_index): reason} for views whose board was found but "
                         "which calibration leaves out (e.g. 'board moving', 'no new pose'); shown on their tiles.")
+    missed = param.Dict(default={}, doc="{(camera, set_index): reason} for captures in which detection found no "
+                        "board (e.g. 'no 7 x 4 board found', 'a grid was found ... but refused: ...'); their tiles "
+                        "say which, and the full reason is their tooltip.")
     decisions = param.ClassSelector(class_=Decisions, default=Decisions(), doc="Every keep/reject decision; "
                                     "replaced (never mutated) on each edit, so watchers see every change.")
     set_index = param.Integer(default=0, bounds=(0, None), doc="The selected synchronised set.")
@@ -258,7 +261,7 @@ class FrameCurator(Viewer):
         start = max(0, min(pos, len(order) - self.rows))
         return order[start:start + self.rows]
 
-    @param.depends("set_index", "camera", "order", "rows", "thumb_width", "flags", "unused", "images", watch=True)
+    @param.depends("set_index", "camera", "order", "rows", "thumb_width", "flags", "unused", "missed", "images", watch=True)
     def _render(self) -> None:
         obs = self.observations
         if obs is None:
@@ -279,6 +282,9 @@ class FrameCurator(Viewer):
                     note = "rejected: " + (d.rejected_sets.get(s) or d.rejected_views.get((cam, s)) or "")
                 elif not seen[ci, s]:
                     status, note = "none", ("unused: " + self.unused[(cam, s)]) if (cam, s) in self.unused else "no board"
+                    if (cam, s) not in self.unused and (cam, s) in self.missed:
+                        message = self.missed[(cam, s)]
+                        note = "grid refused" if "refused" in message else "no board found"
                 else:
                     status = "kept" if (s in d.kept_sets or (cam, s) in d.kept_views) else ""
                     sharp = self._sharpness(cam, s)

@@ -48,7 +48,7 @@ def _close(found, truth):
 def test_charuco_spec_counts_inner_corners_and_is_never_ambiguous():
     assert (BOARD.cols, BOARD.rows, BOARD.n_corners, BOARD.squares) == (4, 6, 24, (5, 7))
     assert BOARD.marker_mm == pytest.approx(21.0) and not BOARD.is_ambiguous
-    BOARD.require_unambiguous()
+    BOARD.require_orderable()
     assert Board.charuco(4, 4, 10.0).marker_mm == pytest.approx(7.5)  # the default ratio
     assert "DICT_4X4_50" in BOARD.describe() and "5 x 7 squares" in BOARD.describe()
     with pytest.raises(BoardError, match="unknown ArUco dictionary"):

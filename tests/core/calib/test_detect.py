@@ -115,10 +115,27 @@ def test_mirrored_detector_order_is_fixed():
     assert along_x > 1.5 * np.linalg.norm(grid[-1, 0] - grid[0, 0])  # 6 squares along x, 3 along y
 
 
-def test_ambiguous_board_is_refused():
+@pytest.mark.parametrize("roll_deg", [0.0, 170.0])
+def test_half_turn_board_comes_in_ros_order(roll_deg):
+    """An 8 x 6 board looks the same after a half turn: found either way up, corner 0 above the last one."""
+    size = (640, 480)
+    img, truth = render(pose_homography(size, 22, 10, roll_deg, (320, 240)), 8, 6, size)
+    det = detect_corners(img, Board(8, 6, 25.0))
+    assert det.found
+    ordered = truth if truth[0, 1] <= truth[-1, 1] else truth[::-1]
+    assert np.linalg.norm(det.corners - ordered, axis=1).max() < 0.35
+
+
+def test_square_board_is_refused():
     img, _ = render(pose_homography((320, 240), 12, 0, 0, (160, 120)), 7, 4, (320, 240))
-    with pytest.raises(BoardError, match="half turn"):
-        detect_corners(img, Board(8, 6, 25.0))
+    with pytest.raises(BoardError, match="quarter turn"):
+        detect_corners(img, Board(6, 6, 25.0))
+
+
+def test_a_miss_says_why():
+    img = np.full((240, 320), 128, np.uint8)
+    det = detect_corners(img, BOARD, thorough=True)
+    assert not det.found and "no 7 x 4 board found" in det.reason
 
 
 def test_wrong_board_size_finds_nothing_and_diagnose_names_the_real_one():

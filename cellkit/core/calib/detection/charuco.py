@@ -146,7 +146,7 @@ def detect_charuco(gray: np.ndarray, board: Board, *, passes: tuple[str, ...] = 
             markers += n_markers
             if usable_corners(pts, board, MIN_CORNERS):
                 return Detection(pts, partial_quality(gray, pts, board), name, True)
-    return Detection(None, None, "", True)
+    return Detection(None, None, "", True, f"no ChArUco board found ({board.describe()})")
 
 
 def find_markers(gray: np.ndarray, board: Board) -> np.ndarray:

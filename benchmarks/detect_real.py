@@ -1,0 +1,105 @@
+"""Corner detection on real photographs nobody here took: cellkit against plain OpenCV, image by image.
+
+For every real checkerboard set in ``sample_data`` (OpenCV's stereo pairs, Pose2Sim's intrinsics photos,
+the ROS fisheye camera with its half-turn-symmetric 6 x 8 board), in this one process and one core:
+
+* cellkit: ``detect_corners(gray, board, thorough=True)`` (the cheap passes, then SB on the best crop,
+  then plain OpenCV's own full-frame call), as a one-camera session runs it;
+* plain OpenCV: ``cv2.findChessboardCorners`` (ADAPTIVE_THRESH | NORMALIZE_IMAGE) then ``cv2.cornerSubPix``
+  with a 5 x 5 half-window.
+
+Prints boards found by each, the time ratio, and the corner quality as each view's reprojection RMS under
+its own plain PnP pose with the set's intrinsics fitted by plain OpenCV on each corner set (lower is
+better: the corners agree better with one rigid board). Targets (issue 18): found >= plain; speed >= 5x.
+
+    python benchmarks/detect_real.py [--repeat 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from cellkit.core.calib.board import Board  # noqa: E402
+from cellkit.core.calib.detection.detect import detect_corners  # noqa: E402
+
+SAMPLE = Path(__file__).resolve().parents[1] / "sample_data"
+PLAIN_FLAGS = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+SUBPIX = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 0.01)
+
+
+def real_sets() -> list[tuple[str, Board, list[Path], bool]]:
+    """(name, board, images, fisheye) of each real checkerboard set shipped in sample_data."""
+    stem = lambda p: int(p.stem)  # noqa: E731
+    sets = [(f"opencv_stereo/{side}", Board(9, 6, 1.0), sorted((SAMPLE / "opencv_stereo" / side).glob("*.jpg"), key=stem),
+             False) for side in ("left", "right")]
+    for cam in sorted((SAMPLE / "pose2sim_calibration" / "intrinsics").glob("int_cam*_img")):
+        sets.append((f"pose2sim/{cam.name}", Board(4, 7, 60.0), sorted(cam.glob("*.jpg")), False))
+    sets.append(("ros_fisheye_mono", Board(6, 8, 1.0), sorted((SAMPLE / "ros_fisheye_mono" / "cam").glob("*.png"), key=stem),
+                 True))
+    return sets
+
+
+def plain_opencv(gray: np.ndarray, board: Board) -> np.ndarray | None:
+    ok, corners = cv2.findChessboardCorners(gray, board.pattern_size, flags=PLAIN_FLAGS)
+    if not ok:
+        return None
+    return cv2.cornerSubPix(gray, corners, (5, 5), (-1, -1), SUBPIX).reshape(-1, 2).astype(np.float64)
+
+
+def view_rms(views: list[np.ndarray], board: Board, size: tuple[int, int], fisheye: bool) -> float:
+    """Pooled reprojection RMS of plain OpenCV's calibration on these corners (each view's pose free)."""
+    obj = board.object_points()
+    if len(views) < 3:
+        return float("nan")
+    if fisheye:
+        objs = [obj.reshape(-1, 1, 3)] * len(views)
+        pts = [np.ascontiguousarray(v.reshape(-1, 1, 2)) for v in views]
+        flags = cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC | cv2.fisheye.CALIB_FIX_SKEW
+        rms, *_ = cv2.fisheye.calibrate(objs, pts, size, np.zeros((3, 3)), np.zeros((4, 1)), flags=flags)
+    else:
+        rms, *_ = cv2.calibrateCamera([obj.astype(np.float32)] * len(views), [v.astype(np.float32) for v in views],
+                                      size, None, None)
+    return float(rms)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--repeat", type=int, default=1, help="time each loop this many times (best kept)")
+    args = parser.parse_args()
+    cv2.setNumThreads(1)
+    print(f"{'set':28s} {'images':>6s} {'cellkit':>7s} {'plain':>5s} {'ms/img ck':>9s} {'ms/img cv':>9s} "
+          f"{'speed':>6s} {'rms ck':>7s} {'rms cv':>7s}")
+    totals = np.zeros(4)
+    for name, board, files, fisheye in real_sets():
+        images = [cv2.imread(str(f), cv2.IMREAD_GRAYSCALE) for f in files]
+        size = (images[0].shape[1], images[0].shape[0])
+        t_ck = t_cv = np.inf
+        for _ in range(args.repeat):
+            t0 = time.perf_counter()
+            ours = [detect_corners(g, board, thorough=True) for g in images]
+            t_ck = min(t_ck, time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            theirs = [plain_opencv(g, board) for g in images]
+            t_cv = min(t_cv, time.perf_counter() - t0)
+        found_ck = [d.corners for d in ours if d.found]
+        found_cv = [c for c in theirs if c is not None]
+        misses = [f"{f.name}: {d.reason}" for f, d in zip(files, ours) if not d.found]
+        totals += [len(found_ck), len(found_cv), t_ck, t_cv]
+        print(f"{name:28s} {len(images):6d} {len(found_ck):7d} {len(found_cv):5d} {1e3 * t_ck / len(images):9.1f} "
+              f"{1e3 * t_cv / len(images):9.1f} {t_cv / t_ck:5.2f}x {view_rms(found_ck, board, size, fisheye):7.3f} "
+              f"{view_rms(found_cv, board, size, fisheye):7.3f}")
+        for line in misses:
+            print(f"    cellkit missed {line}")
+    print(f"{'all':28s} {'':6s} {int(totals[0]):7d} {int(totals[1]):5d} {'':9s} {'':9s} {totals[3] / totals[2]:5.2f}x")
+
+
+if __name__ == "__main__":
+    main()
