@@ -118,17 +118,27 @@ class Board:
     def is_ambiguous(self) -> bool:
         """True when a 180-degree turn maps the board onto itself (both dimensions of equal parity).
 
-        Never for ChArUco boards: every marker has its own id.
+        Never for ChArUco boards: every marker has its own id. Such a board's corner order within an
+        image is only defined up to that half turn (`cellkit.core.calib.half_turn` settles it).
         """
         return not self.is_charuco and self.cols % 2 == self.rows % 2
 
-    def require_unambiguous(self) -> None:
-        """Raise `BoardError` when the corner order cannot be fixed from the image alone."""
-        if self.is_ambiguous:
+    @property
+    def is_square(self) -> bool:
+        """True for a checkerboard with as many inner corners each way: a quarter turn maps it onto itself."""
+        return not self.is_charuco and self.cols == self.rows
+
+    def require_orderable(self) -> None:
+        """Raise `BoardError` for a square checkerboard, whose rows and columns cannot be told apart.
+
+        Boards that only a half turn maps onto themselves (8 x 6, 7 x 5) are taken: their corner order is
+        settled by geometry (`cellkit.core.calib.half_turn`).
+        """
+        if self.is_square:
             raise BoardError(
-                f"a {self.cols} x {self.rows} board looks the same after a half turn, so its corner order "
-                "cannot be made consistent across cameras; use a board with one odd and one even number "
-                "of inner corners (e.g. 7 x 4)"
+                f"a {self.cols} x {self.rows} checkerboard looks the same after a quarter turn, so its rows "
+                "cannot be told from its columns; use a board with different numbers of inner corners each "
+                "way (e.g. 9 x 6) or a ChArUco board"
             )
 
     def describe(self) -> str:

@@ -57,6 +57,16 @@ class Observations:
     def n_sets(self) -> int:
         return self.corners.shape[1]
 
+    def views(self, c: int) -> np.ndarray:
+        """Every view of camera index ``c``, as its intrinsics rest on them: close-ups first, then the sets.
+
+        Returns
+        -------
+        ndarray, shape (n_closeups + n_sets, n_points, 2), px; NaN = unseen
+        """
+        extra = self.closeups.get(self.cameras[c])
+        return self.corners[c] if extra is None or len(extra) == 0 else np.concatenate([extra, self.corners[c]])
+
     def image_size_of(self, name: str, default: tuple[int, int] = (640, 480)) -> tuple[int, int]:
         """(width, height) of camera ``name``, or ``default`` for a camera not in the rig."""
         return tuple(self.image_sizes[self.cameras.index(name)]) if name in self.cameras else default

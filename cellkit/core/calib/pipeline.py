@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Collection, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from cellkit.core.calib.board import Board, usable_corners
 from cellkit.core.calib.calibration import Calibration, CameraModel, PairResult
+from cellkit.core.calib.gates import require_converged, require_usable, sanity_warnings, stereo_warnings
+from cellkit.core.calib.lens_choice import compare_lens_models, lens_choice_warnings
+from cellkit.core.calib.half_turn import half_turn_metrics, half_turn_warnings, settle_rig_half_turns
 from cellkit.core.errors import CalibrationError
 from cellkit.core.calib.intrinsics import (IntrinsicsResult, calibrate_intrinsics, compare_intrinsics,
                                            estimate_board_poses)
@@ -37,7 +40,8 @@ class CalibrationRun:
     initial : Calibration
         The rig chained along the spanning tree, before global refinement.
     residuals : ndarray, shape (C, S, P, 2), px
-        Reprojected minus detected corners in the final solution (NaN where unseen), outliers included.
+        Reprojected minus detected corners in the final solution (NaN where unseen), outliers included; in
+        each view's detected corner order (a half-turned view's are reversed back).
     outliers : ndarray, shape (C, S, P), bool
         Corners the refinement left out (gross detection errors, views rejected whole); the metrics
         are computed without them.
@@ -95,11 +99,10 @@ def calibrate_cameras(observations: Observations, board: Board, factory: dict | 
     """
     models = models or (DEFAULT_MODEL,) * len(observations.cameras)
     fix = np.broadcast_to(np.asarray(fix_intrinsics, dtype=bool), (len(observations.cameras),))
-    corners = _clean_corners(observations.corners, board)
+    cleaned = replace(observations, corners=_clean_corners(observations.corners, board))
     results = []
     for c, name in enumerate(observations.cameras):
-        closeups = observations.closeups.get(name)
-        views = corners[c] if closeups is None or len(closeups) == 0 else np.concatenate([closeups, corners[c]])
+        views = cleaned.views(c)
         n_seen = int(np.isfinite(views).all(axis=-1).any(axis=-1).sum())
         if n_seen == 0:
             raise CalibrationError(f"camera '{name}' never sees the board (at least {MIN_VIEW_CORNERS} corners, not on one "
@@ -139,7 +142,8 @@ def calibrate_rig(
     observations : Observations
         Corners (C, S, P, 2) of the synchronised sets plus optional close-ups per camera.
     board : Board
-        Must be unambiguous (one odd and one even inner dimension).
+        Any board but a square checkerboard; one that looks the same after a half turn has its corner
+        orders settled across cameras by geometry (`cellkit.core.calib.half_turn`; ``metrics["half_turns"]``).
     method : {"ba", "pso"}
         Global refinement: joint bundle adjustment (default) or the seed's particle swarm.
     reference : str, optional
@@ -184,10 +188,10 @@ def calibrate_rig(
     report = progress or (lambda stage, fraction: None)
     if method not in METHODS:
         raise CalibrationError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
-    board.require_unambiguous()
+    board.require_orderable()
     names = observations.cameras
-    if len(names) < 2:
-        raise CalibrationError(f"only one camera ({', '.join(names) or 'none'}): a rig calibration needs at least two")
+    if not names:
+        raise CalibrationError("no camera to calibrate")
     reference = reference or names[0]
     ref = observations.index(reference)
     models = camera_models(names, lens)
@@ -199,6 +203,9 @@ def calibrate_rig(
 
     report("intrinsics", 0.0)
     intrinsics = calibrate_cameras(obs, board, factory_in_models(factory or {}, names, models), held, models)
+    turns, intrinsics = settle_rig_half_turns(obs, board, intrinsics)
+    corners = turns.corners
+    obs = Observations(names, observations.image_sizes, corners, observations.set_times_ms, observations.closeups)
     report("pair graph", 0.3)
     pin_obs, pin_intrinsics = pinhole_view(obs, intrinsics)
     rig = initial_rig(pin_obs, board, list(pin_intrinsics), reference, frozenset(disabled_pairs))
@@ -237,18 +244,28 @@ def calibrate_rig(
     inliers = np.where(outliers[..., None], np.nan, residuals)
     cams = _cameras(obs, K, dist, R, t, intrinsics, inliers, std)
     spread = _tilt_spreads(obs, board, K, dist, outliers, held, models)
-    warnings = uncertainty_warnings(cams, spread) + _stereo_warnings(rig, method)
+    warnings = uncertainty_warnings(cams, spread) + stereo_warnings(rig, method) + half_turn_warnings(turns, names)
     lens_metrics = lens_fit_metrics(obs, board, cams, intrinsics, residuals, outliers,
                                     result.closeup_residuals if method == "ba" else {})
     warnings += lens_warnings(cams, [lens_metrics["radial_residual_px"][n] for n in names],
                               lens_metrics.pop("rejected_zones")) + fold_warnings(cams)
+    comparisons = [{} if held[c] else compare_lens_models(obs.views(c), board, obs.image_sizes[c], models[c])
+                   for c in range(len(names))]
+    warned = {w["camera"] for w in warnings if w["kind"] == "lens_misfit"}  # one misfit warning a camera
+    warnings += [w for w in lens_choice_warnings(names, models, comparisons, [c.rms_px for c in cams])
+                 if w["camera"] not in warned]
     if method == "ba":
-        _require_converged(result, [w["message"] for w in warnings if w["kind"] == "tilt_diversity"])
+        require_converged(result, [w["message"] for w in warnings if w["kind"] == "tilt_diversity"])
         if not result.robust_converged:
             warnings.append({"camera": None, "kind": "not_converged", "message": (
                 f"bundle adjustment: the robust pass did not converge ({result.message}); the final pass "
                 "did, but the outlier corners were picked from an unconverged fit")})
     pairs, initial_mse = _pair_results(corners, board, rig, cams, initial_cams)
+    # caliscope's score: corners triangulated from every camera that saw them against the board's shape
+    rigidity = board_rigidity(corners, board, cams).summary()
+    warnings += sanity_warnings(cams, pairs, rigidity, board, held)
+    require_usable(rigidity, board, warnings, lambda: board_rigidity(np.where(outliers[..., None], np.nan, corners),
+                                                                      board, cams).summary())
     rms_cam = per_camera_rms(inliers)
     metrics = {
         "rms_px": float(rms(inliers)),
@@ -260,12 +277,13 @@ def calibrate_rig(
         "intrinsics_rms_px": {n: float(r.rms_px) for n, r in zip(names, intrinsics)},
         "pair_mse_initial_px2": initial_mse,
         "rejected_views": [{"camera": names[c], "set": int(k), "rms_px": float(v)} for c, k, v in rejected],
+        **half_turn_metrics(board, turns, names),
         "tilt_spread_deg": {n: v for n, v in zip(names, spread)},
         "lens_models": dict(zip(names, models)),
+        "lens_model_rms_px": {n: rms for n, rms in zip(names, comparisons) if rms},
         **lens_metrics,
         "warnings": warnings,
-        # caliscope's score: corners triangulated from every camera that saw them against the board's shape
-        "board_rigidity": board_rigidity(corners, board, cams).summary(),
+        "board_rigidity": rigidity,
     }
     if method == "ba":
         metrics["residual_sigma_px"] = result.sigma_px
@@ -278,6 +296,10 @@ def calibrate_rig(
     calibration = Calibration(board, reference, tuple(cams), tuple(pairs), metrics)
     initial = Calibration(board, reference, tuple(initial_cams), tuple(pairs), {"method": "chained"})
     report("done", 1.0)
+    # residuals and outliers in each view's detected corner order, as the review widgets draw them
+    residuals, outliers = residuals.copy(), outliers.copy()
+    residuals[turns.turned] = residuals[turns.turned][:, ::-1]
+    outliers[turns.turned] = outliers[turns.turned][:, ::-1]
     return CalibrationRun(calibration, initial, residuals, outliers, board_R, board_t, tuple(rig.tree_names), rig.graph,
                           intrinsics, result.sensors if method == "ba" else ())
 
@@ -299,45 +321,6 @@ def _tilt_spreads(obs, board, K, dist, outliers, held, models) -> list[float]:
         views = kept if closeups is None or len(closeups) == 0 else np.concatenate([closeups, kept])
         out.append(tilt_spread_deg(estimate_board_poses(views, board, K[c], dist[c], models[c])[0]))
     return out
-
-
-def _stereo_warnings(rig, method: str) -> list[dict]:
-    """A "not_converged" warning for every enabled pair whose stereo fit gave up (`PairPose.converged`).
-
-    Not an error: a stereo pose only starts the global refinement, whose own convergence is checked.
-    But its RMS is reported per pair, and a tree edge that gave up starts the refinement off.
-    """
-    tree = {frozenset(edge) for edge in rig.tree_names}
-    out = []
-    for edge in rig.graph.edges:
-        if edge.converged or not edge.pair.enabled:
-            continue
-        a, b = edge.pair.a, edge.pair.b
-        role = (f"its pose started the {'bundle adjustment' if method == 'ba' else 'particle swarm'} "
-                "(spanning-tree edge)" if frozenset((a, b)) in tree else "it is not on the spanning tree")
-        out.append({"camera": b, "kind": "not_converged", "message": (
-            f"cameras {a} and {b}: the stereo fit did not converge ({edge.message}); its pair RMS "
-            f"{edge.pair.rms_px:.3f} px is not a least-squares result and {role}; check the shared sets "
-            "of this pair or disable the edge")})
-    return out
-
-
-def _require_converged(result, hints: list[str]) -> None:
-    """Refuse a bundle adjustment whose final pass did not converge, with ``hints`` (tilt warnings) appended.
-
-    An error rather than a warning: parameters where the solver gave up are not the least-squares
-    estimate, so the covariance, the std and the warnings computed there would be wrong too, and a
-    written calibration.json is used by triangulation and the exporters, which read no warnings. The
-    review app shows the error and keeps its previous run; the CLI writes nothing. The robust pass
-    only picks outliers for the final one: when it alone stops short (it can crawl along the valley of
-    near-parallel views at the noise floor), the caller warns instead.
-    """
-    if not result.final_converged:
-        raise CalibrationError(
-            f"bundle adjustment did not converge ({result.message}): the result is not a least-squares "
-            "solution, so no calibration was produced. Likely causes: a start far from the solution "
-            "(check each camera's intrinsics RMS and the pair graph) or views that do not determine "
-            "the cameras (too few, or all boards parallel)" + "".join(f"; {h}" for h in hints))
 
 
 def _cameras(obs, K, dist, R, t, intrinsics, residuals=None, std=None) -> list[CameraModel]:

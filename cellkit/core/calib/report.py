@@ -86,7 +86,10 @@ def rigidity_lines(metrics: dict) -> list[str]:
     """Board rigidity (`cellkit.core.calib.evaluation.rigidity`) and the held-out scores of ``metrics``, when present."""
     out = []
     r = metrics.get("board_rigidity")
-    if r:
+    if r and not r["n_pairs"]:
+        out.append("board rigidity: not measured (no corner was seen by two cameras in one set"
+                   + (": a one-camera session)" if len(metrics.get("per_camera_rms_px", {})) == 1 else ")"))
+    elif r:
         out.append(f"board rigidity (corner distances, {r['n_pairs']} pairs in {r['n_sets']} sets): RMSE "
                    f"{finite_or_nan(r['rmse_mm']):.3f} mm, median {finite_or_nan(r['median_mm']):.3f} mm, "
                    f"bias {finite_or_nan(r['bias_mm']):+.3f} mm")

@@ -151,6 +151,60 @@ def require_motions(robot_R: np.ndarray) -> None:
         )
 
 
+#: the robot's motions and the camera's (or board's) motions seen by the camera may differ by a lever arm,
+#: not by this factor: metres for millimetres is 1000
+MAX_UNIT_RATIO = 50.0
+
+
+def require_robot_units(robot_t: np.ndarray, cam_R: np.ndarray, cam_t: np.ndarray, mode: str) -> float:
+    """Refuse robot translations in another unit than the board's (metres where the board is in mm).
+
+    Between two captures the flange moves about as far as the camera moves relative to the board
+    (eye-in-hand: camera centres in the board frame; eye-to-hand: the board in the camera frame); a lever
+    arm changes that by tens of percent, a unit by a factor of 1000. Without this check the robot-pose
+    corrections soak up the wrong unit and the fit reports a tiny RMS and a confident, wrong result
+    (measured: 652 mm off, 0.029 px RMS, 1 sigma 7 mm).
+
+    Parameters
+    ----------
+    robot_t : ndarray, shape (n, 3)
+        Flange -> base translations, in the unit of the robot pose file.
+    cam_R : ndarray, shape (n, 3, 3)
+        Board -> camera rotations (NaN rows skipped).
+    cam_t : ndarray, shape (n, 3), board units (mm)
+    mode : {"eye-in-hand", "eye-to-hand"}
+
+    Returns
+    -------
+    float
+        The median ratio of the robot's motion to the camera-seen motion.
+
+    Raises
+    ------
+    HandEyeError
+        The ratio is beyond `MAX_UNIT_RATIO` either way.
+    """
+    ok = np.isfinite(cam_t).all(axis=1) & np.isfinite(robot_t).all(axis=1)
+    if ok.sum() < 2:
+        return float("nan")
+    seen = cam_t[ok] if mode == "eye-to-hand" else -np.einsum("nji,nj->ni", cam_R[ok], cam_t[ok])
+    i, j = np.triu_indices(int(ok.sum()), 1)
+    robot = np.median(np.linalg.norm(robot_t[ok][i] - robot_t[ok][j], axis=1))
+    camera = np.median(np.linalg.norm(seen[i] - seen[j], axis=1))
+    if not (robot > 0 and camera > 0):
+        return float("nan")
+    ratio = float(robot / camera)
+    if not 1 / MAX_UNIT_RATIO <= ratio <= MAX_UNIT_RATIO:
+        guess = (" (robot poses in metres? multiply them by 1000, or give the board's square size in metres)"
+                 if 1 / 3000 < ratio < 1 / 300 else " (robot poses in millimetres while the board is in metres?)"
+                 if 300 < ratio < 3000 else "")
+        raise HandEyeError(
+            f"the robot's translations between captures (median {robot:.4g}) are {ratio:.3g} times the camera's "
+            f"motion relative to the board (median {camera:.4g} board units): the robot poses and the board's "
+            f"square size are not in one unit{guess}")
+    return ratio
+
+
 def chain_motions(robot_R: np.ndarray, robot_t: np.ndarray, mode: str) -> tuple[np.ndarray, np.ndarray]:
     """G_i of x_cam = X^-1 G_i B x_board: base -> flange (eye-in-hand) or flange -> base (eye-to-hand).
 

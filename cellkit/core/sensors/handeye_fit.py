@@ -20,12 +20,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from cellkit.core.calib.board import Board
+from cellkit.core.calib.half_turn import settle_half_turns_by_motion, turn_pose
 from cellkit.core.calib.intrinsics import estimate_board_poses
 from cellkit.core.errors import HandEyeError
 from cellkit.core.geometry import project_points
 from cellkit.core.lens import DEFAULT_MODEL, require_coefficients
 from cellkit.core.sensors.handeye import (board_poses_implied, chain_motions, mean_pose, opencv_hand_eye,
-                                          require_mode, require_motions)
+                                          require_mode, require_motions, require_robot_units)
 from cellkit.core.sensors.handeye_problem import HandEyeProblem
 
 # Corner-noise floor, px: only against a zero weight on exact synthetic corners. The corners' own
@@ -240,10 +241,19 @@ def calibrate_hand_eye(views: np.ndarray, board: Board, K: np.ndarray, dist: np.
     K = np.asarray(K, dtype=np.float64)
     dist = require_coefficients(dist, model, "hand-eye intrinsics")
     sigma_px, cam_R, cam_t = _corner_sigma(views, board, K, dist, model)
+    if board.is_ambiguous:  # a board that looks the same after a half turn: orders from the robot's motion
+        posed = np.isfinite(cam_t).all(axis=1)
+        turned, left_out = np.zeros(len(views), bool), ~posed
+        turned[posed], left_out[posed] = settle_half_turns_by_motion(board, cam_R[posed], robot_R[posed])
+        views = views.copy()
+        views[turned] = views[turned][:, ::-1]
+        cam_R[turned], cam_t[turned] = turn_pose(cam_R[turned], cam_t[turned], board)
+        cam_t[left_out] = np.nan
     keep = np.isfinite(cam_t).all(axis=1)
     views, robot_R, robot_t, cam_R, cam_t = views[keep], robot_R[keep], robot_t[keep], cam_R[keep], cam_t[keep]
     sigma_px = sigma_px[keep]
     require_motions(robot_R)
+    require_robot_units(robot_t, cam_R, cam_t, mode)
     starts = opencv_hand_eye(robot_R, robot_t, cam_R, cam_t, mode)
     G_R, G_t = chain_motions(robot_R, robot_t, mode)
     best = None

@@ -81,11 +81,16 @@ def test_nan_and_inf_corners_drop_only_those_corners(rig):
     assert np.isnan(run.residuals[c2, s2]).all()
 
 
-def test_one_camera_only_is_refused(rig):
+def test_one_camera_calibrates_its_intrinsics(rig):
     obs = rig[1]
-    one = Observations(obs.cameras[:1], obs.image_sizes[:1], obs.corners[:1], obs.set_times_ms)
-    with pytest.raises(CalibrationError, match="only one camera"):
-        calibrate_rig(one, BOARD)
+    one = Observations(obs.cameras[:1], obs.image_sizes[:1], obs.corners[:1], obs.set_times_ms,
+                       {obs.cameras[0]: obs.closeups[obs.cameras[0]]})
+    run = calibrate_rig(one, BOARD)
+    cam, true = run.calibration.cameras[0], rig[0].cameras[0]
+    assert run.calibration.pairs == () and run.tree == ()
+    np.testing.assert_allclose(cam.R, np.eye(3), atol=1e-12)
+    assert abs(cam.K[0, 0] / true.K[0, 0] - 1) < 0.003
+    assert run.calibration.metrics["rms_px"] == pytest.approx(NOISE * np.sqrt(2), rel=0.1)
 
 
 def test_camera_that_never_sees_the_board_is_named(rig):
@@ -105,11 +110,79 @@ def test_disconnected_graph_names_components(rig):
     assert sorted(map(sorted, info.value.components)) == [["cam1", "cam2"], ["cam3", "cam4", "cam5"]]
 
 
-def test_ambiguous_board_refused(rig):
+def _ros_order(corners):
+    """Each view in ROS camera_calibration's order (corner 0 above the last), as detection delivers an
+    8 x 6 board: the order then differs between cameras that see the board from different sides."""
+    out = corners.copy()
+    flip = corners[..., 0, 1] > corners[..., -1, 1]
+    out[flip] = out[flip][:, ::-1]
+    return out, flip
+
+
+@pytest.fixture(scope="module")
+def half_turn_rig():
     from cellkit.core.calib.board import Board
 
-    with pytest.raises(BoardError, match="half turn"):
-        calibrate_rig(rig[1], Board(6, 4, 25.0))
+    board = Board(8, 6, 25.0)
+    rng = np.random.default_rng(11)
+    cams = ring_cameras(4)
+    R, t = board_poses_facing(board, 80, rng)
+    synth = synthetic_rig(board, cams, R, t, NOISE, rng)
+    obs = synth.observations
+    corners, flip = _ros_order(obs.corners)
+    return board, synth, Observations(obs.cameras, obs.image_sizes, corners, obs.set_times_ms), flip
+
+
+def test_half_turn_board_is_settled_by_geometry(half_turn_rig):
+    board, synth, obs, flip = half_turn_rig
+    seen = np.isfinite(obs.corners).all(axis=(-1, -2))
+    # the ROS rule really disagrees across these cameras: the test would be empty otherwise
+    mixed = [(flip[:, s] & seen[:, s]).any() and (~flip[:, s] & seen[:, s]).any() for s in range(obs.n_sets)]
+    assert sum(mixed) >= 5
+    run = calibrate_rig(obs, board)
+    # the same rig as from the corners in their true order (this rig without close-ups is good to 0.7 deg)
+    true_order = calibrate_rig(synth.observations, board)
+    for cam, ref in zip(run.calibration.cameras, true_order.calibration.cameras):
+        np.testing.assert_allclose(cam.R, ref.R, atol=1e-6)
+        np.testing.assert_allclose(cam.t, ref.t, atol=1e-3)
+        np.testing.assert_allclose(cam.K, ref.K, atol=1e-3)
+    turns = run.calibration.metrics["half_turns"]
+    assert turns["turned_views"] > 0 and turns["unsettled_pairs"] == []
+    assert len(turns["left_out"]) <= 0.02 * seen.sum()
+    assert run.calibration.metrics["rms_px"] == pytest.approx(NOISE * np.sqrt(2), rel=0.1)
+
+
+def test_half_turn_settling_recovers_the_true_relative_order(half_turn_rig):
+    from cellkit.core.calib.half_turn import settle_half_turns
+    from cellkit.core.calib.intrinsics import estimate_board_poses
+
+    board, synth, obs, flip = half_turn_rig
+    poses = [estimate_board_poses(obs.corners[c], board, cam.K, cam.dist) for c, cam in enumerate(synth.cameras)]
+    turns = settle_half_turns(obs.corners, board, np.stack([p[0] for p in poses]), np.stack([p[1] for p in poses]))
+    kept = np.isfinite(obs.corners).all(axis=(-1, -2)) & ~turns.left_out
+    # per set, the settled order differs from the true one by the same half turn in every camera
+    for s in range(obs.n_sets):
+        undone = (flip[:, s] ^ turns.turned[:, s])[kept[:, s]]
+        assert undone.all() or not undone.any()
+
+
+def test_held_out_sets_of_a_half_turn_board_are_scored_in_one_order(half_turn_rig):
+    from cellkit.core.calib.evaluation.holdout import score_held_out, split_sets, subset
+
+    board, synth, obs, _ = half_turn_rig
+    train, test = split_sets(obs.seen, 0.3, 0)
+    cal = calibrate_rig(subset(obs, train), board).calibration
+    mixed = score_held_out(obs.corners[:, test], board, cal.cameras)
+    true_order = score_held_out(synth.observations.corners[:, test], board, cal.cameras)
+    assert mixed.rms_px == pytest.approx(true_order.rms_px, rel=1e-6) and mixed.rms_px < 2 * NOISE
+    assert mixed.rigidity["rmse_mm"] == pytest.approx(true_order.rigidity["rmse_mm"], rel=1e-6)
+
+
+def test_square_board_refused(rig):
+    from cellkit.core.calib.board import Board
+
+    with pytest.raises(BoardError, match="quarter turn"):
+        calibrate_rig(rig[1], Board(5, 5, 25.0))
 
 
 def test_stereo_fits_that_did_not_converge_are_loud_warnings(monkeypatch):

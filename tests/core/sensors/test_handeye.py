@@ -140,3 +140,33 @@ def test_the_jacobian_matches_the_residuals_beyond_the_huber_corner_too():
         e[k] = h
         central = (problem.residuals(p + e) - problem.residuals(p - e)) / (2 * h)
         np.testing.assert_allclose(J[:, k], central, rtol=0, atol=2e-4 * np.abs(central).max() + 1e-9)
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_a_half_turn_board_is_ordered_by_the_robots_motion(mode):
+    """An 8 x 6 board with its views in mixed orders (as detection's per-image rule gives them when the
+    camera rolls) is the same fit as the board in its true order: the robot's motion settles each view."""
+    from dataclasses import replace
+
+    from cellkit.core.calib.board import Board
+
+    s = synthesize_hand_eye(mode, 15, seed=5, pixel_noise_px=0.2, rotation_deg=(10.0, 60.0),
+                            board=Board(8, 6, 30.0))
+    flip = np.random.default_rng(0).random(len(s.views)) < 0.4
+    ros = s.views.copy()
+    ros[flip] = ros[flip][:, ::-1]
+    assert 0 < flip.sum() < len(flip)
+    truth_order, ros_order = _fit(s), _fit(replace(s, views=ros))
+    # the same minimum, to the solver tolerance (deg, mm)
+    assert pose_errors(ros_order.R, ros_order.t, truth_order.R, truth_order.t) < (1e-4, 1e-3)
+    assert ros_order.n_views == truth_order.n_views == 15
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_robot_poses_in_metres_are_refused_naming_the_unit(mode):
+    """ROS tf2 prints metres; the board is in mm. The fit once soaked the factor 1000 up in its robot-pose
+    corrections and reported 0.029 px RMS for a result 652 mm off."""
+    s = synthesize_hand_eye(mode, 12, seed=2, pixel_noise_px=0.2)
+    with pytest.raises(HandEyeError, match=r"not in one unit \(robot poses in metres\? multiply them by 1000"):
+        calibrate_hand_eye(s.views, s.board, s.camera.K, s.camera.dist, s.robot_R, s.robot_t / 1000.0, s.mode)
+    _fit(s)  # the same session in mm passes the check

@@ -20,6 +20,7 @@ from cellkit.core.calib.intrinsics import estimate_board_poses
 from cellkit.core.calib.metrics import per_camera_rms, rms
 from cellkit.core.calib.observations import Observations
 from cellkit.core.calib.evaluation.rigidity import board_rigidity
+from cellkit.core.calib.half_turn import settle_half_turns
 from cellkit.core.calib.stereo import fit_board_poses
 from cellkit.core.errors import CalibrationError
 
@@ -105,12 +106,16 @@ def score_held_out(corners: np.ndarray, board: Board, cameras: Sequence[CameraMo
     dist = np.stack([c.dist for c in cameras])
     R = np.stack([c.R for c in cameras])
     t = np.stack([c.t for c in cameras])
+    if board.is_ambiguous:  # the held-out sets' corner orders, settled against the calibrated rig
+        poses = [estimate_board_poses(corners[c], board, cam.K, cam.dist, cam.model) for c, cam in enumerate(cameras)]
+        corners = settle_half_turns(corners, board, np.stack([p[0] for p in poses]), np.stack([p[1] for p in poses]),
+                                    rig_R=R).corners
     counts = np.isfinite(corners).all(axis=-1).sum(axis=-1)
     board_R = np.full((S, 3, 3), np.nan)
     board_t = np.full((S, 3), np.nan)
     for s in range(S):
         best = int(np.argmax(counts[:, s]))
-        Rc, tc, _ = estimate_board_poses(corners[best, s][None], board, K[best], dist[best])
+        Rc, tc, _ = estimate_board_poses(corners[best, s][None], board, K[best], dist[best], cameras[best].model)
         if np.isfinite(Rc).all() and (counts[:, s] >= 4).sum() >= 1:
             board_R[s] = R[best].T @ Rc[0]
             board_t[s] = (tc[0] - t[best]) @ R[best]
