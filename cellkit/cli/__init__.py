@@ -14,7 +14,7 @@ COMMAND_MODULES = {
     "calibrate": "cellkit.cli.calibrate",
     "report": "cellkit.cli.calibrate",
     "export": "cellkit.cli.calibrate",
-    "demo": "cellkit.cli.calibrate",
+    "demo": "cellkit.cli.demo",
     "synth": "cellkit.cli.synth",
     "pose": "cellkit.cli.pose",
     "views": "cellkit.cli.pose",

@@ -16,8 +16,6 @@ from cellkit.core.calib.board import Board
 from cellkit.core.errors import CalibrationError, InputError
 
 EXPORT_FORMATS = ("opencv", "pose2sim", "ros", "kalibr", "caliscope")
-SAMPLE_ROOT = Path(__file__).resolve().parents[2] / "sample_data"
-DEMO_SETS, DEMO_CLOSEUPS = 60, 16  # the rendered sample: ~460 images, ~2 minutes on two cores
 
 
 def _board(args, session) -> Board:
@@ -156,6 +154,7 @@ def _print_warnings(source) -> None:
 
 
 def run_detect(args) -> int:
+    from cellkit.io.calib.detection import require_board_seen
     from cellkit.io.calib.detection_cache import summarize_detections, write_detections
     from cellkit.io.calib.session import read_session
 
@@ -167,6 +166,9 @@ def run_detect(args) -> int:
     if args.out:
         with _writing(args.out):
             print(f"wrote {write_detections(detections, args.out)}")
+    if not any(sum(detections.n_found(cam)) for cam in detections.cameras):
+        # no board anywhere, and another size is visible: --board is wrong, which exit 0 would hide
+        require_board_seen(detections, board, only_with_hint=True)
     return 0
 
 
@@ -174,7 +176,7 @@ def calibrate_session(args, session, board):
     """Detection, then the pipeline; the detection cache keeps the work if calibration fails."""
     from cellkit.core.calib.pipeline import calibrate_rig
     from cellkit.core.calib.sync import require_overlap
-    from cellkit.io.calib.lens_config import lens_models
+    from cellkit.io.calib.lens_config import choose_lens_models
     from cellkit.io.calib.detection import build_observations, require_board_seen
 
     disabled = _require_cameras(args, session)
@@ -187,7 +189,16 @@ def calibrate_session(args, session, board):
     require_overlap(detections.sets, session.cameras, _common_times(session, detections), session.sync_tolerance_ms)
     _require_synchronised(session, detections)
     observations = build_observations(detections)
-    lens = lens_models(session, getattr(args, "lens", None))
+    choice = choose_lens_models(session, getattr(args, "lens", None))
+    for note in choice.notes:
+        print(f"note: {note}")
+    held = _held_cameras(args.fix_intrinsics, session)
+    held_names = set(session.factory) if held is True else set(held or ())
+    if held_names & set(choice.dropped):
+        raise InputError(f"--fix-intrinsics holds {', '.join(sorted(held_names & set(choice.dropped)))} at factory "
+                         "values, but --lens gives them another model than their factory dist's: hold none of them "
+                         "(name the others: --fix-intrinsics CAM,...) or give the factory dist in that model")
+    lens = choice.models
     fit = observations
     if fraction is not None:  # calibrate on a random part of the sets, score on the rest (core/calib/evaluation/holdout.py)
         from cellkit.core.calib.evaluation.holdout import split_sets, subset
@@ -200,7 +211,7 @@ def calibrate_session(args, session, board):
     try:
         run = calibrate_rig(fit, board, method=args.method,
                             reference=args.reference or session.reference, disabled_pairs=disabled,
-                            factory=session.factory, fix_intrinsics=_held_cameras(args.fix_intrinsics, session),
+                            factory=choice.factory, fix_intrinsics=held,
                             progress=bar, lens=lens, point_sensors=depth,
                             sensor_pass=getattr(args, "depth_pass", "joint"))
     finally:
@@ -273,60 +284,6 @@ def run_export(args) -> int:
     return 0
 
 
-def ensure_synth_sample(root: Path) -> Path:
-    """The shipped synthetic sample session, rendered on first use (deterministic, so not committed)."""
-    from cellkit.io.synth.session import write_synth_session
-
-    if (root / "truth.json").exists():
-        return root
-    print(f"rendering the synthetic sample cell into {root} (first use only)", file=sys.stderr)
-    bar = ProgressBar("rendering")
-    try:
-        write_synth_session(root, seed=0, n_sets=DEMO_SETS, n_closeups=DEMO_CLOSEUPS, progress=bar)
-    finally:
-        bar.close()
-    return root
-
-
-def _demo_root(args) -> Path:
-    """The sample session to run on: the synthetic cell (rendered on first use) or a copy of the
-    shipped OpenCV stereo pairs when ``--root`` names another folder."""
-    if args.sample == "synth":
-        return ensure_synth_sample(Path(args.root) if args.root else SAMPLE_ROOT / "synth_cell")
-    shipped = SAMPLE_ROOT / "opencv_stereo"
-    root = Path(args.root) if args.root else shipped
-    if not root.exists():
-        import shutil
-
-        shutil.copytree(shipped, root)
-    return root
-
-
-def run_demo(args) -> int:
-    from cellkit.core.calib.report import format_report
-    from cellkit.io.calibration_file import write_calibration
-    from cellkit.io.calib.session import read_session
-
-    root = _demo_root(args)
-    session = read_session(root)
-    args.board, args.square, args.reference, args.disable, args.fix_intrinsics = None, None, None, None, False
-    run = calibrate_session(args, session, session.board)
-    out = write_calibration(run.calibration, root / "calibration.json")
-    _print_warnings(run)
-    print(format_report(run.calibration))
-    if args.sample == "synth":
-        from cellkit.io.synth.session import compare_with_truth
-
-        print("\n" + compare_with_truth(run.calibration, root))
-    print(f"\nwrote {out}", flush=True)
-    if args.no_serve:
-        return 0
-    from cellkit.cli import build_parser
-
-    serve_args = build_parser("serve").parse_args(["serve", "calibrate", str(root), "--port", str(args.port)])
-    return serve_args.func(serve_args)
-
-
 def _calibration_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("session", help="session folder (see docs/design.md for the layout)")
     p.add_argument("--board", help="inner corners COLSxROWS, e.g. 7x4 (default: cellkit.toml)")
@@ -355,7 +312,7 @@ def register(subparsers) -> None:
                         "the cameras named)")
     p.add_argument("--lens", action="append", metavar="MODEL|CAM=MODEL",
                    help="lens model: radtan (default), rational or fisheye, for every camera or one "
-                        "(repeatable; [lens] cam = \"fisheye\" in cellkit.toml per camera)")
+                        "(repeatable); wins over [lens] of cellkit.toml and says so")
     p.add_argument("--split", type=float, metavar="FRACTION",
                    help="hold out this share of the sets (e.g. 0.3): calibrate on the rest, report reprojection "
                         "RMS and board rigidity on the held-out sets (metrics 'held_out')")
@@ -377,12 +334,3 @@ def register(subparsers) -> None:
     p.add_argument("--format", choices=EXPORT_FORMATS, required=True)
     p.add_argument("--out", required=True, help="output file (a folder for ros)")
     p.set_defaults(func=run_export)
-
-    p = subparsers.add_parser("demo", help="calibrate a shipped sample session, print the report, serve the review app")
-    p.add_argument("--sample", choices=("synth", "opencv"), default="synth")
-    p.add_argument("--root", default=None,
-                   help="session folder to use (default: sample_data/synth_cell, or the shipped opencv_stereo)")
-    p.add_argument("--port", type=int, default=5006, help="port of the review app (on 127.0.0.1)")
-    p.add_argument("--no-serve", action="store_true", help="stop after the report instead of serving the app")
-    add_executor_options(p)
-    p.set_defaults(func=run_demo, method="ba")

@@ -18,16 +18,19 @@ def _intrinsics(args, session, base, detections, views):
     The lens model is the calibration's, else ``[lens]`` of cellkit.toml or ``--lens`` (radtan by default).
     """
     from cellkit.core.calib.intrinsics import calibrate_intrinsics
-    from cellkit.io.calib.lens_config import lens_models
+    from cellkit.io.calib.lens_config import choose_lens_models
 
     cam = args.camera
     if base is not None and cam in base.names:
         camera = base.camera(cam)
         return camera.K, camera.dist, camera.model, f"calibration {base_path(args, session)}"
-    model = lens_models(session, args.lens)[cam]
+    choice = choose_lens_models(session, args.lens)
+    for note in choice.notes:
+        print(f"note: {note}")
+    model = choice.models[cam]
     size = detections.image_sizes.get(cam)
     closeups = [d.corners for d in detections.closeups.get(cam, ()) if d is not None and d.found]
-    factory = session.factory.get(cam)
+    factory = choice.factory.get(cam)
     K0, dist0 = factory if factory is not None else (None, None)
     if len(closeups) >= 4:
         result = calibrate_intrinsics(np.stack(closeups), detections.board, size, K0=K0, dist0=dist0, model=model)
@@ -46,6 +49,14 @@ def _base_in_world(args, session, base, board, result):
     if args.mode != "eye-in-hand":
         return None, None
     rig = [c for c in (base.names if base is not None else ()) if c != args.camera and c in session.cameras]
+    if rig and board.is_ambiguous:
+        # the hand-eye fit and the rig's views each settle the board's half turn their own way: joined, the
+        # base could come out turned by 180 degrees about the board
+        print(f"warning: robot base not placed in the rig's world: the {board.cols} x {board.rows} board looks the "
+              "same after a half turn, and which of its two orders the rig's views and the hand-eye views share "
+              "is not settled yet; use a board with one odd and one even number of inner corners for this step",
+              file=sys.stderr)
+        return None, None
     if not rig:
         print("robot base not placed in the rig's world: no other calibrated camera of the session sees the board "
               "(the URDF's root is then base_link)")

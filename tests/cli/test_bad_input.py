@@ -122,14 +122,18 @@ def test_board_never_found_names_the_camera(cli, cell, previous):
     _assert_untouched(cell, previous)
 
 
-def test_wrong_board_size_says_which_size_is_visible(cli, cell, previous):
-    # a few captures per camera that show the board keep this test quick (every image is detected anew
-    # for a 9 x 6 board); the rest of the session goes
+def _keep_two_visible_captures(cell) -> None:
+    """Two captures per camera that show the board, nothing else: keeps the wrong-board tests quick (every
+    image is detected anew for another board size)."""
     keep = {p for cam in ("cam1", "cam2", "cam3") for p in _visible_captures(cell, cam)[:2]}
     for path in _all_images(cell):
         if path not in keep:
             path.unlink()
     shutil.rmtree(cell / "intrinsics")
+
+
+def test_wrong_board_size_says_which_size_is_visible(cli, cell, previous):
+    _keep_two_visible_captures(cell)
     rc, _, err = cli("calibrate", cell, "--board", "9x6")
     _clear_error(rc, err, "the 9 x 6 board was never found",
                  "found a 7 x 4 board (inner corners) where 9 x 6 was given")
@@ -138,14 +142,25 @@ def test_wrong_board_size_says_which_size_is_visible(cli, cell, previous):
     _assert_untouched(cell, previous)
 
 
-def test_one_camera_only(cli, cell, previous):
+def test_detect_with_a_board_found_nowhere_is_an_error_with_the_hint(cli, cell, tmp_path):
+    _keep_two_visible_captures(cell)
+    out = tmp_path / "det.json"
+    rc, _, err = cli("detect", cell, "--board", "9x6", "--out", out)
+    _clear_error(rc, err, "the 9 x 6 board was never found", "found a 7 x 4 board (inner corners) where 9 x 6 was given")
+    assert out.exists()  # what was detected is written before the error
+
+
+def test_one_camera_calibrates_its_intrinsics(cli, cell):
+    """Single-camera intrinsics is the most common calibration there is: no pairs, no tree, no rigidity."""
     shutil.rmtree(cell / "cam2")
     shutil.rmtree(cell / "cam3")
     toml = (cell / "cellkit.toml").read_text()
     (cell / "cellkit.toml").write_text(toml.replace('"cam2",', "").replace('"cam3",', ""))
-    rc, _, err = cli("calibrate", cell)
-    _clear_error(rc, err, "only one camera (cam1)", "at least two")
-    _assert_untouched(cell, previous)
+    rc, out, err = cli("calibrate", cell)
+    assert rc == 0, err
+    cal = json.loads((cell / "calibration.json").read_text())
+    assert [c["name"] for c in cal["cameras"]] == ["cam1"] and cal["pairs"] == []
+    assert "board rigidity: not measured" in out and "Traceback" not in err
 
 
 def test_disconnected_pair_graph_names_the_components_and_keeps_the_work(cli, cell, previous):

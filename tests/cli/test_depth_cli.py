@@ -61,7 +61,9 @@ def test_aligned_depth(cli, tmp_path):
     assert result.aligned and result.depth.image_size == (320, 180)
     # registered depth: the truth is the identity, which the fit (started there) keeps within PnP's error
     assert rotation_angle_deg(result.depth.R, np.eye(3)) < 0.5 and np.linalg.norm(result.depth.t) < 3.0
-    assert abs(result.scale - scene.errors.scale) < 2e-3
+    # within 4 of its own sigma (0.8e-3 here): a one-camera session retries every miss, so all 5 colour
+    # views are used (the fifth, found by the SB retry, within 0.16 px of the truth), and the scale moved
+    assert abs(result.scale - scene.errors.scale) < 4 * result.scale_std < 4e-3
     # holding the scale at 1 leaves the scale error to the translation along the axis
     rc, _, err = cli("depth", session, "--calibration", session / "calibration.json", "--jobs", "1", "--no-scale")
     (held,) = read_calibration(session / "calibration.json").depth

@@ -23,3 +23,14 @@ def test_fix_intrinsics_names_only_cameras_with_factory_values(tmp_path):
     assert _held_cameras("cam1", session) == ["cam1"] and _held_cameras(True, session) is True
     with pytest.raises(InputError, match="--fix-intrinsics cam1,cam2: no factory values for cam2"):
         _held_cameras("cam1,cam2", session)
+
+
+def test_held_factory_values_a_lens_option_cannot_keep_are_refused(cli, tmp_path):
+    """--lens fisheye drops a radtan factory dist: holding that camera at factory values would hold a wrong lens."""
+    from cellkit.io.synth.session import write_synth_session
+
+    session = tmp_path / "s"
+    write_synth_session(session, seed=5, n_sets=4, n_closeups=0, n_cameras=2)  # radtan [factory.cam1] and cam2
+    rc, out, err = cli("calibrate", session, "--lens", "fisheye", "--fix-intrinsics", "--jobs", "1")
+    assert rc == 2 and "--fix-intrinsics holds cam1" in err and "but --lens gives them another model" in err
+    assert not (session / "calibration.json").exists()

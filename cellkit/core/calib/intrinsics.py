@@ -319,20 +319,48 @@ def _zhang(views, used, board, image_size, K0, dist0, free_k3, model=DEFAULT_MOD
 
 
 def _fisheye_zhang(obj_list, img_list, size, K0, dist0):
-    """``cv2.fisheye.calibrate`` (no skew); without a guess it starts from the equidistant f = max(w, h) / pi."""
-    flags = cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC | cv2.fisheye.CALIB_FIX_SKEW
-    if K0 is not None:
-        flags |= cv2.fisheye.CALIB_USE_INTRINSIC_GUESS
-        K_init, d_init = np.asarray(K0, dtype=np.float64).copy(), dist0.reshape(4, 1).copy()
-    else:
-        K_init, d_init = np.zeros((3, 3)), np.zeros((4, 1))
+    """``cv2.fisheye.calibrate`` (no skew); without a guess it starts from the equidistant f = max(w, h) / pi.
+
+    That start undistorts every view with the guessed focal length to find its first pose, and fails on
+    real wide lenses when a view's corners cannot be undistorted with it ("Too few image points can be
+    undistorted", "_rowRange.start"). Then it is started again from a range of focal lengths, centred,
+    and the start with the lowest RMS wins.
+    """
     obj = [o.reshape(-1, 1, 3).astype(np.float64) for o in obj_list]
     img = [i.reshape(-1, 1, 2).astype(np.float64) for i in img_list]
+    first = (np.zeros((3, 3)), np.zeros((4, 1))) if K0 is None else (np.asarray(K0, dtype=np.float64), dist0.reshape(4, 1))
+    errors: list[str] = []
+    for starts in ([first], [(_centred_K(size, f), np.zeros((4, 1))) for f in _FISHEYE_FOCAL_STARTS]):
+        fits = [fit for fit in (_fisheye_fit(obj, img, size, K, d, errors) for K, d in starts) if fit is not None]
+        if fits:
+            _, K, dist = min(fits, key=lambda fit: fit[0])
+            return np.asarray(K, dtype=np.float64), np.asarray(dist, dtype=np.float64).ravel()[:4]
+    why = errors[0] if errors else "no finite RMS"
+    raise CalibrationError(f"fisheye.calibrate failed on {len(obj)} views from every start ({why})") from None
+
+
+def _fisheye_fit(obj, img, size, K_init, d_init, errors: list[str]):
+    """(rms, K, dist) of one ``cv2.fisheye.calibrate`` start (an all-zero K: OpenCV's own), or None with the
+    error appended to ``errors``."""
+    flags = cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC | cv2.fisheye.CALIB_FIX_SKEW
+    if K_init.any():
+        flags |= cv2.fisheye.CALIB_USE_INTRINSIC_GUESS
     try:
-        _, K, dist, _, _ = cv2.fisheye.calibrate(obj, img, size, K_init, d_init, flags=flags, criteria=_FISHEYE_CRITERIA)
+        rms, K, dist, _, _ = cv2.fisheye.calibrate(obj, img, size, K_init.copy(), d_init.copy(), flags=flags,
+                                                   criteria=_FISHEYE_CRITERIA)
     except cv2.error as exc:
-        raise CalibrationError(f"fisheye.calibrate failed on {len(obj)} views: {exc.err}") from None
-    return np.asarray(K, dtype=np.float64), np.asarray(dist, dtype=np.float64).ravel()[:4]
+        errors.append(exc.err)
+        return None
+    return (rms, K, dist) if np.isfinite(rms) else None
+
+
+# focal lengths the fisheye fit starts from when OpenCV's own start fails, x the image's longer side
+_FISHEYE_FOCAL_STARTS = (0.2, 0.3, 0.45, 0.65, 1.0, 1.5)
+
+
+def _centred_K(size, focal_ratio: float) -> np.ndarray:
+    f = focal_ratio * max(size)
+    return np.array([[f, 0.0, (size[0] - 1) / 2], [0.0, f, (size[1] - 1) / 2], [0.0, 0.0, 1.0]])
 
 
 def _outlier_views(rms, used, sigma, min_views):

@@ -106,7 +106,9 @@ def lens_warnings(cameras: Sequence[CameraModel], profiles: Sequence[dict],
     """
     out = []
     for cam, prof, zones in zip(cameras, profiles, rejected_zones):
-        inner, outer = prof["inner"], prof["outer"]
+        # the outermost zone that holds corners: a camera whose views never reach the edge misfits the middle
+        inner = prof["inner"]
+        zone, outer = next(((z, prof[z]) for z in ("outer", "middle") if np.isfinite(prof[z])), ("outer", np.nan))
         growing = (np.isfinite(inner) and np.isfinite(outer) and outer > EDGE_RATIO * inner
                    and outer - inner > EDGE_EXCESS_PX)
         edge_rejects = int(np.sum(np.asarray(zones, dtype=float) >= OUTER_ZONE))
@@ -115,8 +117,9 @@ def lens_warnings(cameras: Sequence[CameraModel], profiles: Sequence[dict],
             continue
         signs = []
         if growing:
+            where = "near the edges" if zone == "outer" else "in the middle zone (no corner reaches the edges)"
             signs.append(f"residuals grow towards the image edges (median {inner:.2f} px in the centre, "
-                         f"{outer:.2f} px near the edges)")
+                         f"{outer:.2f} px {where})")
         if rejects:
             signs.append(f"{edge_rejects} of the {len(zones)} views rejected as outliers reach towards the edges")
         out.append({"camera": cam.name, "kind": "lens_misfit", "message": (
