@@ -60,8 +60,19 @@ tmp=$(mktemp -d)
 export XDG_CACHE_HOME="$tmp/cache" MPLCONFIGDIR="$tmp/mpl" PYVISTA_OFF_SCREEN=true \
        VTK_DEFAULT_OPENGL_WINDOW=vtkEGLRenderWindow OMP_NUM_THREADS=1
 # One worker per core, each test file on one worker (module fixtures such as a rendered cell are
-# built once); CELLKIT_TEST_WORKERS=0 runs everything in this process.
-"$py" -m pytest -n "${CELLKIT_TEST_WORKERS:-auto}" --dist loadfile "$@"
+# built once); CELLKIT_TEST_WORKERS=0 runs everything in this process. With extra arguments they go to one
+# pytest run as they are. Without, the browser tests (tests/ui) run after the rest, on their own: next to
+# the CPU-bound files (calibrations, process pools) their servers and Chromium were starved past their
+# waits (two of them timed out in a CI run of 2026-12-24), and a user's wait is what they measure.
+workers=(-n "${CELLKIT_TEST_WORKERS:-auto}" --dist loadfile)
+if [ $# -gt 0 ] && [ "$*" != "-q" ]; then
+  "$py" -m pytest "${workers[@]}" "$@"
+else
+  rc=0
+  "$py" -m pytest "${workers[@]}" --ignore=tests/ui "$@" || rc=$?
+  "$py" -m pytest "${workers[@]}" tests/ui "$@" || rc=$((rc ? rc : $?))
+  [ "$rc" = 0 ] || { echo "the test suite failed (exit $rc): see the runs above"; exit "$rc"; }
+fi
 
 if [ "$relock" = 1 ]; then
   mkdir -p "$(dirname "$LOCK")"

@@ -105,8 +105,9 @@ def test_arrow_keys_step_and_space_plays(app_url, page):
     open_app(page, app_url)
     wait_for(lambda: status(page).startswith("frame 0 (1 of 48)"), what="frame 0")
     # before any key: the browser has asked for frame index 1 of every camera (ahead), and it got them
+    # 60 s: with both cores busy elsewhere, the server's first frame and its ahead list took over 20 s
     wait_for(lambda: len({u for u in asked if u.endswith("/1.jpg") and "cellkit-tiles/" in u}) == 6,
-             what="the next frame's six pictures fetched ahead")
+             timeout=60.0, what="the next frame's six pictures fetched ahead")
     first = page.locator(".ck-view img").first.get_attribute("src")
     page.keyboard.press("ArrowRight")
     wait_for(lambda: status(page).startswith("frame 1 (2 of 48)"), what="the arrow key to step")

@@ -97,10 +97,12 @@ class InspectorTiles(JSComponent):
         }
       }
       // the next frames' pictures are asked for once this frame is painted and the page is idle
+      // (and after a second in any case: an idle callback was seen never to come on a loaded machine, and
+      // fetchAhead asks only for what it does not hold)
       const later = window.requestIdleCallback || ((f) => setTimeout(f, 50));
-      const redraw = () => { draw(); later(fetchAhead, {timeout: 300}); };
+      const redraw = () => { draw(); later(fetchAhead, {timeout: 300}); setTimeout(fetchAhead, 1000); };
       model.on(['frame', 'n_cols', 'tile_width'], redraw);
-      model.on(['camera'], draw);
+      model.on(['camera'], redraw);
       redraw();
       el.append(status, root);
     }
