@@ -51,6 +51,10 @@ def main(argv: list[str] | None = None) -> int:
     first = next((a for a in argv if not a.startswith("-")), None)
     args = build_parser(first).parse_args(argv)
     try:
+        if getattr(args, "scheduler", None):  # a one-line error before any work, not after it
+            from cellkit.cli._progress import require_reachable
+
+            require_reachable(args.scheduler)
         return int(args.func(args) or 0)
     except CellkitError as exc:
         print(f"cellkit {args.command}: error: {exc}", file=sys.stderr)

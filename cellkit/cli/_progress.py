@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import multiprocessing
 import os
+import socket
 import sys
+from urllib.parse import urlsplit
 from concurrent.futures import Executor, ProcessPoolExecutor
 
 from tqdm import tqdm
@@ -51,6 +54,7 @@ def executor_for(jobs: int | None, scheduler: str | None):
     if scheduler:
         from distributed import Client
 
+        require_reachable(scheduler)
         with Client(scheduler) as client:
             yield client.get_executor()
         return
@@ -64,8 +68,37 @@ def executor_for(jobs: int | None, scheduler: str | None):
         pool.shutdown(cancel_futures=True)
 
 
+def require_reachable(scheduler: str, timeout_s: float = 5.0) -> None:
+    """A one-line `InputError` when nothing answers at the scheduler's address (instead of distributed's
+    30 s wait and traceback); addresses other than tcp://HOST:PORT are left to distributed."""
+    from cellkit.core.errors import InputError
+
+    parts = urlsplit(scheduler if "://" in scheduler else f"tcp://{scheduler}")
+    if parts.scheme not in ("tcp", "tls"):
+        return
+    try:
+        host, port = parts.hostname, parts.port
+    except ValueError:
+        host = port = None
+    if not host or not port:
+        raise InputError(f"--scheduler {scheduler}: expected an address such as tcp://127.0.0.1:8786")
+    try:
+        socket.create_connection((host, port), timeout=timeout_s).close()
+    except OSError as exc:
+        raise InputError(f"--scheduler {scheduler}: no dask scheduler answers there ({exc.strerror or exc}); start "
+                         "one (`dask scheduler`) or leave out --scheduler to use this machine's cores") from None
+
+
+def _worker_count(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a number of worker processes, at least 1 (got {value}); "
+                                         "leave it out to use every core")
+    return value
+
+
 def add_executor_options(parser) -> None:
     """--jobs and --scheduler, the same on every command that runs long work."""
-    parser.add_argument("--jobs", type=int, default=None, help="worker processes (default: all cores)")
+    parser.add_argument("--jobs", type=_worker_count, default=None, help="worker processes (default: all cores)")
     parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
                         help="run on a dask.distributed scheduler, e.g. tcp://127.0.0.1:8786")

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
 import json
 import sys
@@ -11,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from cellkit.cli._files import write_calibration_over, writing as _writing
 from cellkit.cli._progress import ProgressBar, StageBar, add_executor_options, executor_for
 from cellkit.core.calib.board import Board
 from cellkit.core.errors import CalibrationError, InputError
@@ -30,20 +30,6 @@ def _board(args, session) -> Board:
         return dataclasses.replace(session.board, square_mm=args.square, marker_mm=None if session.board.marker_mm is None
                                    else session.board.marker_mm * args.square / session.board.square_mm)
     return session.board
-
-
-@contextlib.contextmanager
-def _writing(path):
-    """Turn an OS refusal to write ``path`` (a folder in the way, no permission...) into an InputError."""
-    try:
-        yield
-    except OSError as exc:
-        raise InputError(f"{path}: cannot write here ({exc.strerror or exc})") from None
-
-
-def _require_jobs(args) -> None:
-    if getattr(args, "jobs", None) is not None and args.jobs < 0:
-        raise InputError(f"--jobs must be a number of worker processes >= 1 (0 = all cores), got {args.jobs}")
 
 
 def _require_cameras(args, session) -> frozenset:
@@ -137,7 +123,6 @@ def _clock_offsets(specs) -> dict:
 def _detect(args, session, board):
     from cellkit.io.calib.detection import detect_session
 
-    _require_jobs(args)
     bar = ProgressBar("detecting corners")
     try:
         with executor_for(args.jobs, args.scheduler) as executor:
@@ -173,7 +158,9 @@ def run_detect(args) -> int:
 
 
 def calibrate_session(args, session, board):
-    """Detection, then the pipeline; the detection cache keeps the work if calibration fails."""
+    """Detection, then the pipeline; the detection cache keeps the work if calibration fails.
+
+    Returns the `CalibrationRun` and the session's detections."""
     from cellkit.core.calib.pipeline import calibrate_rig
     from cellkit.core.calib.sync import require_overlap
     from cellkit.io.calib.lens_config import choose_lens_models
@@ -223,12 +210,12 @@ def calibrate_session(args, session, board):
         results = depth.results(run.sensors, run.calibration.cameras, run.board_R, run.board_t)
         run = dataclasses.replace(run, calibration=dataclasses.replace(run.calibration, depth=results))
     if fraction is None:
-        return run
+        return run, detections
     from cellkit.core.calib.evaluation.holdout import score_held_out, with_held_out
 
     score = score_held_out(observations.corners[:, test], board, run.calibration.cameras)
     return dataclasses.replace(run, calibration=with_held_out(run.calibration, score, seed=args.seed,
-                                                              test_fraction=fraction, train=train, test=test))
+                                                              test_fraction=fraction, train=train, test=test)), detections
 
 
 def _rig_depth(args, session, board, detections):
@@ -244,20 +231,55 @@ def _rig_depth(args, session, board, detections):
 
 def run_calibrate(args) -> int:
     from cellkit.core.calib.report import format_report
-    from cellkit.io.calibration_file import write_calibration
     from cellkit.io.calib.session import read_session
 
     session = read_session(args.session)
     _print_warnings(session)
     board = _board(args, session)
-    run = calibrate_session(args, session, board)
+    run, detections = calibrate_session(args, session, board)
     out = Path(args.out) if args.out else session.root / "calibration.json"
-    with _writing(out):
-        write_calibration(run.calibration, out)
+    calibration = carry_sensors_forward(run.calibration, out, session, board, detections,
+                                        rerun_depth=getattr(args, "depth_pass", "joint") != "off")
+    write_calibration_over(calibration, out)
     _print_warnings(run)
-    print(format_report(run.calibration))
+    print(format_report(calibration))
     print(f"\nwrote {out}")
     return 0
+
+
+def carry_sensors_forward(calibration, out: Path, session, board, detections, *, rerun_depth: bool = True):
+    """``calibration`` with the hand-eye and depth results of the file it replaces, re-run, carried, or carried
+    marked stale (`cellkit.io.sensors.sensor_refresh.refresh_sensors`), each said in a line."""
+    from cellkit.io.calibration_file import read_calibration
+    from cellkit.io.sensors.sensor_refresh import STALE_KEY, refresh_sensors
+
+    if not out.is_file():
+        return calibration
+    try:
+        previous = read_calibration(out)
+    except InputError as exc:
+        print(f"warning: the calibration it replaces cannot be read, so nothing of it is carried forward ({exc})",
+              file=sys.stderr)
+        return calibration
+    if previous.hand_eye is None and not previous.depth:
+        return calibration
+    fresh = {d.camera for d in calibration.depth}
+    carried = refresh_sensors(calibration, previous, session, board, detections, made_by=f"the previous {out.name}",
+                              rerun_depth=rerun_depth, written_to=str(out))
+    stale = carried.metrics.get(STALE_KEY) or {}
+    if carried.hand_eye is not None:
+        what = f"hand-eye ({carried.hand_eye.mode}) of {carried.hand_eye.camera}"
+        print(f"{what}: carried forward, STALE: {stale['hand_eye']}" if "hand_eye" in stale else
+              f"{what}: carried forward from the previous {out.name} (its camera is unchanged)")
+    for result in carried.depth:
+        if result.camera in fresh:
+            continue
+        note = (stale.get("depth") or {}).get(result.camera)
+        old = any(r is result for r in previous.depth)
+        print(f"depth of {result.camera}: " + (f"carried forward, STALE: {note}" if note else
+                                              "carried forward (its camera is unchanged)" if old else
+                                              "re-run against this calibration"))
+    return carried
 
 
 def run_report(args) -> int:

@@ -12,7 +12,9 @@ from cellkit.core.errors import InputError
 def run_import(args) -> int:
     from cellkit.io.calib.caliscope import import_caliscope
 
-    info = import_caliscope(args.src, args.out)
+    info = import_caliscope(args.src, args.out, force=args.force)
+    for copy in info["kept"]:
+        print(f"a file it replaced is kept as {copy}")
     frames = ", ".join(f"{n} {k} frames" for n, k in info["frames"].items())
     print(f"imported {args.src} -> {args.out}: {frames}; {info['board'].describe()}")
     if info["calibration"] is not None:
@@ -28,14 +30,14 @@ def _cameras_by_name(calibration, names, source) -> list:
 
 
 def run_evaluate(args) -> int:
-    from cellkit.cli.calibrate import (_board, _detect, _print_unreadable, _print_warnings, _require_cameras,
-                                       _writing)
+    from cellkit.cli._files import write_calibration_over
+    from cellkit.cli.calibrate import _board, _detect, _print_unreadable, _print_warnings, _require_cameras
     from cellkit.core.calib.evaluation.holdout import score_held_out, split_sets, subset, with_held_out
     from cellkit.core.calib.pipeline import calibrate_rig
     from cellkit.core.calib.report import format_report
     from cellkit.io.calib.detection import build_observations, require_board_seen
     from cellkit.io.calib.session import read_session
-    from cellkit.io.calibration_file import read_calibration, write_calibration
+    from cellkit.io.calibration_file import read_calibration
 
     session = read_session(args.session)
     _print_warnings(session)
@@ -80,8 +82,7 @@ def run_evaluate(args) -> int:
         print(f"  {label}: " + ", ".join(f"{p} {score.per_pair_rigidity[p]['rmse_mm']:.2f}" for p in pairs
                                         if p in score.per_pair_rigidity))
     if args.out:
-        with _writing(args.out):
-            write_calibration(calibration, args.out)
+        write_calibration_over(calibration, args.out)
         print(f"\nwrote {args.out}")
     if args.json:
         print(json.dumps({k: v.as_dict() for k, v in scores.items()}, indent=2))
@@ -95,7 +96,9 @@ def register(subparsers) -> None:
     q = kinds.add_parser("caliscope", help="a caliscope recording: cam_<i>.mp4, timestamps.csv, charuco.toml "
                                            "[, camera_array.toml]")
     q.add_argument("src", help="the caliscope recording folder")
-    q.add_argument("out", help="the cellkit session folder to write")
+    q.add_argument("out", help="the cellkit session folder to write (new or empty)")
+    q.add_argument("--force", action="store_true", help="write into a folder that holds files; each file replaced "
+                                                        "is kept in OUT/.cellkit/history/")
     q.set_defaults(func=run_import)
 
     p = subparsers.add_parser("evaluate", help="calibrate on a random part of the sets, score on the rest "

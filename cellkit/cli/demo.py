@@ -6,6 +6,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from cellkit.cli._files import write_calibration_over
 from cellkit.cli._progress import ProgressBar, add_executor_options
 from cellkit.cli.calibrate import _print_warnings, calibrate_session
 
@@ -44,14 +45,17 @@ def _demo_root(args) -> Path:
 
 def run_demo(args) -> int:
     from cellkit.core.calib.report import format_report
-    from cellkit.io.calibration_file import write_calibration
     from cellkit.io.calib.session import read_session
 
+    if not args.no_serve:  # a busy port is said now, not after the calibration
+        from cellkit.cli.serve import require_free_port
+
+        require_free_port("127.0.0.1", args.port)
     root = _demo_root(args)
     session = read_session(root)
     args.board, args.square, args.reference, args.disable, args.fix_intrinsics = None, None, None, None, False
-    run = calibrate_session(args, session, session.board)
-    out = write_calibration(run.calibration, root / "calibration.json")
+    run, _ = calibrate_session(args, session, session.board)
+    out = write_calibration_over(run.calibration, root / "calibration.json")
     _print_warnings(run)
     print(format_report(run.calibration))
     if args.sample == "synth":

@@ -23,11 +23,12 @@ def calibrate_camera(args, session, board, base, depth_camera, detections):
 
 
 def run_depth(args) -> int:
-    from cellkit.cli.calibrate import _board, _detect, _print_warnings, _writing
+    from cellkit.cli._files import write_calibration_over
+    from cellkit.cli.calibrate import _board, _detect, _print_warnings
     from cellkit.core.calib.report import format_report
     from cellkit.io.sensors.depth import read_depth_cameras
     from cellkit.io.calib.session import read_session
-    from cellkit.io.calibration_file import read_calibration, write_calibration
+    from cellkit.io.calibration_file import read_calibration
 
     session = read_session(args.session)
     _print_warnings(session)
@@ -45,8 +46,7 @@ def run_depth(args) -> int:
         results[result.camera] = result
     calibration = dataclasses.replace(base, depth=tuple(results.values()))
     out = Path(args.out or args.calibration)
-    with _writing(out):
-        write_calibration(calibration, out)
+    write_calibration_over(calibration, out)
     print(format_report(calibration))
     print(f"\nwrote {out}")
     return 0

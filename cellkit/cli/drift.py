@@ -47,7 +47,7 @@ def run_drift(args) -> int:
 
 def run_refine(args) -> int:
     from cellkit.core.people.refinement import RefinementError, refine_extrinsics
-    from cellkit.io.calibration_file import write_calibration
+    from cellkit.cli._files import write_calibration_over
 
     frames, names, calibration, models, kp, schema = _clip(args)
     start = 0 if args.from_frame is None else int(sum(f < args.from_frame for f in frames))
@@ -79,7 +79,7 @@ def run_refine(args) -> int:
     new = {m.name: m for m in result.cameras}
     cameras = tuple(new.get(c.name, c) for c in calibration.cameras)
     metrics = {**calibration.metrics, "refined_from_people": list(result.refined)}
-    out = write_calibration(replace(calibration, cameras=cameras, metrics=metrics), Path(args.out))
+    out = write_calibration_over(replace(calibration, cameras=cameras, metrics=metrics), Path(args.out))
     print(f"wrote {out}")
     return 0
 

@@ -88,13 +88,14 @@ def base_path(args, session) -> Path:
 
 
 def run_handeye(args) -> int:
-    from cellkit.cli.calibrate import _board, _print_warnings, _writing
+    from cellkit.cli._files import write_calibration_over
+    from cellkit.cli.calibrate import _board, _print_warnings
     from cellkit.core.calib.calibration import Calibration, CameraModel, HandEye
     from cellkit.core.sensors.handeye_fit import calibrate_hand_eye
     from cellkit.core.calib.report import format_report
     from cellkit.io.sensors.robot_poses import match_captures, read_robot_poses
     from cellkit.io.calib.session import read_session
-    from cellkit.io.calibration_file import read_calibration, write_calibration
+    from cellkit.io.calibration_file import read_calibration
 
     session = read_session(args.session)
     _print_warnings(session)
@@ -147,8 +148,7 @@ def run_handeye(args) -> int:
         base = dataclasses.replace(base, cameras=cams)
     calibration = dataclasses.replace(base, hand_eye=hand_eye)
     out = Path(args.out) if args.out else source
-    with _writing(out):
-        write_calibration(calibration, out)
+    write_calibration_over(calibration, out)
     print(format_report(calibration))
     print(f"\nwrote {out}", file=sys.stdout)
     return 0

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import errno
+import socket
 import sys
 from pathlib import Path
 
@@ -38,6 +40,20 @@ def _add_server_options(parser) -> None:
                             if name.startswith("oauth_") and name != "oauth_provider" else f"passed to Panel ({name})")
 
 
+def require_free_port(address: str, port: int) -> None:
+    """A one-line `InputError` before any work when ``port`` cannot be served on ``address`` (another server
+    holds it, or the address is not this machine's), instead of Tornado's traceback after it."""
+    with socket.socket(socket.AF_INET6 if ":" in address else socket.AF_INET, socket.SOCK_STREAM) as probe:
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as Tornado binds: a closing socket is no conflict
+        try:
+            probe.bind((address, port))
+        except OSError as exc:
+            busy = exc.errno == errno.EADDRINUSE
+            raise InputError(f"cannot serve at {address}:{port}: " + (
+                "the port is in use (another cellkit serve or demo?); choose another with --port" if busy else
+                f"{exc.strerror or exc} (--address must be an interface of this machine)")) from None
+
+
 def serve_options(args) -> dict:
     """Keyword arguments for ``panel.serve`` from the parsed command line."""
     origins = list(args.allow_websocket_origin or [])
@@ -50,6 +66,7 @@ def serve_options(args) -> dict:
 
 
 def run_serve_calibrate(args) -> int:
+    require_free_port(args.address, args.port)
     root = Path(args.session)
     if not root.is_dir():
         raise InputError(f"{root}: the session folder does not exist")
@@ -96,6 +113,7 @@ def _register_views(apps) -> None:
 
 
 def run_serve_views(args) -> int:
+    require_free_port(args.address, args.port)
     root = Path(args.session)
     if not root.is_dir():
         raise InputError(f"{root}: the people session folder does not exist")
@@ -134,6 +152,7 @@ def _register_zones(apps) -> None:
 
 
 def run_serve_zones(args) -> int:
+    require_free_port(args.address, args.port)
     root = Path(args.session)
     if not root.is_dir():
         raise InputError(f"{root}: the people session folder does not exist")

@@ -60,8 +60,10 @@ def _positive(text: str) -> float:
 
 def _write_people(args: argparse.Namespace) -> None:
     from cellkit.core.synth.people import synthesize_people
+    from cellkit.io.history import require_new_folder
     from cellkit.io.synth.people import write_people_dataset
 
+    require_new_folder(args.out, "a synthetic people dataset")  # before the synthesis, not after it
     data = synthesize_people(seed=args.seed, n_users=args.users, frames_per_zone=args.frames_per_zone,
                              bystander=args.bystander)
     with tqdm(total=len(data.cameras), unit="camera", desc="writing keypoints", disable=args.quiet) as bar:

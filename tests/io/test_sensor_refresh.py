@@ -49,8 +49,13 @@ def test_depth_is_re_run_and_hand_eye_kept_stale(rgbd):
     assert "--camera rgbd --mode eye-to-hand" in new.metrics["stale_sensors"]["hand_eye"]
     # without its depth frames, the depth result is kept and marked stale too
     bare = dataclasses.replace(session, root=session.root / "elsewhere")
-    kept = refresh_sensors(base, previous, bare, session.board, detections, made_by="run 4")
+    kept = refresh_sensors(dataclasses.replace(base, cameras=(moved,)), previous, bare, session.board, detections,
+                           made_by="run 4")
     assert kept.depth == (old,) and "cellkit depth" in kept.metrics["stale_sensors"]["depth"]["rgbd"]
+    assert "intrinsics changed (up to 1.00 px" in kept.metrics["stale_sensors"]["depth"]["rgbd"]
+    # the colour camera unchanged: both results still hold, carried as they are
+    same = refresh_sensors(base, previous, bare, session.board, detections, made_by="run 4")
+    assert same.depth == (old,) and same.hand_eye == hand_eye and "stale_sensors" not in same.metrics
 
 
 def test_rig_depth_rows_fit_the_truth_in_the_bundle_adjustment(rgbd):

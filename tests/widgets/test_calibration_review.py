@@ -130,8 +130,13 @@ def test_a_calibration_json_from_the_cli_is_shown_when_the_store_has_no_run(tmp_
     root = rig_session.write_rig_session(tmp_path / "cell", n_sets=10)
     first = ReviewSession.open(root)
     run = first.calibrate()
-    # what `cellkit calibrate`, then `cellkit handeye` and `cellkit depth`, write
-    write_calibration(_with_sensors(run.calibration), root / "calibration.json")
+    # what `cellkit calibrate` (another day's: its principal points 2 px off this one's), then `cellkit handeye`
+    # and `cellkit depth`, write
+    import dataclasses
+
+    shifted = tuple(dataclasses.replace(c, K=c.K + np.array([[0, 0, 2.0], [0, 0, 0], [0, 0, 0]]))
+                    for c in run.calibration.cameras)
+    write_calibration(_with_sensors(dataclasses.replace(run.calibration, cameras=shifted)), root / "calibration.json")
     import shutil
 
     shutil.rmtree(root / ".cellkit" / "runs")
@@ -150,8 +155,8 @@ def test_a_calibration_json_from_the_cli_is_shown_when_the_store_has_no_run(tmp_
     assert app.sensors.hand_eye_summary["camera"] == "cam2" and "eye-in-hand" in app.sensors._hand_eye.object
     app._tabs.active = len(app._tab_names) - 1
     assert app._tab_name() == SENSOR_TAB
-    # recalibrating here: the session has no depth frames and no robot poses, so neither result can be re-run;
-    # both stay, marked stale with what to run
+    # recalibrating here moves the cameras' intrinsics; the session has no depth frames and no robot poses, so
+    # neither result can be re-run: both stay, marked stale with what to run
     assert app.sensors.stale_notes == {} and not app.sensors._stale.visible
     run = app.calibrate()
     assert run is not None, app._alert.object

@@ -6,6 +6,7 @@ import numpy as np
 
 from cellkit.core.calib.calibration import Calibration
 from cellkit.core.geometry import matrix_to_rotvec
+from cellkit.core.sensors.carry_forward import stale_lines
 
 
 def _table(header: list[str], rows: list[list[str]]) -> list[str]:
@@ -47,6 +48,8 @@ def format_report(calibration: Calibration) -> str:
     out += _uncertainty(calibration)
     out += _hand_eye(calibration)
     out += depth_lines(calibration)
+    stale = stale_lines(calibration)
+    out += ["", *stale] if stale else []
     if calibration.pairs:
         out += ["", "camera pairs (cross-camera MSE, px^2: board pose from the first camera, corners into the second)"]
         initial = m.get("pair_mse_initial_px2", {})

@@ -21,6 +21,7 @@ import tomli_w
 from cellkit.core.calib.board import Board
 from cellkit.core.calib.calibration import Calibration, CameraModel
 from cellkit.core.errors import BoardError, CalibrationError, InputError
+from cellkit.io.history import HISTORY_DIR, keep_previous, require_new_folder
 from cellkit.io.writing import replacing
 
 CALISCOPE_CALIBRATION = "caliscope_calibration.json"
@@ -135,7 +136,7 @@ def _caliscope_times(path: Path, names: list[str]) -> dict[str, list[float]]:
     return {n: sorted(times[n]) for n in names}
 
 
-def import_caliscope(src: str | Path, out: str | Path) -> dict:
+def import_caliscope(src: str | Path, out: str | Path, *, force: bool = False) -> dict:
     """Turn a caliscope recording folder into a cellkit session.
 
     Parameters
@@ -143,12 +144,16 @@ def import_caliscope(src: str | Path, out: str | Path) -> dict:
     src : path-like
         Holds ``cam_<i>.mp4``, ``timestamps.csv``, ``charuco.toml`` and optionally ``camera_array.toml``.
     out : path-like
-        The session folder to write (created; existing files of the same names are replaced).
+        The session folder to write: new or empty, unless ``force``.
+    force : bool
+        Write into a folder that holds files; each file replaced is kept first in ``OUT/.cellkit/history/``
+        (`cellkit.io.history.keep_previous`).
 
     Returns
     -------
     dict
-        ``{"cameras": [...], "board": Board, "frames": {cam: n}, "calibration": Path or None}``.
+        ``{"cameras": [...], "board": Board, "frames": {cam: n}, "calibration": Path or None,
+        "kept": [Path, ...]}`` (``kept``: the earlier versions of replaced files).
 
     Notes
     -----
@@ -161,7 +166,7 @@ def import_caliscope(src: str | Path, out: str | Path) -> dict:
     ------
     InputError
         ``src`` missing, a required file missing (named), a video whose frame count differs from its
-        timestamps.
+        timestamps; ``out`` holds files and ``force`` is not given.
     """
     import cv2
 
@@ -170,6 +175,11 @@ def import_caliscope(src: str | Path, out: str | Path) -> dict:
     src, out = Path(src), Path(out)
     if not src.is_dir():
         raise InputError(f"{src}: the caliscope session folder does not exist")
+    if not force:
+        try:
+            require_new_folder(out, "an imported caliscope session")
+        except InputError as exc:
+            raise InputError(f"{exc}, or give --force (each file replaced is kept in {out / HISTORY_DIR})") from None
     videos = sorted((int(m.group(1)), p) for p in src.iterdir() if (m := _VIDEO.fullmatch(p.name)))
     if not videos:
         raise InputError(f"{src}: no cam_<i>.mp4 videos (a caliscope recording has one per camera)")
@@ -186,6 +196,8 @@ def import_caliscope(src: str | Path, out: str | Path) -> dict:
     array = src / "camera_array.toml"
     calibration = read_camera_array(array, board) if array.exists() else None
     out.mkdir(parents=True, exist_ok=True)
+    names_written = [v.name for _, v in videos] + ["timestamps.csv", "cellkit.toml", CALISCOPE_CALIBRATION]
+    kept = [copy for name in names_written if (copy := keep_previous(out / name))]
     for _, video in videos:
         shutil.copyfile(video, out / video.name)
     with replacing(out / "timestamps.csv") as tmp, tmp.open("w", newline="") as handle:
@@ -203,7 +215,8 @@ def import_caliscope(src: str | Path, out: str | Path) -> dict:
     written = None
     if calibration is not None:
         written = write_calibration(calibration, out / CALISCOPE_CALIBRATION)
-    return {"cameras": names, "board": board, "frames": {n: len(times[n]) for n in names}, "calibration": written}
+    return {"cameras": names, "board": board, "frames": {n: len(times[n]) for n in names}, "calibration": written,
+            "kept": kept}
 
 
 def board_table(board: Board) -> dict:

@@ -10,11 +10,11 @@ import numpy as np
 import tomli_w
 
 from cellkit.core.calib.calibration import Calibration
-from cellkit.core.errors import InputError
 from cellkit.core.geometry import invert
 from cellkit.core.synth.depth import RGBDScene, render_depth
 from cellkit.core.synth.render import render_view
 from cellkit.io.calibration_file import write_calibration
+from cellkit.io.history import require_new_folder
 
 DEPTH_TRUTH_NAME = "depth_truth.json"
 FIRST_MS, SPACING_MS, DEPTH_LAG_MS = 1000, 500, 7
@@ -48,8 +48,7 @@ def write_rgbd_session(out_dir: str | Path, scene: RGBDScene, *, aligned: bool =
         from) and ``depth_truth.json`` (the true x_depth = R x_colour + t, mm, and depth scale).
     """
     root = Path(out_dir)
-    if root.exists() and (not root.is_dir() or any(root.iterdir())):
-        raise InputError(f"{root}: the output folder for a synthetic session must be new or empty")
+    require_new_folder(root, "an RGB-D session")
     name = scene.colour.name
     (root / name / "depth").mkdir(parents=True)
     b = scene.board

@@ -21,13 +21,14 @@ from cellkit.core.errors import InputError
 from cellkit.core.people.keypoints import OPENPOSE18
 from cellkit.core.synth.people import PeopleDataset
 from cellkit.io.calibration_file import write_calibration
+from cellkit.io.history import require_new_folder
 from cellkit.io.people.keypoints import write_labels, write_openpose_json, write_zone_map
 
 TRUTH_FORMAT = "cellkit.synth_people_truth/1"
 
 
 def write_people_dataset(root: str | Path, dataset: PeopleDataset, progress=None) -> Path:
-    """Write ``dataset`` under ``root`` (created; existing files are replaced).
+    """Write ``dataset`` under ``root``, a new or empty folder.
 
     Parameters
     ----------
@@ -40,8 +41,13 @@ def write_people_dataset(root: str | Path, dataset: PeopleDataset, progress=None
     -------
     Path
         ``root``.
+
+    Raises
+    ------
+    InputError
+        ``root`` holds files (labels, a calibration) that would be overwritten.
     """
-    root = Path(root)
+    root = require_new_folder(root, "a synthetic people dataset")
     root.mkdir(parents=True, exist_ok=True)
     names = dataset.names
     for c, cam in enumerate(names):

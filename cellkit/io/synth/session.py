@@ -28,6 +28,7 @@ from cellkit.core.synth.cell import (
     view_truth,
 )
 from cellkit.core.synth.wide_angle import wide_angle_cell
+from cellkit.io.history import require_new_folder
 from cellkit.io.synth.depth import write_cell_depth
 
 TRUTH_FORMAT = "cellkit.synth_truth/1"
@@ -158,8 +159,7 @@ def write_synth_session(
         rig, an image scale with the table layout.
     """
     root = Path(out_dir)
-    if root.exists() and (not root.is_dir() or any(root.iterdir())):
-        raise InputError(f"{root}: the output folder for a synthetic session must be new or empty")
+    require_new_folder(root, "a synthetic session")
     names = [f"cam{i + 1}" for i in range(n_cameras)]  # as `default_rig` names them; checked before the rendering
     unknown = [name for name in depth if name not in names]
     if unknown:
