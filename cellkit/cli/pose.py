@@ -134,7 +134,7 @@ def _match_cameras(kp_cameras: list[str], calibration, camera_map: str | None = 
         mapping = parse_camera_map(camera_map) if camera_map is not None else None
         pairing = pair_cameras(kp_cameras, calibration.names, mapping)
     except CameraPairingError as exc:
-        raise InputError(f"--cameras: {exc}" if camera_map is not None else f"{exc} with --cameras") from None
+        raise InputError(f"--camera-map: {exc}" if camera_map is not None else f"{exc} with --camera-map") from None
     if pairing.method != BY_NAME:
         print(f"cameras paired by {pairing.method}: {pairing.describe()}")
     return [calibration.camera(name) for name in pairing.calibration_names]
@@ -150,7 +150,13 @@ def run_lift(args) -> int:
         raise InputError(f"--reproj-threshold must be >= 0 px (0 = no view rejection), got {threshold:g}")
     folder, cameras, frames, kp = _operator(args, openpose18=False)
     calibration = _read_any_calibration(args.calibration)
-    models = _match_cameras(cameras, calibration, args.cameras)
+    if args.old_camera_map is not None:
+        if args.camera_map is not None:
+            raise InputError("--cameras is the old name of --camera-map: give one of them")
+        print("note: `lift --cameras` is now `--camera-map` (as in `cellkit drift`; `--cameras` names cameras to "
+              "act on)", file=sys.stderr)
+        args.camera_map = args.old_camera_map
+    models = _match_cameras(cameras, calibration, args.camera_map)
     selection = None
     if args.selection:
         sel_cameras, chosen = read_selection(args.selection)
@@ -231,9 +237,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     lf.add_argument("--out", required=True, help="output .json or .trc")
     lf.add_argument("--no-optimise", action="store_true", help="weighted DLT only, no clip optimisation")
     lf.add_argument("--min-confidence", type=float, default=0.3)
-    lf.add_argument("--cameras", default=None, metavar="KP_NAME=CALIB_NAME,...",
+    lf.add_argument("--camera-map", default=None, metavar="KP_NAME=CALIB_NAME,...",
                     help="which calibration camera each keypoint camera is (default: by name; when the names "
-                         "differ and the counts match, by sorted order, printed)")
+                         "differ and the counts match, by sorted order, printed); as in `cellkit drift`")
+    lf.add_argument("--cameras", dest="old_camera_map", default=None, help=argparse.SUPPRESS)  # before --camera-map
     lf.add_argument("--reproj-threshold", type=float, default=None, metavar="PX",
                     help="per joint, leave out views while the mean reprojection error of its views is over PX "
                          "and more than two remain; a joint still over it is not lifted by the DLT "

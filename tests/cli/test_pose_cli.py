@@ -107,26 +107,27 @@ def test_lift_pose2sim_keypoints_with_pose2sim_calibration_pairs_by_sorted_order
                        "--cameras", "cam01=int_cam02_img,cam02=int_cam01_img,cam03=int_cam03_img,cam04=int_cam04_img")
     assert rc == 0, err
     assert "cameras paired by explicit map: cam01 -> int_cam02_img, cam02 -> int_cam01_img" in out
+    assert "`lift --cameras` is now `--camera-map`" in err  # the old name still works, and says so
 
 
 def test_lift_camera_pairing_errors(tmp_path, cli):
     kp = _first_frames(tmp_path, n=2)
     calib = SAMPLE / "pose2sim_calibration" / "Calib_scene.toml"
     base = ("lift", "--keypoints", kp, "--calibration", calib, "--no-optimise", "--out", tmp_path / "x.trc")
-    rc, _, err = cli(*base, "--cameras", "cam01=int_cam01_img,cam02")
-    assert rc == 2 and "--cameras: camera map entry 'cam02' is not KP_NAME=CALIB_NAME" in err
-    rc, _, err = cli(*base, "--cameras", "cam01=int_cam09_img")
+    rc, _, err = cli(*base, "--camera-map", "cam01=int_cam01_img,cam02")
+    assert rc == 2 and "--camera-map: camera map entry 'cam02' is not KP_NAME=CALIB_NAME" in err
+    rc, _, err = cli(*base, "--camera-map", "cam01=int_cam09_img")
     assert rc == 2 and "camera map entry cam01=int_cam09_img: 'int_cam09_img' is not a calibration camera" in err
-    rc, _, err = cli(*base, "--cameras", "cam07=int_cam01_img")
+    rc, _, err = cli(*base, "--camera-map", "cam07=int_cam01_img")
     assert rc == 2 and "'cam07' is not a keypoint camera (keypoint cameras: cam01, cam02, cam03, cam04)" in err
-    rc, _, err = cli(*base, "--cameras", "cam01=int_cam01_img")
+    rc, _, err = cli(*base, "--camera-map", "cam01=int_cam01_img")
     assert rc == 2 and "cam02, cam03, cam04 are not in the camera map" in err
     rc, _, err = cli(*base, "--reproj-threshold", "-1")
     assert rc == 2 and "--reproj-threshold must be >= 0 px" in err
     three = _first_frames(tmp_path / "three", n=2, cameras=("cam01", "cam02", "cam03"))
     rc, _, err = cli("lift", "--keypoints", three, "--calibration", calib, "--no-optimise", "--out", tmp_path / "y.trc")
     assert rc == 2 and "cam01, cam02, cam03 are not in the calibration and the counts differ" in err
-    assert "4 calibration cameras: int_cam01_img" in err and "with --cameras" in err
+    assert "4 calibration cameras: int_cam01_img" in err and "with --camera-map" in err
     assert not (tmp_path / "x.trc").exists() and not (tmp_path / "y.trc").exists()
 
 
