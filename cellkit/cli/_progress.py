@@ -15,36 +15,60 @@ from tqdm import tqdm
 
 
 class ProgressBar:
-    """A tqdm bar usable as a ``progress(done, total)`` callback; quiet when stderr is not a terminal."""
+    """A tqdm bar usable as a ``progress(done, total)`` callback; on a pipe or a log file (stderr not a
+    terminal) a plain line at the start, at each quarter and at the end instead."""
 
-    def __init__(self, description: str):
-        self._bar = tqdm(desc=description, unit="img", file=sys.stderr, dynamic_ncols=True,
-                         disable=None, leave=False)
+    def __init__(self, description: str, unit: str = "img"):
+        self._description, self._unit = description, unit
+        self._plain = not _terminal()
+        self._bar = None if self._plain else tqdm(desc=description, unit=unit, file=sys.stderr, dynamic_ncols=True,
+                                                  leave=False)
+        self._quarter = -1
 
     def __call__(self, done: int, total: int) -> None:
+        if self._plain:
+            quarter = 4 * done // total if total else 4
+            if quarter > self._quarter:
+                self._quarter = quarter
+                print(f"{self._description}: {done} / {total} {self._unit}", file=sys.stderr, flush=True)
+            return
         if self._bar.total != total:
             self._bar.total = total
         self._bar.n = done
         self._bar.refresh()
 
     def close(self) -> None:
-        self._bar.close()
+        if self._bar is not None:
+            self._bar.close()
 
 
 class StageBar:
-    """A bar for ``progress(stage, fraction)`` callbacks of the calibration pipeline."""
+    """A bar for ``progress(stage, fraction)`` callbacks of the calibration pipeline; a plain line per
+    stage when stderr is not a terminal."""
 
     def __init__(self, description: str):
-        self._bar = tqdm(desc=description, total=100, file=sys.stderr, dynamic_ncols=True, disable=None,
-                         leave=False, bar_format="{desc}: {percentage:3.0f}%|{bar}| {postfix}")
+        self._description, self._stage = description, None
+        self._bar = None if not _terminal() else tqdm(
+            desc=description, total=100, file=sys.stderr, dynamic_ncols=True, leave=False,
+            bar_format="{desc}: {percentage:3.0f}%|{bar}| {postfix}")
 
     def __call__(self, stage: str, fraction: float) -> None:
+        if self._bar is None:
+            if stage != self._stage:
+                self._stage = stage
+                print(f"{self._description}: {stage}", file=sys.stderr, flush=True)
+            return
         self._bar.set_postfix_str(stage)
         self._bar.n = int(round(100 * fraction))
         self._bar.refresh()
 
     def close(self) -> None:
-        self._bar.close()
+        if self._bar is not None:
+            self._bar.close()
+
+
+def _terminal() -> bool:
+    return bool(getattr(sys.stderr, "isatty", lambda: False)())
 
 
 @contextlib.contextmanager

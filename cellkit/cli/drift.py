@@ -6,6 +6,7 @@ import argparse
 from dataclasses import replace
 from pathlib import Path
 
+from cellkit.cli._progress import ProgressBar
 from cellkit.core.errors import InputError
 
 
@@ -67,11 +68,14 @@ def run_refine(args) -> int:
     kp, operators = kp[:, start:], None
     if args.operators:
         kp, operators = _by_operator(args.operators, frames[start:], kp)
+    bar = ProgressBar(f"refining {', '.join(refine)}", unit="iterations")
     try:
         result = refine_extrinsics(models, kp, refine, bones=schema.bones, operators=operators,
-                                   max_frames=args.max_frames)
+                                   max_frames=args.max_frames, progress=bar)
     except RefinementError as exc:
         raise InputError(f"{args.calibration}: {exc}") from None
+    finally:
+        bar.close()
     before, after = result.rms_px
     print(f"{result.n_frames} frames; reprojection RMS {before:.2f} -> {after:.2f} px ({result.message})")
     for name in result.refined:

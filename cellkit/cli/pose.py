@@ -63,9 +63,13 @@ def run_views_evaluate(args) -> int:
     from cellkit.core.people.view_selection import evaluate_views
 
     cameras, X, Y, users = _labelled(args)
-    with executor_for(args.jobs, args.scheduler) as executor:
-        ev = evaluate_views(X, Y, users, cameras, args.folds, n_estimators=args.trees, seed=args.seed,
-                            top_k=args.top_k, executor=executor)
+    bar = ProgressBar("leave-one-user-out folds" if args.folds == "users" else "80/20 split", unit="fold")
+    try:
+        with executor_for(args.jobs, args.scheduler) as executor:
+            ev = evaluate_views(X, Y, users, cameras, args.folds, n_estimators=args.trees, seed=args.seed,
+                                top_k=args.top_k, executor=executor, progress=bar)
+    finally:
+        bar.close()
     print(f"{'fold':<12}{'precision':>10}{'recall':>10}{'accuracy':>10}{'nDCG':>10}{'frames':>8}")
     for r in ev.rows:
         print(f"{r['fold']:<12}{r['precision']:>10.3f}{r['recall']:>10.3f}{r['accuracy']:>10.3f}{r['ndcg']:>10.3f}{r['n_frames']:>8}")

@@ -61,7 +61,10 @@ def test_refine_restores_the_flagged_camera(session, tmp_path, capsys):
     root, truth = session
     out = tmp_path / "refined.json"
     assert main(["refine", *args(root), "--cameras", "cam4", "--from-frame", "50", "--out", str(out)]) == 0
-    assert "  cam4: moved " in capsys.readouterr().out
+    captured = capsys.readouterr()
+    assert "  cam4: moved " in captured.out
+    # progress on a pipe: a plain line at the start and at the end of the iterations
+    assert "refining cam4: 0 / 100 iterations" in captured.err and "refining cam4: 100 / 100 iterations" in captured.err
     refined, given = read_calibration(out), read_calibration(root / "calibration.json")
     cam4 = refined.camera("cam4")
     assert rotation_angle_deg(cam4.R, truth.R) < 0.3 and np.linalg.norm(cam4.center - truth.center) < 15.0

@@ -35,10 +35,11 @@ def _with_hand_eye(path: Path) -> HandEye:
 
 def test_calibrate_carries_the_hand_eye_result_and_keeps_the_file_it_replaces(stereo, capsys):
     assert main(["calibrate", str(stereo)]) == 0
+    err = capsys.readouterr().err  # progress on a pipe: plain lines, one per quarter and per stage
+    assert "detecting corners: 26 / 26 img" in err and "calibrating (ba): pair graph" in err
     out = stereo / "calibration.json"
     hand_eye = _with_hand_eye(out)
     with_hand_eye = out.read_bytes()
-    capsys.readouterr()
     assert main(["calibrate", str(stereo)]) == 0  # the same captures: the camera is unchanged
     text = capsys.readouterr().out
     assert "hand-eye (eye-to-hand) of left: carried forward from the previous calibration.json" in text

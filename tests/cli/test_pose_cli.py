@@ -24,8 +24,10 @@ def contract(root):
 def test_views_evaluate_prints_and_writes_the_table(people, tmp_path, capsys):
     out = tmp_path / "table.json"
     assert main(["views", "evaluate", *contract(people), "--trees", "10", "--jobs", "1", "--out", str(out)]) == 0
-    text = capsys.readouterr().out
+    captured = capsys.readouterr()
+    text = captured.out
     assert "user1" in text and "user3" in text and "mean" in text and "nDCG" in text
+    assert "leave-one-user-out folds: 3 / 3 fold" in captured.err  # progress, as plain lines on a pipe
     doc = json.loads(out.read_text())
     assert [r["fold"] for r in doc["rows"]] == ["user1", "user2", "user3"]
     assert doc["mean"]["accuracy"] > 0.7 and set(doc["importance_by_kind"]) >= {"x", "y", "conf", "n_visible"}

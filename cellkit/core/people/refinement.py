@@ -65,7 +65,7 @@ def _cauchy(r: np.ndarray, scale: float) -> np.ndarray:
 def refine_extrinsics(cameras, keypoints: np.ndarray, refine: list[str], bones=(), operators=None,
                       min_confidence: float = 0.3, loss_scale_px: float = 8.0, bone_weight: float = 1.0,
                       max_frames: int | None = None, max_iterations: int = 100, prior_weight: float | None = None,
-                      prior_scale_mm: float = 2.0) -> Refinement:
+                      prior_scale_mm: float = 2.0, progress=None) -> Refinement:
     """Bundle-adjust the poses of cameras ``refine`` over the operator's joints.
 
     Parameters
@@ -99,6 +99,8 @@ def refine_extrinsics(cameras, keypoints: np.ndarray, refine: list[str], bones=(
         slight as it is, would cost a camera restored from a short clip 0.1 deg).
     max_iterations : int
         Levenberg-Marquardt iterations (each eliminates the joints frame by frame, a Schur complement).
+    progress : callable (done, total), optional
+        Called before each iteration with (iteration, ``max_iterations``), and (total, total) at the end.
 
     Returns
     -------
@@ -322,7 +324,9 @@ def refine_extrinsics(cameras, keypoints: np.ndarray, refine: list[str], bones=(
 
     x, lam, message, success = x0, 1e-3, f"maximum number of iterations ({max_iterations}) reached", False
     parts = linearised(x)
-    for _ in range(max_iterations):
+    for iteration in range(max_iterations):
+        if progress is not None:
+            progress(iteration, max_iterations)
         while True:
             trial = step(x, parts, lam)
             trial_cost = cost_of(trial)
@@ -340,6 +344,8 @@ def refine_extrinsics(cameras, keypoints: np.ndarray, refine: list[str], bones=(
         if gain <= 1e-7 * parts[0]:
             message, success = "converged: cost change below 1e-7", True
             break
+    if progress is not None:
+        progress(max_iterations, max_iterations)
     new, _ = posed(x)
     rot, move = {}, {}
     for c in free:

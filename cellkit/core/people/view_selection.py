@@ -275,7 +275,7 @@ class Evaluation:
 
 def evaluate_views(features: np.ndarray, labels: np.ndarray, groups, cameras: list[str], folds: str = "users",
                    n_estimators: int = 100, seed: int = 0, threshold: float = 0.5, top_k: int | None = None,
-                   executor: Executor | None = None) -> Evaluation:
+                   executor: Executor | None = None, progress=None) -> Evaluation:
     """Leave-one-user-out (``folds="users"``) or a seeded 80/20 split (``"split"``) evaluation.
 
     Parameters
@@ -286,6 +286,8 @@ def evaluate_views(features: np.ndarray, labels: np.ndarray, groups, cameras: li
         The user of every frame.
     executor : concurrent.futures.Executor, optional
         Runs the folds (e.g. a process pool or a dask client's executor); in-process when None.
+    progress : callable (done, total), optional
+        Called as the folds finish (in order).
     """
     groups = np.asarray(groups).astype(str)
     features, labels = np.asarray(features, dtype=np.float64), np.asarray(labels, dtype=bool)
@@ -302,7 +304,11 @@ def evaluate_views(features: np.ndarray, labels: np.ndarray, groups, cameras: li
     else:
         raise ValueError(f"folds must be 'users' or 'split', got {folds!r}")
     jobs = [(features, labels, list(cameras), tr, te, n_estimators, seed, threshold, top_k) for _, tr, te in splits]
-    results = list(executor.map(_fold, jobs)) if executor is not None else [_fold(j) for j in jobs]
+    results = []
+    for result in (executor.map(_fold, jobs) if executor is not None else map(_fold, jobs)):
+        results.append(result)
+        if progress is not None:
+            progress(len(results), len(jobs))
     rows = [{"fold": name, **scores} for (name, _, _), (scores, _) in zip(splits, results)]
     mean = {k: float(np.mean([r[k] for r in rows])) for k in ("precision", "recall", "accuracy", "ndcg")}
     importances = np.mean([imp for _, imp in results], axis=0)
