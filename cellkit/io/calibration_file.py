@@ -1,6 +1,6 @@
 """The ``cellkit.calibration/1`` JSON file: atomic writing, validated reading.
 
-Layout (design.md, "Calibration file")::
+Layout::
 
     format: "cellkit.calibration/1"
     board: {inner_cols, inner_rows, square_mm} | null (null: imported from a tool that has no board)

@@ -1,4 +1,4 @@
-"""Reading a capture session folder (layout in docs/design.md)."""
+"""Reading a capture session folder (layout: README.md, "A session on disk")."""
 
 from __future__ import annotations
 
