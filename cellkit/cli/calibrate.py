@@ -307,7 +307,7 @@ def run_export(args) -> int:
 
 
 def _calibration_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("session", help="session folder (its layout: README.md, "A session on disk")")
+    p.add_argument("session", help='session folder (its layout: README.md, "A session on disk")')
     p.add_argument("--board", help="inner corners COLSxROWS, e.g. 7x4 (default: cellkit.toml)")
     p.add_argument("--square", type=float, help="square size in mm (default: cellkit.toml)")
     p.add_argument("--clock-offset", action="append", metavar="CAM=MS",

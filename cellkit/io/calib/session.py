@@ -9,7 +9,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
-import numpy as np
 
 from cellkit.core.calib.board import Board
 from cellkit.core.errors import BoardError, InputError
