@@ -76,8 +76,7 @@ def run_refine(args) -> int:
         raise InputError(f"{args.calibration}: {exc}") from None
     finally:
         bar.close()
-    before, after = result.rms_px
-    print(f"{result.n_frames} frames; reprojection RMS {before:.2f} -> {after:.2f} px ({result.message})")
+    _report_refinement(result)
     for name in result.refined:
         print(f"  {name}: moved {result.rotation_deg[name]:.3f} deg, {result.translation_mm[name]:.1f} mm")
     new = {m.name: m for m in result.cameras}
@@ -86,6 +85,41 @@ def run_refine(args) -> int:
     out = write_calibration_over(replace(calibration, cameras=cameras, metrics=metrics), Path(args.out))
     print(f"wrote {out}")
     return 0
+
+
+def _report_refinement(result) -> None:
+    """Print what the fit minimised and the error a user compares, before -> after, and which improved."""
+    (c0, c1), (a0, a1), (r0, r1) = result.cost, result.rms_px, result.refined_rms_px
+    print(f"{result.n_frames} frames ({result.message})")
+    print(f"minimised cost {_amount(c0.total)} -> {_amount(c1.total)}: {_verdict(c0.total, c1.total, 'lower')} "
+          f"(robust reprojection {_amount(c0.reprojection)} -> {_amount(c1.reprojection)}, bone lengths "
+          f"{_amount(c0.bones)} -> {_amount(c1.bones)}, prior {_amount(c0.prior)} -> {_amount(c1.prior)}; "
+          "before: the joints fitted to the given poses)")
+    verdict = _verdict(r0, r1, "improved")
+    print(f"reprojection RMS over the same {result.n_compared} of {result.n_detections} detections (inliers under "
+          f"{result.gate_px:.0f} px before or after): all cameras {a0:.2f} -> {a1:.2f} px; refined cameras "
+          f"({', '.join(result.refined)}) {r0:.2f} -> {r1:.2f} px: {verdict}")
+    f0, f1 = result.fixed_rms_px
+    if verdict == "worse":
+        print("  the refined cameras' RMS rose: the fit lowers its robust, confidence-weighted cost (bone lengths "
+              "and prior included), not this unweighted RMS, and can trade px on doubtful detections for the "
+              "confident ones; a camera that did not move has nothing to gain")
+    if _verdict(a0, a1, "improved") == "worse":
+        print(f"  the RMS over all cameras rose: the fixed cameras' joints move to meet the refined ones too "
+              f"(fixed cameras {f0:.2f} -> {f1:.2f} px)")
+
+
+def _amount(value: float) -> str:
+    return f"{value:.3g}" if abs(value) < 100 else f"{value:.0f}"
+
+
+def _verdict(before: float, after: float, better: str) -> str:
+    """``better``, "worse" or "unchanged (within 1%)"; "not compared" where a figure is NaN."""
+    if not (before == before and after == after):
+        return "not compared"
+    if abs(after - before) <= 0.01 * abs(before):
+        return "unchanged (within 1%)"
+    return better if after < before else "worse"
 
 
 def _by_operator(path: str, frames: list[int], kp):

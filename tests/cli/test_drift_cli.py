@@ -1,6 +1,7 @@
 """`cellkit drift` and `cellkit refine` end to end on a written synthetic people session with a bumped camera."""
 
 import json
+import re
 from dataclasses import replace
 
 import numpy as np
@@ -63,14 +64,36 @@ def test_refine_restores_the_flagged_camera(session, tmp_path, capsys):
     assert main(["refine", *args(root), "--cameras", "cam4", "--from-frame", "50", "--out", str(out)]) == 0
     captured = capsys.readouterr()
     assert "  cam4: moved " in captured.out
+    # the cost it minimised and the error a user compares, both before -> after (measured: cost 20923 -> 9268,
+    # RMS over 3026 of 3026 detections, all cameras 7.29 -> 4.38 px, cam4 13.46 -> 4.82 px)
+    cost = re.search(r"minimised cost (\d+) -> (\d+): lower \(robust reprojection \d+ -> \d+, bone lengths "
+                     r"[\d.]+ -> [\d.]+, prior 0 -> 0; before: the joints fitted to the given poses\)", captured.out)
+    rms = re.search(r"reprojection RMS over the same (\d+) of (\d+) detections \(inliers under 24 px before or "
+                    r"after\): all cameras ([\d.]+) -> ([\d.]+) px; refined cameras \(cam4\) ([\d.]+) -> ([\d.]+) px: "
+                    r"improved\n", captured.out)
+    assert cost and rms, captured.out
+    assert int(cost[2]) < 0.7 * int(cost[1])
+    n_compared, n_detections, all0, all1, cam0, cam1 = (float(v) for v in rms.groups())
+    assert 0.95 * n_detections <= n_compared <= n_detections
+    assert cam1 < 0.5 * cam0 and cam1 < 6.0 and all1 < all0
+    assert "rose" not in captured.out
     # progress on a pipe: a plain line at the start and at the end of the iterations
-    assert "refining cam4: 0 / 100 iterations" in captured.err and "refining cam4: 100 / 100 iterations" in captured.err
+    assert "refining cam4: 0 / 200 iterations" in captured.err and "refining cam4: 200 / 200 iterations" in captured.err
     refined, given = read_calibration(out), read_calibration(root / "calibration.json")
     cam4 = refined.camera("cam4")
     assert rotation_angle_deg(cam4.R, truth.R) < 0.3 and np.linalg.norm(cam4.center - truth.center) < 15.0
     assert rotation_angle_deg(given.camera("cam4").R, truth.R) > 1.9
     np.testing.assert_allclose(refined.camera("cam1").t, given.camera("cam1").t)
     assert refined.metrics["refined_from_people"] == ["cam4"]
+
+
+def test_refine_says_when_nothing_improved(session, tmp_path, capsys):
+    """cam2 did not move: its figures stay (measured: cam2 5.13 -> 5.10 px, cost 20923 -> 20851)."""
+    root, _ = session
+    assert main(["refine", *args(root), "--cameras", "cam2", "--from-frame", "50", "--out", str(tmp_path / "r.json")]) == 0
+    text = capsys.readouterr().out
+    assert ": unchanged (within 1%) (robust reprojection" in text
+    assert re.search(r"refined cameras \(cam2\) [\d.]+ -> [\d.]+ px: unchanged \(within 1%\)\n", text), text
 
 
 def test_refine_takes_who_the_operator_is_per_frame(session, tmp_path, capsys):

@@ -4,7 +4,13 @@ Unknowns: the pose of every camera being refined (6 each), every joint of every 
 length per bone and operator (a clip may hold several people in turn). Residuals: the confidence-weighted
 reprojection error of every confident detection (Cauchy loss, robust to wrong detections) and, per frame
 and bone, the deviation of the bone from its operator's length. The cameras not refined stay where the
-calibration puts them: they keep its world frame and scale, so at least two must stay fixed.
+calibration puts them: they keep its world frame and scale, so at least two must stay fixed. The same fit
+with every pose held, run first, gives the "before" of every figure.
+
+What it reports: the cost it minimises, before and after (`RefinementCost`, its three terms), and the error
+a user compares, the reprojection RMS of the operator's joints over all cameras, over the refined ones and
+per camera, before and after, both times over the same detections (`Refinement`). The two need not move
+together: the cost is robust and confidence-weighted and holds bone lengths and a prior, not an RMS.
 """
 
 from __future__ import annotations
@@ -28,8 +34,50 @@ class RefinementError(CellkitError):
 
 
 @dataclass(frozen=True)
+class RefinementCost:
+    """The cost the refinement minimises, term by term (each half a sum of squared residuals).
+
+    Parameters
+    ----------
+    reprojection : float
+        Robust reprojection: Cauchy loss (scale ``loss_scale_px``) of the confidence-weighted reprojection
+        error of every confident detection, px^2.
+    bones : float
+        Bone lengths: squared deviation of every frame's bones from its operator's lengths, times
+        ``bone_weight``, mm^2 counted as px^2.
+    prior : float
+        Pose prior: Cauchy loss of each refined camera's move from its given pose (0 at the given pose).
+    """
+
+    reprojection: float
+    bones: float
+    prior: float
+
+    @property
+    def total(self) -> float:
+        """The sum of the three terms: what Levenberg-Marquardt lowers."""
+        return self.reprojection + self.bones + self.prior
+
+
+@dataclass(frozen=True)
 class Refinement:
-    """Refined extrinsics.
+    """Refined extrinsics, the cost the fit minimised and the reprojection error a user compares.
+
+    Every (before, after) pair is at the given calibration and at the refined one, each with the joints and
+    bone lengths the same cost fits to it: "before" holds the given poses, "after" frees the refined ones,
+    so the difference is what the new poses change. (From the joints the given calibration triangulates,
+    where the fit starts, the cost falls 18x even for a camera that did not move: their bones are not of
+    one length.)
+
+    The RMS figures (undistorted px, unweighted) are over one set of detections both times: the confident
+    detections that are inliers (error under ``gate_px``, 3 Cauchy scales) before or after. A gate applied
+    before the fit alone would drop the detections of a camera moved far enough, the very errors the
+    refinement removes; the "after" inliers alone would drop those the fit pushed out; and each figure over
+    its own inliers (what ``rms_px`` once was) compares different detections: a moved camera's join the
+    "after" set, and the RMS could rise while every camera improved. The union keeps both kinds and leaves
+    out only what neither calibration explains (another person, a swapped joint), which would swamp an RMS.
+    Refining a camera that did not move leaves the figures nearly equal (4.465 -> 4.464 px on the tests'
+    synthetic cell); one bumped 2 deg / 50 mm goes 8.6 -> 4.3 px there.
 
     Parameters
     ----------
@@ -39,12 +87,26 @@ class Refinement:
         Names of the cameras whose pose was refined.
     rotation_deg, translation_mm : dict name -> float
         How far each refined camera moved from the given calibration (rotation angle, centre).
-    rms_px : float
-        Reprojection RMS (undistorted px) over the inlier detections before and after, as (before, after).
+    rms_px : (float, float)
+        Reprojection RMS over every camera's compared detections, before and after.
     n_frames : int
         Frames used (the operator in at least two cameras).
     success : bool
     message : str
+        How Levenberg-Marquardt stopped.
+    cost : (RefinementCost, RefinementCost)
+        The minimised cost before and after.
+    refined_rms_px, fixed_rms_px : (float, float)
+        Reprojection RMS over the refined cameras' compared detections, and over the fixed cameras', before
+        and after. The fixed cameras' RMS can rise: their joints move to meet the refined cameras too.
+    camera_rms_px : dict name -> (float, float)
+        Reprojection RMS of each camera's compared detections, before and after (NaN where it has none).
+    n_compared : int
+        Detections the RMS figures are over.
+    n_detections : int
+        Confident detections of placed joints, every one in the cost.
+    gate_px : float
+        The inlier gate of the compared set, px.
     """
 
     cameras: tuple
@@ -55,6 +117,13 @@ class Refinement:
     n_frames: int
     success: bool
     message: str
+    cost: tuple[RefinementCost, RefinementCost]
+    refined_rms_px: tuple[float, float]
+    fixed_rms_px: tuple[float, float]
+    camera_rms_px: dict
+    n_compared: int
+    n_detections: int
+    gate_px: float
 
 
 def _cauchy(r: np.ndarray, scale: float) -> np.ndarray:
@@ -98,13 +167,18 @@ def refine_extrinsics(cameras, keypoints: np.ndarray, refine: list[str], bones=(
         when more than one camera is refined, else 0 (the fixed cameras hold a single one; the prior's pull,
         slight as it is, would cost a camera restored from a short clip 0.1 deg).
     max_iterations : int
-        Levenberg-Marquardt iterations (each eliminates the joints frame by frame, a Schur complement).
+        Levenberg-Marquardt iterations of each of the two fits from the triangulated joints: the joints and
+        bone lengths with the given poses held (the "before" of every figure), then the poses too. Each
+        eliminates the joints frame by frame (a Schur complement).
     progress : callable (done, total), optional
-        Called before each iteration with (iteration, ``max_iterations``), and (total, total) at the end.
+        Called before each iteration with (iteration, 2 ``max_iterations``): the first half fits the joints
+        to the given poses, the second the poses too; and (total, total) at the end.
 
     Returns
     -------
     Refinement
+        The cameras, the cost before and after term by term, and the reprojection RMS before and after
+        over one set of detections (which, and why: `Refinement`).
 
     Raises
     ------
@@ -298,14 +372,24 @@ def refine_extrinsics(cameras, keypoints: np.ndarray, refine: list[str], bones=(
         res = residuals(x)
         return 0.5 * float(res @ res)
 
-    def step(x, parts, lam):
+    def cost_parts(x) -> RefinementCost:
+        sq = residuals(x) ** 2
+        k = 2 * n_obs
+        return RefinementCost(0.5 * float(sq[:k].sum()), 0.5 * float(sq[k: k + n_b].sum()),
+                              0.5 * float(sq[k + n_b:].sum()))
+
+    def step(x, parts, lam, hold_poses):
+        """The Levenberg-Marquardt step from ``x`` (the poses held where ``hold_poses``)."""
         _, U, W, V, bvec, cvec = parts
         Ud = U + (lam * np.einsum("fii->fi", U) + 1e-6)[..., None] * np.eye(3 * J)
         UW = np.linalg.solve(Ud, np.concatenate([W, bvec[..., None]], axis=-1))
         Wf = W.reshape(-1, G)
         S = V + lam * np.diag(np.diag(V)) + 1e-9 * np.eye(G) - Wf.T @ UW[..., :G].reshape(-1, G)
         rhs = -cvec + Wf.T @ UW[..., G].ravel()
-        dg = np.linalg.solve(S, rhs) if G else np.zeros(0)
+        dg = np.zeros(G)
+        g = slice(n_cam if hold_poses else 0, G)      # S over the kept globals: their Schur complement
+        if G > g.start:
+            dg[g] = np.linalg.solve(S[g, g], rhs[g])
         dp = -UW[..., G] - UW[..., :G] @ dg                    # (F, 3J)
         new = x.copy()
         new[:n_cam] += dg[:n_cam]
@@ -316,39 +400,73 @@ def refine_extrinsics(cameras, keypoints: np.ndarray, refine: list[str], bones=(
     x0 = np.concatenate([np.concatenate([np.r_[cv2.Rodrigues(cameras[c].R)[0].ravel(), cameras[c].t] for c in free])
                          if free else np.zeros(0), start[placed].ravel(), lengths0])
 
-    def rms(x):
-        _, proj, _, _, _ = project(x)
-        e = np.linalg.norm(proj - uv_obs, axis=-1)
-        inlier = e < 3 * loss_scale_px
-        return float(np.sqrt(np.mean(e[inlier] ** 2))) if inlier.any() else float("nan")
+    def errors(x):
+        """Reprojection error of every detection, undistorted px."""
+        return np.linalg.norm(project(x)[1] - uv_obs, axis=-1)
 
-    x, lam, message, success = x0, 1e-3, f"maximum number of iterations ({max_iterations}) reached", False
-    parts = linearised(x)
-    for iteration in range(max_iterations):
-        if progress is not None:
-            progress(iteration, max_iterations)
-        while True:
-            trial = step(x, parts, lam)
-            trial_cost = cost_of(trial)
-            if np.isfinite(trial_cost) and trial_cost <= parts[0]:
-                break
-            lam *= 10.0
-            if lam > 1e8:
-                break
-        if lam > 1e8:
-            message, success = "converged: no step decreases the cost", True
-            break
-        gain = parts[0] - trial_cost
-        x, lam = trial, max(lam / 10.0, 1e-9)
+    def solve(x, hold_poses, on_iteration):
+        """Levenberg-Marquardt from ``x``: (x, message, success)."""
+        lam, message, success = 1e-3, f"maximum number of iterations ({max_iterations}) reached", False
         parts = linearised(x)
-        if gain <= 1e-7 * parts[0]:
-            message, success = "converged: cost change below 1e-7", True
-            break
+        for iteration in range(max_iterations):
+            on_iteration(iteration)
+            while True:
+                trial = step(x, parts, lam, hold_poses)
+                trial_cost = cost_of(trial)
+                if np.isfinite(trial_cost) and trial_cost <= parts[0]:
+                    break
+                lam *= 10.0
+                if lam > 1e8:
+                    break
+            if lam > 1e8:
+                return x, "converged: no step decreases the cost", True
+            gain = parts[0] - trial_cost
+            x, lam = trial, max(lam / 10.0, 1e-9)
+            parts = linearised(x)
+            if gain <= 1e-7 * parts[0]:
+                return x, "converged: cost change below 1e-7", True
+        return x, message, success
+
+    # before: the given calibration with the joints and lengths fitted to it (its poses held). The
+    # triangulated joints are no "before": their bone term alone is thousands of times the fitted one. The
+    # refinement starts from the triangulated joints too, not from the held fit: where the data hold an unmoved
+    # refined camera only loosely the start decides where in that valley it ends (cam6 of
+    # test_several_operators_each_keep_their_own_bones: 0.003 deg from here, 0.034 from the held fit).
+    tick = (lambda i: None) if progress is None else (lambda i: progress(i, 2 * max_iterations))
+    held, _, _ = solve(x0, True, tick)
+    x, message, success = solve(x0, False, lambda i: tick(max_iterations + i))
     if progress is not None:
-        progress(max_iterations, max_iterations)
+        progress(2 * max_iterations, 2 * max_iterations)
     new, _ = posed(x)
     rot, move = {}, {}
     for c in free:
         rot[names[c]] = float(rotation_angle_deg(new[c].R, cameras[c].R))
         move[names[c]] = float(np.linalg.norm(new[c].center - cameras[c].center))
-    return Refinement(tuple(new), tuple(refine), rot, move, (rms(x0), rms(x)), F, success, message)
+    gate = 3.0 * loss_scale_px
+    compared, rms = _compared_rms(errors(held), errors(x), gate)
+    free_obs = np.isin(oc, free)
+    per_camera = {names[c]: rms(oc == c) for c in range(C)}
+    return Refinement(tuple(new), tuple(refine), rot, move, rms(np.ones(n_obs, bool)), F, success, message,
+                      (cost_parts(held), cost_parts(x)), rms(free_obs), rms(~free_obs), per_camera,
+                      int(compared.sum()), n_obs, gate)
+
+
+def _compared_rms(before: np.ndarray, after: np.ndarray, gate_px: float):
+    """The detections compared (an inlier under ``gate_px`` before or after) and ``rms(mask)``, their
+    (before, after) RMS among ``mask`` (NaN, NaN where none).
+
+    Parameters
+    ----------
+    before, after : ndarray (N,)
+        Reprojection error of each detection at the start and at the end, px (NaN: not projected).
+    gate_px : float
+    """
+    compared = ((before < gate_px) | (after < gate_px)) & np.isfinite(before) & np.isfinite(after)
+
+    def rms(mask):
+        m = mask & compared
+        if not m.any():
+            return float("nan"), float("nan")
+        return float(np.sqrt(np.mean(before[m] ** 2))), float(np.sqrt(np.mean(after[m] ** 2)))
+
+    return compared, rms
