@@ -21,7 +21,7 @@ from cellkit.core.geometry import matrix_to_rotvec
 from cellkit.io.calib.caliscope import write_camera_array
 from cellkit.io.calib.ros import write_ros_transforms
 from cellkit.io.calibration_file import calibration_from_dict, calibration_to_dict
-from cellkit.io.writing import replacing
+from cellkit.io.writing import replacing, write_text
 
 FORMATS = ("opencv", "pose2sim", "ros", "kalibr", "caliscope")
 _ROS_MODELS = {"radtan": "plumb_bob", "rational": "rational_polynomial", "fisheye": "equidistant"}
@@ -157,7 +157,7 @@ def write_pose2sim_toml(calibration: Calibration, path: Path) -> Path:
             "",
         ]
     lines += ["[metadata]", "adjusted = false", "error = 0.0", ""]
-    _write_text(path, "\n".join(lines))
+    write_text(path, "\n".join(lines))
     return path
 
 
@@ -181,7 +181,7 @@ def write_ros_camera_info(calibration: Calibration, folder: Path) -> list[Path]:
                 "",
             ]
         )
-        paths.append(_write_text(folder / f"{key}.yaml", text))
+        paths.append(write_text(folder / f"{key}.yaml", text))
     return paths
 
 
@@ -222,7 +222,7 @@ def write_kalibr_camchain(calibration: Calibration, path: Path) -> Path:
         if K[0, 1] != 0.0:
             lines.append(f"  # skew K[0][1] = {_yaml_number(K[0, 1])} dropped: Kalibr's pinhole model has none")
         previous = cam
-    _write_text(path, "\n".join(lines) + "\n")
+    write_text(path, "\n".join(lines) + "\n")
     return path
 
 
@@ -234,12 +234,6 @@ def _relative_pose_m(previous: CameraModel, cam: CameraModel) -> np.ndarray:
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = R_rel, t_rel / 1000.0
     return T
-
-
-def _write_text(path: Path, text: str) -> Path:
-    with replacing(path) as tmp:
-        tmp.write_text(text, encoding="utf-8")
-    return path
 
 
 def _toml_key(name: str) -> str:

@@ -20,7 +20,7 @@ from cellkit.core.calib.board import Board
 from cellkit.core.calib.calibration import Calibration, CameraModel
 from cellkit.core.errors import BoardError, InputError
 from cellkit.core.geometry import rotvec_to_matrix
-from cellkit.io.calibration_file import camera_intrinsics, finite_array, rotation_matrix
+from cellkit.io._schema import camera_intrinsics, finite_array, rotation_matrix
 from cellkit.io.exporters import storage_keys
 
 # Qualisys cameras look along their -z axis with y up; OpenCV's look along +z with y down.

@@ -1,7 +1,7 @@
 """Writing files safely: atomic replacement, and JSON laid out for people to read.
 
-`replacing` is how every cellkit writer replaces a file (calibrations, exports, zones, labels, runs);
-`emit_json` streams the JSON text of a calibration with matrices kept on one line a row.
+`replacing` is how every cellkit writer replaces a file (calibrations, exports, zones, labels, runs), and
+`write_text` replaces a text file with it; `emit_json` streams the JSON text of a calibration with matrices kept on one line a row.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import numpy as np
 
 from cellkit.core.errors import CalibrationError
 
-__all__ = ["emit_json", "replacing"]
+__all__ = ["emit_json", "replacing", "write_text"]
 
 
 @contextmanager
@@ -42,6 +42,13 @@ def replacing(path: Path) -> Iterator[Path]:
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def write_text(path: Path, text: str) -> Path:
+    """Replace ``path`` with ``text`` (UTF-8) through `replacing`; returns ``path``."""
+    with replacing(path) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+    return path
 
 
 def emit_json(value: object, depth: int, where: str) -> Iterator[str]:

@@ -30,6 +30,7 @@ from scipy.spatial.transform import Rotation
 
 from cellkit.core.calib.calibration import Calibration
 from cellkit.core.sensors.handeye import robot_frame_in_world
+from cellkit.io.writing import write_text
 
 # body (x forward, y left, z up) -> optical (z forward, x right, y down): columns are the optical axes in body
 BODY_FROM_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
@@ -100,8 +101,6 @@ def write_ros_transforms(calibration: Calibration, folder: Path) -> list[Path]:
     -------
     paths : list of Path
     """
-    from cellkit.io.exporters import _write_text
-
     folder.mkdir(parents=True, exist_ok=True)
     transforms = static_transforms(calibration)
     yaml_lines = ["# cellkit static transforms: x_parent = R x_child + t; metres, quaternion x y z w", "transforms:"]
@@ -117,9 +116,9 @@ def write_ros_transforms(calibration: Calibration, folder: Path) -> list[Path]:
         launch.append(f'  <node pkg="tf2_ros" exec="static_transform_publisher" name={quoteattr(_node_name(tf))} '
                       f"args={quoteattr(args)}/>")
     launch.append("</launch>")
-    paths = [_write_text(folder / "static_transforms.yaml", "\n".join(yaml_lines) + "\n"),
-             _write_text(folder / "static_transforms.launch.xml", "\n".join(launch) + "\n"),
-             _write_text(folder / "cell.urdf", _urdf(calibration, transforms))]
+    paths = [write_text(folder / "static_transforms.yaml", "\n".join(yaml_lines) + "\n"),
+             write_text(folder / "static_transforms.launch.xml", "\n".join(launch) + "\n"),
+             write_text(folder / "cell.urdf", _urdf(calibration, transforms))]
     return paths
 
 

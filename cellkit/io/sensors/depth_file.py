@@ -22,6 +22,7 @@ from cellkit.core.calib.calibration import CameraModel
 from cellkit.core.sensors.depth_fit import DepthErrors, DepthResult
 from cellkit.core.errors import InputError
 from cellkit.core.lens import DEFAULT_MODEL, LENS_MODELS
+from cellkit.io._schema import finite_array, rotation_matrix
 
 _ERROR_KEYS = ("orthogonal_mm", "longitudinal_mm", "depth_to_colour_px")
 _VIEW_KEYS = ("view_orthogonal_mm", "view_longitudinal_mm")
@@ -86,8 +87,6 @@ def _errors_from(value: object, where: str, source: str, n_views: int | None) ->
 
 def depth_from_list(value: object, source: str, names: list[str]) -> tuple[DepthResult, ...]:
     """Validate a ``depth`` list (absent: empty); `InputError` naming ``source`` and the field otherwise."""
-    from cellkit.io.calibration_file import finite_array, rotation_matrix
-
     if value is None:
         return ()
     if not isinstance(value, list):

@@ -22,6 +22,7 @@ import numpy as np
 from cellkit.core.calib.calibration import HandEye
 from cellkit.core.sensors.handeye import MODES
 from cellkit.core.errors import InputError
+from cellkit.io._schema import finite_array, rotation_matrix
 
 
 def hand_eye_to_dict(hand_eye: HandEye) -> dict:
@@ -49,8 +50,6 @@ def _std_dict(rotation_deg, translation_mm) -> dict:
 
 def hand_eye_from_dict(value: object, source: str, names: list[str]) -> HandEye:
     """Validate a ``hand_eye`` object; `InputError` naming ``source`` and the field otherwise."""
-    from cellkit.io.calibration_file import finite_array, rotation_matrix
-
     if not isinstance(value, dict):
         raise InputError(f"{source}: hand_eye must be an object {{camera, mode, R, t, ...}} or absent")
     for key in ("camera", "mode", "R", "t"):
@@ -101,8 +100,6 @@ def _std_from_dict(std: object, key: str, source: str) -> tuple[tuple[float, ...
 
 def _flange_poses(value: object, source: str) -> tuple[np.ndarray, np.ndarray] | None:
     """``hand_eye.flange_poses`` as (R (n, 3, 3), t (n, 3)), None when absent; `InputError` otherwise."""
-    from cellkit.io.calibration_file import finite_array, rotation_matrix
-
     if value is None:
         return None
     if not (isinstance(value, dict) and isinstance(value.get("R"), list) and isinstance(value.get("t"), list)

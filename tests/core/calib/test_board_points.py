@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 
 from cellkit.core.calib.board import Board
-from cellkit.core.calib.adjustment.board_points import SensorRows
 from cellkit.core.calib.adjustment.jacobian import SparseProblem
+from cellkit.core.calib.adjustment.sensor_residuals import SensorRows
 from rigs import jacobian_mismatch
 
 BOARD = Board(5, 4, 40.0)

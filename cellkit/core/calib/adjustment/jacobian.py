@@ -17,6 +17,8 @@ import scipy.sparse
 
 from cellkit.core.geometry import rotvec_to_matrix
 from cellkit.core.calib.adjustment.normal_equations import CHUNK_ROWS, BlockLayout
+from cellkit.core.calib.adjustment.rotations import left_jacobian, skew
+from cellkit.core.calib.adjustment.sensor_residuals import board_point_residuals
 from cellkit.core.lens import COEFFICIENT_NAMES, DEFAULT_MODEL, distort, n_coefficients, require_model
 
 #: Order of the nine intrinsic parameters of one radtan camera (other models: `intrinsic_names`).
@@ -31,27 +33,6 @@ def intrinsic_names(model: str = DEFAULT_MODEL) -> tuple[str, ...]:
 def intrinsics_width(models) -> int:
     """Columns of an intrinsics array holding cameras of ``models``: 4 + the most coefficients (9 for radtan)."""
     return 4 + max(n_coefficients(m) for m in models)
-
-
-def skew(v: np.ndarray) -> np.ndarray:
-    """Cross-product matrices [v]_x, shape (..., 3, 3), of vectors (..., 3)."""
-    x, y, z = v[..., 0], v[..., 1], v[..., 2]
-    zero = np.zeros_like(x)
-    return np.stack([zero, -z, y, z, zero, -x, -y, x, zero], axis=-1).reshape(v.shape[:-1] + (3, 3))
-
-
-def left_jacobian(rotvec: np.ndarray) -> np.ndarray:
-    """Left Jacobian of SO(3), shape (..., 3, 3), for rotation vectors (..., 3) in radians."""
-    rotvec = np.asarray(rotvec, dtype=np.float64)
-    theta2 = np.sum(rotvec * rotvec, axis=-1)[..., None, None]
-    theta = np.sqrt(theta2)
-    small = theta2 < 1e-12
-    safe = np.where(small, 1.0, theta)
-    # Series expansions near zero avoid 0/0: (1 - cos)/t^2 -> 1/2, (t - sin)/t^3 -> 1/6.
-    a = np.where(small, 0.5 - theta2 / 24.0, (1.0 - np.cos(safe)) / (safe * safe))
-    b = np.where(small, 1.0 / 6.0 - theta2 / 120.0, (safe - np.sin(safe)) / (safe * safe * safe))
-    S = skew(rotvec)
-    return np.eye(3) + a * S + b * (S @ S)
 
 
 def intrinsics_vector(K: np.ndarray, dist, width: int | None = None) -> np.ndarray:
@@ -209,7 +190,7 @@ class SparseProblem:
                  models=None, sensors=None):
         self.models = tuple(models or (DEFAULT_MODEL,) * len(intr))
         self.points, self.uv, self.index = points, uv, index
-        self.sensors = sensors  # SensorRows (`cellkit.core.calib.adjustment.board_points`) or None: colour corners only
+        self.sensors = sensors  # SensorRows (`cellkit.core.calib.adjustment.sensor_residuals`) or None: colour corners only
         n_rows = len(uv) + (0 if sensors is None else len(sensors))
         self.obs_weight = np.ones(n_rows) if obs_weight is None else np.asarray(obs_weight, dtype=np.float64)
         #: Per row, the scale of a soft-L1 loss it keeps in every pass (NaN: the pass's loss); None: none does.
@@ -273,8 +254,6 @@ class SparseProblem:
         return params
 
     def _sensor_terms(self, x: np.ndarray, with_jacobian: bool = False):
-        from cellkit.core.calib.adjustment.board_points import board_point_residuals
-
         _, cam, board = self.unpack(x)
         return board_point_residuals(self.sensors, self.unpack_sensors(x), cam, board, with_jacobian)
 

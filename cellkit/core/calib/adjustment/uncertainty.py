@@ -14,7 +14,8 @@ from collections.abc import Sequence
 import numpy as np
 
 from cellkit.core.calib.calibration import CameraModel, CameraStd
-from cellkit.core.calib.adjustment.jacobian import SparseProblem, left_jacobian, skew
+from cellkit.core.calib.adjustment.jacobian import SparseProblem
+from cellkit.core.calib.adjustment.rotations import left_jacobian, skew
 from cellkit.core.geometry import rotvec_to_matrix
 from cellkit.core.lens import DEFAULT_MODEL, n_coefficients
 
