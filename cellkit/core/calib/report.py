@@ -6,13 +6,22 @@ import numpy as np
 
 from cellkit.core.calib.calibration import Calibration
 from cellkit.core.geometry import matrix_to_rotvec
-from cellkit.core.sensors.carry_forward import stale_lines
+
+STALE_KEY = "stale_sensors"  # metrics[STALE_KEY]: {"depth": {camera: note}, "hand_eye": note}
 
 
 def _table(header: list[str], rows: list[list[str]]) -> list[str]:
     widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(header)]
     line = lambda cells: "  ".join(c.rjust(w) for c, w in zip(cells, widths))  # noqa: E731
     return [line(header), line(["-" * w for w in widths]), *(line(r) for r in rows)]
+
+
+def stale_lines(calibration: Calibration) -> list[str]:
+    """One line per sensor result carried into ``calibration`` that no longer holds, with what to run
+    (`cellkit.io.sensors.sensor_refresh`)."""
+    stale = calibration.metrics.get(STALE_KEY) or {}
+    lines = [f"STALE hand-eye: {stale['hand_eye']}"] if stale.get("hand_eye") else []
+    return lines + [f"STALE depth of {camera}: {note}" for camera, note in (stale.get("depth") or {}).items()]
 
 
 def format_report(calibration: Calibration) -> str:

@@ -18,9 +18,7 @@ from cellkit.core.calib.calibration import Calibration, CameraModel
 from cellkit.core.geometry import camera_center, rotation_angle_deg
 from cellkit.core.lens import distort, undistort
 
-__all__ = ["MAX_SHIFT_PX", "STALE_KEY", "hand_eye_change", "lens_change", "lens_shift_px", "stale_lines", "world_shift"]
-
-STALE_KEY = "stale_sensors"  # metrics[STALE_KEY]: {"depth": {camera: note}, "hand_eye": note}
+__all__ = ["MAX_SHIFT_PX", "hand_eye_change", "lens_change", "lens_shift_px", "world_shift"]
 
 MAX_SHIFT_PX = 0.5  # px: well under a corner's detection error, so a refit this close is the same lens
 
@@ -88,13 +86,6 @@ def hand_eye_change(previous: Calibration, new: Calibration, *, max_shift_px: fl
                 f"the rig's cameras moved up to {degrees:.2f} deg / {mm:.1f} mm, so its robot base in the world is "
                 "off by as much")
     return None
-
-
-def stale_lines(calibration: Calibration) -> list[str]:
-    """One line per sensor result carried into ``calibration`` that no longer holds, with what to run."""
-    stale = calibration.metrics.get(STALE_KEY) or {}
-    lines = [f"STALE hand-eye: {stale['hand_eye']}"] if stale.get("hand_eye") else []
-    return lines + [f"STALE depth of {camera}: {note}" for camera, note in (stale.get("depth") or {}).items()]
 
 
 def lens_change(previous: Calibration, new: Calibration, name: str, *, max_shift_px: float = MAX_SHIFT_PX) -> str | None:

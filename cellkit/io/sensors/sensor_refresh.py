@@ -17,7 +17,8 @@ import dataclasses
 
 from cellkit.core.calib.calibration import Calibration
 from cellkit.core.errors import CellkitError
-from cellkit.core.sensors.carry_forward import STALE_KEY, hand_eye_change, lens_change
+from cellkit.core.calib.report import STALE_KEY
+from cellkit.core.sensors.carry_forward import hand_eye_change, lens_change
 _EXPORT_HINT = " (CALIB: the review app's Export, format cellkit, writes it)"
 
 

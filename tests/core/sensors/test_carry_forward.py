@@ -8,7 +8,8 @@ import numpy as np
 
 from cellkit.core.calib.calibration import Calibration, CameraModel, HandEye
 from cellkit.core.geometry import rotvec_to_matrix
-from cellkit.core.sensors.carry_forward import hand_eye_change, lens_change, lens_shift_px, stale_lines, world_shift
+from cellkit.core.calib.report import stale_lines
+from cellkit.core.sensors.carry_forward import hand_eye_change, lens_change, lens_shift_px, world_shift
 
 K = np.array([[600.0, 0, 320], [0, 600, 240], [0, 0, 1]])
 
