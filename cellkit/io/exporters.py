@@ -1,6 +1,6 @@
 """Write a calibration in the formats other tools read: OpenCV, Pose2Sim/anipose, ROS, Kalibr.
 
-Every file is written atomically (see `cellkit.io.calibration_file.replacing`). cellkit's convention is
+Every file is written atomically (see `cellkit.io.writing.replacing`). cellkit's convention is
 x_cam = R @ x_world + t in millimetres; each writer converts to its format's units (stated per format).
 """
 
