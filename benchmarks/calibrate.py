@@ -21,6 +21,7 @@ import cv2
 import numpy as np
 
 from cellkit.core.calib.adjustment.bundle import bundle_adjust
+from cellkit.core.calib.adjustment.problem import BundleProblem
 from cellkit.core.geometry import camera_center, rotation_angle_deg
 from cellkit.core.calib.intrinsics import IntrinsicsResult, estimate_board_poses
 from cellkit.core.calib.observations import Observations
@@ -135,7 +136,7 @@ def main() -> None:
     rows = {"chained start": (errors(K0, rig.R, rig.t, truth), t_init)}
 
     start = time.perf_counter()
-    ba = bundle_adjust(corners, board, K0, dist0, rig.R, rig.t, rig.board_R, rig.board_t)
+    ba = bundle_adjust(BundleProblem(corners, board, K0, dist0, rig.R, rig.t, rig.board_R, rig.board_t))
     rows["cellkit BA"] = (errors(ba.K, ba.R, ba.t, truth), time.perf_counter() - start)
     print(f"BA: {ba.n_iterations} iterations, RMS {ba.overall_rms_px:.3f} px "
           f"(noise floor {args.noise * np.sqrt(2):.3f}), {int(ba.outliers.sum())} outliers dropped; {ba.message}")
@@ -145,7 +146,8 @@ def main() -> None:
         R_v, t_v, _ = estimate_board_poses(closeup_views[n], board, K0[c], dist0[c])
         closeups[c] = (closeup_views[n], R_v, t_v)
     start = time.perf_counter()
-    bac = bundle_adjust(corners, board, K0, dist0, rig.R, rig.t, rig.board_R, rig.board_t, closeups=closeups)
+    bac = bundle_adjust(BundleProblem(corners, board, K0, dist0, rig.R, rig.t, rig.board_R, rig.board_t,
+                                      closeups=closeups))
     rows["cellkit BA + close-ups"] = (errors(bac.K, bac.R, bac.t, truth), time.perf_counter() - start)
 
     if not args.no_pso:

@@ -29,6 +29,7 @@ import time
 import numpy as np
 
 from cellkit.core.calib.adjustment.bundle import bundle_adjust
+from cellkit.core.calib.adjustment.problem import BundleOptions, BundleProblem
 from cellkit.core.sensors.depth_fit import depth_errors, fit_depth_extrinsics
 from cellkit.core.sensors.depth_joint import depth_point_sensor
 from cellkit.core.sensors.depth_label import label_board
@@ -67,9 +68,9 @@ def bundle_fit(scene, corners, labels, board_R, board_t, start, sensor_pass: str
     sensor = depth_point_sensor(0, labels, range(len(labels)), board_R, board_t, scene.board, scene.margin_mm,
                                 dataclasses.replace(scene.nominal, R=R, t=t), scale, scene.errors.noise,
                                 edge_offset=edge_offset)
-    result = bundle_adjust(corners[None], scene.board, scene.colour.K[None], scene.colour.dist[None], np.eye(3)[None],
-                           np.zeros((1, 3)), board_R, board_t, fix_intrinsics=True, sensors=[sensor],
-                           sensor_pass=sensor_pass)
+    problem = BundleProblem(corners[None], scene.board, scene.colour.K[None], scene.colour.dist[None],
+                            np.eye(3)[None], np.zeros((1, 3)), board_R, board_t, held=True, sensors=[sensor])
+    result = bundle_adjust(problem, BundleOptions(sensor_pass=sensor_pass))
     fit = result.sensors[0]
     return fit.R, fit.t, fit.scale
 

@@ -62,6 +62,7 @@ def test_rig_depth_rows_fit_the_truth_in_the_bundle_adjustment(rgbd):
     # what calibrate_rig(point_sensors=RigDepth(...)) does, on this one-camera session: the colour solution (here
     # PnP, the camera at the world's origin) in, depth rows out, the bundle adjustment, DepthResults
     from cellkit.core.calib.adjustment.bundle import bundle_adjust
+    from cellkit.core.calib.adjustment.problem import BundleProblem
     from cellkit.core.calib.pose import solve_board_pose
     from cellkit.core.geometry import rotvec_to_matrix
     from cellkit.io.calib.detection import build_observations
@@ -76,8 +77,8 @@ def test_rig_depth_rows_fit_the_truth_in_the_bundle_adjustment(rgbd):
     rig = RigDepth(session, session.board, detections)
     sensors = rig((cam,), board_R, board_t)
     assert len(sensors) == 1 and sensors[0].camera == 0 and rig.failures == {"rgbd": []}
-    result = bundle_adjust(obs.corners, session.board, cam.K[None], cam.dist[None], cam.R[None], cam.t[None], board_R,
-                           board_t, fix_intrinsics=True, sensors=sensors)
+    result = bundle_adjust(BundleProblem(obs.corners, session.board, cam.K[None], cam.dist[None], cam.R[None],
+                                         cam.t[None], board_R, board_t, held=True, sensors=sensors))
     (depth,) = rig.results(result.sensors, (cam,), result.board_R, result.board_t)
     truth = json.loads((session.root / DEPTH_TRUTH_NAME).read_text())
     # 160 x 120 depth, 5 views: as `cellkit depth` (measured 0.014 deg, 0.8 mm, 9e-4 of scale; see test_depth_cli)

@@ -22,13 +22,14 @@ def bundle_with_view_rejection(corners, board, K0, dist0, rig, closeups, ref, fi
 
     # looked up at each call (tests stand a capped bundle adjustment in for it)
     from cellkit.core.calib.adjustment.bundle import bundle_adjust
+    from cellkit.core.calib.adjustment.problem import BundleProblem
     from cellkit.core.calib.intrinsics import robust_threshold
 
     start = (K0, dist0, rig.R, rig.t, rig.board_R, rig.board_t)
     rejected: list[tuple[int, int, float]] = []
     for round_ in range(rounds + 1):
-        result = bundle_adjust(corners, board, *start, closeups=closeups, reference=ref,
-                               fix_intrinsics=fix_intrinsics, fit_k3=fit_k3, models=models)
+        result = bundle_adjust(BundleProblem(corners, board, *start, closeups=closeups, reference=ref,
+                                             held=fix_intrinsics, fit_k3=fit_k3, models=models))
         if round_ == rounds:
             break
         view_rms = per_set_rms(result.residuals)
@@ -54,6 +55,7 @@ def bundle_with_sensors(result, rejected, point_sensors, sensor_pass, cameras, c
     """The colour solution ``result`` refined once more with the point sensors ``point_sensors(cameras(result),
     board_R, board_t)`` returns (``result`` itself when none), the views ``rejected`` left out."""
     from cellkit.core.calib.adjustment.bundle import bundle_adjust
+    from cellkit.core.calib.adjustment.problem import BundleOptions, BundleProblem
 
     sensors = tuple(point_sensors(cameras(result), result.board_R, result.board_t) or ())
     if not sensors:
@@ -61,7 +63,7 @@ def bundle_with_sensors(result, rejected, point_sensors, sensor_pass, cameras, c
     kept = corners.copy()
     for c, k, _ in rejected:  # the views the colour refinement rejected stay out
         kept[c, k] = np.nan
-    return bundle_adjust(kept, board, result.K, result.dist, result.R, result.t, result.board_R, result.board_t,
-                         closeups=closeups, reference=ref, fix_intrinsics=held, fit_k3=fit_k3, models=models,
-                         sensors=sensors, sensor_pass=sensor_pass)
+    problem = BundleProblem(kept, board, result.K, result.dist, result.R, result.t, result.board_R, result.board_t,
+                            closeups=closeups, reference=ref, held=held, fit_k3=fit_k3, models=models, sensors=sensors)
+    return bundle_adjust(problem, BundleOptions(sensor_pass=sensor_pass))
 

@@ -161,12 +161,14 @@ def fit_depth_joint(labels: Sequence[DepthLabel], corners: np.ndarray, board_R: 
     JointDepthFit
     """
     from cellkit.core.calib.adjustment.bundle import bundle_adjust
+    from cellkit.core.calib.adjustment.problem import BundleOptions, BundleProblem
 
     sensor = depth_point_sensor(0, labels, range(len(labels)), board_R, board_t, board, margin_mm, depth, scale, noise,
                                 fit_scale=fit_scale)
-    result = bundle_adjust(np.asarray(corners, float)[None], board, colour.K[None], np.asarray(colour.dist)[None],
-                           np.eye(3)[None], np.zeros((1, 3)), board_R, board_t, fix_intrinsics=True,
-                           models=(colour.model,), sensors=[sensor], sensor_pass=sensor_pass)
+    problem = BundleProblem(np.asarray(corners, float)[None], board, colour.K[None], np.asarray(colour.dist)[None],
+                            np.eye(3)[None], np.zeros((1, 3)), board_R, board_t, held=True, models=(colour.model,),
+                            sensors=[sensor])
+    result = bundle_adjust(problem, BundleOptions(sensor_pass=sensor_pass))
     fit = result.sensors[0]
     return JointDepthFit(fit.R, fit.t, fit.scale, fit.std[:7], fit.edge_offset, result.board_R, result.board_t,
                          fit.noise)

@@ -1,10 +1,13 @@
 """Bundle adjustment against synthetic ground truth: a small ring of cameras around a moving board."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from cellkit.core.calib.board import Board
 from cellkit.core.calib.adjustment.bundle import bundle_adjust, initial_board_poses
+from cellkit.core.calib.adjustment.problem import BundleOptions, BundleProblem
 from cellkit.core.errors import CalibrationError
 from cellkit.core.geometry import project_points, rotation_angle_deg, rotvec_to_matrix
 
@@ -99,10 +102,16 @@ def perturbed_start(rig, noise_px, seed=1, outlier_fraction=0.0):
                 closeups=closeups, outliers=bad)
 
 
+OPTIONS = {f.name for f in dataclasses.fields(BundleOptions)}
+
+
 def adjust(start, **kwargs):
+    """The bundle adjustment of ``start``; keyword arguments go to the problem or to the options by name."""
     s = start
-    return bundle_adjust(s["corners"], BOARD, s["K0"], s["dist0"], s["R0"], s["t0"], s["board_R0"], s["board_t0"],
-                         **{"closeups": s["closeups"], **kwargs})
+    blocks = {"closeups": s["closeups"], **{k: v for k, v in kwargs.items() if k not in OPTIONS}}
+    problem = BundleProblem(s["corners"], BOARD, s["K0"], s["dist0"], s["R0"], s["t0"], s["board_R0"], s["board_t0"],
+                            **blocks)
+    return bundle_adjust(problem, BundleOptions(**{k: v for k, v in kwargs.items() if k in OPTIONS}))
 
 
 @pytest.fixture(scope="module")
@@ -126,7 +135,7 @@ def test_recovers_truth_from_perturbed_start(rig):
 
 def test_known_intrinsics_pin_extrinsics_tightly(rig):
     start = {**perturbed_start(rig, 0.2), "K0": rig["K"], "dist0": rig["dist"]}
-    result = adjust(start, fix_intrinsics=True)
+    result = adjust(start, held=True)
     R_true, t_true = in_reference_frame(rig)
     assert rotation_angle_deg(result.R, R_true).max() < 0.05
     assert np.linalg.norm(centres(result.R, result.t) - centres(R_true, t_true), axis=1).max() < 1.0
@@ -165,7 +174,7 @@ def test_zero_noise_is_exact_and_reference_stays_identity(rig):
 def test_fix_intrinsics_per_camera(rig):
     start = perturbed_start(rig, 0.2)
     fixed = np.array([False, True, False, False])
-    result = adjust(start, fix_intrinsics=fixed)
+    result = adjust(start, held=fixed)
     np.testing.assert_array_equal(result.K[1], start["K0"][1])
     np.testing.assert_array_equal(result.dist[1], start["dist0"][1])
     assert not np.allclose(result.K[0], start["K0"][0])

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from cellkit.core.calib.adjustment.bundle import bundle_adjust
+from cellkit.core.calib.adjustment.problem import BundleOptions, BundleProblem
 from cellkit.core.calib.observations import Observations
 from cellkit.core.calib.pipeline import calibrate_rig
 from cellkit.core.synth.cell import synthesize_cell, true_observations
@@ -32,10 +33,10 @@ def test_gate_sits_at_the_stated_number_of_sigmas(cell):
     cams = cell.cameras
     closeups = {c: (obs.closeups[cam.name], np.array([v.R for v in cell.closeups[c]]),
                     np.array([v.t for v in cell.closeups[c]])) for c, cam in enumerate(cams)}
-    result = bundle_adjust(
+    result = bundle_adjust(BundleProblem(
         obs.corners, cell.board, np.stack([c.K for c in cams]), np.stack([c.dist for c in cams]),
         np.stack([c.R for c in cams]), np.stack([c.t for c in cams]), np.stack([s.R for s in cell.sets]),
-        np.stack([s.t for s in cell.sets]), closeups=closeups, outlier_sigma=2.0, max_iterations=30)
+        np.stack([s.t for s in cell.sets]), closeups=closeups), BundleOptions(outlier_sigma=2.0, max_iterations=30))
     seen = np.isfinite(obs.corners).all(axis=-1)
     dropped = np.array([result.outliers[c][seen[c]].mean() for c in range(len(cams))])
     # A fit's residuals are a little heavier-tailed than the noise at the same median (corners differ in

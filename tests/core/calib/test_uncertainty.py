@@ -1,12 +1,13 @@
 """Covariance-based standard deviations, degenerate-view warnings and non-convergence, against truth."""
 
-import functools
+import dataclasses
 
 import numpy as np
 import pytest
 
 from cellkit.core.calib.adjustment import bundle as bundle_module
 from cellkit.core.calib.adjustment.bundle import bundle_adjust
+from cellkit.core.calib.adjustment.problem import BundleOptions, BundleProblem
 from cellkit.core.calib.adjustment.jacobian import SparseProblem, intrinsics_vector
 from cellkit.core.calib.adjustment.solver import solve_levenberg_marquardt
 from cellkit.core.calib.observations import Observations
@@ -57,7 +58,7 @@ def test_reported_std_matches_the_spread_over_noisy_trials():
         noise = np.random.default_rng(100 + trial)
         corners = exact + noise.normal(0, NOISE, exact.shape)
         noisy = {c: (v + noise.normal(0, NOISE, v.shape), Rv, tv) for c, (v, Rv, tv) in closeups.items()}
-        result = bundle_adjust(corners, BOARD, K, dist, R, t, board_R, board_t, closeups=noisy)
+        result = bundle_adjust(BundleProblem(corners, BOARD, K, dist, R, t, board_R, board_t, closeups=noisy))
         assert result.success
         fx.append(result.K[1, 0, 0])
         trans.append(result.t[1])
@@ -162,7 +163,9 @@ def test_restarting_at_the_minimum_is_convergence():
 
 def test_iteration_cap_is_reported_by_the_bundle_and_refused_by_the_pipeline(monkeypatch):
     cams, obs = parallel_rig(tilt_deg=30.0, n_sets=10, n_closeups=6)
-    capped = functools.partial(bundle_adjust, max_iterations=1)
+    def capped(problem, options=BundleOptions()):
+        return bundle_adjust(problem, dataclasses.replace(options, max_iterations=1))
+
     monkeypatch.setattr(bundle_module, "bundle_adjust", capped)
     with pytest.raises(CalibrationError, match=r"bundle adjustment did not converge \(robust pass: maximum "
                                                r"number of iterations \(1\) reached"):
@@ -192,6 +195,7 @@ def test_not_converged_bundle_result_says_which_pass():
     K = np.stack([c.K * [[1.02], [1.02], [1]] for c in cams])
     R = np.stack([rotvec_to_matrix(matrix_to_rotvec(c.R) + 0.01) for c in cams])
     t = np.stack([c.t + 10.0 for c in cams])
-    result = bundle_adjust(corners, BOARD, K, np.zeros((3, 5)), R, t, board_R, board_t, max_iterations=2)
+    result = bundle_adjust(BundleProblem(corners, BOARD, K, np.zeros((3, 5)), R, t, board_R, board_t),
+                           BundleOptions(max_iterations=2))
     assert not result.success and not result.robust_converged
     assert "robust pass: maximum number of iterations (2) reached" in result.message

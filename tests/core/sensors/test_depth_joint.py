@@ -1,4 +1,4 @@
-"""The depth camera in the joint bundle adjustment (`bundle_adjust(sensors=...)`) on synthetic truth without
+"""The depth camera in the joint bundle adjustment (`BundleProblem(sensors=...)`) on synthetic truth without
 rendering: corners projected with noise, board-plane and border points drawn in the depth camera with the
 D455-like noise, a depth scale, and contour points that sit a known fraction of a pixel inside the edge."""
 
@@ -11,6 +11,7 @@ import pytest
 
 from cellkit.core.calib.board import Board
 from cellkit.core.calib.adjustment.bundle import bundle_adjust
+from cellkit.core.calib.adjustment.problem import BundleOptions, BundleProblem
 from cellkit.core.calib.calibration import CameraModel
 from cellkit.core.errors import CalibrationError
 from cellkit.core.geometry import compose, project_points, rotation_angle_deg, rotvec_to_matrix
@@ -90,11 +91,12 @@ def fits():
     out = {}
     for name, kw in (("joint", {}), ("second_stage", {"sensor_pass": "second_stage"})):
         sensor = depth_point_sensor(0, labels, range(len(labels)), board_R, board_t, BOARD, MARGIN, nominal, 1.0, NOISE)
-        result = bundle_adjust(corners, BOARD, K[None], np.zeros((1, 5)), np.eye(3)[None], np.zeros((1, 3)), board_R,
-                               board_t, fix_intrinsics=True, sensors=[sensor], **kw)
+        problem = BundleProblem(corners, BOARD, K[None], np.zeros((1, 5)), np.eye(3)[None], np.zeros((1, 3)), board_R,
+                                board_t, held=True, sensors=[sensor])
+        result = bundle_adjust(problem, BundleOptions(**kw))
         out[name] = result
-    out["plain"] = bundle_adjust(corners, BOARD, K[None], np.zeros((1, 5)), np.eye(3)[None], np.zeros((1, 3)),
-                                 board_R, board_t, fix_intrinsics=True)
+    out["plain"] = bundle_adjust(BundleProblem(corners, BOARD, K[None], np.zeros((1, 5)), np.eye(3)[None],
+                                               np.zeros((1, 3)), board_R, board_t, held=True))
     return out
 
 
@@ -135,9 +137,9 @@ def test_a_sensor_on_an_unknown_camera_is_refused(fits):
     sensor = depth_point_sensor(2, [v[3] for v in views], range(3), np.array([v[0] for v in views]),
                                 np.array([v[1] for v in views]), BOARD, MARGIN, depth)
     with pytest.raises(CalibrationError, match="camera index 2"):
-        bundle_adjust(np.array([v[2] for v in views])[None], BOARD, K[None], np.zeros((1, 5)), np.eye(3)[None],
-                      np.zeros((1, 3)), np.array([v[0] for v in views]), np.array([v[1] for v in views]),
-                      fix_intrinsics=True, sensors=[sensor])
+        bundle_adjust(BundleProblem(np.array([v[2] for v in views])[None], BOARD, K[None], np.zeros((1, 5)),
+                                    np.eye(3)[None], np.zeros((1, 3)), np.array([v[0] for v in views]),
+                                    np.array([v[1] for v in views]), held=True, sensors=[sensor]))
 
 
 def test_rig_pipeline_refines_the_depth_camera_with_every_cameras_corners():
