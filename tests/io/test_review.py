@@ -46,6 +46,7 @@ def test_a_truncated_image_is_flagged_and_a_missing_capture_is_a_lookup_error(tm
         rv.image("cam1", 1)
     missing = [s for s in range(rv.observations.n_sets) if not rv.observations.seen[2, s]]
     assert missing
+    assert rv.missing() == {("cam3", missing[0]): f"no cam3 capture within 60 ms of set {missing[0]}"}
     with pytest.raises(LookupError):
         rv.image("cam3", missing[0])
 
@@ -82,3 +83,22 @@ def test_a_folder_without_a_board_is_refused(tmp_path):
                 tmp_path / "cam1" / "1000.jpg")
     with pytest.raises(InputError, match="board"):
         ReviewSession.open(tmp_path)
+
+
+def test_export_file_is_one_file_or_a_zip_and_writes_nothing_in_the_session(tmp_path, root):
+    import io
+    import zipfile
+
+    from cellkit.io.calibration_file import read_calibration
+
+    copy = shutil.copytree(root, tmp_path / "cell", ignore=shutil.ignore_patterns(".cellkit"))
+    rv = ReviewSession.open(copy)
+    calibration = rv.calibrate().calibration
+    before = sorted(p for p in copy.rglob("*"))
+    name, data = rv.export_file(calibration, "cellkit")
+    (tmp_path / name).write_bytes(data)
+    assert name == "calibration.json" and read_calibration(tmp_path / name).names == ["cam1", "cam2", "cam3"]
+    name, data = rv.export_file(calibration, "ros")
+    assert name == "calibration_ros.zip"
+    assert "ros/cam2.yaml" in zipfile.ZipFile(io.BytesIO(data)).namelist()
+    assert sorted(p for p in copy.rglob("*")) == before

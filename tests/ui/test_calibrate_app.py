@@ -1,11 +1,14 @@
-"""The calibration review app in headless Chromium: load, step, reject, reload, edit the graph, recalibrate."""
+"""The calibration review app in headless Chromium: load, step, reject, reload, edit the graph, recalibrate,
+bulk actions with preview and undo, the Export download; nothing fetched from other hosts."""
 
 from __future__ import annotations
 
+import re
 import sys
 import time
 import urllib.request
 from pathlib import Path
+from urllib.parse import urlsplit
 
 import pytest
 from ui_support import ConsoleLog, clear_store, free_port, listens, screenshot, served, wait_for
@@ -51,11 +54,31 @@ def store(root) -> DecisionStore:
     return DecisionStore.for_session(root)
 
 
+def block_other_hosts(context) -> list[str]:
+    """Abort every request of ``context`` to a host other than this machine; returns the list of their URLs
+    (the app must serve every script, style sheet and font itself: it is used offline)."""
+    asked: list[str] = []
+
+    def handle(route) -> None:
+        url = route.request.url
+        parts = urlsplit(url)
+        if parts.scheme in ("data", "blob") or parts.hostname in ("127.0.0.1", "localhost"):
+            route.continue_()
+        else:
+            asked.append(url)
+            route.abort()
+
+    context.route("**/*", handle)
+    return asked
+
+
 APP = Path(__file__).parents[2] / "apps" / "calibrate.py"
 
 
 @pytest.mark.parametrize("how", ["cellkit serve", "panel serve"])
-def test_served_the_page_loads_without_console_errors(rig_session, page, tmp_path, how):
+def test_served_the_page_loads_everything_from_this_server_without_console_errors(rig_session, page, tmp_path, how):
+    clear_store(rig_session)
+    elsewhere = block_other_hosts(page.context)
     port = free_port()
     out = tmp_path / "serve.log"
     where = ["--port", str(port), "--liveness"]
@@ -69,13 +92,38 @@ def test_served_the_page_loads_without_console_errors(rig_session, page, tmp_pat
         log = ConsoleLog(page)
         open_app(page, f"http://127.0.0.1:{port}{path}")
         page.locator(".ck-title", has_text="3 cameras · 12 sets").wait_for()
+        # every tab, bulk previews (alerts), and alerts that change while their tab is hidden: each pane fetches
+        # its own style sheets when it is drawn
+        page.get_by_role("button", name="Reject all blurry…").click()
+        page.locator(".ck-bulk-preview", has_text="No view is blurry").wait_for()
+        for tab in ("Reprojection", "Pair graph", "Uncertainty", "Runs", "Pair graph"):
+            page.locator(".bk-tab", has_text=tab).click()
+            page.locator(".bk-tab.bk-active", has_text=tab).wait_for()
+        page.get_by_label("cam1–cam3").uncheck()
+        page.get_by_label("cam2–cam3").uncheck()
+        page.locator(".ck-graph-alert", has_text="disconnected").wait_for()
+        page.locator(".bk-tab", has_text="Curate").click()
+        page.get_by_label("N", exact=True).fill("1")
+        page.get_by_label("N", exact=True).press("Enter")
+        page.get_by_role("button", name="Keep best N per cell…").click()
+        page.get_by_role("button", name=re.compile("^Apply anyway")).click()
+        wait_for(lambda: store(rig_session).decisions().rejected_views, what="the bulk action stored")
+        page.locator(".bk-tab", has_text="Pair graph").click()
+        page.locator(".ck-graph-alert", has_text="Rejections left too few sets").wait_for()
+        page.locator(".bk-tab", has_text="Curate").click()
+        page.get_by_role("button", name="Undo").click()
+        wait_for(lambda: store(rig_session).decisions().rejected_views == {}, what="the undo stored")
+        page.locator(".ck-status", has_text="0 views rejected").wait_for()
         url = f"http://127.0.0.1:{port}{path}"
         with urllib.request.urlopen(url, timeout=30) as answer:  # vtk.js only on the rig page
             assert "vtk.js" not in answer.read().decode()
         with urllib.request.urlopen(url + "?view=rig", timeout=60) as answer:
             assert "vtk.js" in answer.read().decode()
+        page.goto(url + "?view=rig")  # the page that loads vtk.js (no calibration yet: it says so)
+        page.locator(".ck-rig-note", has_text="No calibration yet").wait_for(timeout=60_000)
         time.sleep(0.5)  # late errors (deferred scripts) still count
         screenshot(page, f"app_loaded_{how.split()[0]}")
+        assert elsewhere == []  # also a console error each: name them first
         assert log.errors == []
         assert "Traceback" not in out.read_text()
 
@@ -177,8 +225,10 @@ def test_a_disconnected_graph_shows_a_clear_message(app_url, page):
     screenshot(page, "disconnected")
 
 
-def test_a_reload_restores_the_last_calibration_on_its_worst_view(app_url, page, rig_session):
+def test_a_reload_restores_the_last_calibration_on_its_worst_view(app_url, page, rig_session, tmp_path):
     import numpy as np
+
+    from cellkit.io.calibration_file import read_calibration
 
     log = ConsoleLog(page)
     open_app(page, app_url)
@@ -205,12 +255,82 @@ def test_a_reload_restores_the_last_calibration_on_its_worst_view(app_url, page,
     page.get_by_role("button", name="Next worse ▶").click()
     wait_for(lambda: summary.inner_text() != first and "view RMS" in summary.inner_text(), what="the next worse view")
     screenshot(page, "reprojection_restored")
-    page.get_by_role("button", name="Export").click()
-    page.locator(".ck-alert", has_text="Exported cellkit").wait_for()
-    assert (rig_session / ".cellkit" / "exports" / "calibration.json").is_file()
+    with page.expect_download() as download:  # a download to the browser, nothing written on the server
+        page.get_by_role("button", name="Export").click()
+    assert download.value.suggested_filename == "calibration.json"
+    saved = tmp_path / download.value.suggested_filename
+    download.value.save_as(saved)
+    assert read_calibration(saved).names == ["cam1", "cam2", "cam3"]
+    assert not (rig_session / ".cellkit" / "exports").exists()
     page.goto(app_url + "?view=rig")  # the 3-D rig has its own page (the only one that loads vtk.js)
     page.locator(".ck-rig-note", has_text="3 cameras").wait_for(timeout=60_000)
     page.locator("canvas").first.wait_for()
     time.sleep(0.5)
     screenshot(page, "rig_page")
     assert log.errors == []
+
+
+def test_a_bulk_action_is_previewed_confirmed_and_undone_and_names_the_cameras_it_cuts_off(app_url, page, rig_session):
+    """Issue 19: "Keep best N per cell" rejected dozens of views at once, with no preview, confirmation or undo,
+    and cut the pair graph; and "Reject all blurry" did nothing visible."""
+    from cellkit.io.calib.store import Decisions
+    from cellkit.widgets.calib.curation import graph_groups
+
+    open_app(page, app_url)
+    page.get_by_role("button", name="Reject all blurry…").click()
+    page.locator(".ck-bulk-preview", has_text="No view is blurry by this rule").wait_for()
+    page.get_by_label("N", exact=True).fill("2")
+    page.get_by_label("N", exact=True).press("Enter")
+    page.get_by_role("button", name="Keep best N per cell…").click()
+    preview = page.locator(".ck-bulk-preview", has_text="Keep best 2 per cell")
+    preview.wait_for()
+    text = text_of(page, ".ck-bulk-preview")
+    assert "rejects 23 views" in text and "cam3 would share no pair" in text, text
+    assert store(rig_session).decisions() == Decisions()  # a preview changes nothing
+    assert page.get_by_role("button", name="Apply anyway (cuts off cam3)").is_visible()
+    page.get_by_role("button", name="Apply, keeping the graph connected (22 views)").click()
+    wait_for(lambda: len(store(rig_session).decisions().rejected_views) == 22, what="22 views rejected in the store")
+    wait_for(lambda: "22 views rejected" in status(page), what="the status to count them")
+    assert len(graph_groups(page_observations(rig_session), store(rig_session).decisions())) == 1
+    screenshot(page, "bulk_applied")
+    page.get_by_role("button", name="Undo").click()
+    wait_for(lambda: store(rig_session).decisions() == Decisions(), what="the undo in the store")
+    wait_for(lambda: "0 sets and 0 views rejected" in status(page), what="the status after the undo")
+    # applied anyway, the pair graph says which pair the rejections thinned (it is still listed)
+    page.get_by_role("button", name="Keep best N per cell…").click()
+    page.get_by_role("button", name="Apply anyway (cuts off cam3)").click()
+    wait_for(lambda: len(store(rig_session).decisions().rejected_views) == 23, what="23 views rejected")
+    page.locator(".bk-tab", has_text="Pair graph").click()
+    page.locator(".ck-graph-alert", has_text="Rejections left too few sets").filter(has_text="cam3").wait_for()
+    page.locator(".bk-tab", has_text="Curate").click()
+    page.get_by_role("button", name="Undo").click()
+    wait_for(lambda: store(rig_session).decisions() == Decisions(), what="the second undo")
+
+
+def page_observations(root):
+    from cellkit.widgets.calib.review_page import open_review
+
+    return open_review(root).observations
+
+
+def test_reject_view_right_after_typing_a_reason_leaves_no_server_traceback(rig_session, page, tmp_path):
+    """Issue 19: a click that arrived while the reason box's change was pending ran without the document lock,
+    and the corner inspector's redraw raised ``_pending_writes should be non-None``."""
+    clear_store(rig_session)
+    port = free_port()
+    out = tmp_path / "serve.log"
+    command = [sys.executable, "-m", "cellkit", "serve", "calibrate", str(rig_session), "--port", str(port),
+               "--liveness", "--no-3d"]
+    with served(command, port, out):
+        open_app(page, f"http://127.0.0.1:{port}/")
+        buttons = page.get_by_role("button", name="Reject view")  # the curator's, then the inspector's
+        for s, button in ((1, buttons.first), (2, buttons.last), (3, buttons.first), (4, buttons.last)):
+            page.get_by_role("button", name="Next set ▶").click()
+            wait_for(lambda: f"set {s} ({s + 1} of 12" in status(page), what=f"the status to say set {s}")
+            page.locator(".ck-inspector-info", has_text=f"set {s} ·").wait_for()
+            page.get_by_placeholder("reason (e.g. blurry)").fill(f"glare {s}")  # sent when the box loses focus
+            button.click()
+            wait_for(lambda: store(rig_session).decisions().view_rejected("cam1", s), what=f"set {s} rejected")
+            page.locator(".ck-inspector-info", has_text=f"set {s} ·").filter(has_text="view rejected").wait_for()
+        assert store(rig_session).decisions().rejected_views[("cam1", 1)] == "glare 1"
+        assert "Traceback" not in out.read_text(), out.read_text()[-3000:]

@@ -144,8 +144,16 @@ def test_a_calibration_json_from_the_cli_is_shown_when_the_store_has_no_run(tmp_
     review = ReviewSession.open(root)
     assert review.store.runs() == []
     app = CalibrationReview(review=review, poll_ms=0, rig_3d=False)
-    assert app.run is not None and app.run.run_id is None and app.run.residuals is None
-    assert "calibration.json" in app._alert.object and "calibrate here" in app._alert.object
+    assert app.run is not None and app.run.run_id is None
+    # its residuals are computed on opening (issue 19: the RMS bars read 0, corners all in one colour); the
+    # board poses fitted to the file's cameras take up most of the 2 px shift of every principal point
+    res = app.run.residuals
+    assert res.shape == review.observations.corners.shape and np.isfinite(res).sum() > 0.9 * np.isfinite(
+        review.observations.corners).sum()
+    assert 0.02 < float(np.sqrt(np.nanmean(np.sum(res ** 2, axis=-1)))) < 1.0
+    assert np.isfinite(app.run.board_t).all()
+    np.testing.assert_array_equal(app.overlay.residuals, res)
+    assert "computed on opening" in app._alert.object and app._alert.alert_type == "info"
     assert "calibration.json" in app._stage.object and "RMS" in app._stage.object
     assert not app._export.disabled
     assert app.graph.pairs  # the pair graph shows the file's pair errors
@@ -216,3 +224,37 @@ def test_a_run_made_in_another_tab_shows_here_on_the_next_poll(review):
     assert here.run is not before and here.run.run_id == review.store.runs()[-1]["id"]
     np.testing.assert_array_equal(here.overlay.residuals, run.residuals)
 
+
+
+def test_export_is_a_download_that_writes_nothing_in_the_session(review):
+    """Issue 19: Export wrote a file on the server; now it is a FileDownload the browser saves."""
+    import io
+    import json
+    import zipfile
+
+    _forget_decisions(review)
+    app = CalibrationReview(review=review, poll_ms=0, rig_3d=False)
+    assert app.run is not None or app.calibrate() is not None
+    around = review.root.parent
+    before = {p: p.stat().st_mtime_ns for p in around.rglob("*") if p.is_file()}
+    assert app._export.filename == "calibration.json" and not app._export.disabled
+    assert json.loads(app._export.file.getvalue())["cameras"][0]["name"] == "cam1"
+    app._export_fmt.value = "ros"
+    assert app._export.filename == "calibration_ros.zip"
+    names = set(zipfile.ZipFile(io.BytesIO(app._export.file.getvalue())).namelist())
+    assert {"ros/cam1.yaml", "ros/static_transforms.yaml"} <= names
+    assert {p: p.stat().st_mtime_ns for p in around.rglob("*") if p.is_file()} == before
+
+
+def test_bulk_actions_reach_the_store_and_every_widget(review):
+    _forget_decisions(review)
+    app = CalibrationReview(review=review, poll_ms=0, rig_3d=False)
+    plan = app.bulk.preview_best(1)
+    assert review.store.decisions() == app.curator.decisions  # a preview stores nothing
+    assert plan.rejected and app.bulk._preview.visible
+    app.bulk.apply()
+    stored = review.store.decisions()
+    assert stored == app.curator.decisions == app.graph.decisions and len(stored.rejected_views) == len(plan.rejected)
+    app.bulk.undo()
+    assert review.store.decisions().rejected_views == {} and app.curator.decisions.rejected_views == {}
+    assert app.curator.missing == review.missing()

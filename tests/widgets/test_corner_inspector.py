@@ -67,3 +67,20 @@ def test_unreadable_image_and_unseen_view_are_said_plainly(rig):
     assert _points(insp)["x"] == []
     insp.set_index = 0
     assert len(_points(insp)["x"]) == 28
+
+
+def test_the_image_keeps_its_aspect_ratio(rig, gray_images):
+    """Issue 19: the frame (the area inside the axes) was the figure's size minus axes and colour bar, which
+    stretched a 4:3 image about 12 % vertically."""
+    insp = CornerInspector(observations=rig.observations, images=gray_images, camera="C1", display_width=640)
+    assert (insp._fig.frame_width, insp._fig.frame_height) == (640, 480)  # 320 x 240 images
+
+
+def test_a_missing_capture_is_said_plainly(rig):
+    def loader(cam, s):
+        raise LookupError(f"camera {cam} has no capture in set {s}")
+
+    insp = CornerInspector(observations=rig.observations, images=loader, camera="C3", set_index=1)
+    assert insp.error == "missing: camera C3 has no capture in set 1"
+    assert "missing: camera C3" in insp._info.object and "⚠" not in insp._info.object
+    assert "board not detected" not in insp._info.object

@@ -7,7 +7,6 @@ import base64
 import cv2
 import numpy as np
 
-from cellkit.io.calib.store import Decisions
 from cellkit.widgets.calib.frame_curator import FrameCurator
 
 
@@ -85,21 +84,6 @@ def test_filters_and_sorting_change_the_order(rig, gray_images):
     assert 1 not in cur.order
 
 
-def test_bulk_actions(rig, gray_images):
-    cur = FrameCurator(observations=rig.observations, images=gray_images, quality=rig.quality, decisions=Decisions())
-    n = cur.reject_blurry(threshold=55.0)  # sharpness 20+30s+c: sets 0 and 1 are below 55
-    assert n == 5  # set 0 x 3 cameras, set 1 x C1, C2 (C3 did not see it)
-    assert all(cur.decisions.view_rejected(c, 0) for c in ("C1", "C2", "C3"))
-    assert not cur.decisions.view_rejected("C1", 2)
-    cur2 = FrameCurator(observations=rig.observations, images=gray_images, quality=rig.quality)
-    rejected = cur2.keep_best_per_cell(1)
-    # cells alternate with the set parity: per camera keep the sharpest even and odd set
-    d = cur2.decisions
-    assert ("C1", 4) in d.kept_views and ("C1", 3) in d.kept_views
-    assert d.view_rejected("C1", 0) and d.view_rejected("C1", 2) and d.view_rejected("C1", 1)
-    assert rejected == 3 + 3 + 2  # C1: 3, C2: 3, C3 (4 views, sets 0,2,3,4): 2
-
-
 def test_a_view_that_cannot_be_loaded_is_flagged_and_the_rest_still_shows(rig, gray_images):
     def loader(cam, s):
         if (cam, s) == ("C2", 0):
@@ -134,3 +118,14 @@ def test_views_detection_missed_say_why(rig):
     cur.missed = {("C3", 1): why}
     tile = {tuple(t["key"]): t for t in _tiles(cur)}[(1, "C3")]
     assert tile["label"] == "C3 · set 1 · grid refused" and tile["title"] == why and tile["status"] == "none"
+
+
+def test_a_missing_capture_says_missing_and_the_camera_filter_names_any_camera(rig):
+    """Issue 19: a set without a capture of a camera read 'no board'; the 'of camera' filter showed a blank."""
+    cur = FrameCurator(observations=rig.observations, rows=2, thumb_width=96,
+                       missing={("C3", 1): "no C3 capture within 60 ms of set 1"})
+    tile = {tuple(t["key"]): t for t in _tiles(cur)}[(1, "C3")]
+    assert tile["label"] == "C3 · set 1 · missing" and tile["title"] == "no C3 capture within 60 ms of set 1"
+    select = cur.__panel__().objects[1].objects[1]
+    assert select.name == "of camera" and select.options == {"any camera": "", "C1": "C1", "C2": "C2", "C3": "C3"}
+    assert select.value == ""

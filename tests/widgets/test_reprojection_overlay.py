@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 from cellkit.widgets.calib.reprojection_overlay import ReprojectionOverlay
 
@@ -50,7 +49,8 @@ def test_coverage_counts_every_corner_in_its_cell(rig):
 def test_before_a_calibration_only_detections_show(rig, gray_images):
     ov = ReprojectionOverlay(observations=rig.observations, images=gray_images, camera="C1")
     assert len(ov._det.data["x"]) == 28 and ov._proj.data["x"] == []
-    assert ov._bars.data["rms"] == pytest.approx([0, 0, 0])
+    assert np.isnan(ov._bars.data["rms"]).all()  # no bars at 0 px: there are no residuals to show
+    assert "no residuals yet" in ov._rms_fig.title.text
 
 
 def test_opens_on_the_worst_view_and_steps_by_camera_and_by_worst(rig):

@@ -39,7 +39,8 @@ class StoredRun:
     ----------
     calibration : Calibration
     residuals : ndarray, shape (C, S, P, 2), px, or None
-        None when only the calibration itself is known (``calibration.json`` of ``cellkit calibrate``).
+        None when a run's arrays cannot be read; for ``calibration.json`` (of ``cellkit calibrate``) they are
+        computed on opening (`cellkit.io.calib.reprojection.reproject_calibration`).
     outliers : ndarray, shape (C, S, P), bool, or None
     board_R : ndarray, shape (S, 3, 3), or None
     board_t : ndarray, shape (S, 3), mm, or None
@@ -88,6 +89,7 @@ class ReviewSession:
     store: DecisionStore
     _images: OrderedDict = field(default_factory=OrderedDict, repr=False)
     _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+    _reprojected: dict = field(default_factory=dict, repr=False)  # calibration.json's residuals, per version
 
     @property
     def root(self) -> Path:
@@ -120,8 +122,17 @@ class ReviewSession:
         detections = detect_session(session, session.board, executor=executor, progress=progress)
         observations = build_observations(detections)
         quality, flags = view_tables(session, detections)
-        return cls(session, session.board, detections, observations, quality, flags,
-                   DecisionStore.for_session(session.root))
+        review = cls(session, session.board, detections, observations, quality, flags,
+                     DecisionStore.for_session(session.root))
+        review.latest_run()  # a calibration.json alone has its residuals computed now, not on the first page
+        return review
+
+    def missing(self) -> dict:
+        """{(camera, set index): reason} for the synchronised sets that hold no capture of the camera."""
+        sets = np.asarray(self.detections.sets)
+        tol = self.session.sync_tolerance_ms
+        return {(cam, int(s)): f"no {cam} capture within {tol:g} ms of set {s}"
+                for c, cam in enumerate(self.session.cameras) for s in np.flatnonzero(sets[:, c] < 0)}
 
     # ---- images ----
     def frame(self, camera: str, set_index: int) -> Frame:
@@ -254,20 +265,46 @@ class ReviewSession:
         if sorted(calibration.names) != sorted(self.observations.cameras):
             return None, (f"calibration.json names cameras {', '.join(calibration.names)}, not this session's "
                           f"{', '.join(self.observations.cameras)}; calibrate to make a new one.")
-        return (_stored(calibration, {}, None, path),
-                "Showing calibration.json (from cellkit calibrate): calibrate here to see its residuals.")
+        from cellkit.io.calib.reprojection import reproject_file
+
+        arrays = reproject_file(calibration, self.observations, self.board, path, self._reprojected, self._lock)
+        return _stored(calibration, arrays, None, path), (
+            "Showing calibration.json (from cellkit calibrate). Its residuals were computed on opening: the "
+            "detected corners reprojected with its cameras and each set's board pose fitted to them (PnP).")
 
     def export(self, calibration, fmt: str) -> list[Path]:
         """Write ``calibration`` as ``fmt`` ("cellkit" or an exporter format) under ``SESSION/.cellkit/exports``."""
-        from cellkit.io.calibration_file import write_calibration
-        from cellkit.io.exporters import export_calibration
+        return _write_export(calibration, fmt, self.root / ".cellkit" / EXPORTS_DIR)
 
-        out = self.root / ".cellkit" / EXPORTS_DIR
-        out.mkdir(parents=True, exist_ok=True)  # the exporters name the file inside an existing folder
-        if fmt == "cellkit":
-            return [write_calibration(calibration, out / "calibration.json")]
-        target = out / fmt if fmt == "ros" else out
-        return [Path(p) for p in export_calibration(calibration, fmt, target)]
+    @staticmethod
+    def export_file(calibration, fmt: str) -> tuple[str, bytes]:
+        """``calibration`` as ``fmt``, for a download: (file name, contents); formats that write several files
+        (ROS) come as one ``.zip``. Nothing is written to the session.
+
+        Raises CellkitError when the format cannot hold the calibration (e.g. Kalibr and rational lenses).
+        """
+        import io
+        import tempfile
+
+        with tempfile.TemporaryDirectory(prefix="cellkit-export-") as tmp:
+            paths = sorted(_write_export(calibration, fmt, Path(tmp)))
+            if len(paths) == 1:
+                return paths[0].name, paths[0].read_bytes()
+            buffer = io.BytesIO()
+            with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as archive:
+                for p in paths:
+                    archive.write(p, p.relative_to(tmp))
+            return f"calibration_{fmt}.zip", buffer.getvalue()
+
+
+def _write_export(calibration, fmt: str, out: Path) -> list[Path]:
+    from cellkit.io.calibration_file import write_calibration
+    from cellkit.io.exporters import export_calibration
+
+    out.mkdir(parents=True, exist_ok=True)  # the exporters name the file inside an existing folder
+    if fmt == "cellkit":
+        return [write_calibration(calibration, out / "calibration.json")]
+    return [Path(p) for p in export_calibration(calibration, fmt, out / fmt if fmt == "ros" else out)]
 
 
 def write_run_arrays(run, path: str | Path) -> Path:

@@ -7,6 +7,7 @@ tab or process arrive through a short poll of the store's revision counter.
 
 from __future__ import annotations
 
+import io
 import threading
 import time
 import traceback
@@ -19,6 +20,7 @@ from panel.viewable import Viewer
 from cellkit.core.errors import CellkitError, DisconnectedGraphError
 from cellkit.io.calib.session_detections import missed_views, unused_views
 from cellkit.io.calib.store import Decisions
+from cellkit.widgets.calib.bulk_curator import BulkCurator
 from cellkit.widgets.calib.corner_inspector import CornerInspector
 from cellkit.widgets.calib.frame_curator import FrameCurator
 from cellkit.widgets.calib.pair_graph_editor import PairGraphEditor
@@ -51,7 +53,9 @@ class CalibrationReview(Viewer):
         common = dict(observations=rv.observations, decisions=self.decisions)
         first = rv.observations.cameras[0]
         self.curator = FrameCurator(images=rv.image, quality=rv.quality, flags=dict(rv.flags), camera=first,
-                                    unused=unused_views(rv.detections), missed=missed_views(rv.detections), **common)
+                                    unused=unused_views(rv.detections), missed=missed_views(rv.detections),
+                                    missing=rv.missing(), **common)
+        self.bulk = BulkCurator(quality=rv.quality, reference=rv.session.reference or "", **common)
         self.inspector = CornerInspector(images=rv.image, camera=first, **common)
         self.uncertainty = UncertaintyTable()
         self.sensors: SensorInspector | None = None  # its tab appears with the first depth or hand-eye result
@@ -66,7 +70,7 @@ class CalibrationReview(Viewer):
         self._graph_holder = pn.Column(sizing_mode="stretch_width")
         self._rig_holder = pn.Column(pn.pane.Markdown("Calibrate, then open this tab to see the rig in 3-D."),
                                      sizing_mode="stretch_width")
-        self._widgets = [self.curator, self.inspector]
+        self._widgets = [self.curator, self.bulk, self.inspector]
         for w in self._widgets:
             w.param.watch(self._on_decisions, "decisions")
         self.curator.param.watch(self._follow, ["set_index", "camera"])
@@ -77,20 +81,22 @@ class CalibrationReview(Viewer):
         self._stage = pn.pane.Markdown("", css_classes=["ck-stage"])
         self._alert = pn.pane.Alert("", alert_type="danger", visible=False, css_classes=["ck-alert"])
         self._export_fmt = pn.widgets.Select(options=list(EXPORT_FORMATS), value="cellkit", width=110)
-        self._export = pn.widgets.Button(label="Export", width=90, disabled=True)
-        self._export.on_click(lambda e: self.export(self._export_fmt.value))
+        # a download to the browser: the page may be served from another machine than the browser's
+        self._export = pn.widgets.FileDownload(label="Export", filename="calibration.json", width=90, disabled=True,
+                                               css_classes=["ck-export"])
+        self._export_fmt.param.watch(lambda e: self._prepare_export(), "value")
         self._runs = pn.pane.Markdown(self._runs_text(), css_classes=["ck-runs"])
         flagged = (f" · ⚠ {len(rv.flags)} views could not be read (flagged in the grid)" if rv.flags else "")
         rig = f" · [rig in 3-D ↗]({self.rig_link})" if self.rig_link else ""
         head = pn.pane.Markdown(f"### {rv.root.name} · {len(rv.observations.cameras)} cameras · "
                                 f"{rv.observations.n_sets} sets{flagged}{rig}", css_classes=["ck-title"])
-        tabs = [("Curate", pn.Column(self.curator, self.inspector)), ("Reprojection", self._overlay_holder),
+        tabs = [("Curate", pn.Column(self.bulk, self.curator, self.inspector)), ("Reprojection", self._overlay_holder),
                 ("Pair graph", self._graph_holder), ("Uncertainty", self.uncertainty)]
         if self.rig_3d:
             tabs.append(("Rig 3D", self._rig_holder))
         tabs.append(("Runs", self._runs))
         self._tab_names = [name for name, _ in tabs]
-        self._tabs = pn.Tabs(*tabs, dynamic=True)
+        self._tabs = pn.Tabs(*tabs)  # not dynamic: a pane updated in a hidden dynamic tab loses its local CSS
         self._tabs.param.watch(self._on_tab, "active")
         self._layout = pn.Column(
             head, pn.Row(self._method, self._calibrate, self._progress, self._stage, self._export_fmt, self._export),
@@ -106,9 +112,9 @@ class CalibrationReview(Viewer):
         stored, note = self.review.latest_run()
         if stored is not None:
             self._show(stored)
-        if note:
-            self._alert.param.update(object=note, alert_type="danger" if stored is None else "warning",
-                                     visible=True)
+        if note:  # nothing to show, a part that cannot be read, or where the residuals come from
+            kind = "danger" if stored is None else "warning" if stored.residuals is None else "info"
+            self._alert.param.update(object=note, alert_type=kind, visible=True)
 
     def __panel__(self):
         return self._layout
@@ -327,7 +333,7 @@ class CalibrationReview(Viewer):
             self._stage.object = (f"{restored}**{str(calib.metrics.get('method', self.method)).upper()}: RMS "
                                   f"{float(calib.metrics.get('rms_px') or np.nan):.3f} px** ({per_cam})"
                                   + _rigidity_text(calib.metrics.get("board_rigidity")) + warned)
-            self._export.disabled = False
+            self._prepare_export()
             self._runs.object = self._runs_text()
 
     def _runs_text(self) -> str:
@@ -343,6 +349,25 @@ class CalibrationReview(Viewer):
         return "\n".join(lines)
 
     # ---- export ----
+    def download(self, fmt: str) -> tuple[str, bytes]:
+        """The last calibration as ``fmt`` for the browser: (file name, contents); a CellkitError when the format
+        cannot hold it."""
+        return self.review.export_file(self.run.calibration, fmt)
+
+    def _prepare_export(self) -> None:
+        """Load the Export download with the last calibration in the chosen format (sent on click)."""
+        if self.run is None:
+            self._export.disabled = True
+            return
+        try:
+            name, data = self.download(self._export_fmt.value)
+        except CellkitError as exc:
+            self._export.disabled = True
+            self._alert.param.update(object=f"Cannot export as {self._export_fmt.value}: {exc}",
+                                     alert_type="danger", visible=True)
+            return
+        self._export.param.update(file=io.BytesIO(data), filename=name, disabled=False)
+
     def export(self, fmt: str):
         """Write the last calibration in ``fmt`` inside the session folder; returns the paths written."""
         if self.run is None:

@@ -11,7 +11,7 @@ from panel.viewable import Viewer
 
 from cellkit.core.calib.observations import Observations
 from cellkit.io.calib.store import Decisions
-from cellkit.widgets._figures import image_figure, show_image
+from cellkit.widgets._figures import image_figure, on_document, show_image
 
 
 class CornerInspector(Viewer):
@@ -74,23 +74,27 @@ class CornerInspector(Viewer):
         return obs.corners[c, self.set_index], res
 
     @param.depends("observations", "camera", "set_index", "images", "max_width", watch=True)
+    @on_document
     def _draw_image(self) -> None:
         obs = self.observations
         if obs is None or self.camera not in obs.cameras:
             return
-        image, error = None, ""
+        image, error, note = None, "", ""
         if self.images is not None:
             try:
                 image = self.images(self.camera, self.set_index)
+            except LookupError as exc:  # the set has no capture of this camera
+                error, note = f"missing: {exc}", "missing capture"
             except Exception as exc:  # shown in place of the image; the app keeps working
                 error = str(exc)
         self.error = error
-        show_image(self._fig, self._image, image, self._size(), self.max_width, error)
+        show_image(self._fig, self._image, image, self._size(), self.max_width, error, note)
         if self.corner >= 0:
             self.corner = -1
 
     @param.depends("observations", "camera", "set_index", "residuals", "decisions", "show_indices", "corner",
-                   watch=True)
+                   "error", watch=True)
+    @on_document
     def _draw_points(self) -> None:
         obs = self.observations
         if obs is None or self.camera not in obs.cameras:
@@ -116,8 +120,8 @@ class CornerInspector(Viewer):
         if self.decisions.view_rejected(self.camera, self.set_index):
             head += " · view rejected"
         if self.error:
-            head += f" · ⚠ {self.error}"
-        if n_shown == 0 and not n_dropped:
+            head += f" · {self.error}" if self.error.startswith("missing") else f" · ⚠ {self.error}"
+        if n_shown == 0 and not n_dropped and not self.error.startswith("missing"):
             head += " · board not detected"
         p = self.corner
         if 0 <= p < len(corners) and np.isfinite(corners[p]).all():

@@ -24,7 +24,7 @@ class FrameCurator(Viewer):
     """Curate calibration frames: step through synchronised sets, keep or reject sets and single views.
 
     Keyboard (click the grid first): Up/Down step sets, Left/Right pick the camera, ``k`` keeps and
-    ``r`` rejects the selected view, Shift+K / Shift+R the whole set.
+    ``r`` rejects the selected view, Shift+K / Shift+R the whole set. Bulk actions are `BulkCurator`'s.
     """
 
     observations = param.ClassSelector(class_=Observations, doc="Detected corners of every view.")
@@ -39,6 +39,8 @@ class FrameCurator(Viewer):
     missed = param.Dict(default={}, doc="{(camera, set_index): reason} for captures in which detection found no "
                         "board (e.g. 'no 7 x 4 board found', 'a grid was found ... but refused: ...'); their tiles "
                         "say which, and the full reason is their tooltip.")
+    missing = param.Dict(default={}, doc="{(camera, set_index): reason} for sets that have no capture of the camera "
+                         "at all (e.g. 'no cam4 capture within 60 ms of the set'); their tiles say 'missing'.")
     decisions = param.ClassSelector(class_=Decisions, default=Decisions(), doc="Every keep/reject decision; "
                                     "replaced (never mutated) on each edit, so watchers see every change.")
     set_index = param.Integer(default=0, bounds=(0, None), doc="The selected synchronised set.")
@@ -49,7 +51,6 @@ class FrameCurator(Viewer):
     filter_camera = param.String(default="", doc="Camera the 'show' filter looks at ('' = any camera).")
     show = param.Selector(default="all", objects=list(SHOW), doc="Which sets to list.")
     sort_by = param.Selector(default="time", objects=list(SORT_KEYS), doc="Order of the listed sets.")
-    blur_threshold = param.Number(default=50.0, bounds=(0, None), doc="Sharpness under which a view is blurry.")
     prefetch = param.Boolean(default=True, doc="Prepare the thumbnails of the next sets in a background thread.")
     order = param.List(default=[], item_type=int, constant=True, doc="Set indices listed, in display order.")
 
@@ -64,9 +65,6 @@ class FrameCurator(Viewer):
         self._keep_view = pn.widgets.Button(label="Keep view", color="success", width=100)
         self._reject_set = pn.widgets.Button(label="Reject set", color="danger", width=100)
         self._keep_set = pn.widgets.Button(label="Keep set", color="success", width=100)
-        self._blurry = pn.widgets.Button(label="Reject all blurry", width=140)
-        self._best_n = pn.widgets.IntInput(value=3, start=1, width=70)
-        self._best = pn.widgets.Button(label="Keep best N per cell", width=160)
         self._status = pn.pane.Markdown("", css_classes=["ck-status"], margin=(0, 10))
         super().__init__(**params)
         self._reason = pn.widgets.TextInput.from_param(self.param.reason, placeholder="reason (e.g. blurry)",
@@ -79,19 +77,17 @@ class FrameCurator(Viewer):
         self._keep_view.on_click(lambda e: self.keep_view())
         self._reject_set.on_click(lambda e: self.reject_set())
         self._keep_set.on_click(lambda e: self.keep_set())
-        self._blurry.on_click(lambda e: self.reject_blurry())
-        self._best.on_click(lambda e: self.keep_best_per_cell(self._best_n.value))
+        cameras = {"any camera": "", **{c: c for c in (self.observations.cameras if self.observations else ())}}
         filters = [
             pn.widgets.Select.from_param(self.param.show, label="Show", width=130),
-            pn.widgets.Select.from_param(self.param.filter_camera, label="of camera", width=110,
-                                         options=["", *(self.observations.cameras if self.observations else ())]),
+            pn.widgets.Select.from_param(self.param.filter_camera, label="of camera", width=120, options=cameras),
             pn.widgets.Select.from_param(self.param.sort_by, label="Sort by", width=110),
             pn.widgets.IntInput.from_param(self.param.rows, label="Rows", width=70),
         ]
         self._layout = pn.Column(
             pn.Row(self._prev, self._next, self._reason, self._reject_view, self._keep_view, self._reject_set,
                    self._keep_set),
-            pn.Row(*filters, pn.Column(pn.Spacer(height=14), pn.Row(self._blurry, self._best_n, self._best))),
+            pn.Row(*filters),
             self._status, self._grid, sizing_mode="stretch_width",
         )
         self._reorder()
@@ -175,33 +171,6 @@ class FrameCurator(Viewer):
         s = self.set_index if set_index is None else set_index
         self.decisions = self.decisions.with_set(s, kept=True)
 
-    def reject_blurry(self, threshold: float | None = None) -> int:
-        """Reject every view whose sharpness is below ``threshold``; returns how many were rejected."""
-        limit = self.blur_threshold if threshold is None else threshold
-        d, n = self.decisions, 0
-        for (cam, s), q in sorted(self.quality.items()):
-            if getattr(q, "sharpness", np.inf) < limit and not d.view_rejected(cam, s):
-                d, n = d.with_view(cam, s, kept=False, reason=f"blurry (sharpness < {limit:g})"), n + 1
-        self.decisions = d
-        return n
-
-    def keep_best_per_cell(self, n: int = 3) -> int:
-        """Per camera and coverage cell, keep the ``n`` sharpest detected views and reject the rest."""
-        groups: dict = {}
-        seen = self.observations.seen
-        for (cam, s), q in self.quality.items():
-            if cam in self.observations.cameras and s < seen.shape[1] and seen[self.observations.index(cam), s]:
-                groups.setdefault((cam, _cell_key(q)), []).append((-float(getattr(q, "sharpness", 0.0)), s))
-        d, rejected = self.decisions, 0
-        for (cam, _), items in sorted(groups.items(), key=lambda kv: str(kv[0])):
-            for rank, (_, s) in enumerate(sorted(items)):
-                if rank < n:
-                    d = d.with_view(cam, s, kept=True)
-                else:
-                    d, rejected = d.with_view(cam, s, kept=False, reason=f"not among the best {n} in its cell"), rejected + 1
-        self.decisions = d
-        return rejected
-
     # ---- events from the browser ----
     def _on_grid_event(self, msg: dict) -> None:
         if msg.get("kind") == "click":
@@ -261,7 +230,8 @@ class FrameCurator(Viewer):
         start = max(0, min(pos, len(order) - self.rows))
         return order[start:start + self.rows]
 
-    @param.depends("set_index", "camera", "order", "rows", "thumb_width", "flags", "unused", "missed", "images", watch=True)
+    @param.depends("set_index", "camera", "order", "rows", "thumb_width", "flags", "unused", "missed", "missing",
+                   "images", watch=True)
     def _render(self) -> None:
         obs = self.observations
         if obs is None:
@@ -281,8 +251,12 @@ class FrameCurator(Viewer):
                     status = "rejected"
                     note = "rejected: " + (d.rejected_sets.get(s) or d.rejected_views.get((cam, s)) or "")
                 elif not seen[ci, s]:
-                    status, note = "none", ("unused: " + self.unused[(cam, s)]) if (cam, s) in self.unused else "no board"
-                    if (cam, s) not in self.unused and (cam, s) in self.missed:
+                    status, note = "none", "no board"
+                    if (cam, s) in self.missing:  # no capture at all: not a board the detector missed
+                        message, note = self.missing[(cam, s)], "missing"
+                    elif (cam, s) in self.unused:
+                        note = "unused: " + self.unused[(cam, s)]
+                    elif (cam, s) in self.missed:
                         message = self.missed[(cam, s)]
                         note = "grid refused" if "refused" in message else "no board found"
                 else:
@@ -312,8 +286,3 @@ class FrameCurator(Viewer):
     @param.depends("decisions", watch=True)
     def _redraw_status(self) -> None:
         self._render()
-
-
-def _cell_key(q):
-    cell = getattr(q, "coverage_cell", None)
-    return tuple(np.ravel(cell).tolist()) if cell is not None else None

@@ -13,6 +13,8 @@ from cellkit.core.calib.calibration import PairResult
 from cellkit.core.calib.observations import Observations
 from cellkit.core.calib.pairs import shared_views
 from cellkit.io.calib.store import Decisions, edge
+from cellkit.widgets._figures import on_document
+from cellkit.widgets.calib.curation import MIN_SHARED, graph_groups
 
 
 class PairGraphEditor(Viewer):
@@ -26,7 +28,7 @@ class PairGraphEditor(Viewer):
     tree = param.List(default=[], doc="Spanning-tree edges (parent, child) of the last calibration.")
     decisions = param.ClassSelector(class_=Decisions, default=Decisions(), doc="Disabled edges and the "
                                     "reference camera live here; edits replace it.")
-    min_shared = param.Integer(default=3, bounds=(1, None), doc="Shared sets an edge needs (the pipeline's rule).")
+    min_shared = param.Integer(default=MIN_SHARED, bounds=(1, None), doc="Shared sets an edge needs (the pipeline's rule).")
     message = param.String(default="", doc="An error from the last calibration to show (e.g. disconnected graph).")
     components = param.List(default=[], constant=True, doc="Camera names of each connected component of the "
                             "enabled graph, largest first; more than one means calibration cannot chain.")
@@ -83,22 +85,13 @@ class PairGraphEditor(Viewer):
         """Candidate edges the user has not disabled."""
         return [e for e in self.candidate_edges() if edge(*e) not in self.decisions.disabled_edges]
 
-    def _components_of(self, edges) -> list[list[str]]:
+    def listed_edges(self) -> list[tuple[str, str]]:
+        """The pairs the toggles list: the candidate edges, and the disabled pairs that are not candidates any
+        more (rejections thinned them), so a pair the page asks to re-enable is always there."""
         names = list(self.observations.cameras)
-        root = {n: n for n in names}
-
-        def find(n):
-            while root[n] != n:
-                root[n] = root[root[n]]
-                n = root[n]
-            return n
-
-        for a, b in edges:
-            root[find(a)] = find(b)
-        groups: dict = {}
-        for n in names:
-            groups.setdefault(find(n), []).append(n)
-        return sorted(groups.values(), key=len, reverse=True)
+        cands = set(self.candidate_edges())
+        off = {tuple(e) for e in self.decisions.disabled_edges if set(e) <= set(names)}
+        return sorted(cands | off, key=lambda e: (names.index(e[0]), names.index(e[1])))
 
     # ---- edits ----
     def toggle_edge(self, a: str, b: str) -> None:
@@ -123,7 +116,7 @@ class PairGraphEditor(Viewer):
             return
         enabled = set(event.new)
         d = self.decisions
-        for a, b in self.candidate_edges():
+        for a, b in self.listed_edges():
             d = d.with_edge(a, b, enabled=f"{a}–{b}" in enabled)
         self.decisions = d
 
@@ -136,18 +129,66 @@ class PairGraphEditor(Viewer):
 
     @param.depends("observations", "pairs", "tree", "decisions", "min_shared", "message", watch=True)
     def _redraw(self) -> None:
-        obs = self.observations
-        if obs is None:
+        if self.observations is None:
             return
-        names = list(obs.cameras)
+        names = list(self.observations.cameras)
+        reference = self.decisions.reference or names[0]
+        comps = graph_groups(self.observations, self.decisions, self.min_shared)
+        with param.edit_constant(self):
+            self.components = comps
+        self._syncing = True
+        try:
+            self._toggles.param.update(options=[f"{a}–{b}" for a, b in self.listed_edges()],
+                                       value=[f"{a}–{b}" for a, b in self.enabled_edges()])
+            self._reference.param.update(options=names, value=reference)
+        finally:
+            self._syncing = False
+        texts = [self._disconnected_text(comps)] if len(comps) > 1 else []
+        if self.message and self.message not in " ".join(texts):
+            texts.append(self.message)
+        self._alert.param.update(object="\n\n".join(texts), visible=bool(texts))
+        self._legend.object = ("orange node: reference · thick orange: spanning tree · dashed: disabled"
+                               + (f" · {len(self.tree)} tree edges" if self.tree else ""))
+        self._draw()
+
+    def _disconnected_text(self, comps: list[list[str]]) -> str:
+        """The disconnected graph in words, with the pairs that could join its groups again."""
+        names = list(self.observations.cameras)
+        group = {n: i for i, c in enumerate(comps) for n in c}
+        raw, now = shared_views(self.observations.seen), self.shared()
+        off, thin = [], []
+        for i, a in enumerate(names):
+            for j in range(i + 1, len(names)):
+                b = names[j]
+                if group[a] == group[b]:
+                    continue
+                if now[i, j] >= self.min_shared and edge(a, b) in self.decisions.disabled_edges:
+                    off.append(f"{a}–{b}")
+                elif raw[i, j] >= self.min_shared > now[i, j]:
+                    thin.append(f"{a}–{b} ({now[i, j]} of its {raw[i, j]} shared sets left)")
+        text = (f"**The camera graph is disconnected**: {len(comps)} groups, "
+                + " and ".join("{" + ", ".join(c) + "}" for c in comps) + ". Cameras in different groups share no "
+                "enabled pair, so their poses cannot be chained.")
+        if off:
+            text += f" Re-enable a pair: {', '.join(off)} (tick it under Enabled pairs)."
+        if thin:
+            text += (f" Rejections left too few sets to {', '.join(thin)}: an edge needs {self.min_shared}; undo the "
+                     "bulk action, or keep views of both cameras in more sets.")
+        if not off and not thin:
+            text += (" Capture sets where cameras of different groups see the board together "
+                     f"(an edge needs {self.min_shared} shared sets).")
+        return text
+
+    @on_document
+    def _draw(self) -> None:
+        names = list(self.observations.cameras)
         angle = np.pi / 2 - 2 * np.pi * np.arange(len(names)) / len(names)
         pos = {n: (float(np.cos(a)), float(np.sin(a))) for n, a in zip(names, angle)}
         shared = self.shared()
         errors = {edge(p.a, p.b): p for p in self.pairs}
         tree = {edge(*e) for e in self.tree}
         cols = {k: [] for k in self._edges.data}
-        candidates = self.candidate_edges()
-        for a, b in candidates:
+        for a, b in self.listed_edges():
             key = edge(a, b)
             off = key in self.decisions.disabled_edges
             p = errors.get(key)
@@ -164,25 +205,3 @@ class PairGraphEditor(Viewer):
         reference = self.decisions.reference or names[0]
         self._nodes.data = dict(x=[pos[n][0] for n in names], y=[pos[n][1] for n in names], name=names,
                                 color=["#e0562a" if n == reference else "#2f3e57" for n in names])
-        comps = self._components_of(self.enabled_edges())
-        with param.edit_constant(self):
-            self.components = comps
-        self._syncing = True
-        try:
-            self._toggles.param.update(options=[f"{a}–{b}" for a, b in candidates],
-                                       value=[f"{a}–{b}" for a, b in self.enabled_edges()])
-            self._reference.param.update(options=names, value=reference)
-        finally:
-            self._syncing = False
-        texts = []
-        if len(comps) > 1:
-            groups = " and ".join("{" + ", ".join(c) + "}" for c in comps)
-            texts.append(f"**The camera graph is disconnected**: {len(comps)} groups, {groups}. Cameras in "
-                         "different groups share no enabled pair, so their poses cannot be chained. Re-enable a "
-                         f"pair, or capture sets where cameras of different groups see the board together "
-                         f"(an edge needs {self.min_shared} shared sets).")
-        if self.message and self.message not in " ".join(texts):
-            texts.append(self.message)
-        self._alert.param.update(object="\n\n".join(texts), visible=bool(texts))
-        self._legend.object = ("orange node: reference · thick orange: spanning tree · dashed: disabled"
-                               + (f" · {len(self.tree)} tree edges" if self.tree else ""))

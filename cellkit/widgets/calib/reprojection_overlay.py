@@ -12,7 +12,7 @@ from panel.viewable import Viewer
 
 from cellkit.core.calib.metrics import per_camera_rms, residual_norms
 from cellkit.core.calib.observations import Observations
-from cellkit.widgets._figures import image_figure, show_image
+from cellkit.widgets._figures import fit_frame, image_figure, on_document, show_image
 
 
 class ReprojectionOverlay(Viewer):
@@ -52,8 +52,8 @@ class ReprojectionOverlay(Viewer):
         self._hist_fig.quad(left="left", right="right", top="top", bottom=0, source=self._hist, fill_color="#4a7bd0")
         self._cov = ColumnDataSource(dict(image=[np.zeros((1, 1))], x=[-0.5], y=[-0.5], dw=[w], dh=[h]))
         self._cov_mapper = LinearColorMapper(palette=Inferno256, low=0)
-        self._cov_fig = figure(height=220, width=320, title="corner coverage", tools="", match_aspect=True,
-                               x_range=(-0.5, w - 0.5), y_range=(h - 0.5, -0.5))
+        self._cov_fig = figure(frame_width=260, frame_height=max(int(round(260 * h / w)), 1), title="corner coverage",
+                               tools="", x_range=(-0.5, w - 0.5), y_range=(h - 0.5, -0.5))
         self._cov_fig.toolbar.logo = None
         self._cov_fig.image(image="image", x="x", y="y", dw="dw", dh="dh", source=self._cov,
                             color_mapper=self._cov_mapper)
@@ -90,6 +90,7 @@ class ReprojectionOverlay(Viewer):
         return self.observations is not None and self.camera in self.observations.cameras
 
     @param.depends("observations", "camera", "set_index", "images", "max_width", watch=True)
+    @on_document
     def _draw_image(self) -> None:
         if not self._ready():
             return
@@ -102,6 +103,7 @@ class ReprojectionOverlay(Viewer):
         show_image(self._fig, self._image, image, self._size(), self.max_width, error)
 
     @param.depends("observations", "residuals", "camera", "set_index", "scale", watch=True)
+    @on_document
     def _draw_vectors(self) -> None:
         if not self._ready():
             return
@@ -126,15 +128,18 @@ class ReprojectionOverlay(Viewer):
                                 if norms.size else f"**{self.camera} · set {self.set_index}**: no residuals for this view")
 
     @param.depends("observations", "residuals", "camera", watch=True)
+    @on_document
     def _draw_stats(self) -> None:
         if not self._ready():
             return
         names = list(self.observations.cameras)
         self._rms_fig.x_range.factors = names
         if self.residuals is None:
-            self._bars.data = dict(camera=names, rms=[0.0] * len(names), color=["#bbbbbb"] * len(names))
+            self._bars.data = dict(camera=names, rms=[float("nan")] * len(names), color=["#bbbbbb"] * len(names))
             self._hist.data = dict(left=[], right=[], top=[])
+            self._rms_fig.title.text = "RMS per camera (px): no residuals yet"
             return
+        self._rms_fig.title.text = "RMS per camera (px)"
         res = np.asarray(self.residuals)
         rms = np.nan_to_num(per_camera_rms(res)).tolist()
         colors = ["#e0562a" if n == self.camera else "#4a7bd0" for n in names]
@@ -158,6 +163,7 @@ class ReprojectionOverlay(Viewer):
         return counts
 
     @param.depends("observations", "camera", "coverage_bins", watch=True)
+    @on_document
     def _draw_coverage(self) -> None:
         if not self._ready():
             return
@@ -165,6 +171,9 @@ class ReprojectionOverlay(Viewer):
         counts = self.coverage()
         # bokeh's image glyph puts row 0 at y; with the y axis pointing down that is the top row.
         self._cov.data = dict(image=[counts], x=[-0.5], y=[-0.5], dw=[w], dh=[h])
+        self._cov_fig.x_range.update(start=-0.5, end=w - 0.5)
+        self._cov_fig.y_range.update(start=h - 0.5, end=-0.5)
+        fit_frame(self._cov_fig, (w, h))
         self._cov_mapper.high = float(max(counts.max(), 1))
         self._cov_fig.title.text = f"where {self.camera} saw corners ({int(counts.sum())})"
 

@@ -121,9 +121,23 @@ def review_page(root, *, rig_3d: bool = True, rig_link: str = "", poll_ms: int =
     note = pn.pane.Markdown(f"Opening **{Path(root).name}**: detecting corners…", css_classes=["ck-loading"])
     page = pn.Column(note, bar, sizing_mode="stretch_width")
 
-    def progress(done: int, total: int) -> None:
-        bar.value = int(100 * done / max(total, 1))
-        note.object = f"Opening **{Path(root).name}**: detecting corners… {done} / {total} images"
+    doc = pn.state.curdoc
+    shown = {"value": -1}
+
+    def progress(done: int, total: int) -> None:  # called by the detection thread
+        value = int(100 * done / max(total, 1))
+        if value == shown["value"] and done < total:
+            return
+        shown["value"] = value
+
+        def apply() -> None:
+            bar.value = value
+            note.object = f"Opening **{Path(root).name}**: detecting corners… {done} / {total} images"
+
+        if doc is None or doc.session_context is None:
+            apply()
+        else:
+            doc.add_next_tick_callback(apply)  # never the page's models from a worker thread
 
     def show(review, error) -> None:
         if error is None and rig_3d:
@@ -142,7 +156,6 @@ def review_page(root, *, rig_3d: bool = True, rig_link: str = "", poll_ms: int =
         except CellkitError as exc:
             return None, exc
 
-    doc = pn.state.curdoc
     cached = pn.state.cache.get(("cellkit-review", str(Path(root).resolve())))
     if doc is None or doc.session_context is None or cached is not None:  # nothing slow left to wait for
         show(*attempt())

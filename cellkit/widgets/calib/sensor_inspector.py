@@ -16,6 +16,7 @@ from panel.viewable import Viewer
 from cellkit.core.calib.calibration import Calibration
 from cellkit.core.sensors.handeye import robot_frames_in_world
 from cellkit.io.calib.ros import StaticTransform
+from cellkit.widgets._figures import on_document
 
 BEFORE = "#b0b0b0"
 AFTER = "#4a7bd0"
@@ -163,6 +164,13 @@ class SensorInspector(Viewer):
                     before_longitudinal_mm=pick(result.before.view_longitudinal_mm),
                     after_longitudinal_mm=pick(result.after.view_longitudinal_mm))
 
+    @on_document
+    def _draw_views(self) -> None:
+        data = self._view_data()
+        self._views.data = data
+        self._fig.x_range.factors = list(data["view"])
+        self._fig.title.text = f"{self.shown_camera}: depth-plane error per view"
+
     @param.depends("calibration", "camera", watch=True)
     def _render(self) -> None:
         calib = self.calibration
@@ -170,9 +178,7 @@ class SensorInspector(Viewer):
         self._pick.param.update(options=names, value=self.shown_camera or None, visible=len(names) > 1)
         self._depth.object = self._depth_text()
         data = self._view_data()
-        self._views.data = data
-        self._fig.x_range.factors = list(data["view"])
-        self._fig.title.text = f"{self.shown_camera}: depth-plane error per view"
+        self._draw_views()
         self._chart.visible = bool(data["view"])
         self._views_note.object = ("" if data["view"] or not names else
                                    f"{self.shown_camera}: this calibration holds no per-view depth errors "
