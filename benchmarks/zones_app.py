@@ -1,6 +1,7 @@
 """Zones app in headless Chromium: key press -> label committed -> acknowledged in the page, on loopback.
 
     python benchmarks/zones_app.py [--presses 100] [--users 4] [--frames-per-zone 25] [--db URL] [--postgres]
+    python benchmarks/zones_app.py --presses 1000 --kills 2     # nothing lost across server kills
 
 Serves ``cellkit serve zones`` on a synthetic people session (``--users`` x 4 zones x
 ``--frames-per-zone`` frames, by default enough for every press to label a new frame; six cameras,
@@ -15,13 +16,14 @@ the page is reloaded to see that it shows as many labels of the annotator as the
 ``--postgres`` starts a private PostgreSQL server (tests/postgres_server.py) and measures it too.
 The peer ("floor") is the same `KeyListener` on an otherwise empty page that acknowledges each press at
 once, without a store: what Panel and the websocket cost by themselves on this machine.
-Target (issue #8): p95 < 50 ms.
+Target (issue #8): p95 < 50 ms. ``--kills K`` runs `kill_run` instead (see there).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import random
 import re
 import shutil
 import signal
@@ -45,11 +47,11 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def serve(root: Path, db: str | None, log: Path) -> tuple[subprocess.Popen, int]:
-    port = free_port()
+def serve(root: Path, db: str | None, log: Path, port: int | None = None) -> tuple[subprocess.Popen, int]:
+    port = port or free_port()
     command = [sys.executable, "-m", "cellkit", "serve", "zones", str(root), "--port", str(port)]
     command += ["--db", db] if db else []
-    proc = subprocess.Popen(command, stdout=log.open("wb"), stderr=subprocess.STDOUT,
+    proc = subprocess.Popen(command, stdout=log.open("ab"), stderr=subprocess.STDOUT,
                             env={**os.environ, "PYTHONUNBUFFERED": "1"})
     end = time.monotonic() + 120
     while time.monotonic() < end:
@@ -102,6 +104,66 @@ def measure(root: Path, db: str | None, presses: int, annotator: str) -> dict:
             "saved": len(saved), "in_store": len(stored), "after_reload": shown}
 
 
+def kill_run(root: Path, db: str | None, presses: int, kills: int, annotator: str, pause: float = 3.0) -> dict:
+    """Press zone keys at 20 per second in runs of 100 (``pause`` s apart), without waiting for acknowledgements,
+    while the server is SIGKILLed ``kills`` times (evenly spread; each time started again 1.5 s later on the
+    same port and database, keys going on meanwhile; the page reloads itself at the next pause); then wait
+    for the page to have sent everything and compare the store with the keys pressed: every press should be
+    one label, in order, none lost and none doubled."""
+    import signal as sig
+
+    from playwright.sync_api import sync_playwright
+
+    from cellkit.io.people.label_store import LabelStore
+
+    log = root.parent / f"serve-{annotator}.log"
+    proc, port = serve(root, db, log)
+    at = {round(presses * (k + 1) / (kills + 1)) for k in range(kills)}
+    rng = random.Random(0)  # not periodic: a lost or doubled run of keys cannot line up again
+    keys = "".join(rng.choice("1234") for _ in range(presses))
+    restart, offline_s = None, []
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+            page = browser.new_page(viewport={"width": 1500, "height": 1000})
+            page.goto(f"http://127.0.0.1:{port}/?annotator={annotator}")
+            page.locator(".ck-tile").first.wait_for(timeout=120_000)
+            for i, key in enumerate(keys):
+                if i in at:
+                    proc.send_signal(sig.SIGKILL)
+                    proc.wait(20)
+                    restart = time.monotonic() + 1.5
+                    offline_s.append(time.monotonic())
+                if restart is not None and time.monotonic() >= restart:
+                    proc, _ = serve(root, db, log, port)
+                    restart = None
+                page.keyboard.press(key)
+                time.sleep(pause if i % 100 == 99 else 0.05)  # runs of 100 keys, as a person labels
+            if restart is not None:
+                time.sleep(max(0.0, restart - time.monotonic()))
+                proc, _ = serve(root, db, log, port)
+            end = time.monotonic() + 120
+            while time.monotonic() < end:
+                try:
+                    b = page.locator(".ck-keys")
+                    if b.get_attribute("data-online", timeout=1000) == "true" and \
+                            b.get_attribute("data-pending", timeout=1000) == "0":
+                        break
+                except Exception:  # reloading
+                    pass
+                time.sleep(0.2)
+            browser.close()
+    finally:
+        proc.send_signal(sig.SIGTERM)
+        proc.wait(20)
+    url = db or f"sqlite:///{(root / '.cellkit' / 'labels.db').resolve()}"
+    with LabelStore(url, root.resolve().name) as store:
+        stored = "".join(z for _, z in sorted(store.labels(annotator).items()))
+    lost = max(0, len(keys) - len(stored))
+    return {"presses": len(keys), "labels": len(stored), "in_order": stored == keys, "lost": lost,
+            "extra": max(0, len(stored) - len(keys))}
+
+
 def floor(presses: int) -> dict:
     """The same key component on an empty page, acknowledging at once (no store, no tiles)."""
     import panel as pn
@@ -143,6 +205,9 @@ def main() -> None:
                         help="default: enough for every press to label a frame of its own (at least 25)")
     parser.add_argument("--db", default=None, help="measure this database instead of the session's SQLite file")
     parser.add_argument("--postgres", action="store_true", help="also measure a private PostgreSQL server")
+    parser.add_argument("--kills", type=int, default=0, help="instead: a scripted run of --presses keys with this "
+                        "many server kills in it (issue #19: nothing lost in 1,000 presses with two kills)")
+    parser.add_argument("--pause", type=float, default=3.0, help="with --kills: seconds between runs of 100 keys")
     args = parser.parse_args()
     from cellkit.core.synth.people import synthesize_people
     from cellkit.io.synth.people import write_people_dataset
@@ -156,6 +221,13 @@ def main() -> None:
         write_people_dataset(root, data)
         print(f"session: {len(data.frames)} frames x {len(data.cameras)} cameras; {os.cpu_count()} cores; "
               f"load {os.getloadavg()[0]:.1f}")
+        if args.kills:
+            r = kill_run(root, args.db, args.presses, args.kills, "killrun", args.pause)
+            print(f"{r['presses']} presses ({args.pause:g} s pause every 100) with {args.kills} server kills: "
+                  f"{r['labels']} labels in the store, "
+                  f"{'in the order pressed' if r['in_order'] else 'NOT in the order pressed'}; lost {r['lost']}, "
+                  f"extra {r['extra']}")
+            return
         runs = [("sqlite (SESSION/.cellkit/labels.db)" if args.db is None else args.db, args.db)]
         if args.postgres:
             sys.path.insert(0, str(REPO / "tests"))

@@ -147,6 +147,9 @@ def _register_zones(apps) -> None:
     zn.add_argument("session", help="the people session folder (KP/<camera>/<frame>.json, images, calibration, zones.json)")
     zn.add_argument("--db", default=None, metavar="URL", help="label store database (default: SQLite in "
                     "SESSION/.cellkit/labels.db; a team: postgresql://user@host:port/dbname)")
+    zn.add_argument("--coordinator", action="append", default=[], metavar="NAME",
+                    help="the annotator (login or typed name) who may change 'Labels per frame'; repeat for more "
+                    "(default: nobody can change it in the app)")
     _add_server_options(zn)
     zn.set_defaults(func=run_serve_zones)
 
@@ -160,11 +163,22 @@ def run_serve_zones(args) -> int:
 
     from cellkit.widgets.people.zones.zones_page import open_zones, zones_app
 
+    from cellkit.core.people.zones import clean_name
+
+    coordinators = [clean_name(name, "coordinator name") for name in args.coordinator]
     pn.extension()
     session, store = open_zones(root, args.db)  # a bad session or database fails here, not on the page
     for problem in session.problems:
         print(f"warning: {problem}", file=sys.stderr)
-    print(f"serving {root} (labels in {store.url}) at http://{args.address}:{args.port}/ (Ctrl+C to stop)", flush=True)
-    pn.serve(lambda: zones_app(root, args.db), **{**serve_options(args), "title": "cellkit · zones and labels"},
-             threaded=False)
+    options = {**serve_options(args), "title": "cellkit · zones and labels"}
+    if (args.basic_auth or args.oauth_provider) and not options.get("cookie_secret"):
+        import secrets
+
+        options["cookie_secret"] = secrets.token_urlsafe(32)  # the login (the annotator's name) needs one
+        print("note: no --cookie-secret given: logins last until this server stops (give one to keep them "
+              "across restarts)", file=sys.stderr)
+    who = f"; 'Labels per frame' set by {', '.join(coordinators)}" if coordinators else ""
+    print(f"serving {root} (labels in {store.url}{who}) at http://{args.address}:{args.port}/ (Ctrl+C to stop)",
+          flush=True)
+    pn.serve(lambda: zones_app(root, args.db, coordinators=coordinators), **options, threaded=False)
     return 0

@@ -26,3 +26,12 @@ def test_a_missing_session_or_an_unusable_database_is_an_error(tmp_path, capsys)
     (tmp_path / "cell" / "KP" / "cam1" / "000001.json").write_text('{"people": []}')
     assert main(["serve", "zones", str(tmp_path / "cell"), "--db", "mysql://x@y/z"]) == 2
     assert "SQLite or PostgreSQL" in capsys.readouterr().err
+
+
+def test_coordinators_are_named_on_the_command_line(tmp_path, capsys):
+    assert _args("S").coordinator == []
+    assert _args("S", "--coordinator", "cat", "--coordinator", "Dan K").coordinator == ["cat", "Dan K"]
+    (tmp_path / "cell" / "KP" / "cam1").mkdir(parents=True)
+    (tmp_path / "cell" / "KP" / "cam1" / "000001.json").write_text('{"people": []}')
+    assert main(["serve", "zones", str(tmp_path / "cell"), "--coordinator", "=cmd"]) == 2
+    assert "coordinator name starts with '='" in capsys.readouterr().err

@@ -1,49 +1,19 @@
 """The zones app in headless Chromium, served by ``cellkit serve zones`` as a real process: label from the
-keyboard and reload, two pages at once, agreement of two annotators, draw and edit a zone on the plan,
-and SIGKILL mid-labelling without losing an acknowledged label."""
+keyboard and reload, two pages at once, agreement of two annotators, draw and edit a zone on the plan
+(a lost connection: test_zones_offline.py; logins, coordinator and Space after a skip: test_zones_team.py)."""
 
 from __future__ import annotations
 
-import os
 import re
-import signal
-import subprocess
-import sys
 import time
 
 import numpy as np
 import pytest
 from people_sessions import people_session
-from ui_support import ConsoleLog, free_port, listens, screenshot, wait_for
-
-from cellkit.io.people.label_store import LabelStore
+from ui_support import ConsoleLog, screenshot, wait_for
+from zones_support import LABEL, Served, acks, open_page, press, status, store_of, unexpected_tracebacks
 
 pytestmark = pytest.mark.ui
-
-
-class Served:
-    """``cellkit serve zones SESSION`` in a child process (which a test may kill and start again)."""
-
-    def __init__(self, root, log):
-        self.root, self.log, self.proc = root, log, None
-        self.port = free_port()
-
-    def start(self) -> "Served":
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        with open(self.log, "ab") as out:
-            self.proc = subprocess.Popen([sys.executable, "-m", "cellkit", "serve", "zones", str(self.root),
-                                          "--port", str(self.port)], env=env, stdout=out, stderr=subprocess.STDOUT)
-        wait_for(lambda: listens(self.port) or self.proc.poll() is not None, timeout=90, what="the zones app")
-        assert self.proc.poll() is None, self.log.read_text()
-        return self
-
-    def url(self, annotator: str) -> str:
-        return f"http://127.0.0.1:{self.port}/?annotator={annotator}"
-
-    def stop(self, sig=signal.SIGTERM) -> None:
-        if self.proc is not None and self.proc.poll() is None:
-            self.proc.send_signal(sig)
-            self.proc.wait(20)
 
 
 @pytest.fixture(scope="module")
@@ -54,42 +24,6 @@ def served(tmp_path_factory):
     yield server
     server.stop()
     assert unexpected_tracebacks(server.log.read_text()) == []
-
-
-def unexpected_tracebacks(log: str) -> list[str]:
-    """Tracebacks in the server log, but for tornado's about a page that closed mid-write."""
-    blocks = log.split("Task exception was never retrieved")
-    return [b for b in blocks if "Traceback" in b and "WebSocketClosedError" not in b]
-
-
-def store_of(served) -> LabelStore:
-    return LabelStore.for_session(served.root)
-
-
-def open_page(page, served, annotator: str) -> None:
-    page.goto(served.url(annotator))
-    page.locator(".ck-tile").first.wait_for(timeout=60_000)
-    wait_for(lambda: page.locator(".ck-tile").count() == 6, what="six camera tiles")
-    page.locator(".ck-keys").wait_for()
-
-
-def status(page) -> str:
-    return page.locator(".ck-status-text").inner_text()
-
-
-def acks(page) -> list:
-    return page.evaluate("window.cellkitKeyAcks || []")
-
-
-def press(page, key: str) -> dict:
-    """Press ``key`` and wait for its acknowledgement (the label committed)."""
-    before = len(acks(page))
-    page.keyboard.press(key)
-    wait_for(lambda: len(acks(page)) > before, timeout=20, what=f"the acknowledgement of {key!r}")
-    return acks(page)[-1]
-
-
-LABEL = re.compile(r"frame (\d+) → zone (\S+) ✓ saved")
 
 
 def test_agreement_of_two_annotators_is_shown(served, page, context):
@@ -260,20 +194,3 @@ def test_a_zone_drawn_by_taps_on_the_plan_is_saved_and_its_corners_move(served, 
     wait_for(lambda: abs(corner()[0] - shifted[2][0]) > 100, timeout=15, what="the dragged corner in the store")
     assert corner()[1] < shifted[2][1] - 100  # dragged down on the page: smaller plan y
     screenshot(page, "zones_edited")
-
-
-def test_sigkill_mid_labelling_loses_no_acknowledged_label(served, page):
-    open_page(page, served, "fay")
-    for key in "123412341234":  # fast, without waiting
-        page.keyboard.press(key)
-        time.sleep(0.03)
-    wait_for(lambda: len(acks(page)) >= 4, what="some acknowledgements")
-    served.stop(signal.SIGKILL)  # mid-stream: some presses may never be acknowledged
-    acknowledged = [LABEL.search(a["status"]).groups() for a in acks(page)]
-    served.start()
-    with store_of(served) as store:
-        stored = store.labels("fay")
-    for frame, zone in acknowledged:
-        assert stored.get(int(frame)) == zone
-    open_page(page, served, "fay")  # the restarted app shows them
-    assert f"you: {len(stored)} labelled" in status(page)

@@ -47,13 +47,17 @@ def test_the_page_follows_other_pages_and_gives_frames_back_when_it_closes(opene
     app = ZoneAnnotator(session=session, store=store, annotator="alice", poll_ms=0)
     other = LabelStore.for_session(session.root)
     other.record_label("bob", 7, "2")
-    other.set_overlap(2)
+    assert any("alice" in who for who in store.holders().values())
+    other.set_overlap(2)  # raised: the frames held go back, to be handed out again
     from cellkit.core.people.zones import Zone
 
     other.save_zone(Zone("door", ("cam1",)))
     assert app.poll()
     assert [z.name for z in app.labeler.zones][-1] == "door" and app.report.zones[-1] == "door"
-    assert app._overlap.value == 2 and not app.poll()
+    assert app._overlap.value == 2 and app.overview.overlap == 2 and not app.poll()
+    assert store.holders() == {}
+    app.labeler.next_frame()
+    assert app.labeler.frame == 7  # bob's frame, labelled once, first
     assert any("alice" in who for who in store.holders().values())
     app.leave()
     assert not any("alice" in who for who in store.holders().values())

@@ -42,6 +42,13 @@ EVENTS = Table("ck_label_events", META, Column("id", Integer, primary_key=True, 
 LEASES = Table("ck_leases", META, Column("session", String(200), primary_key=True),
                Column("frame", Integer, primary_key=True), Column("annotator", String(80), primary_key=True),
                Column("expires", Float, nullable=False))
+# What each key press committed, by the page's id for the press: a press the page sends again after a lost
+# connection (it may or may not have been committed before) is answered from here instead of done twice.
+PRESSES = Table("ck_presses", META, Column("session", String(200), primary_key=True),
+                Column("press", String(80), primary_key=True), Column("annotator", String(80), nullable=False),
+                Column("action", String(16), nullable=False), Column("frame", Integer), Column("zone", String(80)),
+                Column("previous", String(80)), Column("place", Integer), Column("revision", Integer, nullable=False),
+                Column("time", Float, nullable=False))
 
 
 # The statements of the labelling path, built once (building a statement costs more than running it).
@@ -56,6 +63,9 @@ LEASE_DROP = delete(LEASES).where(LEASES.c.session == _B("ss"), LEASES.c.frame =
                                   LEASES.c.annotator == _B("aa"))
 LEASE_RENEW = (update(LEASES).where(LEASES.c.session == _B("ss"), LEASES.c.annotator == _B("aa"))
                .values(expires=_B("ee")).returning(LEASES.c.frame))
+PRESS_OF = select(PRESSES).where(PRESSES.c.session == _B("ss"), PRESSES.c.press == _B("pp"))
+PRESS_PLACE = (update(PRESSES).where(PRESSES.c.session == _B("ss"), PRESSES.c.press == _B("pp"))
+               .values(place=_B("ff")))
 TOUCH = (update(ANNOTATORS).where(ANNOTATORS.c.session == _B("ss"), ANNOTATORS.c.name == _B("aa"))
          .values(frame=_B("ff"), last_seen=_B("tt")))
 
@@ -64,6 +74,7 @@ TOUCH = (update(ANNOTATORS).where(ANNOTATORS.c.session == _B("ss"), ANNOTATORS.c
 # The parts touch disjoint rows (the labelled frame's lease is dropped, the annotator's other leases are
 # renewed), so their common snapshot is the one the separate statements would see. Returns the previous
 # label, the next held frame (NULL: none, a new block is needed) and whether the annotator's row existed.
+# With a press id (:pp not NULL) the press is recorded too (its place is set after a new block, if any).
 PG_RECORD = text("""
 WITH prev AS (SELECT zone FROM ck_labels WHERE session = :ss AND frame = :ff AND annotator = :aa),
 put AS (INSERT INTO ck_labels (session, frame, annotator, zone, time) VALUES (:ss, :ff, :aa, :zz, :tt)
@@ -76,7 +87,10 @@ mine AS (UPDATE ck_leases SET expires = :ee WHERE session = :ss AND annotator = 
          RETURNING frame),
 nxt AS (SELECT COALESCE((SELECT min(frame) FROM mine WHERE frame > :ff), (SELECT min(frame) FROM mine)) AS frame),
 touched AS (UPDATE ck_annotators SET frame = COALESCE((SELECT frame FROM nxt), :ff), last_seen = :tt
-            WHERE session = :ss AND name = :aa RETURNING 1)
+            WHERE session = :ss AND name = :aa RETURNING 1),
+pressed AS (INSERT INTO ck_presses (session, press, annotator, action, frame, zone, previous, place, revision, time)
+            SELECT :ss, CAST(:pp AS VARCHAR), :aa, 'label', :ff, :zz, (SELECT zone FROM prev), (SELECT frame FROM nxt),
+                   :rv, :tt WHERE CAST(:pp AS VARCHAR) IS NOT NULL RETURNING 1)
 SELECT (SELECT zone FROM prev), (SELECT frame FROM nxt), (SELECT count(*) FROM touched)
 """)
 

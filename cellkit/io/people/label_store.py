@@ -14,35 +14,40 @@ commit, on disk).
 Frames are handed out in leases: an annotator holds a block of consecutive frames until they label them,
 leave (`LabelStore.leave`) or go idle (every lease expires ``lease_s`` after the holder's last action),
 so two annotators are not given the same frames unless the session's ``overlap`` setting asks for more
-than one label per frame. Times are the writing machine's clock (keep a team's machines in sync).
+than one label per frame (see `cellkit.io.people._label_handout`). Times are the writing machine's clock
+(keep a team's machines in sync).
+
+A write a key press asked for may carry the page's id of that press: the outcome is committed with it
+(`LabelStore.committed`), so a press the page sends again after losing its connection, not knowing whether
+the server had committed it, is answered from the record instead of being done twice.
 """
 
 from __future__ import annotations
 
 import time
 import weakref
-from bisect import bisect_left
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
 
-from sqlalchemy import Table, and_, delete, insert, select, text, update
+from sqlalchemy import Table, and_, insert, select, text, update
 from sqlalchemy.engine import Connection
 from sqlalchemy.exc import DBAPIError
 
 from cellkit.core.errors import CellkitError, InputError
-from cellkit.core.people.handout import next_block
-from cellkit.io.people._label_zones import ZoneRows
+from cellkit.io.people._label_handout import Handout
 from cellkit.io.people._label_schema import (ANNOTATORS, BUMP, EVENTS, INFO, LABEL_DEL, LABEL_OF, LABEL_SET, LABELS,
-                                             LEASE_DROP, LEASE_RENEW, LEASES, META, PG_RECORD, REVISIONS, SETTINGS,
-                                             TOUCH, driver_reason, open_engine)
+                                             LEASE_DROP, LEASE_RENEW, META, PG_RECORD, PRESS_OF, PRESS_PLACE, PRESSES,
+                                             REVISIONS, SETTINGS, TOUCH, driver_reason, open_engine)
+from cellkit.io.people._label_zones import ZoneRows
 
 DB_NAME = "labels.db"
 SCHEMA_VERSION = 1
 DEFAULT_LEASE_S = 120.0
 DEFAULT_BLOCK = 25
-AHEAD = 4  # blocks' worth of frames the hand-out reads ahead of the annotator's place first
+MAX_PRESS = 80  # characters of a press id
+
 
 class StoreError(CellkitError):
     """The database could not be reached or refused a read or a write (nothing was committed)."""
@@ -72,7 +77,39 @@ class Ack:
     revision: int
 
 
-class LabelStore(ZoneRows):
+@dataclass(frozen=True)
+class Press:
+    """What one key press committed.
+
+    Parameters
+    ----------
+    press : str
+        The page's id of the press.
+    annotator : str
+    action : str
+        ``label``, ``undo``, ``move`` or ``claim``.
+    frame : int or None
+        The frame labelled (``label``), whose label was taken back (``undo``; None: nothing to undo) or
+        gone to (``move``, ``claim``; None: nothing handed out).
+    zone, previous : str or None
+        The label of ``frame`` after and before (``label``, ``undo``).
+    place : int or None
+        The annotator's frame after the press (for ``label``: the next frame handed out).
+    revision : int
+        The session's revision after the commit.
+    """
+
+    press: str
+    annotator: str
+    action: str
+    frame: int | None
+    zone: str | None
+    previous: str | None
+    place: int | None
+    revision: int
+
+
+class LabelStore(ZoneRows, Handout):
     """Zones, labels, annotators and leases of one session in a SQLite or PostgreSQL database.
 
     Parameters
@@ -188,17 +225,6 @@ class LabelStore(ZoneRows):
         if con.execute(update(SETTINGS).where(where).values(value=value)).rowcount == 0:
             con.execute(insert(SETTINGS).values(session=self.session, key=key, value=value))
 
-    @property
-    def overlap(self) -> int:
-        """How many annotators each frame is handed out to (1: nobody gets a frame another has)."""
-        return max(1, int(self.setting("overlap", "1")))
-
-    def set_overlap(self, n: int) -> None:
-        """Hand each frame out to ``n`` annotators (at least 1)."""
-        if int(n) < 1:
-            raise InputError(f"overlap must be at least 1, got {n}")
-        self.set_setting("overlap", str(int(n)))
-
     # ---- annotators and places ----
     def join(self, annotator: str) -> int | None:
         """Register ``annotator`` (again); returns the frame they were on last, None for a newcomer."""
@@ -216,30 +242,30 @@ class LabelStore(ZoneRows):
             labelled = set(con.execute(select(LABELS.c.annotator).where(self._s(LABELS)).distinct()).scalars())
         return sorted(joined | labelled)
 
-    def move(self, annotator: str, frame: int) -> None:
-        """Remember where ``annotator`` is (a reload comes back here) and renew their leases."""
+    def move(self, annotator: str, frame: int, press: str | None = None) -> None:
+        """Remember where ``annotator`` is (a reload comes back here) and renew their leases; ``press``: the
+        key press that asked (recorded, see `committed`)."""
         now = time.time()
         with self._write(bump=False) as con:
             self._touch(con, annotator, int(frame), now)
             con.execute(LEASE_RENEW, dict(ss=self.session, aa=annotator, ee=now + self.lease_s)).all()
-
-    def leave(self, annotator: str) -> int:
-        """Give back every frame ``annotator`` holds (the page closed); returns how many."""
-        with self._write() as con:
-            return con.execute(delete(LEASES).where(self._s(LEASES), LEASES.c.annotator == annotator)).rowcount
+            if press is not None:
+                self._put_press(con, press, annotator, "move", int(frame), place=int(frame))
 
     def _touch(self, con, annotator: str, frame, now: float) -> None:
         if con.execute(TOUCH, dict(ss=self.session, aa=annotator, ff=frame, tt=now)).rowcount == 0:
             con.execute(insert(ANNOTATORS).values(session=self.session, name=annotator, frame=frame, last_seen=now))
 
     # ---- labels ----
-    def record_label(self, annotator: str, frame: int, zone: str | None, frames: list[int] | None = None) -> Ack:
+    def record_label(self, annotator: str, frame: int, zone: str | None, frames: list[int] | None = None,
+                     press: str | None = None) -> Ack:
         """Label ``frame`` with ``zone`` for ``annotator`` (None removes their label), committed before
         it returns. With ``frames`` (the session's frames, in order) the next frame is handed out in the
-        same transaction and becomes the annotator's place."""
+        same transaction and becomes the annotator's place. ``press``: the key press that asked (recorded
+        with the outcome in the same transaction, see `committed`)."""
         now, frame = time.time(), int(frame)
         if self.dialect == "postgresql" and zone is not None and frames is not None:
-            return self._record_pg(annotator, frame, zone, frames, now)
+            return self._record_pg(annotator, frame, zone, frames, now, press)
         with self._write() as con:
             previous = self._label(con, annotator, frame)
             self._put_label(con, annotator, frame, zone, now)
@@ -248,39 +274,53 @@ class LabelStore(ZoneRows):
             if zone is not None:  # a frame one has labelled is nobody's work any more
                 con.execute(LEASE_DROP, dict(ss=self.session, ff=frame, aa=annotator))
             following = self._claim(con, annotator, frames, frame, now) if frames is not None else frame
-            self._touch(con, annotator, frame if following is None else following, now)
+            place = frame if following is None else following
+            self._touch(con, annotator, place, now)
+            if press is not None:
+                self._put_press(con, press, annotator, "label", frame, zone, previous, place)
             revision = con.info["revision"]
         return Ack(frame, zone, previous, following, revision)
 
-    def _record_pg(self, annotator: str, frame: int, zone: str, frames: list[int], now: float) -> Ack:
+    def _record_pg(self, annotator: str, frame: int, zone: str, frames: list[int], now: float,
+                   press: str | None) -> Ack:
         """`record_label` on PostgreSQL in four round trips (BEGIN, the revision bump, `PG_RECORD`, COMMIT)
         instead of ten; the block hand-out (every ``block`` labels) adds its own statements."""
+        press = None if press is None else str(press)[:MAX_PRESS]
         with self._write() as con:
             previous, following, touched = con.execute(PG_RECORD, dict(
-                ss=self.session, aa=annotator, ff=frame, zz=zone, tt=now, ee=now + self.lease_s)).one()
+                ss=self.session, aa=annotator, ff=frame, zz=zone, tt=now, ee=now + self.lease_s, pp=press,
+                rv=con.info["revision"])).one()
             if following is None:  # the annotator's block is done: a new one
                 following = self._claim(con, annotator, frames, frame, now, holds=False)
                 if following is not None or not touched:
                     self._touch(con, annotator, frame if following is None else following, now)
+                if press is not None:
+                    con.execute(PRESS_PLACE, dict(ss=self.session, pp=press,
+                                                  ff=frame if following is None else following))
             elif not touched:
                 self._touch(con, annotator, following, now)
             revision = con.info["revision"]
         return Ack(frame, zone, previous, None if following is None else int(following), revision)
 
-    def undo(self, annotator: str) -> Ack | None:
+    def undo(self, annotator: str, press: str | None = None) -> Ack | None:
         """Take back ``annotator``'s newest label change (across reloads); None when there is none.
-        The annotator's place becomes that frame."""
+        The annotator's place becomes that frame. ``press``: the key press that asked (recorded, see
+        `committed`)."""
         now = time.time()
         with self._write() as con:
             row = con.execute(select(EVENTS).where(self._s(EVENTS), EVENTS.c.annotator == annotator,
                                                    EVENTS.c.undone == 0)
                               .order_by(EVENTS.c.id.desc()).limit(1)).first()
             if row is None:
+                if press is not None:
+                    self._put_press(con, press, annotator, "undo", None)
                 return None
             con.execute(update(EVENTS).where(EVENTS.c.id == row.id).values(undone=1))
             current = self._label(con, annotator, row.frame)
             self._put_label(con, annotator, row.frame, row.previous, now)
             self._touch(con, annotator, row.frame, now)
+            if press is not None:
+                self._put_press(con, press, annotator, "undo", row.frame, row.previous, current, row.frame)
             return Ack(row.frame, row.previous, current, row.frame, con.info["revision"])
 
     def _label(self, con, annotator: str, frame: int) -> str | None:
@@ -312,71 +352,19 @@ class LabelStore(ZoneRows):
                                .where(self._s(LABELS))).all()
         return {(int(f), a): float(t) for f, a, t in rows}
 
-    # ---- handing out frames ----
-    def claim(self, annotator: str, frames: list[int], after: int | None = None) -> int | None:
-        """The next frame for ``annotator`` from the frames they hold, else from a newly leased block;
-        None when every frame has its labels (or is held by enough others)."""
-        now = time.time()
-        with self._write() as con:
-            frame = self._claim(con, annotator, frames, after, now)
-            if frame is not None:
-                self._touch(con, annotator, frame, now)
-            return frame
-
-    def holders(self) -> dict[int, set[str]]:
-        """Who holds which frame now: ``{frame: {annotator, ...}}`` (expired leases left out)."""
+    # ---- key presses ----
+    def committed(self, press: str) -> Press | None:
+        """What the key press with the page's id ``press`` committed; None when it committed nothing (it
+        never arrived, or its transaction did not commit)."""
         with self._read() as con:
-            rows = con.execute(select(LEASES.c.frame, LEASES.c.annotator)
-                               .where(self._s(LEASES), LEASES.c.expires >= time.time())).all()
-        out: dict[int, set[str]] = {}
-        for f, a in rows:
-            out.setdefault(int(f), set()).add(a)
-        return out
-
-    def _claim(self, con, annotator: str, frames: list[int], after: int | None, now: float,
-               holds: bool = True) -> int | None:
-        # The frames one holds are the ones one has not labelled (a label drops its lease): renewing them
-        # lists them, and usually that is all it takes (``holds=False``: the caller renewed them, none).
-        mine = sorted(con.execute(LEASE_RENEW, dict(ss=self.session, aa=annotator, ee=now + self.lease_s))
-                      .scalars()) if holds else []
-        if mine:
-            later = [f for f in mine if after is None or f > after]
-            return int((later or mine)[0])
-        # A new block: the first frames, from ``after`` on, that fewer than ``overlap`` others labelled or hold.
-        con.execute(delete(LEASES).where(self._s(LEASES), LEASES.c.expires < now))
-        overlap = max(1, int(self._setting(con, "overlap", "1")))
-        order = [int(f) for f in frames]
-        block = self._block_ahead(con, annotator, order, after, overlap)
-        if block is None:  # nothing open just ahead (or frames out of order): look at the whole session
-            block = next_block(order, annotator, *self._who(con), overlap, after, self.block)
-        if not block:
+            row = con.execute(PRESS_OF, dict(ss=self.session, pp=str(press)[:MAX_PRESS])).first()
+        if row is None:
             return None
-        con.execute(insert(LEASES), [dict(session=self.session, frame=f, annotator=annotator,
-                                           expires=now + self.lease_s) for f in block])
-        return int(block[0])
+        return Press(row.press, row.annotator, row.action, row.frame, row.zone, row.previous, row.place,
+                     int(row.revision))
 
-    def _who(self, con, lo: int | None = None, hi: int | None = None) -> tuple[dict, dict]:
-        """Who labelled and who holds each frame (``lo`` <= frame <= ``hi`` when given): ``{frame: {name}}``."""
-        out: tuple[dict, dict] = ({}, {})
-        for table, seen in zip((LABELS, LEASES), out):
-            q = select(table.c.frame, table.c.annotator).where(self._s(table))
-            if lo is not None:
-                q = q.where(table.c.frame >= lo, table.c.frame <= hi)
-            for f, a in con.execute(q):
-                seen.setdefault(int(f), set()).add(a)
-        return out
-
-    def _block_ahead(self, con, annotator: str, order: list[int], after: int | None, overlap: int) -> list[int] | None:
-        """The next block when it lies within the ``AHEAD`` blocks' worth of frames from ``after`` on, reading
-        only those frames' labels and leases (not the whole session's, as `next_block` on every frame
-        would); None when it does not, or when ``order`` is not ascending (then frame ranges are not runs)."""
-        if after is None or any(a >= b for a, b in zip(order, order[1:])):
-            return None
-        start = bisect_left(order, int(after))
-        window = order[start:start + AHEAD * self.block]
-        if not window:
-            return None
-        block = next_block(window, annotator, *self._who(con, window[0], window[-1]), overlap, after, self.block)
-        if not block or (len(block) < self.block and block[-1] == window[-1] and window[-1] != order[-1]):
-            return None  # none open here, or the run may go on past the window
-        return block
+    def _put_press(self, con, press: str, annotator: str, action: str, frame: int | None, zone: str | None = None,
+                   previous: str | None = None, place: int | None = None) -> None:
+        con.execute(insert(PRESSES), dict(session=self.session, press=str(press)[:MAX_PRESS], annotator=annotator,
+                                           action=action, frame=frame, zone=zone, previous=previous, place=place,
+                                           revision=con.info["revision"], time=time.time()))

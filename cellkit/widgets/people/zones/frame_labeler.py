@@ -16,7 +16,7 @@ from cellkit.widgets.people.zones._labeler_tiles import LabelerTiles
 from cellkit.widgets.people.zones._zone_tiles import zone_hex
 
 KEYS = [*"123456789", "ArrowLeft", "ArrowRight", " ", "z", "Z", "Backspace", "Enter"]
-HELP = ("<b>1–9</b> label the zone · <b>←/→</b> step (Shift: 10) · <b>Space</b> same zone as the frame before · "
+HELP = ("<b>1–9</b> label the zone · <b>←/→</b> step (Shift: 10) · <b>Space</b> same zone as your frame before · "
         "<b>Z</b> or <b>Backspace</b> undo · <b>Enter</b> next frame for you")
 
 
@@ -25,9 +25,14 @@ class FrameLabeler(Viewer):
     or the skeletons on an empty canvas when the session has no images).
 
     Keys (anywhere on the page; the page's `KeyListener` hands them to `press`): 1-9 label with the zone of
-    that key, left / right step one frame (with Shift ten), Space gives this frame the label of the frame
-    before, Z or Backspace undoes your newest label (also after a reload), Enter goes to the next frame
-    handed out to you. After a label the labeler moves on to your next frame (see ``advance``).
+    that key, left / right step one frame (with Shift ten), Space gives this frame the label of your
+    nearest labelled frame before it (the frame you came from after an auto-advance that skipped frames
+    others hold), Z or Backspace undoes your newest label (also after a reload), Enter goes to the next
+    frame handed out to you. After a label the labeler moves on to your next frame (see ``advance``).
+
+    A press may carry the page's id for it (``press_id``): the store records the outcome with it, and a
+    press sent again after a lost connection (``replayed``) that had been committed is answered from that
+    record instead of being done twice.
     """
 
     session = param.Parameter(doc="The cellkit.io.people.zone_session.ZoneSession shown (frames, cameras, keypoints, images).")
@@ -92,18 +97,20 @@ class FrameLabeler(Viewer):
         return all(r in self._own_revisions for r in revisions)
 
     # ---- actions (each commits before it reports) ----
-    def label(self, zone: str):
-        """Label the shown frame with ``zone``; returns the store's Ack (None when it failed)."""
+    def label(self, zone: str, press: str | None = None, note: str = ""):
+        """Label the shown frame with ``zone``; returns the store's Ack (None when it failed). ``press``: the
+        page's id of the key press (recorded with the label)."""
         frame = self.frame
         try:
-            ack = self.store.record_label(self.annotator, frame, zone, frames=self._frames if self.advance else None)
+            ack = self.store.record_label(self.annotator, frame, zone, frames=self._frames if self.advance else None,
+                                          press=press)
         except CellkitError as exc:
             return self._fail(f"frame {frame} NOT saved: {exc}")
         self._own_revisions.add(ack.revision)
         self._labelled.add(frame)
         labels = dict(self.labels)
         labels[frame] = zone
-        text = f"frame {frame} → zone {zone} ✓ saved"
+        text = f"frame {frame} → zone {zone} ✓ saved" + note
         if self.advance and ack.next_frame is None:
             text += " · every frame handed out is done"
         self._done(text, labels=labels)
@@ -111,19 +118,23 @@ class FrameLabeler(Viewer):
             self.frame = int(ack.next_frame)  # the next key labels the next frame, drawn or not yet
         return ack
 
-    def carry_forward(self):
-        """Give the shown frame the label of the frame before it (your label); None when it has none."""
+    def carry_forward(self, press: str | None = None):
+        """Give the shown frame the label of your nearest labelled frame before it in the session (after
+        an auto-advance that skipped frames held by others: the frame you labelled last); None when there
+        is none."""
         i = self._index.get(self.frame, 0)
-        previous = self.labels.get(self._frames[i - 1]) if i > 0 else None
+        before = max((self._index[f] for f in self.labels if self._index.get(f, i) < i), default=None)
+        source = None if before is None else self._frames[before]
+        previous = None if source is None else self.labels[source]
         if previous is None or previous not in self._zone_names():
-            self._done(f"frame {self.frame}: the frame before has no label of yours to carry forward")
+            self._done(f"frame {self.frame}: no label of yours before it to carry forward")
             return None
-        return self.label(previous)
+        return self.label(previous, press, note="" if before == i - 1 else f" (as frame {source})")
 
-    def undo(self):
+    def undo(self, press: str | None = None):
         """Take back your newest label (it may be from before a reload) and show its frame."""
         try:
-            ack = self.store.undo(self.annotator)
+            ack = self.store.undo(self.annotator, press=press)
         except CellkitError as exc:
             return self._fail(f"undo NOT saved: {exc}")
         if ack is None:
@@ -140,25 +151,25 @@ class FrameLabeler(Viewer):
         self.frame = int(ack.frame)
         return ack
 
-    def step(self, n: int) -> None:
+    def step(self, n: int, press: str | None = None) -> None:
         """Show the frame ``n`` places later (earlier when negative) in the session's order."""
         if not self._frames:
             return
         i = min(max(self._index.get(self.frame, 0) + int(n), 0), len(self._frames) - 1)
-        self.go(self._frames[i])
+        self.go(self._frames[i], press)
 
-    def go(self, frame: int) -> None:
+    def go(self, frame: int, press: str | None = None) -> None:
         """Show ``frame`` and remember it as this annotator's place."""
         self.frame = int(frame)
         try:
-            self.store.move(self.annotator, self.frame)
+            self.store.move(self.annotator, self.frame, press=press)
         except CellkitError as exc:
             self._fail(f"your place was not saved: {exc}")
 
-    def next_frame(self) -> None:
+    def next_frame(self, press: str | None = None) -> None:
         """Go to the next frame handed out to this annotator (leasing a new block when theirs is done)."""
         try:
-            frame = self.store.claim(self.annotator, self._frames, after=self.frame)
+            frame = self.store.claim(self.annotator, self._frames, after=self.frame, press=press)
         except CellkitError as exc:
             self._fail(f"no frame handed out: {exc}")
             return
@@ -169,24 +180,61 @@ class FrameLabeler(Viewer):
             self._holders = self.store.holders()
             self._schedule()
 
-    def press(self, key: str, modifiers=()) -> str:
-        """Act on a key press (see the class docstring); returns the text the page acknowledges it with."""
+    def press(self, key: str, modifiers=(), press_id: str | None = None, replayed: bool = False) -> str:
+        """Act on a key press (see the class docstring); returns the text the page acknowledges it with.
+        ``press_id``: the page's id of the press; ``replayed``: it was sent again after a lost connection
+        (then, when the store has it committed, it is not done again)."""
+        press = press_id or None
+        if replayed and press is not None:
+            try:
+                done = self.store.committed(press)
+            except CellkitError as exc:
+                self._fail(f"key {key} NOT saved: {exc}")
+                return self.error
+            if done is not None:
+                return self._again(done)
+        text = self._act(key, modifiers, press)
+        if replayed and press is not None and self.error:  # did the first sending commit it meanwhile?
+            done = self.store.committed(press)
+            if done is not None:
+                return self._again(done)
+        return text
+
+    def _act(self, key: str, modifiers, press: str | None) -> str:
         zone = zone_for_key(key, self._zone_names())
         if zone is not None:
-            self.label(zone)
+            self.label(zone, press)
         elif key in "123456789" and len(key) == 1:
             self._done(f"key {key}: there are only {len(self.zones)} zones")
         elif key in ("ArrowLeft", "ArrowRight"):
-            self.step((10 if "shift" in modifiers else 1) * (-1 if key == "ArrowLeft" else 1))
+            self.step((10 if "shift" in modifiers else 1) * (-1 if key == "ArrowLeft" else 1), press)
             return f"frame {self.frame}"
         elif key == " ":
-            self.carry_forward()
+            self.carry_forward(press)
         elif key in ("z", "Z", "Backspace"):
-            self.undo()
+            self.undo(press)
         elif key == "Enter":
-            self.next_frame()
+            self.next_frame(press)
             return f"frame {self.frame}"
         return self.error or self.message
+
+    def _again(self, done) -> str:
+        """A press sent again that the store had committed (a `cellkit.io.people.label_store.Press`):
+        show its outcome, do nothing twice."""
+        self.refresh()
+        if done.place is not None:
+            self.frame = int(done.place)
+        if done.action == "label":
+            text = f"frame {done.frame} → zone {done.zone} ✓ saved (before the connection was lost)"
+        elif done.action == "undo" and done.frame is not None:
+            now = f"zone {done.zone}" if done.zone is not None else "no label"
+            text = f"undone: frame {done.frame} has {now} again ✓ saved (before the connection was lost)"
+        elif done.action == "undo":
+            text = "nothing to undo"
+        else:
+            return f"frame {self.frame}"
+        self._done(text)
+        return text
 
     # ---- messages ----
     def _done(self, text: str, labels: dict | None = None) -> None:

@@ -1,6 +1,12 @@
-"""The served zones page: asks the annotator's name (kept in the address, ``?annotator=NAME``, so a reload
-comes back to the same place), opens the session and its label store once per process, and shows the
-`ZoneAnnotator`; errors opening either are shown on the page."""
+"""The served zones page: the annotator is the server's login (``--basic-auth``, OAuth: Panel's
+``pn.state.user``) when it has one; without one the page asks for a name (kept in the address,
+``?annotator=NAME``, so a reload comes back to the same place). It opens the session and its label store
+once per process and shows the `ZoneAnnotator`; errors opening either are shown on the page.
+
+Bokeh's own reconnection is turned off for this page (it would re-pull a new session into the old page
+and show its own notices): the page's `LabelKeys` says the connection is lost, keeps the keys pressed
+meanwhile and reloads the page when the server answers again; a script in the page's head catches the keys
+pressed while that reload loads."""
 
 from __future__ import annotations
 
@@ -38,37 +44,59 @@ def open_zones(root, db: str | None = None):
     return opened
 
 
-def zones_app(root, db: str | None = None, *, poll_ms: int = 1000):
-    """The page of session ``root`` (label store ``db``, default the session's SQLite file)."""
+def zones_app(root, db: str | None = None, *, poll_ms: int = 1000, coordinators=()):
+    """The page of session ``root`` (label store ``db``, default the session's SQLite file); ``coordinators``:
+    who may change the labels per frame."""
     doc = pn.state.curdoc
     served = doc is not None and doc.session_context is not None
     pn.extension()
+    if served:
+        from cellkit.widgets.people.zones.frame_labeler import KEYS
+        from cellkit.widgets.people.zones.label_keys import early_keys_template
+
+        doc.config.update(reconnect_session=False, notify_connection_status=False)
+        doc.template = early_keys_template(KEYS)
+    user = pn.state.user if served else None
     raw = pn.state.session_args.get("annotator", [b""])[0] if served else b""
     name, problem = "", ""
-    if raw:
+    if user:
+        try:
+            name = clean_name(user, "login name")
+        except CellkitError as exc:
+            return _alert(f"Your login cannot be an annotator's name: {exc}")
+    elif raw:
         try:
             name = clean_name(raw.decode("utf-8", "replace"), "annotator name")
         except CellkitError as exc:
             problem = str(exc)
     if not name:
-        return _ask_name(root, db, problem, poll_ms)
-    return annotator_page(root, name, db, poll_ms=poll_ms)
+        return _ask_name(root, db, problem, poll_ms, coordinators)
+    page = annotator_page(root, name, db, poll_ms=poll_ms, coordinators=coordinators, signed_in=bool(user))
+    if user and raw and raw.decode("utf-8", "replace") != name:
+        page.insert(0, pn.pane.Alert(f"Signed in as {html.escape(name)}: the address's annotator name is not used.",
+                                     alert_type="info", css_classes=["ck-login-note"]))
+    return page
 
 
-def annotator_page(root, annotator: str, db: str | None = None, *, poll_ms: int = 1000) -> pn.Column:
+def annotator_page(root, annotator: str, db: str | None = None, *, poll_ms: int = 1000, coordinators=(),
+                   signed_in: bool = False) -> pn.Column:
     """The `ZoneAnnotator` of ``annotator`` on session ``root``, or the error that stopped it."""
     from cellkit.widgets.people.zones.zone_annotator import ZoneAnnotator
 
     try:
         session, store = open_zones(root, db)
-        return pn.Column(ZoneAnnotator(session=session, store=store, annotator=annotator, poll_ms=poll_ms),
+        return pn.Column(ZoneAnnotator(session=session, store=store, annotator=annotator, poll_ms=poll_ms,
+                                       coordinators=list(coordinators), signed_in=signed_in),
                          sizing_mode="stretch_width")
     except CellkitError as exc:
-        return pn.Column(pn.pane.Alert(f"Cannot open the session: {html.escape(str(exc))}", alert_type="danger",
-                                       css_classes=["ck-alert"]))
+        return _alert(f"Cannot open the session: {exc}")
 
 
-def _ask_name(root, db, problem: str, poll_ms: int) -> pn.Column:
+def _alert(text: str) -> pn.Column:
+    return pn.Column(pn.pane.Alert(html.escape(text), alert_type="danger", css_classes=["ck-alert"]))
+
+
+def _ask_name(root, db, problem: str, poll_ms: int, coordinators) -> pn.Column:
     field = pn.widgets.TextInput(label="Your name (labels are kept per annotator)", placeholder="e.g. alice",
                                  width=320, css_classes=["ck-name"])
     start = pn.widgets.Button(label="Start labelling", color="primary", width=160, css_classes=["ck-start"])
@@ -84,7 +112,7 @@ def _ask_name(root, db, problem: str, poll_ms: int) -> pn.Column:
             return
         if pn.state.location is not None:
             pn.state.location.update_query(annotator=name)  # a reload keeps the name, and so the place
-        page.objects = annotator_page(root, name, db, poll_ms=poll_ms).objects
+        page.objects = annotator_page(root, name, db, poll_ms=poll_ms, coordinators=coordinators).objects
 
     start.on_click(go)
     field.param.watch(go, "enter_pressed")
