@@ -3,7 +3,9 @@
     python benchmarks/drift.py [--seeds 2] [--first-seed 0] [--users 4] [--moves K ...] [--skip-real]
                                [--refine-frames 1000] [--noise 1 2] [--skip-refine] [--noise-level]
 
-Drift check (`cellkit.core.people.drift.detect_drift`, compared with the clip start):
+Drift check (`cellkit.core.people.drift.detect_drift`, compared with the clip start; the figures below were
+measured before the keypoint cleaning, the verdict that must hold up and the comparison with both references
+that `cellkit drift` now runs by default: see benchmarks/drift_noisy.py for those, on noisy keypoints):
 * synthetic people cell (6 cameras, 1280 x 720, window 30): ``--users`` x 100 frames per seed, one camera
   bumped at frame 200 by 0.5 deg / 10 mm, 1 deg, 20 mm, 1 deg / 20 mm, 2 deg / 50 mm (random axis and
   direction), and the same clips unmoved;

@@ -20,13 +20,53 @@ def _clip(args):
     return frames, names, calibration, models, kp, folder.schema
 
 
-def _check(args, models, kp, names):
+def _check(args, models, kp, names, schema=None):
     from cellkit.core.people.drift import DriftError, detect_drift
 
     try:
-        return detect_drift(models, kp, window=args.window, reference=args.reference, min_shift_px=args.min_shift)
+        return detect_drift(models, kp, window=args.window, reference=args.reference, min_shift_px=args.min_shift,
+                            schema=schema, clean=not args.raw)
     except DriftError as exc:
         raise InputError(f"{args.keypoints} with {args.calibration}: {exc}") from None
+
+
+COMPARED = {"start": "the clip start", "calibration": "the calibration",
+            "both": "the calibration and within the clip (its start)"}
+
+
+def _spans(spans, frames) -> str:
+    return ", ".join(f"{frames[a]}-{frames[b]}" if a != b else f"{frames[a]}" for a, b in spans)
+
+
+def _print_cleaning(report, names) -> None:
+    """One line per camera with anything repaired: swaps, joints left out, views showing someone else."""
+    cleaning = report.cleaning
+    if cleaning is None:
+        print("keypoints used as given (--raw)")
+        return
+    print("keypoints cleaned first (--raw to use them as given):")
+    for c, name in enumerate(names):
+        n = cleaning.counts(c)
+        print(f"  {name:<12} left/right swaps repaired in {n['swapped_frames']} frames ({n['swapped_pairs']} pairs); "
+              f"joints left out: {n['low_confidence']} of low confidence, {n['jumps']} jumps, {n['off_reprojection']} "
+              f"off the others' triangulation; {n['other_skeleton']} frames of another skeleton left as they are")
+
+
+def _print_camera(report, c: int, frames) -> None:
+    cam = report.cameras[c]
+    first = "" if cam.first_flagged is None else f" from frame {frames[cam.first_flagged]}"
+    found = (f" ({' and '.join('within the clip' if f == 'clip' else 'against the calibration' for f in cam.found_by)})"
+             if cam.found_by else "")
+    suspect = f" [frames {_spans(cam.suspect_frames, frames)}]" if cam.suspect_frames else ""
+    if not report.references:
+        print(f"  {cam.name:<12} {cam.status.upper()}{first}{found}{suspect}: {cam.reason}")
+        return
+    head = cam.reason.split(" | ")[0] if not cam.reason.startswith("within the clip: ") else ""
+    print(f"  {cam.name:<12} {cam.status.upper()}{first}{found}{suspect}" + (f": {head}" if head else ""))
+    for label, key in (("within the clip", "start"), ("against the calibration", "calibration")):
+        verdict = report.references[key].cameras[c]
+        reason = verdict.reason if verdict.reason.startswith(verdict.status) else f"{verdict.status}: {verdict.reason}"
+        print(f"      {label}: {reason}")
 
 
 def run_drift(args) -> int:
@@ -34,13 +74,13 @@ def run_drift(args) -> int:
 
     if args.window < 4:
         raise InputError(f"--window must be at least 4 frames, got {args.window}")
-    frames, names, _, models, kp, _ = _clip(args)
-    report = _check(args, models, kp, names)
-    print(f"{len(frames)} frames, window {args.window}, compared with the "
-          f"{'clip start' if args.reference == 'start' else 'calibration'}; {int(report.bystander.sum())} bystander frames")
-    for cam in report.cameras:
-        first = "" if cam.first_flagged is None else f" from frame {frames[cam.first_flagged]}"
-        print(f"  {cam.name:<12} {cam.status.upper()}{first}: {cam.reason}")
+    frames, names, _, models, kp, schema = _clip(args)
+    report = _check(args, models, kp, names, schema)
+    print(f"{len(frames)} frames, window {args.window}, compared with {COMPARED[args.reference]}; "
+          f"{int(report.bystander.sum())} bystander frames")
+    _print_cleaning(report, [m.name for m in models])
+    for c in range(len(report.cameras)):
+        _print_camera(report, c, frames)
     if args.out:
         print(f"wrote {write_drift_report(args.out, report, frames, [m.name for m in models])}")
     return 0
@@ -52,12 +92,13 @@ def run_refine(args) -> int:
 
     frames, names, calibration, models, kp, schema = _clip(args)
     start = 0 if args.from_frame is None else int(sum(f < args.from_frame for f in frames))
+    report = None
     if args.cameras:
         wanted = [c.strip() for c in args.cameras.split(",") if c.strip()]
         by_kp = dict(zip(names, [m.name for m in models]))
         refine = [by_kp.get(c, c) for c in wanted]
     else:
-        report = _check(args, models, kp, names)
+        report = _check(args, models, kp, names, schema)
         moved = [(m.name, cam.first_flagged) for m, cam in zip(models, report.cameras) if cam.moved]
         if not moved:
             raise InputError("the drift check flags no camera as moved; name the cameras to refine with --cameras")
@@ -65,6 +106,15 @@ def run_refine(args) -> int:
             start = min(first for _, first in moved)
         refine = [name for name, _ in moved]
         print(f"refining the camera(s) the drift check flags: {', '.join(refine)}, from frame {frames[start]}")
+    if not args.raw:
+        from cellkit.core.people.keypoint_cleaning import clean_keypoints
+
+        cleaning = report.cleaning if report is not None else clean_keypoints(models, kp, schema)
+        kp = cleaning.keypoints
+        swaps = sum(cleaning.counts(c)["swapped_frames"] for c in range(len(models)))
+        left = sum(cleaning.counts(c)[k] for c in range(len(models)) for k in ("jumps", "off_reprojection"))
+        print(f"keypoints cleaned: {swaps} camera-frames with left/right swaps repaired, {left} joints left out "
+              "(jumps, off the others' triangulation)")
     kp, operators = kp[:, start:], None
     if args.operators:
         kp, operators = _by_operator(args.operators, frames[start:], kp)
@@ -149,12 +199,18 @@ def _options(p) -> None:
     p.add_argument("--camera-map", default=None, metavar="KP_NAME=CALIB_NAME,...",
                    help="which calibration camera each keypoint camera is (default: by name, else sorted order)")
     p.add_argument("--window", type=int, default=30, help="frames per sliding window (default 30)")
-    p.add_argument("--reference", choices=("start", "calibration"), default="start",
-                   help="compare with the clip's first window (a move during the clip, default) or with the "
-                        "calibration itself (a move since calibrating)")
+    p.add_argument("--reference", choices=("both", "start", "calibration"), default="both",
+                   help="compare with the calibration (a move since calibrating, before the clip too) and with the "
+                        "clip's first window (a move during the clip), default both, saying which found what; or "
+                        "only one of them")
+    p.add_argument("--raw", action="store_true",
+                   help="use the keypoints as given (default: left/right swaps repaired, joints of low confidence, "
+                        "jumps and joints off the other cameras' triangulation left out first)")
     p.add_argument("--min-shift", type=float, default=None, metavar="PX",
-                   help="smallest displacement that counts as a move (default: the larger of 0.25%% of the image "
-                        "diagonal and the keypoint noise)")
+                   help="smallest displacement that counts as a move (default learned from the clip: 0.15%% of the "
+                        "image diagonal or twice the clip's own block-to-block wander once its start calibrates the "
+                        "statistic, before that the larger of 0.25%% of the diagonal and the keypoint noise; against "
+                        "the calibration at least three times the median misfit the other cameras show)")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -165,6 +165,15 @@ def run_lift(args) -> int:
     if args.selection:
         sel_cameras, chosen = read_selection(args.selection)
         selection = np.array([[c in chosen.get(f, set(cameras)) for c in cameras] for f in frames])
+    if args.clean:
+        from cellkit.core.people.keypoint_cleaning import clean_keypoints
+
+        cleaning = clean_keypoints(models, kp, folder.schema, args.min_confidence, threshold or None)
+        kp = cleaning.keypoints
+        counts = [cleaning.counts(c) for c in range(len(models))]
+        print(f"keypoints cleaned: {sum(n['swapped_frames'] for n in counts)} camera-frames with left/right swaps "
+              f"repaired, {sum(n['jumps'] + n['off_reprojection'] for n in counts)} joints left out (jumps, off the "
+              "others' triangulation)")
     lifted = lift_clip(models, kp, selection, optimise=not args.no_optimise, min_confidence=args.min_confidence,
                        reproj_threshold_px=threshold, bones=folder.schema.bones)
     err = np.where(lifted.rejected, np.nan, reprojection_errors(models, lifted.joints, kp, args.min_confidence))
@@ -250,4 +259,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                          "and more than two remain; a joint still over it is not lifted by the DLT "
                          "(default 15, Pose2Sim's; 0 = every confident view)")
     lf.add_argument("--rate", type=float, default=30.0, help="frame rate for TRC times (default 30)")
+    lf.add_argument("--clean", action="store_true",
+                    help="repair left/right swaps and leave out jumping joints and joints off the other cameras' "
+                         "triangulation first, as `cellkit drift` does (off by default: on Pose2Sim's own keypoints "
+                         "it moves the joints 0.9 -> 5.0 mm from Pose2Sim's triangulation; with +3 px and swap "
+                         "bursts added, 51.7 -> 47.1 mm)")
     lf.set_defaults(func=run_lift)

@@ -47,15 +47,33 @@ def test_drift_reports_the_bumped_camera(session, tmp_path, capsys):
     out = tmp_path / "report.json"
     assert main(["drift", *args(root), "--out", str(out)]) == 0
     text = capsys.readouterr().out
-    assert "cam4         MOVED from frame" in text and "STEADY" in text
+    assert "compared with the calibration and within the clip (its start)" in text
+    assert re.search(r"cam4         MOVED from frame \d+ \(within the clip and against the calibration\)\n"
+                     r"      within the clip: moved: change [\d.]+ deg .* blocks after agree.*\n"
+                     r"      against the calibration: moved: ", text), text
+    assert "cam1         STEADY\n      within the clip: steady: " in text
+    assert re.search(r"cam2 +left/right swaps repaired in \d+ frames \(\d+ pairs\); joints left out: \d+ of low "
+                     r"confidence, \d+ jumps, \d+ off the others' triangulation", text), text
     doc = json.loads(out.read_text())
     cam4 = doc["cameras"]["cam4"]
+    assert doc["reference"] == "both" and doc["keypoints_cleaned"] is True
+    assert cam4["found_by"] == ["clip", "calibration"] and cam4["suspect_frames"] == []
+    assert cam4["comparisons"]["clip"]["status"] == cam4["comparisons"]["calibration"]["status"] == "moved"
+    assert set(cam4["cleaning"]) >= {"swapped_frames", "jumps", "off_reprojection"}
     assert cam4["moved"] is True and 50 <= cam4["first_flagged_frame"] <= 80
     assert cam4["rotation_deg"] == pytest.approx(2.0, abs=0.5) and cam4["evidence"]["shift_px"] > 10
     assert cam4["evidence"]["usable_frames"] > 60 and cam4["evidence"]["model"] in ("rotation only",
                                                                                     "rotation and translation")
     assert [n for n, c in doc["cameras"].items() if c["moved"]] == ["cam4"]
     assert len(cam4["per_frame"]["residual_px"]) == len(doc["frames"]) == 100
+
+
+def test_drift_against_one_reference_and_raw(session, capsys):
+    root, _ = session
+    assert main(["drift", *args(root), "--reference", "start", "--raw"]) == 0
+    text = capsys.readouterr().out
+    assert "compared with the clip start" in text and "keypoints used as given (--raw)" in text
+    assert re.search(r"cam4         MOVED from frame \d+ \(within the clip\): moved: change", text), text
 
 
 def test_refine_restores_the_flagged_camera(session, tmp_path, capsys):

@@ -218,3 +218,42 @@ def bounding_box(keypoints: np.ndarray, min_confidence: float = 0.0) -> np.ndarr
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows give NaN, as documented
         return np.stack([np.nanmin(x, -1), np.nanmin(y, -1), np.nanmax(x, -1), np.nanmax(y, -1)], axis=-1)
+
+
+def left_right_pairs(schema: Schema) -> tuple[tuple[int, int], ...]:
+    """Index pairs (left, right) of the schema's mirrored joints (``l_x``/``r_x``, ``x_left``/``x_right``).
+
+    A 2-D pose model confuses the two sides of a body (most often seen from behind or in profile); these
+    are the joints a swap exchanges.
+    """
+    pairs = []
+    for i, name in enumerate(schema.joints):
+        mirror = ("r_" + name[2:] if name.startswith("l_") else
+                  name[: -len("_left")] + "_right" if name.endswith("_left") else None)
+        if mirror in schema.joints:
+            pairs.append((i, schema.joints.index(mirror)))
+    return tuple(pairs)
+
+
+def swap_left_right(keypoints: np.ndarray, pairs, where: np.ndarray | None = None) -> np.ndarray:
+    """A copy of skeletons (..., J, 3) with each (left, right) joint pair of ``pairs`` exchanged.
+
+    Parameters
+    ----------
+    keypoints : ndarray (..., J, 3)
+    pairs : sequence of (int, int)
+        E.g. `left_right_pairs`.
+    where : ndarray (...) or (..., P) bool, optional
+        Skeletons (or skeletons and pairs) to swap; default every one.
+    """
+    kp = np.array(keypoints, dtype=np.float64, copy=True)
+    pairs = np.asarray(pairs, dtype=int).reshape(-1, 2)
+    if not len(pairs):
+        return kp
+    mask = np.ones(kp.shape[:-2] + (len(pairs),), bool) if where is None else np.asarray(where, bool)
+    if mask.ndim == kp.ndim - 2:
+        mask = np.broadcast_to(mask[..., None], mask.shape + (len(pairs),))
+    left, right = kp[..., pairs[:, 0], :], kp[..., pairs[:, 1], :]
+    kp[..., pairs[:, 0], :] = np.where(mask[..., None], right, left)
+    kp[..., pairs[:, 1], :] = np.where(mask[..., None], left, right)
+    return kp

@@ -48,7 +48,7 @@ def outside_ring(cameras, joints: np.ndarray) -> np.ndarray:
 
 def undistorted_detections(cameras, kp, min_confidence):
     C, F, J = kp.shape[:3]
-    und = np.stack([undistort_pixels(kp[c, ..., :2].reshape(-1, 2), cam.K, cam.dist).reshape(F, J, 2)
+    und = np.stack([undistort_pixels(kp[c, ..., :2].reshape(-1, 2), cam.K, cam.dist, cam.model).reshape(F, J, 2)
                     for c, cam in enumerate(cameras)])
     conf = np.where((kp[..., 2] >= min_confidence) & np.isfinite(und).all(-1), kp[..., 2], 0.0)
     return und, conf
@@ -126,6 +126,9 @@ class WindowScan(NamedTuple):
     pair_ends: np.ndarray    # (P,) last frame of the later block of each pair of consecutive reference blocks
     q: np.ndarray            # (P,) each pair's dispersion, d^T (S_k + S_k-1)^-1 d / dof
     dof: int
+    pair_shift: np.ndarray = np.zeros(0)   # (P,) px, RMS displacement of each pair's change of correction
+    wander: np.ndarray = np.zeros(0)       # (F,) px, RMS of the pairs' displacements before the window (pooled
+                                           # over the cameras as the dispersion is), NaN where none
 
 
 def pool_dispersion(scans) -> list[WindowScan]:
@@ -138,7 +141,10 @@ def pool_dispersion(scans) -> list[WindowScan]:
     significantly more dispersed than the others' (an F test at 1%) is scored against its own, with its
     own degrees of freedom. (Scoring every camera against the larger of its own and the pool costs power:
     benchmarks/drift.py, synthetic 20 mm flagged in 20 / 16 frames pooled, missed / 24 with the larger.)
-    A window is calibrated once its camera has `MIN_REFERENCE_PAIRS` pairs of its own before it.
+    A window is calibrated once its camera has `MIN_REFERENCE_PAIRS` pairs of its own before it. The same
+    pairs give the window's ``wander``: the RMS displacement (px) of their changes of correction, what the
+    clip's unmoved cameras drift by from block to block (the threshold is learned from it,
+    `cellkit.core.people.drift_verdict.threshold_px`).
     """
     out = []
     for c, scan in enumerate(scans):
@@ -146,12 +152,14 @@ def pool_dispersion(scans) -> list[WindowScan]:
         s = scan.starts[ends]
         own_n = np.searchsorted(scan.pair_ends, s, side="left")
         own_q = np.r_[0.0, np.cumsum(scan.q)][own_n]
-        other_n, other_q = np.zeros(len(s), int), np.zeros(len(s))
+        own_w = np.r_[0.0, np.cumsum(scan.pair_shift ** 2)][own_n]
+        other_n, other_q, other_w = np.zeros(len(s), int), np.zeros(len(s)), np.zeros(len(s))
         for d, other in enumerate(scans):
             if d != c:
                 n = np.searchsorted(other.pair_ends, s, side="left")
                 other_n += n
                 other_q += np.r_[0.0, np.cumsum(other.q)][n]
+                other_w += np.r_[0.0, np.cumsum(other.pair_shift ** 2)][n]
         dof = scan.dof
         own = own_q / np.maximum(own_n, 1)
         pooled = (own_q + other_q) / np.maximum(own_n + other_n, 1)
@@ -165,9 +173,13 @@ def pool_dispersion(scans) -> list[WindowScan]:
         F = len(scan.starts)
         dispersion, calibrated, critical, statistic = np.ones(F), np.zeros(F, bool), np.full(F, np.nan), scan.raw.copy()
         dispersion[ends], calibrated[ends] = disp, cal
+        wander = np.full(F, np.nan)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            wander[ends] = np.sqrt(np.where(apart, own_w / own_n, (own_w + other_w) / (own_n + other_n)))
         critical[ends] = np.where(cal, dof * f_dist.isf(WINDOW_ALPHA, dof, np.maximum(dfs, 1)), np.nan)
         statistic[ends] = scan.raw[ends] / disp
-        out.append(scan._replace(statistic=statistic, dispersion=dispersion, calibrated=calibrated, critical=critical))
+        out.append(scan._replace(statistic=statistic, dispersion=dispersion, calibrated=calibrated, critical=critical,
+                                 wander=wander))
     return out
 
 
@@ -242,14 +254,16 @@ def window_scan(camera, field: ResidualField, window: int, min_frames: int, refe
     block_starts = np.r_[0, block_ends[:-1] + 1]
     if reference == "start":
         base_end = int(block_ends[0])
-    q = np.zeros(0)
+    q, pair_shift = np.zeros(0), np.zeros(0)
     if len(block_ends):
-        d_blocks, S_blocks, _, _ = solve(block_starts, block_ends)
+        d_blocks, S_blocks, H_blocks, W_blocks = solve(block_starts, block_ends)
         if reference == "start":
             base, base_cov = d_blocks[0], S_blocks[0]
         diff = np.diff(d_blocks, axis=0)
         S_pair = S_blocks[1:] + S_blocks[:-1] + eye
         q = np.einsum("ni,ni->n", diff, np.linalg.solve(S_pair, diff[..., None])[..., 0]) / dof
+        pair_shift = np.sqrt(np.maximum(np.einsum("ni,nij,nj->n", diff, H_blocks[1:], diff), 0.0)
+                             / np.maximum(W_blocks[1:], 1e-12))
     ends = np.arange(base_end + 1, F)
     starts = np.maximum(base_end + 1, ends + 1 - window)
     keep = field.usable[ends] & (cU[ends + 1] - cU[starts] >= min_frames)
@@ -262,11 +276,13 @@ def window_scan(camera, field: ResidualField, window: int, min_frames: int, refe
         ends, change, total, H, weight = ends[good], change[good], total[good], H[good], weight[good]
         out_start[ends] = starts[good]
         out_stat[ends] = np.einsum("ni,ni->n", change, np.linalg.solve(total, change[..., None])[..., 0])
-        out_shift[ends] = np.sqrt(np.maximum(np.einsum("ni,nij,nj->n", change, H, change), 0.0) / np.maximum(weight, 1e-12))
-    return pool_dispersion([_scan(out_shift, out_stat, base_end, sigma, out_start, block_ends[1:], q, dof)])[0]
+        out_shift[ends] = np.sqrt(np.maximum(np.einsum("ni,nij,nj->n", change, H, change), 0.0)
+                                  / np.maximum(weight, 1e-12))
+    return pool_dispersion([_scan(out_shift, out_stat, base_end, sigma, out_start, block_ends[1:], q, dof,
+                                  pair_shift)])[0]
 
 
-def _scan(shift, raw, base_end, sigma, starts, pair_ends, q, dof) -> WindowScan:
+def _scan(shift, raw, base_end, sigma, starts, pair_ends, q, dof, pair_shift=np.zeros(0)) -> WindowScan:
     F = len(shift)
     return WindowScan(shift, raw.copy(), base_end, sigma, np.ones(F), np.zeros(F, bool), np.full(F, np.nan), raw,
-                      starts, pair_ends, q, dof)
+                      starts, pair_ends, q, dof, pair_shift, np.full(F, np.nan))

@@ -16,10 +16,23 @@ def _number(value) -> float | None:
     return round(value, 4) if np.isfinite(value) else None
 
 
+def _verdict(cam, frames) -> dict:
+    """One comparison's verdict on a camera."""
+    return {"status": cam.status, "moved": cam.moved,
+            "first_flagged_frame": None if cam.first_flagged is None else int(frames[cam.first_flagged]),
+            "rotation_deg": _number(cam.rotation_deg), "translation_mm": _number(cam.translation_mm),
+            "shift_px": _number(cam.shift_px), "threshold_px": _number(cam.threshold_px),
+            "suspect_frames": [[int(frames[a]), int(frames[b])] for a, b in cam.suspect_frames],
+            "summary": cam.reason}
+
+
 def drift_document(report: DriftReport, frames: list[int], calibration_names: list[str] | None = None) -> dict:
-    """The report as a JSON-ready dict: per camera ``moved`` (true / false / null = not enough evidence),
-    ``status``, ``first_flagged_frame`` (the frame number), ``rotation_deg``, ``translation_mm`` and the
-    evidence; per frame the residual size and flags (for plots)."""
+    """The report as a JSON-ready dict: per camera ``moved`` (true / false / null = not enough evidence or
+    suspect), ``status``, ``first_flagged_frame`` (the frame number), ``rotation_deg``, ``translation_mm``,
+    ``found_by`` (which comparisons found the move), ``suspect_frames`` ([first, last] frame numbers of
+    windows that counted without holding up), each comparison's own verdict (``comparisons``: ``clip`` and
+    ``calibration``, with ``reference="both"``), what the keypoint cleaning repaired and the evidence; per
+    frame the residual size and flags (for plots)."""
     cameras = {}
     for c, cam in enumerate(report.cameras):
         first = None if cam.first_flagged is None else int(frames[cam.first_flagged])
@@ -27,12 +40,19 @@ def drift_document(report: DriftReport, frames: list[int], calibration_names: li
             "calibration_camera": None if calibration_names is None else calibration_names[c],
             "moved": cam.moved, "status": cam.status, "first_flagged_frame": first,
             "rotation_deg": _number(cam.rotation_deg), "translation_mm": _number(cam.translation_mm),
+            "found_by": list(cam.found_by),
+            "suspect_frames": [[int(frames[a]), int(frames[b])] for a, b in cam.suspect_frames],
+            "comparisons": {label: _verdict(report.references[key].cameras[c], frames)
+                            for label, key in (("clip", "start"), ("calibration", "calibration"))
+                            if key in report.references},
+            "cleaning": None if report.cleaning is None else report.cleaning.counts(c),
             "evidence": {
                 "model": cam.model, "shift_px": _number(cam.shift_px), "largest_window_statistic": _number(cam.statistic),
                 "usable_frames": cam.n_frames, "mismatched_frames": cam.n_mismatched,
                 "median_residual_px": _number(cam.residual_px),
                 "median_residual_direction_px": [_number(v) for v in cam.residual_direction],
                 "noise_sigma_px": _number(cam.sigma_px),
+                "threshold_px": _number(cam.threshold_px), "blocks_agreeing": list(cam.blocks_agreeing),
                 "statistic_calibrated_from_frame": (None if cam.calibrated_from is None
                                                     else int(frames[cam.calibrated_from])),
                 "reference_dispersion": _number(cam.dispersion),
@@ -48,7 +68,8 @@ def drift_document(report: DriftReport, frames: list[int], calibration_names: li
                           "calibrated": [bool(v) for v in report.calibrated[c]],
                           "mismatch": [bool(v) for v in report.mismatch[c]]},
         }
-    return {"format": "cellkit.drift/1", "window": report.window, "frames": [int(f) for f in frames],
+    return {"format": "cellkit.drift/1", "window": report.window, "reference": report.reference,
+            "keypoints_cleaned": report.cleaning is not None, "frames": [int(f) for f in frames],
             "bystander_frames": [int(frames[i]) for i in np.flatnonzero(report.bystander)], "cameras": cameras}
 
 

@@ -5,10 +5,12 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from cellkit.core.people.drift import MOVED, NO_EVIDENCE, STEADY, DriftError, detect_drift
+from cellkit.core.people.drift import MOVED, NO_EVIDENCE, STEADY, SUSPECT, DriftError, detect_drift
 from cellkit.core.people.pose_correction import (correction_size, corrected_camera, corrected_points, fit_correction,
                                                  project_pinhole)
 from cellkit.core.people.residual_field import ResidualField, window_scan
+from cellkit.core.people.keypoints import OPENPOSE18
+from cellkit.core.synth.detector_errors import detector_errors
 from cellkit.core.synth.drift import bump_camera
 from cellkit.core.synth.people import observe, people_rig, robot_arm, synthesize_people
 
@@ -148,10 +150,59 @@ def test_a_20_mm_move_is_flagged_within_30_frames_once_the_reference_calibrates_
 def test_a_camera_whose_move_shows_only_in_a_neighbour_is_a_suspect_not_the_neighbour(cell):
     """Four cameras, cam4 turned 2 deg at frame 60: cam4 itself has too few usable frames to tell, and its
     move shows in cam6's residuals (one of cam6's three views). Leaving cam4 out clears cam6, so cam6 is
-    steady and cam4 a suspect (not enough evidence), never a flag on the wrong camera."""
+    steady and cam4 a suspect, never a flag on the wrong camera."""
     data, _ = bump_camera(cell, "cam4", 2.0, 0.0, from_frame=BUMP_AT, seed=1)
     idx = [cell.names.index(n) for n in ("cam1", "cam3", "cam4", "cam6")]
     report = detect_drift([cell.cameras[i] for i in idx], data.keypoints[idx], window=30)
     assert not any(c.moved for c in report.cameras)
-    assert report.camera("cam4").status == NO_EVIDENCE and "suspect" in report.camera("cam4").reason
+    assert report.camera("cam4").status == SUSPECT and report.camera("cam4").moved is None
+    assert "leaving it out of the others' triangulation clears cam6" in report.camera("cam4").reason
     assert report.camera("cam6").status == STEADY
+
+
+@pytest.fixture(scope="module")
+def long_cell():
+    return synthesize_people(seed=5, n_users=2, frames_per_zone=30)   # 240 frames
+
+
+@pytest.mark.parametrize("seed", [1, 3])
+def test_bursts_of_swapped_noisy_frames_make_suspects_never_a_move(long_cell, seed):
+    """+3 px of jitter and left/right swap bursts (5-15 frames, 15% of each camera's frames), no camera moved.
+    Used raw, the bursts make windows count, and the verdict holds: the move they suggest is not over the
+    threshold, or not consistent across the frames after, so the camera is suspect with the frames named.
+    Cleaned first, nothing is left to suspect."""
+    err = detector_errors(long_cell.keypoints, OPENPOSE18, seed=seed, swap_share=0.15)
+    raw = detect_drift(long_cell.cameras, err.keypoints, schema=OPENPOSE18, clean=False)
+    assert not any(c.moved for c in raw.cameras)
+    suspects = [c for c in raw.cameras if c.status == SUSPECT]
+    assert suspects and all(c.suspect_frames and c.moved is None and c.first_flagged is None for c in suspects)
+    assert all(c.status in (STEADY, SUSPECT) for c in raw.cameras)
+    assert raw.cleaning is None
+    if seed == 1:
+        cleaned = detect_drift(long_cell.cameras, err.keypoints, schema=OPENPOSE18)
+        assert [c.status for c in cleaned.cameras] == [STEADY] * 6
+        swapped = cleaned.cleaning.swapped_frames
+        assert (swapped & err.swapped).sum() > 0.5 * err.swapped.sum()
+
+
+def test_a_1_deg_20_mm_move_is_still_flagged_through_swaps_and_noise(long_cell):
+    data, _ = bump_camera(long_cell, "cam3", 1.0, 20.0, from_frame=120, seed=1)
+    err = detector_errors(data.keypoints, OPENPOSE18, seed=1)
+    report = detect_drift(long_cell.cameras, err.keypoints, schema=OPENPOSE18)
+    cam = report.camera("cam3")
+    assert [c.name for c in report.cameras if c.moved] == ["cam3"]
+    assert 120 <= cam.first_flagged <= 170 and set(cam.found_by) == {"clip", "calibration"}
+    assert cam.rotation_deg == pytest.approx(1.0, abs=0.25) and cam.blocks_agreeing[0] >= 2
+    assert report.reference == "both" and set(report.references) == {"start", "calibration"}
+    assert "within the clip: moved" in cam.reason and "| against the calibration: moved" in cam.reason
+
+
+def test_a_move_since_calibrating_is_found_against_the_calibration(cell):
+    """cam5 was turned by 1.5 deg before the clip: the clip's own start already shows it against the
+    calibration (from the first window on), while within the clip nothing changes."""
+    data, _ = bump_camera(cell, "cam5", 1.5, 0.0, from_frame=0, seed=4)
+    report = detect_drift(cell.cameras, data.keypoints, window=30)
+    cam = report.camera("cam5")
+    assert [c.name for c in report.cameras if c.moved] == ["cam5"]
+    assert "calibration" in cam.found_by and report.references["calibration"].camera("cam5").from_start
+    assert cam.rotation_deg == pytest.approx(1.5, abs=0.3)

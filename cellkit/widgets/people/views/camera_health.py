@@ -13,9 +13,9 @@ from bokeh.plotting import figure
 from panel.viewable import Viewer
 
 from cellkit.core.errors import CellkitError
-from cellkit.core.people.drift import MOVED, NO_EVIDENCE, DriftReport, detect_drift
+from cellkit.core.people.drift import MOVED, NO_EVIDENCE, SUSPECT, DriftReport, detect_drift
 
-STATUS_COLOR = {MOVED: "#d01c1c", NO_EVIDENCE: "#888888"}
+STATUS_COLOR = {MOVED: "#d01c1c", SUSPECT: "#b35900", NO_EVIDENCE: "#888888"}
 FLAG_COLOR, MISMATCH_COLOR = "#d01c1c", "#555555"
 
 
