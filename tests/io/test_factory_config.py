@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cellkit.core.calib.camera_choices import factory_in_models
+from cellkit.core.calib.rig.camera_choices import factory_in_models
 from cellkit.core.errors import CalibrationError, InputError
 from cellkit.io.calib.factory_config import factory_from
 

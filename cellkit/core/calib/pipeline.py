@@ -1,7 +1,7 @@
 """The calibration pipeline: intrinsics -> pair graph -> chained poses -> global refinement -> metrics.
 
-The stages live in `cellkit.core.calib.rig_stages` (`RigProblem`, `fit_intrinsics`, `chain_poses`,
-`refine_rig`) and `cellkit.core.calib.rig_assessment` (`assess_rig`); `calibrate_rig` runs them in order and
+The stages live in `cellkit.core.calib.rig.stages` (`RigProblem`, `fit_intrinsics`, `chain_poses`,
+`refine_rig`) and `cellkit.core.calib.rig.assessment` (`assess_rig`); `calibrate_rig` runs them in order and
 reports each as it starts (the CLI's bar and the review app's indicator read the same events).
 """
 
@@ -16,8 +16,8 @@ from cellkit.core.calib.board import Board
 from cellkit.core.calib.calibration import Calibration
 from cellkit.core.calib.intrinsics import IntrinsicsResult
 from cellkit.core.calib.observations import Observations
-from cellkit.core.calib.rig_assessment import assess_rig
-from cellkit.core.calib.rig_stages import chain_poses, fit_intrinsics, refine_rig, rig_problem
+from cellkit.core.calib.rig.assessment import assess_rig
+from cellkit.core.calib.rig.stages import chain_poses, fit_intrinsics, refine_rig, rig_problem
 from cellkit.core.lens import DEFAULT_MODEL
 
 Progress = Callable[[str, float], None]

@@ -1,11 +1,11 @@
-"""The sanity gates on numbers measured on real rigs (see cellkit.core.calib.gates)."""
+"""The sanity gates on numbers measured on real rigs (see cellkit.core.calib.rig.gates)."""
 
 import numpy as np
 import pytest
 
 from cellkit.core.calib.board import Board
 from cellkit.core.calib.calibration import CameraModel, PairResult
-from cellkit.core.calib.gates import sanity_warnings, unusable_reason
+from cellkit.core.calib.rig.gates import sanity_warnings, unusable_reason
 from cellkit.core.calib.lens_fit import lens_warnings
 
 BOARD = Board(9, 6, 25.0)

@@ -1,6 +1,6 @@
 """The last stage of a rig calibration: what the refined rig is worth, and whether it may be written.
 
-`assess_rig` turns a `cellkit.core.calib.rig_stages.RefinedRig` into the `Calibration` (cameras with their
+`assess_rig` turns a `cellkit.core.calib.rig.stages.RefinedRig` into the `Calibration` (cameras with their
 inlier RMS and 1 sigma, pairs, metrics) after the checks: warnings (poor focal length, tilt diversity,
 lens misfit or fold, another lens model fitting better, stereo or robust pass not converged, sanity gates),
 then the refusals (`require_converged`, `require_usable`).
@@ -13,13 +13,13 @@ import numpy as np
 from cellkit.core.calib.adjustment.uncertainty import tilt_spread_deg, uncertainty_warnings
 from cellkit.core.calib.calibration import Calibration, PairResult
 from cellkit.core.calib.evaluation.rigidity import board_rigidity
-from cellkit.core.calib.gates import require_converged, require_usable, sanity_warnings, stereo_warnings
+from cellkit.core.calib.rig.gates import require_converged, require_usable, sanity_warnings, stereo_warnings
 from cellkit.core.calib.half_turn import HalfTurns, half_turn_metrics, half_turn_warnings
 from cellkit.core.calib.intrinsics import compare_intrinsics, estimate_board_poses
 from cellkit.core.calib.lens_choice import compare_lens_models, lens_choice_warnings
 from cellkit.core.calib.lens_fit import fold_warnings, lens_fit_metrics, lens_warnings, pinhole_corners
 from cellkit.core.calib.metrics import cross_camera_mse, per_camera_rms, rms
-from cellkit.core.calib.rig_stages import ChainedRig, RefinedRig, RigProblem, camera_models_of
+from cellkit.core.calib.rig.stages import ChainedRig, RefinedRig, RigProblem, camera_models_of
 
 
 def assess_rig(problem: RigProblem, intrinsics: tuple, turns: HalfTurns, chained: ChainedRig,

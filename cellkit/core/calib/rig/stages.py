@@ -2,7 +2,7 @@
 
 `RigProblem` says what is calibrated from what (cameras, lens models, held intrinsics, the reference); then
 
-    fit_intrinsics -> chain_poses -> refine_rig -> (`cellkit.core.calib.rig_assessment.assess_rig`)
+    fit_intrinsics -> chain_poses -> refine_rig -> (`cellkit.core.calib.rig.assessment.assess_rig`)
 
 `cellkit.core.calib.pipeline.calibrate_rig` runs them and reports progress between them.
 """
@@ -16,13 +16,13 @@ import numpy as np
 
 from cellkit.core.calib.board import Board, usable_corners
 from cellkit.core.calib.calibration import CameraModel
-from cellkit.core.calib.camera_choices import camera_models, factory_in_models, held_cameras
+from cellkit.core.calib.rig.camera_choices import camera_models, factory_in_models, held_cameras
 from cellkit.core.calib.half_turn import HalfTurns, settle_rig_half_turns
 from cellkit.core.calib.intrinsics import IntrinsicsResult, calibrate_intrinsics
 from cellkit.core.calib.lens_fit import pinhole_view
 from cellkit.core.calib.metrics import per_camera_rms
 from cellkit.core.calib.observations import Observations
-from cellkit.core.calib.refinement import bundle_with_sensors, bundle_with_view_rejection
+from cellkit.core.calib.rig.refinement import bundle_with_sensors, bundle_with_view_rejection
 from cellkit.core.errors import CalibrationError
 from cellkit.core.lens import DEFAULT_MODEL
 
