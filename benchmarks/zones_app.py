@@ -22,6 +22,7 @@ Target (issue #8): p95 < 50 ms. ``--kills K`` runs `kill_run` instead (see there
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import random
 import re
@@ -70,18 +71,35 @@ def percentile(values: list[float], q: float) -> float:
     return values[min(len(values) - 1, int(round(q / 100 * (len(values) - 1))))]
 
 
-def measure(root: Path, db: str | None, presses: int, annotator: str) -> dict:
+@contextlib.contextmanager
+def labeler_page(port: int, annotator: str):
+    """Headless Chromium on the zones page of ``annotator``, its first tile drawn."""
     from playwright.sync_api import sync_playwright
 
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        page = browser.new_page(viewport={"width": 1500, "height": 1000})
+        page.goto(f"http://127.0.0.1:{port}/?annotator={annotator}")
+        page.locator(".ck-tile").first.wait_for(timeout=120_000)
+        try:
+            yield page
+        finally:
+            browser.close()
+
+
+def stored_labels(root: Path, db: str | None, annotator: str) -> dict:
+    """The annotator's labels in the session's store, {frame: zone}."""
     from cellkit.io.people.label_store import LabelStore
 
+    url = db or f"sqlite:///{(root / '.cellkit' / 'labels.db').resolve()}"
+    with LabelStore(url, root.resolve().name) as store:
+        return store.labels(annotator)
+
+
+def measure(root: Path, db: str | None, presses: int, annotator: str) -> dict:
     proc, port = serve(root, db, root.parent / f"serve-{annotator}.log")
     try:
-        with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-            page = browser.new_page(viewport={"width": 1500, "height": 1000})
-            page.goto(f"http://127.0.0.1:{port}/?annotator={annotator}")
-            page.locator(".ck-tile").first.wait_for(timeout=120_000)
+        with labeler_page(port, annotator) as page:
             time.sleep(1.0)
             for i in range(presses):
                 page.keyboard.press(str(1 + i % 4))
@@ -91,13 +109,10 @@ def measure(root: Path, db: str | None, presses: int, annotator: str) -> dict:
             page.reload()  # what the page shows after a reload: the annotator's count, from the store
             page.locator(".ck-status-text", has_text="you: ").wait_for(timeout=120_000)
             shown = int(re.search(r"you: (\d+) labelled", page.locator(".ck-status-text").inner_text()).group(1))
-            browser.close()
     finally:
         proc.send_signal(signal.SIGTERM)
         proc.wait(20)
-    url = db or f"sqlite:///{(root / '.cellkit' / 'labels.db').resolve()}"
-    with LabelStore(url, root.resolve().name) as store:
-        stored = store.labels(annotator)
+    stored = stored_labels(root, db, annotator)
     saved = [a["status"] for a in acks if "✓ saved" in a["status"]]
     ms = [a["ms"] for a in acks]
     return {"n": len(ms), "p50": statistics.median(ms), "p95": percentile(ms, 95), "max": max(ms),
@@ -110,30 +125,19 @@ def kill_run(root: Path, db: str | None, presses: int, kills: int, annotator: st
     same port and database, keys going on meanwhile; the page reloads itself at the next pause); then wait
     for the page to have sent everything and compare the store with the keys pressed: every press should be
     one label, in order, none lost and none doubled."""
-    import signal as sig
-
-    from playwright.sync_api import sync_playwright
-
-    from cellkit.io.people.label_store import LabelStore
-
     log = root.parent / f"serve-{annotator}.log"
     proc, port = serve(root, db, log)
     at = {round(presses * (k + 1) / (kills + 1)) for k in range(kills)}
     rng = random.Random(0)  # not periodic: a lost or doubled run of keys cannot line up again
     keys = "".join(rng.choice("1234") for _ in range(presses))
-    restart, offline_s = None, []
+    restart = None
     try:
-        with sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-            page = browser.new_page(viewport={"width": 1500, "height": 1000})
-            page.goto(f"http://127.0.0.1:{port}/?annotator={annotator}")
-            page.locator(".ck-tile").first.wait_for(timeout=120_000)
+        with labeler_page(port, annotator) as page:
             for i, key in enumerate(keys):
                 if i in at:
-                    proc.send_signal(sig.SIGKILL)
+                    proc.send_signal(signal.SIGKILL)
                     proc.wait(20)
                     restart = time.monotonic() + 1.5
-                    offline_s.append(time.monotonic())
                 if restart is not None and time.monotonic() >= restart:
                     proc, _ = serve(root, db, log, port)
                     restart = None
@@ -152,13 +156,10 @@ def kill_run(root: Path, db: str | None, presses: int, kills: int, annotator: st
                 except Exception:  # reloading
                     pass
                 time.sleep(0.2)
-            browser.close()
     finally:
-        proc.send_signal(sig.SIGTERM)
+        proc.send_signal(signal.SIGTERM)
         proc.wait(20)
-    url = db or f"sqlite:///{(root / '.cellkit' / 'labels.db').resolve()}"
-    with LabelStore(url, root.resolve().name) as store:
-        stored = "".join(z for _, z in sorted(store.labels(annotator).items()))
+    stored = "".join(z for _, z in sorted(stored_labels(root, db, annotator).items()))
     lost = max(0, len(keys) - len(stored))
     return {"presses": len(keys), "labels": len(stored), "in_order": stored == keys, "lost": lost,
             "extra": max(0, len(stored) - len(keys))}

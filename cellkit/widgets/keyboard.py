@@ -27,6 +27,21 @@ import param
 from panel.custom import JSComponent
 
 
+# The page-wide key scripts' shared part (`KeyListener`, `cellkit.widgets.people.zones.label_keys.LabelKeys`):
+# a press made while typing in a field is not the page's, and the modifiers held travel by name.
+KEY_HELPERS_JS = """
+      function typing(e) {
+        const t = (e.composedPath && e.composedPath()[0]) || e.target;
+        if (!t || !t.tagName) return false;
+        return t.isContentEditable || ['INPUT', 'TEXTAREA', 'SELECT'].includes(t.tagName);
+      }
+      function modifiers(e) {
+        return [['shiftKey', 'shift'], ['ctrlKey', 'ctrl'], ['altKey', 'alt'], ['metaKey', 'meta']]
+          .filter(([flag]) => e[flag]).map(([, name]) => name);
+      }
+"""
+
+
 class KeyListener(JSComponent):
     """Page-wide key presses as parameters; `presses` counts them, so the same key twice fires twice."""
 
@@ -63,11 +78,7 @@ class KeyListener(JSComponent):
         badge.title = model.status || '';
         badge.dataset.pending = String(seq - acked);
       }
-      function typing(e) {
-        const t = (e.composedPath && e.composedPath()[0]) || e.target;
-        if (!t || !t.tagName) return false;
-        return t.isContentEditable || ['INPUT', 'TEXTAREA', 'SELECT'].includes(t.tagName);
-      }
+      __KEY_HELPERS__
       function onKey(e) {
         if (typing(e)) return;
         const keys = model.keys;
@@ -75,11 +86,7 @@ class KeyListener(JSComponent):
         e.preventDefault();
         seq += 1;
         sent.set(seq, performance.now());
-        const mods = [];
-        if (e.shiftKey) mods.push('shift');
-        if (e.ctrlKey) mods.push('ctrl');
-        if (e.altKey) mods.push('alt');
-        if (e.metaKey) mods.push('meta');
+        const mods = modifiers(e);
         model.send_msg({key: e.key, seq: seq, modifiers: mods});
         show();
       }
@@ -113,7 +120,7 @@ class KeyListener(JSComponent):
       // change (always sent as a reference) right away ends that state before any key.
       model.rendered = model.rendered + 1;
     }
-    """
+    """.replace("      __KEY_HELPERS__\n", KEY_HELPERS_JS.lstrip("\n"))
 
     def __init__(self, **params):
         params.setdefault("width", 320)  # fixed: see the module docstring

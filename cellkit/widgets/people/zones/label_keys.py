@@ -28,7 +28,7 @@ import json
 import panel as pn
 import param
 
-from cellkit.widgets.keyboard import KeyListener
+from cellkit.widgets.keyboard import KEY_HELPERS_JS, KeyListener
 
 MAX_PRESS = 80
 RELOADING = "cellkit-zones-reloading"  # sessionStorage: set by the page that reloads itself to reconnect
@@ -146,11 +146,7 @@ class LabelKeys(KeyListener):
                         : tries ? `Reconnecting… (try ${tries})` : 'Reconnecting…');
         }
       }
-      function typing(e) {
-        const t = (e.composedPath && e.composedPath()[0]) || e.target;
-        if (!t || !t.tagName) return false;
-        return t.isContentEditable || ['INPUT', 'TEXTAREA', 'SELECT'].includes(t.tagName);
-      }
+      __KEY_HELPERS__
       const gone = new Set();  // ids this page sent (in press order: a new key never overtakes a kept one)
       const fresh = new Set();  // ids of presses made in this page (the others may have been committed before)
       function flush() {
@@ -168,11 +164,7 @@ class LabelKeys(KeyListener):
         if (keys.length && !keys.includes(e.key)) return;
         e.preventDefault();
         lastKey = performance.now();
-        const mods = [];
-        if (e.shiftKey) mods.push('shift');
-        if (e.ctrlKey) mods.push('ctrl');
-        if (e.altKey) mods.push('alt');
-        if (e.metaKey) mods.push('meta');
+        const mods = modifiers(e);
         count += 1;
         const p = {id: `${page}-${count}`, key: e.key, mods: mods, frame: pending.length ? null : model.frame};
         fresh.add(p.id);
@@ -284,7 +276,7 @@ class LabelKeys(KeyListener):
       replaying = pending.length > 0;
       if (pending.length) setTimeout(() => { if (online) flush(); show(); }, 0);
     }
-    """.replace("__RELOADING__", RELOADING)
+    """.replace("__RELOADING__", RELOADING).replace("      __KEY_HELPERS__\n", KEY_HELPERS_JS.lstrip("\n"))
 
     def _handle_msg(self, msg) -> None:
         if isinstance(msg, dict) and msg.get("leaving") is True:
