@@ -128,6 +128,7 @@ def run_handeye(args) -> int:
                                 model=model, view_sigma=tuple(args.view_noise) if args.view_noise else None)
     failed = [name for name, est in result.starts.items() if est is None]
     print(f"started from OpenCV's {result.start_method}" + (f" ({', '.join(failed)} failed)" if failed else ""))
+    _say_robot_noise(result)
     base_in_world, base_std = _base_in_world(args, session, base, board, result)
     hand_eye = HandEye(args.camera, args.mode, result.R, result.t, tuple(result.rotation_std_deg),
                        tuple(result.translation_std_mm), result.rms_px, result.n_views, base_in_world,
@@ -152,6 +153,18 @@ def run_handeye(args) -> int:
     print(format_report(calibration))
     print(f"\nwrote {out}", file=sys.stdout)
     return 0
+
+
+def _say_robot_noise(result) -> None:
+    """The robot noise the fit used; a warning when the data say the robot is noisier than --robot-noise."""
+    (rad_given, mm_given), (rad, mm) = result.robot_sigma_given, result.robot_sigma_fitted
+    fitted = f"{rad:.2g} rad / {mm:.2g} mm per axis"
+    if result.robot_noisier_than_given:
+        print(f"warning: the robot's poses are noisier than --robot-noise {rad_given:g} {mm_given:g}: the data say "
+              f"{fitted} (the 1 sigma uses it); check the robot's calibration and that it stood still at each "
+              "capture", file=sys.stderr)
+    else:
+        print(f"robot noise estimated from the data: {fitted} (given {rad_given:g} rad / {mm_given:g} mm)")
 
 
 def _refuse_unplaced(args, source):
@@ -199,7 +212,8 @@ def register(subparsers) -> None:
     p.add_argument("--board", help="inner corners COLSxROWS (default: cellkit.toml)")
     p.add_argument("--square", type=float, help="square size in mm (default: cellkit.toml)")
     p.add_argument("--robot-noise", nargs=2, type=_robot_noise, default=(0.001, 1.0), metavar=("RAD", "MM"),
-                   help="the robot's pose noise per axis (default 0.001 rad, 1 mm)")
+                   help="the robot's pose noise per axis to start from (default 0.001 rad, 1 mm); the fit estimates it from "
+                        "the data and warns when the robot is noisier")
     p.add_argument("--free-intrinsics", action="store_true", help="refine the camera's intrinsics in the fit too")
     p.add_argument("--view-noise", nargs=2, type=_robot_noise, metavar=("RAD", "MM"),
                    help="a pose error of each view beyond its corners' scatter (a board that is not flat, a robot "

@@ -31,6 +31,7 @@ def test_handeye_writes_the_transform_near_truth_and_report_shows_it(cli, sessio
                           "--mode", "eye-to-hand", "--jobs", "1")
     assert rc == 0, err
     assert "intrinsics (radtan lens) from [factory.cam1] of cellkit.toml" in stdout and f"wrote {out}" in stdout
+    assert "robot noise estimated from the data:" in stdout and "noisier than" not in err
     truth = json.loads((session / "truth.json").read_text())
     hand_eye = read_calibration(out).hand_eye
     assert (hand_eye.camera, hand_eye.mode, hand_eye.n_views) == ("cam1", "eye-to-hand", 6)
@@ -40,6 +41,14 @@ def test_handeye_writes_the_transform_near_truth_and_report_shows_it(cli, sessio
     assert np.all(np.abs(hand_eye.t - truth["t"]) < 4 * np.array(hand_eye.translation_std_mm))
     rc, report, _ = cli("report", out)
     assert rc == 0 and "hand-eye (eye-to-hand): camera cam1 in the robot base frame" in report
+
+
+def test_a_robot_noisier_than_robot_noise_says_so(cli, session, tmp_path):
+    out = tmp_path / "calibration.json"
+    rc, stdout, err = cli("handeye", session, "--robot-poses", session / "robot_poses.csv", "--camera", "cam1",
+                          "--mode", "eye-to-hand", "--jobs", "1", "--robot-noise", "0.0001", "0.1", "--out", out)
+    assert rc == 0, err
+    assert "warning: the robot's poses are noisier than --robot-noise 0.0001 0.1: the data say" in err
 
 
 def test_bad_robot_pose_files_are_clear_errors(cli, session, tmp_path):

@@ -35,6 +35,8 @@ from cellkit.core.sensors.handeye_problem import HandEyeProblem
 # (`cellkit.core.sensors.handeye_problem`).
 MIN_CORNER_SIGMA_PX = 0.005
 POOLED_CORNERS = 10
+MIN_REDUNDANCY = 5.0     # prior rows' worth of redundancy a robot noise group needs to be estimated
+ROBOT_SIGMA_RANGE = 100.0  # the fitted robot noise stays within this factor of the one given
 
 
 @dataclass(frozen=True)
@@ -82,6 +84,11 @@ class HandEyeResult:
     remaining_decrease : float
         The cost decrease one more Gauss-Newton step predicts there, g^T (J^T J)^-1 g / 2: the check that
         the solver converged (the cost's own scatter between datasets is sqrt(m / 2)).
+    robot_sigma_given : tuple of (float, float)
+        The robot noise asked for (rad, mm per axis).
+    robot_sigma_fitted : tuple of (float, float)
+        The robot noise the fit weighted the robot poses with (rad, mm per axis): estimated from the data
+        (`fit_robot_noise`), else the one given.
     """
 
     mode: str
@@ -105,6 +112,13 @@ class HandEyeResult:
     n_views: int
     cost: float
     remaining_decrease: float
+    robot_sigma_given: tuple[float, float] = (np.nan, np.nan)
+    robot_sigma_fitted: tuple[float, float] = (np.nan, np.nan)
+
+    @property
+    def robot_noisier_than_given(self) -> bool:
+        """The data say the robot's poses are noisier than the noise given, by more than half again."""
+        return bool(np.any(np.asarray(self.robot_sigma_fitted) > 1.5 * np.asarray(self.robot_sigma_given)))
 
 
 def _corner_sigma(views, board, K, dist, model) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -186,7 +200,7 @@ def _solve(problem: HandEyeProblem, x0: np.ndarray) -> _Solution:
 def calibrate_hand_eye(views: np.ndarray, board: Board, K: np.ndarray, dist: np.ndarray, robot_R: np.ndarray,
                        robot_t: np.ndarray, mode: str, *, robot_sigma: tuple[float, float] = (0.001, 1.0),
                        view_sigma: tuple[float, float] | None = None, free_intrinsics: bool = False,
-                       model: str = DEFAULT_MODEL) -> HandEyeResult:
+                       model: str = DEFAULT_MODEL, fit_robot_noise: bool = True) -> HandEyeResult:
     """Hand-eye transform from board views and the robot poses they were taken at.
 
     Starts from every OpenCV method (`opencv_hand_eye`), keeps those that returned a rotation, and
@@ -218,6 +232,9 @@ def calibrate_hand_eye(views: np.ndarray, board: Board, K: np.ndarray, dist: np.
         Refine fx, fy, cx, cy and the distortion coefficients too.
     model : {"radtan", "rational", "fisheye"}
         The camera's lens model.
+    fit_robot_noise : bool
+        Estimate the robot's noise from the data (variance components, `robot_noise_components`), starting
+        from ``robot_sigma``, so the 1-sigma stays honest when the robot is noisier or quieter than given.
 
     Returns
     -------
@@ -275,6 +292,8 @@ def calibrate_hand_eye(views: np.ndarray, board: Board, K: np.ndarray, dist: np.
         _, _, _, K_fit, dist_fit = problem.unpack(fit.x)
         problem.sigma_px = sigma_px = _corner_sigma(views, board, K_fit, dist_fit, model)[0]
         fit = _solve(problem, fit.x)
+    if fit_robot_noise:
+        fit = _fit_robot_noise(problem, fit)
     (XR, Xt), (BR, Bt), local, K_fit, dist_fit = problem.unpack(fit.x)
     delta = local[:, :6]
     cov = _parameter_cov(fit)
@@ -288,7 +307,56 @@ def calibrate_hand_eye(views: np.ndarray, board: Board, K: np.ndarray, dist: np.
                                                       float(np.sqrt(np.mean(delta[:, 3:] ** 2)))),
         corrections=local.copy(),
         start_method=start_method, starts=starts, n_views=int(len(views)), cost=float(fit.cost),
-        remaining_decrease=_remaining_decrease(fit))
+        remaining_decrease=_remaining_decrease(fit), robot_sigma_given=tuple(map(float, robot_sigma)),
+        robot_sigma_fitted=(float(problem.prior_sigma[0]), float(problem.prior_sigma[3])))
+
+
+def robot_noise_components(problem: HandEyeProblem, fit: _Solution) -> tuple[np.ndarray, np.ndarray]:
+    """Variance factors of the robot prior's rotation and translation rows, and their redundancies.
+
+    Each prior row is delta_ik / sigma_k with one parameter, so its leverage is H_ii = C_jj / sigma_k^2
+    (C = (J^T J)^-1 of the whitened problem, j its parameter), and the group's variance factor is its
+    weighted sum of squares over its redundancy sum(1 - H_ii) (Foerstner's variance component estimate):
+    1 when the robot is as noisy as the sigma says, 9 when it is three times noisier.
+
+    Returns
+    -------
+    factors, redundancy : ndarray, shape (2,) each
+        (rotation, translation).
+    """
+    JtJ = fit.jac.T @ fit.jac
+    try:
+        C = np.linalg.inv(JtJ)
+    except np.linalg.LinAlgError:
+        C = np.linalg.pinv(JtJ)
+    n, per_view, sigma = problem.n, problem.per_view, problem.prior_sigma[:6]
+    cols = problem.n_global + np.arange(n)[:, None] * per_view + np.arange(6)
+    leverage = np.diag(C)[cols] / sigma**2                                        # (n, 6)
+    w2 = (fit.x[problem.n_global:].reshape(n, per_view)[:, :6] / sigma) ** 2
+    factors, redundancy = np.empty(2), np.empty(2)
+    for g, axes in enumerate((slice(0, 3), slice(3, 6))):
+        redundancy[g] = float(np.sum(1.0 - leverage[:, axes]))
+        factors[g] = float(np.sum(w2[:, axes])) / max(redundancy[g], 1e-12)
+    return factors, redundancy
+
+
+def _fit_robot_noise(problem: HandEyeProblem, fit: _Solution, rounds: int = 8) -> _Solution:
+    """Re-weight the robot prior by its variance factors until they are within 10 % of 1 (a few rounds).
+
+    A group with a redundancy under `MIN_REDUNDANCY` keeps its sigma (too few rows to estimate it); the
+    sigma stays within `ROBOT_SIGMA_RANGE` of the one given (a robot reported exact would make the prior
+    rows infinitely stiff).
+    """
+    given = problem.prior_sigma[:6].copy()
+    for _ in range(rounds):
+        factors, redundancy = robot_noise_components(problem, fit)
+        factors = np.where(redundancy >= MIN_REDUNDANCY, factors, 1.0)
+        if np.all(np.abs(np.sqrt(factors) - 1.0) < 0.05):
+            break
+        sigma = problem.prior_sigma[:6] * np.repeat(np.sqrt(factors), 3)
+        problem.prior_sigma[:6] = np.clip(sigma, given / ROBOT_SIGMA_RANGE, given * ROBOT_SIGMA_RANGE)
+        fit = _levenberg_marquardt(problem, fit.x)
+    return fit
 
 
 def _remaining_decrease(fit: _Solution) -> float:

@@ -170,3 +170,22 @@ def test_robot_poses_in_metres_are_refused_naming_the_unit(mode):
     with pytest.raises(HandEyeError, match=r"not in one unit \(robot poses in metres\? multiply them by 1000"):
         calibrate_hand_eye(s.views, s.board, s.camera.K, s.camera.dist, s.robot_R, s.robot_t / 1000.0, s.mode)
     _fit(s)  # the same session in mm passes the check
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_robot_noise_is_estimated_when_the_robot_is_noisier_than_given(mode):
+    s = synthesize_hand_eye(mode, 30, seed=21, pixel_noise_px=0.02, robot_noise=(0.004, 4.0))
+    fitted = _fit(s, robot_sigma=(0.001, 1.0))
+    np.testing.assert_allclose(fitted.robot_sigma_fitted, (0.004, 4.0), rtol=0.25)
+    assert fitted.robot_noisier_than_given and fitted.robot_sigma_given == (0.001, 1.0)
+    fixed = _fit(s, robot_sigma=(0.001, 1.0), fit_robot_noise=False)
+    assert fixed.robot_sigma_fitted == (0.001, 1.0) and not fixed.robot_noisier_than_given
+    # the prior held at 1/4 of the truth claims a 1 sigma far too small; the fitted one is the honest one
+    assert np.all(fitted.translation_std_mm > 1.8 * fixed.translation_std_mm)
+
+
+def test_a_quieter_robot_than_given_is_weighted_as_quiet():
+    s = synthesize_hand_eye("eye-in-hand", 30, seed=22, pixel_noise_px=0.02, robot_noise=(0.0002, 0.2))
+    fitted = _fit(s, robot_sigma=(0.001, 1.0))
+    np.testing.assert_allclose(fitted.robot_sigma_fitted, (0.0002, 0.2), rtol=0.35)
+    assert not fitted.robot_noisier_than_given
