@@ -1,4 +1,8 @@
-"""The ``cellkit`` command line: each command group lives in its own module with ``register(subparsers)``."""
+"""cellkit: calibrate a multi-camera robot cell, review it in the browser, and track the people in it.
+
+`cellkit COMMAND --help` lists every option of a command; README.md says what each command reads and writes."""
+
+# Each command group lives in its own module with ``register(subparsers)`` (COMMAND_MODULES below).
 
 from __future__ import annotations
 

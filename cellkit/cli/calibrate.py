@@ -347,12 +347,16 @@ def register(subparsers) -> None:
     p.set_defaults(func=run_calibrate)
 
     p = subparsers.add_parser("report", help="print the report of a calibration file")
-    p.add_argument("calibration")
+    p.add_argument("calibration", help="a cellkit calibration file (e.g. SESSION/calibration.json)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.set_defaults(func=run_report)
 
     p = subparsers.add_parser("export", help="export a calibration to another tool's format")
-    p.add_argument("calibration")
-    p.add_argument("--format", choices=EXPORT_FORMATS, required=True)
-    p.add_argument("--out", required=True, help="output file (a folder for ros)")
+    p.add_argument("calibration", help="a cellkit calibration file (e.g. SESSION/calibration.json)")
+    p.add_argument("--format", choices=EXPORT_FORMATS, required=True,
+                   help="opencv: one cv2.FileStorage YAML; pose2sim: a Pose2Sim/anipose Calib.toml; ros: a folder "
+                        "of camera_info YAMLs with the static transforms (tf2 YAML, launch file, URDF); kalibr: "
+                        "camchain.yaml; caliscope: camera_array.toml")
+    p.add_argument("--out", required=True, help="output file (a folder for ros; an existing folder gets the "
+                   "format's own file name inside it); a file there is replaced")
     p.set_defaults(func=run_export)

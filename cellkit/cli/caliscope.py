@@ -103,11 +103,11 @@ def register(subparsers) -> None:
 
     p = subparsers.add_parser("evaluate", help="calibrate on a random part of the sets, score on the rest "
                                                "(reprojection and board rigidity), with other calibrations beside")
-    p.add_argument("session")
+    p.add_argument("session", help='session folder (its layout: README.md, "A session on disk")')
     p.add_argument("calibrations", nargs="*", metavar="CALIB",
                    help="calibration files (cellkit JSON) scored on the same held-out sets")
     p.add_argument("--test-fraction", type=float, default=0.3, help="share of the sets held out (default 0.3)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the random split")
+    p.add_argument("--seed", type=int, default=0, help="seed of the random split (default 0)")
     p.add_argument("--board", help="inner corners COLSxROWS (default: cellkit.toml)")
     p.add_argument("--square", type=float, help="square size in mm (default: cellkit.toml)")
     p.add_argument("--reference", help="camera whose frame is the world frame")

@@ -74,7 +74,9 @@ def run_demo(args) -> int:
 def register(subparsers) -> None:
     """Add ``demo`` to the ``cellkit`` parser."""
     p = subparsers.add_parser("demo", help="calibrate a shipped sample session, print the report, serve the review app")
-    p.add_argument("--sample", choices=("synth", "opencv"), default="synth")
+    p.add_argument("--sample", choices=("synth", "opencv"), default="synth",
+                   help="synth: the synthetic six-camera cell, rendered into sample_data/synth_cell on first use "
+                        "(default); opencv: OpenCV's 13 real stereo pairs (sample_data/opencv_stereo)")
     p.add_argument("--root", default=None,
                    help="session folder to use (default: sample_data/synth_cell, or the shipped opencv_stereo)")
     p.add_argument("--port", type=int, default=5006, help="port of the review app (on 127.0.0.1)")

@@ -29,7 +29,7 @@ def register(subparsers) -> None:
 
 def _add_server_options(parser) -> None:
     """Where and how an app is served: the options every ``cellkit serve`` app shares."""
-    parser.add_argument("--port", type=int, default=5006)
+    parser.add_argument("--port", type=int, default=5006, help="port to serve on (default 5006)")
     parser.add_argument("--address", default="127.0.0.1", help="interface to bind (default 127.0.0.1: this machine only)")
     parser.add_argument("--show", action="store_true", help="open a browser tab")
     parser.add_argument("--allow-websocket-origin", action="append", default=None, metavar="HOST[:PORT]",
