@@ -10,7 +10,7 @@ Under Gaussian corner and robot noise this is the maximum-likelihood estimate, c
 by `benchmarks/handeye_ml.py`: the cost at the truth exceeds the cost at the estimate by p / 2 on
 average (p unknowns, as chi-square theory says) and the 1-sigma matches the errors. It is not the lowest
 error on every dataset: the best of OpenCV's methods there, picked with the truth, beats it on about
-half of them by chance (the README has the figures).
+half of them by chance (docs/benchmarks.md has the figures).
 """
 
 from __future__ import annotations
