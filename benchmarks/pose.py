@@ -7,16 +7,23 @@
 2. Operator selection with a far bystander: the seed's lowest-neck rule against the largest skeleton.
 3. MoveNet vs BlazePose on the Pose2Sim frames: PCKh@0.2 against the OpenPose (BODY_25B) detections that
    ship with them (the seed's OpenPose-vs-MediaPipe comparison), and per-image latency.
-4. Per synchronised frame: pose for six 1280x720 views + features + forest (budget 150 ms on 2 cores),
-   and the forest alone (budget 2 ms) against scikit-learn's own predict_proba measured in the same run.
+4. Per synchronised frame: pose for six 1280x720 views + operator + features + forest (budget 33 ms, 30 fps,
+   on 2 cores), the paths interleaved in one run, several rounds, medians, wall and CPU time, the ratio to the
+   per-view loop: today's paths (fp16 MoveNet on the whole view, one view at a time / two side by side)
+   against the int8 backbone, the tracking crop (the previous frame's operator, 192 px) and both; then from
+   six mp4 files with decoding inline or in a background thread. Section 3b scores each path's operator
+   against OpenPose (PCKh) on the same frames, native and as 1280x720 views. Then the forest alone (budget
+   2 ms) against scikit-learn's own predict_proba.
+
+    python benchmarks/pose.py --only-latency [--rounds 7] [--videos DIR --frames 30]
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import tempfile
 import time
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import cv2
@@ -29,9 +36,11 @@ from cellkit.core.people.pck import head_length, pckh
 from cellkit.core.synth.people import synthesize_people
 from cellkit.core.people.view_selection import confidence_scores, evaluate_views, train_view_selector, view_features
 from cellkit.io.people.keypoints import read_openpose_json
+from cellkit.io.people.view_stream import ViewPoses, read_views
 
 SAMPLE = Path(__file__).resolve().parents[1] / "sample_data"
 MODELS = SAMPLE / "models"
+TRACK = 192              # px, longer side of the tracking crop fed to MoveNet on the fast path
 
 
 def table(ev, title: str) -> None:
@@ -123,34 +132,151 @@ def ranking(frames, preds, refs) -> None:
           f"same top camera as from OpenPose's keypoints in {same_top:.0%} of {len(nums)} frames")
 
 
-def latency(frames, seed: int, trees: int) -> None:
-    rgb = frames[0][0]
-    canvas = np.zeros((720, 1280, 3), np.uint8)            # a 1280 x 720 view with the person in it
-    h = 720
-    w = round(rgb.shape[1] * h / rgb.shape[0])
-    canvas[:, 400:400 + w] = cv2.resize(rgb, (w, h))
-    views = [canvas.copy() for _ in range(6)]
+def canvas(rgb: np.ndarray) -> np.ndarray:
+    """A 1280 x 720 view with the (portrait) Pose2Sim frame scaled to 720 px tall, 400 px from the left."""
+    out = np.zeros((720, 1280, 3), np.uint8)
+    w = round(rgb.shape[1] * 720 / rgb.shape[0])
+    out[:, 400:400 + w] = cv2.resize(rgb, (w, 720), interpolation=cv2.INTER_AREA)
+    return out
+
+
+def paths(models) -> dict:
+    """The pose paths compared in sections 3b and 4: (estimator, views at a time, tracking crop px or None)."""
+    fp16, int8, fp16_2 = models
+    return {"per-view loop (fp16, whole view, 1 at a time)": (fp16, 1, None),
+            "fp16, whole view, 2 intra-op threads, 1 at a time": (fp16_2, 1, None),
+            "batched today (fp16, whole view, 2 at a time)": (fp16, 2, None),
+            "int8, whole view, 2 at a time": (int8, 2, None),
+            f"fp16, tracking crop {TRACK}, 2 at a time": (fp16, 2, TRACK),
+            f"fast: int8, tracking crop {TRACK}, 2 at a time": (int8, 2, TRACK)}
+
+
+def path_accuracy(frames, models) -> None:
+    """PCKh of each section-4 path's operator against OpenPose, per camera in frame order (tracking carries over)."""
+    refs = np.stack([to_coco17(r, "body25b") for _, r, _, _ in frames])
+    heads = head_length(np.stack([r for _, r, _, _ in frames]), "body25b")
+    print(f"\nthe paths of section 4 on the same {len(frames)} frames, operator against OpenPose BODY_25B "
+          "(native 1080 x 1920 frames | as 1280 x 720 views)")
+    for name, (est, _, track) in paths(models).items():
+        if "per-view" in name or "intra-op" in name:      # the same keypoints as the batched path
+            continue
+        cells = []
+        for make_view, k, off in ((lambda x: x, 1.0, 0), (canvas, 720 / frames[0][0].shape[0], 400)):
+            preds = []
+            with ViewPoses(est, 1, workers=1, track=track) as poses:
+                for i, (rgb, _, cam, _) in enumerate(frames):
+                    if i == 0 or frames[i - 1][2] != cam:
+                        poses.reset()
+                    kp = poses([make_view(rgb)])[0].copy()
+                    kp[kp[:, 2] <= 0, :2] = np.nan
+                    preds.append((kp - [off, 0, 0]) / [k, k, 1])
+            preds = np.stack(preds)
+            err = np.nanmedian(np.linalg.norm(preds[..., :2] - refs[..., :2], axis=-1))
+            cells.append(f"PCKh@0.2 {pckh(preds, refs, heads, 0.2):.3f} @0.5 {pckh(preds, refs, heads, 0.5):.3f} "
+                         f"median {err:.1f} px")
+        print(f"  {name.replace(', 2 at a time', ''):<34} {cells[0]}  |  {cells[1]}")
+
+
+def clip_views(frames) -> list[list[np.ndarray]]:
+    """Six 1280 x 720 views per synchronised frame: the four Pose2Sim cameras, then cam01 and cam02 mirrored."""
+    by_cam: dict = {}
+    for rgb, _, cam, f in frames:
+        by_cam.setdefault(cam, {})[f] = canvas(rgb)
+    cams = sorted(by_cam)
+    nums = sorted(set.intersection(*(set(v) for v in by_cam.values())))
+    return [[by_cam[c][f] for c in cams] + [by_cam[c][f][:, ::-1].copy() for c in cams[:2]] for f in nums]
+
+
+def per_frame_ms(poses, clip, model) -> tuple[float, float]:
+    """(wall ms, CPU ms of all threads) per synchronised frame: pose in every view, operator, features, forest."""
+    poses.reset()
+    t, cpu = time.perf_counter(), time.process_time()
+    for views in clip:
+        kp = to_openpose18(poses(views), COCO17)
+        model.predict_proba(view_features(kp[:, None]))
+    return 1e3 * (time.perf_counter() - t) / len(clip), 1e3 * (time.process_time() - cpu) / len(clip)
+
+
+def write_videos(clip, folder: Path) -> list[Path]:
+    out = []
+    for v in range(len(clip[0])):
+        out.append(folder / f"view{v}.mp4")
+        writer = cv2.VideoWriter(str(out[-1]), cv2.VideoWriter_fourcc(*"mp4v"), 30, (1280, 720))
+        for views in clip:
+            writer.write(cv2.cvtColor(views[v], cv2.COLOR_RGB2BGR))
+        writer.release()
+    return out
+
+
+def inline_views(videos, n_frames: int):
+    """The views' frames decoded in the loop itself, one video after the other."""
+    caps = [cv2.VideoCapture(str(v)) for v in videos]
+    for _ in range(n_frames):
+        yield [cv2.cvtColor(c.read()[1], cv2.COLOR_BGR2RGB) for c in caps]
+    for c in caps:
+        c.release()
+
+
+def streamed_ms(poses, videos, model, n_frames: int, overlap: bool) -> tuple[float, float]:
+    """(wall ms, CPU ms) per frame from the videos: decoding included, in a background thread (overlap) or inline."""
+    poses.reset()
+    t, cpu, n = time.perf_counter(), time.process_time(), 0
+    for views in (read_views(videos, ahead=2) if overlap else inline_views(videos, n_frames)):
+        kp = to_openpose18(poses(views), COCO17)
+        model.predict_proba(view_features(kp[:, None]))
+        n += 1
+    return 1e3 * (time.perf_counter() - t) / max(n, 1), 1e3 * (time.process_time() - cpu) / max(n, 1)
+
+
+def latency(frames, models, seed: int, trees: int, rounds: int) -> None:
+    clip = clip_views(frames)
     data = synthesize_people(seed=seed, n_users=4)
     model = train_view_selector(view_features(data.keypoints), data.labels(), data.names, n_estimators=trees)
-    def operator18(det):
-        person = det.keypoints[select_operator(det.keypoints, "largest")] if len(det.keypoints) else np.zeros((17, 3))
-        return to_openpose18(person, COCO17)
+    print(f"\nsix 1280x720 views per synchronised frame, {len(clip)} frames of the Pose2Sim clips, {rounds} rounds "
+          f"interleaved (load average now {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores; budget 33 ms, 30 fps):")
+    variants = {name: ViewPoses(est, 6, workers=w, track=tr) for name, (est, w, tr) in paths(models).items()}
+    for poses in variants.values():
+        per_frame_ms(poses, clip[:1], model)                          # warm up
+    times = {name: [] for name in variants}
+    for r in range(rounds):
+        names = list(variants)
+        for name in names[r % len(names):] + names[:r % len(names)]:   # rotate the order: no path always first
+            times[name].append(per_frame_ms(variants[name], clip, model))
+    walls = {name: [w for w, _ in ts] for name, ts in times.items()}
+    base = np.median(walls[next(iter(walls))])
+    base_cpu = np.median([c for _, c in times[next(iter(times))]])
+    print("  CPU ms: all threads' CPU time, what the other processes on the machine do not inflate much; "
+          "/ 2 = the wall time on 2 idle cores when the views keep both busy")
+    print(f"  {'pose + operator + features + forest, decoded frames':<52}{'median ms':>10}{'min':>7}{'max':>7}{'x loop':>8}"
+          f"{'CPU ms':>8}{'x loop':>8}")
+    for name, ts in times.items():
+        w, cpu = walls[name], np.median([c for _, c in ts])
+        print(f"  {name:<52}{np.median(w):>10.1f}{min(w):>7.1f}{max(w):>7.1f}{base / np.median(w):>8.2f}"
+              f"{cpu:>8.1f}{base_cpu / cpu:>8.2f}")
+    loop, fast = variants[next(iter(variants))], variants[list(variants)[-1]]
+    with tempfile.TemporaryDirectory() as tmp:
+        videos = write_videos(clip, Path(tmp))
+        streamed = {"per-view loop, decode inline": (loop, False), "fast path, decode inline": (fast, False),
+                    "fast path, decode in a thread, 2 frames ahead": (fast, True)}
+        got = {name: [] for name in streamed}
+        for _ in range(rounds):
+            for name, (poses, overlap) in streamed.items():
+                got[name].append(streamed_ms(poses, videos, model, len(clip), overlap))
+    base = np.median([w for w, _ in got["per-view loop, decode inline"]])
+    base_cpu = np.median([c for _, c in got["per-view loop, decode inline"]])
+    print(f"  {'the same from six 1280x720 mp4 files, decoding included':<52}")
+    for name, ts in got.items():
+        w, cpu = [x for x, _ in ts], np.median([c for _, c in ts])
+        print(f"  {name:<52}{np.median(w):>10.1f}{min(w):>7.1f}{max(w):>7.1f}{base / np.median(w):>8.2f}"
+              f"{cpu:>8.1f}{base_cpu / cpu:>8.2f}")
+    for poses in variants.values():
+        poses.close()
+    forest_alone(model, data)
 
-    print(f"\nsix 1280x720 views per synchronised frame (load average now {os.getloadavg()[0]:.1f} on "
-          f"{os.cpu_count()} cores; budget 150 ms on 2 cores):")
-    for threads, parallel in ((1, 1), (2, 1), (1, 2)):
-        mn = MoveNet((MODELS / "movenet_multipose_lightning_fp16.onnx").read_bytes(), threads=threads)
-        mn(views[0])
-        with ThreadPoolExecutor(parallel) as pool:   # onnxruntime releases the GIL: views run side by side
-            t = time.perf_counter()
-            reps = 5
-            for _ in range(reps):
-                kp = list(pool.map(lambda v: operator18(mn(v)), views))
-                model.predict_proba(view_features(np.stack(kp)[:, None]))
-            per = (time.perf_counter() - t) / reps
-        print(f"  MoveNet + operator + features + forest: {1e3 * per:.0f} ms "
-              f"({threads} intra-op thread(s), {parallel} view(s) at a time)")
+
+def forest_alone(model, data) -> None:
     X = view_features(data.keypoints)
+    trees = len(model.forests[0].estimators_)
     t = time.perf_counter()
     for i in range(500):
         model.predict_proba(X[i % len(X)])
@@ -170,14 +296,21 @@ def main() -> None:
     parser.add_argument("--videos", type=Path, default=None, help="Pose2Sim videos folder (default: the 10-frame clips)")
     parser.add_argument("--frames", type=int, default=10, help="frames per camera for the estimator comparison")
     parser.add_argument("--skip-louo", action="store_true")
+    parser.add_argument("--rounds", type=int, default=5, help="interleaved timing rounds of section 4")
+    parser.add_argument("--only-latency", action="store_true", help="sections 3b and 4 only")
     args = parser.parse_args()
-    view_selection(args.seed, args.trees, args.skip_louo)
-    operator_rules(args.seed)
     movenet = MoveNet((MODELS / "movenet_multipose_lightning_fp16.onnx").read_bytes())
-    blazepose = BlazePose((MODELS / "pose_detection_fp16.onnx").read_bytes(), (MODELS / "pose_landmark_full_fp16.onnx").read_bytes())
     frames = pose2sim_frames(args.videos, args.frames)
-    estimators(frames, movenet, blazepose)
-    latency(frames, args.seed, args.trees)
+    if not args.only_latency:
+        view_selection(args.seed, args.trees, args.skip_louo)
+        operator_rules(args.seed)
+        blazepose = BlazePose((MODELS / "pose_detection_fp16.onnx").read_bytes(),
+                              (MODELS / "pose_landmark_full_fp16.onnx").read_bytes())
+        estimators(frames, movenet, blazepose)
+    models = (movenet, MoveNet((MODELS / "movenet_multipose_lightning_int8.onnx").read_bytes()),
+              MoveNet((MODELS / "movenet_multipose_lightning_fp16.onnx").read_bytes(), threads=2))
+    path_accuracy(frames, models)
+    latency(frames, models, args.seed, args.trees, args.rounds)
 
 
 if __name__ == "__main__":

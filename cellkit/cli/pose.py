@@ -16,12 +16,12 @@ from cellkit.core.errors import InputError
 def run_pose(args) -> int:
     from cellkit.io.people.pose_inference import estimate_poses
 
-    options = {"input_size": args.input_size} if args.model == "movenet" and args.input_size else {}
+    options = {"input_size": args.input_size} if args.model.startswith("movenet") and args.input_size else {}
     bar = ProgressBar(f"{args.model} poses")
     try:
         with executor_for(args.jobs, args.scheduler) as executor:
             n = estimate_poses(args.input, args.out, args.model, args.model_dir, executor=executor,
-                               progress=bar, resume=args.resume, **options)
+                               progress=bar, resume=args.resume, track=args.track, **options)
     finally:
         bar.close()
     print(f"wrote {n} keypoint files to {args.out}")
@@ -205,18 +205,23 @@ def _label_options(p) -> None:
     p.add_argument("--labels", required=True, help="CSV with columns frame,user,zone")
     p.add_argument("--zone-map", required=True, help='JSON {"zone": ["camera", ...]}')
     p.add_argument("--trees", type=int, default=100, help="trees per camera forest (default 100)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="random seed of the forests (default 0)")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``pose``, ``views`` and ``lift`` commands."""
     p = subparsers.add_parser("pose", help="2-D poses of images or videos -> OpenPose JSON (KP/<camera>/<frame>.json)")
     p.add_argument("input", help="a video or image, or a folder of videos / camera folders of images")
-    p.add_argument("--model", choices=("movenet", "blazepose"), default="movenet")
+    p.add_argument("--model", choices=("movenet", "movenet-int8", "blazepose"), default="movenet",
+                   help="movenet: MoveNet MultiPose, COCO-17, up to 6 people (default); movenet-int8: the same with "
+                        "an int8 backbone (faster on CPUs with VNNI); blazepose: BlazePose, MediaPipe-33, one person")
     p.add_argument("--out", required=True, metavar="KP", help="output keypoint folder")
     p.add_argument("--model-dir", default=None, help="folder with the ONNX files (default: sample_data/models)")
     p.add_argument("--input-size", type=int, default=None, help="MoveNet input size (256 default; 512 for small people)")
     p.add_argument("--resume", action="store_true", help="keep keypoint files that already exist")
+    p.add_argument("--track", type=int, default=None, metavar="PX",
+                   help="MoveNet: search a crop around the previous frame's operator, fed to the network at this "
+                        "longer side (e.g. 192); only the people in the crop are written")
     add_executor_options(p)
     p.set_defaults(func=run_pose)
 
@@ -225,7 +230,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ev = vsub.add_parser("evaluate", help="cross-validate: per-user table of precision, recall, accuracy, nDCG")
     _keypoint_options(ev)
     _label_options(ev)
-    ev.add_argument("--folds", choices=("users", "split"), default="users", help="leave-one-user-out or 80/20")
+    ev.add_argument("--folds", choices=("users", "split"), default="users", help="leave-one-user-out (default) or an 80/20 split")
     ev.add_argument("--top-k", type=int, default=None, help="select at most K cameras per frame")
     ev.add_argument("--out", default=None, help="write the table as JSON")
     add_executor_options(ev)
@@ -238,8 +243,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     pr = vsub.add_parser("predict", help="probability and selection per frame and camera")
     _keypoint_options(pr)
     pr.add_argument("--model", required=True, help="model file from `views train`")
-    pr.add_argument("--threshold", type=float, default=0.5)
-    pr.add_argument("--top-k", type=int, default=None)
+    pr.add_argument("--threshold", type=float, default=0.5,
+                    help="a camera is selected when its probability is over this (default 0.5)")
+    pr.add_argument("--top-k", type=int, default=None, help="select at most K cameras per frame")
     pr.add_argument("--out", default=None, help="selection JSON (default selection.json)")
     pr.set_defaults(func=run_views_predict)
 
@@ -249,7 +255,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     lf.add_argument("--selection", default=None, help="selection JSON from `views predict` (default: every camera)")
     lf.add_argument("--out", required=True, help="output .json or .trc")
     lf.add_argument("--no-optimise", action="store_true", help="weighted DLT only, no clip optimisation")
-    lf.add_argument("--min-confidence", type=float, default=0.3)
+    lf.add_argument("--min-confidence", type=float, default=0.3,
+                    help="keypoints under this confidence are not used (default 0.3, Pose2Sim's)")
     lf.add_argument("--camera-map", default=None, metavar="KP_NAME=CALIB_NAME,...",
                     help="which calibration camera each keypoint camera is (default: by name; when the names "
                          "differ and the counts match, by sorted order, printed); as in `cellkit drift`")

@@ -57,6 +57,7 @@ def test_onnx_files(tmp_path):
     with pytest.raises(InputError, match="empty"):
         read_model_bytes(tmp_path / "empty.onnx")
     assert isinstance(load_estimator("movenet"), MoveNet)
+    assert isinstance(load_estimator("movenet-int8", input_size=192), MoveNet)
     with pytest.raises(InputError, match="unknown pose model"):
         load_estimator("openpose")
     with pytest.raises(InputError, match="cannot read model file"):

@@ -14,6 +14,7 @@ import numpy as np
 
 from cellkit.core.errors import CellkitError
 from cellkit.core.people.keypoints import COCO17, MEDIAPIPE33, Schema
+from cellkit.core.people.operator import select_operator
 
 
 class EstimatorError(CellkitError):
@@ -91,11 +92,15 @@ class MoveNet:
         self.input_size = input_size
         self.min_person_score = min_person_score
 
-    def preprocess(self, image: np.ndarray) -> tuple[np.ndarray, float]:
-        """Resize the longer side to ``input_size``, pad bottom/right to multiples of 32: ((1, h, w, 3) uint8, scale)."""
+    def preprocess(self, image: np.ndarray, input_size: int | None = None) -> tuple[np.ndarray, float]:
+        """Resize the longer side to ``input_size`` (default: the estimator's), pad bottom/right to multiples of 32.
+
+        Returns ((1, h, w, 3) uint8, scale = network px per image px).
+        """
         image = _check_image(image)
+        size = self.input_size if input_size is None else input_size
         h, w = image.shape[:2]
-        scale = self.input_size / max(h, w)
+        scale = size / max(h, w)
         nh, nw = max(1, round(h * scale)), max(1, round(w * scale))
         resized = cv2.resize(image, (nw, nh), interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR)
         ph, pw = -(-nh // 32) * 32, -(-nw // 32) * 32
@@ -116,11 +121,112 @@ class MoveNet:
         order = np.argsort(-rows[:, 55])
         return Detections(people[order], rows[order, 55], COCO17)
 
-    def __call__(self, image: np.ndarray) -> Detections:
-        """Detect the people in one RGB image."""
-        batch, scale = self.preprocess(image)
+    def __call__(self, image: np.ndarray, box: np.ndarray | None = None, input_size: int | None = None) -> Detections:
+        """Detect the people in one RGB image, or only inside ``box``.
+
+        Parameters
+        ----------
+        image : ndarray (H, W, 3) uint8
+        box : ndarray (4,) int, optional
+            x0, y0, x1, y1 px (end exclusive, inside the image, see `crop_box`): only this part is fed to
+            the network; keypoints still come back in ``image``'s pixels.
+        input_size : int, optional
+            Longer side (px) of the image or crop fed to the network for this call. Default: the
+            estimator's for a whole image; for a crop, the same scale as the whole image would get (the
+            person is seen at the same resolution, only fewer pixels around them are processed).
+        """
+        image = _check_image(image)
+        x0 = y0 = 0
+        if box is not None:
+            x0, y0, x1, y1 = (int(v) for v in box)
+            if not (0 <= x0 < x1 <= image.shape[1] and 0 <= y0 < y1 <= image.shape[0]):
+                raise EstimatorError(f"crop box {[x0, y0, x1, y1]} is not inside the {image.shape[1]} x {image.shape[0]} image")
+            if input_size is None:
+                input_size = max(32, round(max(x1 - x0, y1 - y0) * self.input_size / max(image.shape[:2])))
+            image = image[y0:y1, x0:x1]
+        batch, scale = self.preprocess(image, input_size)
         output = self.session.run(None, {self.input_name: batch})[0]
-        return self.postprocess(output, batch.shape[1:3], scale)
+        det = self.postprocess(output, batch.shape[1:3], scale)
+        if box is not None:
+            det = Detections(det.keypoints + np.array([x0, y0, 0.0]), det.scores, det.schema)
+        return det
+
+
+def crop_box(person: np.ndarray, image_shape: tuple[int, ...], margin: float = 0.3, min_confidence: float = 0.2,
+             min_joints: int = 5, min_aspect: float = 0.6) -> np.ndarray | None:
+    """The box to search for a person in the next frame: their confident joints' box, widened.
+
+    Parameters
+    ----------
+    person : ndarray (n_joints, 3)
+        x px, y px, confidence (NaN or confidence 0 = missing).
+    image_shape : tuple
+        (H, W, ...) of the image the box must fit in.
+    margin : float
+        Added on every side, as a share of the joints' box's longer side (room for the head above the
+        nose, the feet below the ankles and the motion until the next frame).
+    min_confidence : float
+    min_joints : int
+        Fewer confident joints than this: None (search the whole image).
+    min_aspect : float
+        The shorter side is widened to at least this share of the longer one (arms that swing out).
+
+    Returns
+    -------
+    ndarray (4,) int or None
+        x0, y0, x1, y1 px, end exclusive, clipped to the image.
+    """
+    person = np.asarray(person, dtype=np.float64)
+    ok = np.isfinite(person[:, :2]).all(axis=1) & (np.nan_to_num(person[:, 2]) > min_confidence)
+    if ok.sum() < min_joints:
+        return None
+    lo, hi = person[ok, :2].min(axis=0), person[ok, :2].max(axis=0)
+    centre, half = (lo + hi) / 2, (hi - lo) / 2 + margin * (hi - lo).max()
+    half = np.maximum(half, min_aspect * half.max())
+    h, w = image_shape[:2]
+    x0, y0 = np.floor(np.maximum(centre - half, 0)).astype(int)
+    x1, y1 = np.ceil(np.minimum(centre + half, [w, h])).astype(int)
+    if x1 - x0 < 8 or y1 - y0 < 8:
+        return None
+    return np.array([x0, y0, x1, y1])
+
+
+def detect_tracked(estimator: MoveNet, image: np.ndarray, previous: np.ndarray | None, crop_size: int | None = None,
+                   rule: str = "largest", **box_options) -> tuple[Detections, np.ndarray | None]:
+    """People near where the operator was in the previous frame, else in the whole image.
+
+    Parameters
+    ----------
+    estimator : MoveNet
+    image : ndarray (H, W, 3) uint8
+    previous : ndarray (n_joints, 3) or None
+        The operator's keypoints in the previous frame (image px), None on a first frame.
+    crop_size : int, optional
+        Longer side (px) of the crop fed to the network; default: the whole image's scale (see `MoveNet`).
+    rule : str
+        How the operator is picked among the people found (`select_operator`).
+    box_options
+        Passed to `crop_box`.
+
+    Returns
+    -------
+    detections : Detections
+        Only the people inside the crop when one was used (a bystander outside it is not reported).
+    operator : ndarray (n_joints, 3) or None
+        The operator's keypoints, to pass as ``previous`` with the next frame.
+    """
+    box = None if previous is None else crop_box(previous, image.shape, **box_options)
+    det = estimator(image) if box is None else estimator(image, box, crop_size)
+    operator = _operator(det, rule)
+    if box is not None and (operator is None or crop_box(operator, image.shape, **box_options) is None):
+        det = estimator(image)                            # lost in the crop: the whole image again
+        operator = _operator(det, rule)
+    return det, operator
+
+
+def _operator(det: Detections, rule: str) -> np.ndarray | None:
+    index = select_operator(det.keypoints, rule) if len(det.keypoints) else -1
+    return det.keypoints[index] if index >= 0 else None
 
 
 def blazepose_anchors() -> np.ndarray:

@@ -11,6 +11,7 @@ from cellkit.core.people.view_selection import ViewSelector, pack_forests
 VIEW_MODEL_FORMAT = "cellkit.view_model/1"
 SAMPLE_MODELS = Path(__file__).resolve().parents[3] / "sample_data" / "models"
 MODEL_FILES = {"movenet": ("movenet_multipose_lightning_fp16.onnx",),
+               "movenet-int8": ("movenet_multipose_lightning_int8.onnx",),
                "blazepose": ("pose_detection_fp16.onnx", "pose_landmark_full_fp16.onnx")}
 
 
@@ -41,7 +42,8 @@ def read_model_bytes(path: str | Path) -> bytes:
 
 
 def model_paths(name: str, folder: str | Path | None = None) -> tuple[Path, ...]:
-    """The file(s) of pose model ``name`` (``movenet`` or ``blazepose``) in ``folder`` (default: sample_data/models)."""
+    """The file(s) of pose model ``name`` (``movenet``, ``movenet-int8`` or ``blazepose``) in ``folder``
+    (default: sample_data/models)."""
     if name not in MODEL_FILES:
         raise InputError(f"unknown pose model {name!r}; use one of {', '.join(MODEL_FILES)}")
     folder = SAMPLE_MODELS if folder is None else Path(folder)
@@ -49,7 +51,11 @@ def model_paths(name: str, folder: str | Path | None = None) -> tuple[Path, ...]
 
 
 def load_estimator(name: str, folder: str | Path | None = None, threads: int = 1, **options):
-    """A ready pose estimator: ``movenet`` (`MoveNet`) or ``blazepose`` (`BlazePose`) from ``folder``'s files.
+    """A ready pose estimator: ``movenet`` / ``movenet-int8`` (`MoveNet`) or ``blazepose`` (`BlazePose`).
+
+    ``movenet-int8`` is MoveNet with its backbone quantised to int8 (sample_data/models/make_int8.py):
+    0.8x the CPU time on a CPU with AVX-512 VNNI, keypoints a median of 3-5 px from the float model's, a little
+    less accurate (benchmarks/pose.py, sample_data/models/PROVENANCE.md).
 
     Raises
     ------
@@ -61,7 +67,7 @@ def load_estimator(name: str, folder: str | Path | None = None, threads: int = 1
     paths = model_paths(name, folder)
     blobs = [read_model_bytes(p) for p in paths]
     try:
-        if name == "movenet":
+        if name.startswith("movenet"):
             return MoveNet(blobs[0], threads=threads, **options)
         return BlazePose(blobs[0], blobs[1], threads=threads, **options)
     except EstimatorError as exc:

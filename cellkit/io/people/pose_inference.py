@@ -13,6 +13,7 @@ from pathlib import Path
 import cv2
 
 from cellkit.core.errors import InputError
+from cellkit.core.people.estimators import MoveNet, detect_tracked
 from cellkit.io.people.keypoints import frame_number, write_openpose_json
 
 VIDEO_SUFFIXES = {".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v"}
@@ -87,10 +88,20 @@ def _estimator(model: str, folder, options: tuple):
 
 def _run_chunk(task) -> tuple[int, str | None]:
     """Estimate poses for frames of one source and write them; (frames written, error or None)."""
-    model, folder, options, source, frames, out, resume = task
+    model, folder, options, source, frames, out, resume, track = task
     estimator = _estimator(model, folder, options)
     done = 0
     target = Path(out) / source.camera
+    previous = None        # the operator in the frame before, when tracking (a chunk starts from the whole view)
+
+    def people(bgr):
+        nonlocal previous
+        rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+        if track is None:
+            return estimator(rgb).keypoints
+        det, previous = detect_tracked(estimator, rgb, previous, crop_size=track)
+        return det.keypoints
+
     try:
         if source.video is not None:
             capture = cv2.VideoCapture(str(source.video))
@@ -101,7 +112,9 @@ def _run_chunk(task) -> tuple[int, str | None]:
                     raise InputError(f"{source.video}: cannot decode frame {index} of the video")
                 path = target / f"{index:06d}.json"
                 if not (resume and path.exists()):
-                    write_openpose_json(path, estimator(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)).keypoints)
+                    write_openpose_json(path, people(bgr))
+                else:
+                    previous = None
                 done += 1
             capture.release()
         else:
@@ -111,7 +124,9 @@ def _run_chunk(task) -> tuple[int, str | None]:
                     bgr = cv2.imread(str(image), cv2.IMREAD_COLOR)
                     if bgr is None:
                         raise InputError(f"{image}: cannot decode the image")
-                    write_openpose_json(path, estimator(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)).keypoints)
+                    write_openpose_json(path, people(bgr))
+                else:
+                    previous = None
                 done += 1
     except InputError as exc:
         return done, str(exc)
@@ -119,7 +134,8 @@ def _run_chunk(task) -> tuple[int, str | None]:
 
 
 def estimate_poses(root: str | Path, out: str | Path, model: str = "movenet", model_folder=None,
-                   executor: Executor | None = None, progress=None, resume: bool = False, **options) -> int:
+                   executor: Executor | None = None, progress=None, resume: bool = False, track: int | None = None,
+                   **options) -> int:
     """Run ``model`` over every camera found in ``root``; write OpenPose JSON in the model's schema.
 
     Parameters
@@ -128,12 +144,16 @@ def estimate_poses(root: str | Path, out: str | Path, model: str = "movenet", mo
         See `find_sources`.
     out : path
         ``out/<camera>/<frame>.json`` (frame = video frame index, or the image's frame number).
-    model : {"movenet", "blazepose"}
+    model : {"movenet", "movenet-int8", "blazepose"}
     executor : concurrent.futures.Executor, optional
         Chunks of frames run on it (each worker loads the model once); in-process when None.
     progress : callable (done, total), optional
     resume : bool
         Keep existing files instead of recomputing them.
+    track : int, optional
+        MoveNet only: look for the people only in a crop around the previous frame's operator, fed to the
+        network at this longer side (px, e.g. 192; see `detect_tracked`), the whole view on a chunk's first
+        frame and whenever the operator is lost. Such a frame's file lists only the people in the crop.
     options
         Passed to the estimator (e.g. ``input_size`` for MoveNet, ``max_people`` for BlazePose).
 
@@ -150,7 +170,9 @@ def estimate_poses(root: str | Path, out: str | Path, model: str = "movenet", mo
     """
     from cellkit.io.people.models import load_estimator
 
-    load_estimator(model, model_folder, **options)   # fail early on a missing or wrong model
+    first = load_estimator(model, model_folder, **options)   # fail early on a missing or wrong model
+    if track is not None and not isinstance(first, MoveNet):
+        raise InputError(f"tracking crops (track={track}) need MoveNet, not {model}")
     tasks, problems = [], []
     for source in find_sources(root):
         if source.video is not None:
@@ -163,7 +185,7 @@ def estimate_poses(root: str | Path, out: str | Path, model: str = "movenet", mo
         else:
             chunks = [list(source.images[s:s + CHUNK]) for s in range(0, len(source.images), CHUNK)]
         key = tuple(sorted(options.items()))
-        tasks += [(model, model_folder, key, source, chunk, str(out), resume) for chunk in chunks if chunk]
+        tasks += [(model, model_folder, key, source, chunk, str(out), resume, track) for chunk in chunks if chunk]
     total = sum(len(t[4]) for t in tasks)
     results = executor.map(_run_chunk, tasks) if executor is not None else map(_run_chunk, tasks)
     written = 0
