@@ -1,6 +1,6 @@
 """The 3-D rig page (``?view=rig``) in headless Chromium, on a five-camera session: every camera's name is
 in the vtk.js scene next to its camera, the frusta are small next to the camera spacing, there is a floor
-under the boards, and the highlight follows the picker."""
+under the boards, the highlight follows the picker, and vtk.js draws the page without a flood of WebGL warnings."""
 
 from __future__ import annotations
 
@@ -64,6 +64,13 @@ def _expected_scene(root):
                                          board_t=stored.board_t, camera=stored.calibration.names[0])
 
 
+def _webgl_warnings(page) -> list[str]:
+    """Every WebGL message the page logs from now on (Chromium prefixes them ``[.WebGL-0x...]``)."""
+    seen: list[str] = []
+    page.on("console", lambda m: seen.append(m.text) if "WebGL" in m.text else None)
+    return seen
+
+
 def _bounds(points: np.ndarray) -> np.ndarray:
     return np.c_[points.min(axis=0), points.max(axis=0)].ravel()
 
@@ -85,6 +92,7 @@ def test_every_camera_is_named_in_the_browser_scene_and_the_highlight_follows_th
     from cellkit.widgets.calib.rig_view import CAMERA, SELECTED
 
     log = ConsoleLog(page)
+    webgl = _webgl_warnings(page)
     calib, expected = _expected_scene(five_cameras)
     page.goto(rig_url)
     page.locator(".ck-rig-note", has_text="5 cameras").wait_for(timeout=60_000)
@@ -107,6 +115,12 @@ def test_every_camera_is_named_in_the_browser_scene_and_the_highlight_follows_th
         assert label["color"] == pytest.approx(_rgb(color), abs=1e-3)
     assert _actor_like(actors, expected.actor_points("floor")) is not None
     assert log.errors == []
+    # A translucent actor made vtk.js's first render, before Panel's pane had its size, warn once per draw
+    # call ("Framebuffer is incomplete: Attachment has zero size", 256 of them); now only Chromium's own
+    # note on reading pixels back in software ("GPU stall due to ReadPixels", four at most) is left.
+    page.wait_for_timeout(1000)
+    assert not [w for w in webgl if "zero size" in w or "not positive" in w], webgl[:3]
+    assert len(webgl) <= 8, webgl
 
     other = calib.names[2]
     page.locator("select").first.select_option(other)

@@ -1,4 +1,10 @@
-"""The view-selection app in headless Chromium: load, arrow keys, playback, timeline clicks."""
+"""The view-selection app in headless Chromium: load, arrow keys, playback, timeline clicks, legends.
+
+The tests wait for what the page says it has done (the status line, the key badge's acknowledgement, the
+grid's ``data-ahead-*`` counts), never for time alone, with timeouts long enough for a machine whose cores
+are busy elsewhere. (A ``wait_for`` predicate must call Playwright: the sync API delivers the page's events,
+e.g. ``page.on("request")``, only while one of its calls runs, never during ``time.sleep``.)
+"""
 
 from __future__ import annotations
 
@@ -59,6 +65,52 @@ def status(page) -> str:
     return page.locator(".ck-views-status").inner_text()
 
 
+def ahead(page) -> dict:
+    """How far the browser is with the next frames' pictures (the views grid's data-ahead-* counts)."""
+    grid = page.locator(".ck-views")
+    return {k: int(grid.get_attribute(f"data-ahead-{k}") or 0) for k in ("wanted", "asked", "ready")}
+
+
+def keys_done(page, text: str) -> bool:
+    """The key badge acknowledges every press, the last one with ``text``."""
+    badge = page.locator(".ck-keys")
+    return badge.get_attribute("data-pending") == "0" and badge.inner_text().strip() == text
+
+
+def overlapping_names(page) -> list:
+    """Camera names in the 3-D sketch that overlap another name, or a line of another camera's frustum, on
+    screen: [name, what it overlaps] (a frustum is 8 lines, in the order of the names)."""
+    return page.locator(".ck-sketch").evaluate("""svg => {
+      const texts = [...svg.querySelectorAll('text')].filter(t => t.style.display !== 'none' && t.textContent);
+      const frusta = svg.querySelector('.ck-sketch-frusta');
+      const lines = [...frusta.children].filter(l => l.style.display !== 'none');
+      const per = lines.length / texts.length, m = svg.getScreenCTM();
+      const at = (x, y) => { const p = svg.createSVGPoint(); p.x = x; p.y = y; return p.matrixTransform(m); };
+      const boxes = texts.map(t => t.getBoundingClientRect());
+      const out = [];
+      boxes.forEach((p, i) => {
+        boxes.forEach((q, j) => {
+          if (j > i && p.left < q.right && q.left < p.right && p.top < q.bottom && q.top < p.bottom)
+            out.push([texts[i].textContent, texts[j].textContent]);
+        });
+        lines.forEach((l, k) => {  // a segment crossing the box: sampled along its length
+          const j = Math.floor(k / per);
+          if (j === i) return;
+          const a = at(+l.getAttribute('x1'), +l.getAttribute('y1'));
+          const b = at(+l.getAttribute('x2'), +l.getAttribute('y2'));
+          for (let s = 0; s <= 1.0001; s += 0.02) {
+            const x = a.x + s * (b.x - a.x), y = a.y + s * (b.y - a.y);
+            if (x > p.left && x < p.right && y > p.top && y < p.bottom) {
+              out.push([texts[i].textContent, 'frustum of ' + texts[j].textContent]);
+              break;
+            }
+          }
+        });
+      });
+      return out;
+    }""")
+
+
 def open_app(page, url: str) -> None:
     page.goto(url)
     page.locator(".ck-view").first.wait_for(timeout=120_000)  # the first open trains the forests
@@ -104,10 +156,10 @@ def test_arrow_keys_step_and_space_plays(app_url, page):
     page.on("request", lambda request: asked.append(request.url))
     open_app(page, app_url)
     wait_for(lambda: status(page).startswith("frame 0 (1 of 48)"), what="frame 0")
-    # before any key: the browser has asked for frame index 1 of every camera (ahead), and it got them
-    # 60 s: with both cores busy elsewhere, the server's first frame and its ahead list took over 20 s
-    wait_for(lambda: len({u for u in asked if u.endswith("/1.jpg") and "cellkit-tiles/" in u}) == 6,
-             timeout=60.0, what="the next frame's six pictures fetched ahead")
+    # before any key: the browser holds the next frames' pictures (1, 2 and 47 of every camera) decoded
+    wait_for(lambda: (lambda a: a["wanted"] == 18 and a["ready"] == 18)(ahead(page)), timeout=120,
+             what="the next frames' 18 pictures fetched ahead and decoded")
+    assert len({u for u in asked if u.endswith("/1.jpg") and "cellkit-tiles/" in u}) == 6  # frame index 1's
     first = page.locator(".ck-view img").first.get_attribute("src")
     page.keyboard.press("ArrowRight")
     wait_for(lambda: status(page).startswith("frame 1 (2 of 48)"), what="the arrow key to step")
@@ -127,11 +179,12 @@ def test_arrow_keys_step_and_space_plays(app_url, page):
     page.keyboard.press("ArrowLeft")
     wait_for(lambda: status(page).startswith("frame 10 "), what="the left arrow to step back")
     page.keyboard.press(" ")
-    wait_for(lambda: int(status(page).split()[1]) >= 12, timeout=10, what="playback to move on")
+    wait_for(lambda: int(status(page).split()[1]) >= 12, timeout=60, what="playback to move on")
     page.keyboard.press(" ")
-    time.sleep(0.6)
+    # the server acknowledges the pause after every step it took before it; the page then stays put
+    wait_for(lambda: keys_done(page, "paused"), timeout=60, what="the pause to be acknowledged")
     paused = status(page)
-    time.sleep(0.6)
+    page.wait_for_timeout(1200)  # (playback steps 5 frames a second)
     assert status(page) == paused  # stopped
     screenshot(page, "views_synthetic_cell")
     assert log.errors == []
@@ -154,6 +207,36 @@ def test_clicking_the_timeline_jumps_to_the_frame(app_url, page):
     page.locator(".ck-health-table").wait_for(timeout=60_000)
     assert not page.locator("div.ck-camera-health-progress").is_visible()  # the progress bar went
     screenshot(page, "views_timeline_jump")
+
+
+def test_the_3d_colours_and_the_camera_health_columns_have_a_legend_and_names_do_not_overlap(app_url, page):
+    from cellkit.widgets.people.skeleton_view import CAMERA, HIGHLIGHT, LEFT, MIDDLE, RIGHT, SELECTED
+    from cellkit.widgets.people.views.camera_health import COLUMNS, STATUSES
+
+    log = ConsoleLog(page)
+    open_app(page, app_url)
+    wait_for(lambda: status(page).startswith("frame 0 "), what="frame 0")
+    legend = page.locator(".ck-legend-3d")
+    shown = dict(zip(legend.locator(".ck-legend-item").evaluate_all("items => items.map(i => i.dataset.color)"),
+                     legend.locator(".ck-legend-item").all_inner_texts()))
+    for color, meaning in ((SELECTED, "selected camera"), (HIGHLIGHT, "highlighted camera"), (CAMERA, "other camera"),
+                           (LEFT, "left side"), (RIGHT, "right side"), (MIDDLE, "head and trunk")):
+        assert meaning in shown.get(color, ""), (color, meaning, shown)  # each colour drawn is named
+    assert page.locator(".ck-sketch text").count() == 6  # the six cameras' names
+    wait_for(lambda: overlapping_names(page) == [], timeout=30, what="the camera names apart")
+    page.locator(".ck-view").nth(1).click()  # highlighting a camera keeps them apart
+    wait_for(lambda: page.locator(".ck-view-picked").count() == 1, timeout=30, what="a camera highlighted")
+    page.wait_for_timeout(300)
+    assert overlapping_names(page) == []
+    page.locator(".ck-health-table").wait_for(timeout=120_000)  # the drift check runs on in the background
+    key = wait_for(lambda: page.locator(".ck-health-key").inner_text(), timeout=30, what="the camera health legend")
+    headers = page.locator(".ck-health-table th").all_inner_texts()
+    for name, _ in COLUMNS:
+        assert all(part in headers for part in name.split(", ")) and name in key  # a real column, explained
+    for name, _ in STATUSES:
+        assert f"{name}:" in key
+    screenshot(page, "views_legends")
+    assert log.errors == []
 
 
 def test_the_tile_route_asks_for_the_pages_login():

@@ -1,5 +1,13 @@
 """RigView3D: the calibrated cameras as named frustums over the floor of the board cloud, and the board
-poses, in 3-D (pyvista through vtk.js)."""
+poses, in 3-D (pyvista through vtk.js).
+
+Every actor is opaque. A translucent one makes vtk.js render through its order-independent translucency
+pass, whose framebuffer Panel 1.9's VTK pane first sizes before the page is laid out: each draw call of
+that first render warns "GL_INVALID_FRAMEBUFFER_OPERATION: glDrawArrays: Framebuffer is incomplete:
+Attachment has zero size" (Chromium stops at 256 per WebGL context, and the pane makes a new context on
+every `synchronize`, i.e. every highlight). So boards and floor are outlines, and what was faded is a
+lighter colour.
+"""
 
 from __future__ import annotations
 
@@ -23,9 +31,10 @@ __all__ = ["RigView3D", "board_outline", "frustum_points"]
 SELECTED = "#e0562a"
 CAMERA = "#4a7bd0"
 BOARD = "#7a7a7a"
-FLOOR = "#c9b98f"
 GRID = "#9c8c66"
 ROBOT = "#444444"
+ROBOT_LINK = "#a2a2a2"  # ROBOT at half strength over white
+FLOOR_GRID = "#c4baa3"  # GRID at 0.6 over white
 AXIS_COLORS = ("#d03030", "#30a030", "#3050d0")  # a robot frame's x, y, z
 ROBOT_LABELS = {"base": "robot base", "flange": "flange"}
 CAPTURE_TRIAD = 0.5  # length of the flange's triads at the hand-eye captures / frustum depth
@@ -38,8 +47,8 @@ _FRUSTUM_LINES = np.array([2, 0, 1, 2, 0, 2, 2, 0, 3, 2, 0, 4, 2, 1, 2, 2, 2, 3,
 
 class RigView3D(Viewer):
     """Cameras as frustums scaled to the camera spacing, each named by a 3-D label facing the first view
-    (the selected camera highlighted), every board pose of the calibration, and a translucent floor
-    with a grid under the board cloud (under the cameras when no board pose is known)."""
+    (the selected camera highlighted), every board pose of the calibration as its outline, and the outline
+    of a floor with a grid under the board cloud (under the cameras when no board pose is known)."""
 
     calibration = param.ClassSelector(class_=Calibration, doc="The calibrated rig.")
     board_R = param.Array(default=None, allow_None=True, doc="Board -> world rotations (S, 3, 3); NaN unused.")
@@ -121,7 +130,7 @@ class RigView3D(Viewer):
         for s, quad in zip((p[0] for p in poses), board_pts):
             if len(quad) == 4:
                 self._plotter.add_mesh(pv.PolyData(quad, faces=np.array([4, 0, 1, 2, 3])), color=BOARD,
-                                       opacity=0.35, show_edges=True, name=f"board:{s}")
+                                       style="wireframe", line_width=1.5, name=f"board:{s}")
         grid = self._add_floor(np.vstack(board_pts) if board_pts else None, centers, up)
         scene = np.vstack([centers, *board_pts])
         toward_eye = self._toward_eye(scene.mean(axis=0), up)
@@ -167,7 +176,7 @@ class RigView3D(Viewer):
             self._plotter.add_mesh(_label_mesh(ROBOT_LABELS[name], size, axes, t - drop * axes[:, 1]),
                                    color=ROBOT, name=f"label:robot:{name}")
         if len(frames) == 2:
-            self._plotter.add_mesh(pv.Line(frames["base"][1], frames["flange"][1]), color=ROBOT, opacity=0.5,
+            self._plotter.add_mesh(pv.Line(frames["base"][1], frames["flange"][1]), color=ROBOT_LINK,
                                    line_width=1, name="robot:link")
         captures = flange_poses_in_world(self.calibration)
         if captures is not None and len(captures[1]):  # one actor per axis: a few vtk.js actors, not 3 per capture
@@ -176,7 +185,7 @@ class RigView3D(Viewer):
             lines = np.c_[np.full(n, 2), np.arange(0, 2 * n, 2), np.arange(1, 2 * n, 2)].ravel()
             for k, (letter, color) in enumerate(zip("xyz", AXIS_COLORS)):
                 ends = np.stack([t_all, t_all + R_all[:, :, k] * depth * CAPTURE_TRIAD], axis=1).reshape(-1, 3)
-                self._plotter.add_mesh(pv.PolyData(ends, lines=lines), color=color, opacity=0.6, line_width=2,
+                self._plotter.add_mesh(pv.PolyData(ends, lines=lines), color=_faded(color, 0.6), line_width=2,
                                        name=f"robot:captures:{letter}")
         if not frames:
             return ""
@@ -212,18 +221,18 @@ class RigView3D(Viewer):
             ring = convex_footprint(centers, up)
             if len(ring) >= 3:
                 self._plotter.add_mesh(pv.PolyData(ring, faces=np.r_[len(ring), np.arange(len(ring))]),
-                                       color=FLOOR, opacity=0.2, show_edges=True, edge_color=GRID, name="floor")
+                                       color=GRID, style="wireframe", line_width=1.5, name="floor")
             return 0.0
         quad = floor_rectangle(board_pts, up)
-        self._plotter.add_mesh(pv.PolyData(quad, faces=np.array([4, 0, 1, 2, 3])), color=FLOOR, opacity=0.2,
-                               name="floor")
+        self._plotter.add_mesh(pv.PolyData(quad, faces=np.array([4, 0, 1, 2, 3])), color=GRID, style="wireframe",
+                               line_width=1.5, name="floor")
         a, b = quad[1] - quad[0], quad[3] - quad[0]
         step = nice_step(max(np.linalg.norm(a), np.linalg.norm(b)))
         segments = [(quad[0] + f * a, quad[0] + f * a + b) for f in _ticks(np.linalg.norm(a), step)]
         segments += [(quad[0] + f * b, quad[0] + f * b + a) for f in _ticks(np.linalg.norm(b), step)]
         pts = np.array(segments).reshape(-1, 3)
         lines = np.c_[np.full(len(segments), 2), np.arange(0, len(pts), 2), np.arange(1, len(pts), 2)].ravel()
-        self._plotter.add_mesh(pv.PolyData(pts, lines=lines), color=GRID, opacity=0.6, line_width=1,
+        self._plotter.add_mesh(pv.PolyData(pts, lines=lines), color=FLOOR_GRID, line_width=1,
                                name="floor:grid")
         return step
 
@@ -261,6 +270,12 @@ def _label_mesh(text: str, height: float, axes: np.ndarray, center: np.ndarray):
     mesh.points = pts @ axes.T + center
     mesh.field_data["text"] = np.array([text])
     return mesh
+
+
+def _faded(hex_color: str, alpha: float) -> str:
+    """``hex_color`` drawn at ``alpha`` over the white background, as an opaque colour."""
+    rgb = np.array(_rgb(hex_color)) * alpha + (1.0 - alpha)
+    return "#" + "".join(f"{round(255 * c):02x}" for c in rgb)
 
 
 def _rgb(hex_color: str) -> tuple[float, float, float]:

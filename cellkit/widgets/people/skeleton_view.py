@@ -19,6 +19,7 @@ from cellkit.widgets._rig_geometry import frustum_depth, frustum_points, rig_up
 SELECTED = "#2878fa"
 HIGHLIGHT = "#e0562a"
 CAMERA = "#9a9a9a"
+FLOOR = "#e9e1cc"  # the fill of `_orbit_sketch`'s floor
 LEFT, RIGHT, MIDDLE = "#2f7fd8", "#e0482a", "#555555"
 _FRUSTUM = ((0, 1), (0, 2), (0, 3), (0, 4), (1, 2), (2, 3), (3, 4), (4, 1))
 
@@ -30,6 +31,27 @@ def _rows(values: np.ndarray) -> list:
 
 def _side(name: str) -> str:
     return LEFT if name.startswith("l_") else RIGHT if name.startswith("r_") else MIDDLE
+
+
+# What every colour of the drawing means: (kind of swatch, colour, meaning); a camera is drawn as a frustum,
+# the skeleton as bones with dots, so the blue and the orange of each read apart.
+LEGEND = (("camera", SELECTED, "selected camera"), ("camera", HIGHLIGHT, "highlighted camera (click a view)"),
+          ("camera", CAMERA, "other camera"), ("bone", LEFT, "left side of the body"),
+          ("bone", RIGHT, "right side"), ("bone", MIDDLE, "head and trunk"), ("floor", FLOOR, "floor"))
+_SWATCH = {  # 22 x 12 px inline SVG per kind
+    "camera": "<polygon points='2,11 20,11 11,2' fill='none' stroke='{c}' stroke-width='2'/>",
+    "bone": "<line x1='2' y1='6' x2='18' y2='6' stroke='{c}' stroke-width='4' stroke-linecap='round'/>"
+            "<circle cx='18' cy='6' r='3' fill='{c}'/>",
+    "floor": "<rect x='1' y='2' width='20' height='9' fill='{c}' fill-opacity='0.6' stroke='#c9b98f'/>",
+}
+
+
+def legend_html() -> str:
+    """The legend under the 3-D view: one swatch and meaning per colour of `LEGEND` (static text)."""
+    items = "".join(f"<span class='ck-legend-item' data-color='{c}' style='white-space:nowrap;margin-right:10px'>"
+                     f"<svg width='22' height='12' style='vertical-align:middle'>{_SWATCH[kind].format(c=c)}</svg> "
+                     f"{text}</span> " for kind, c, text in LEGEND)
+    return f"<div class='ck-legend-3d' style='font:12px sans-serif;color:#333;line-height:1.7'>{items}</div>"
 
 
 class SkeletonView3D(Viewer):
@@ -54,8 +76,9 @@ class SkeletonView3D(Viewer):
         super().__init__(**params)
         self._sketch = OrbitSketch(size=self.size)
         self._sketch.show_pose([], [], "3-D: lifted from the selected views")
+        self._legend = pn.pane.HTML(legend_html(), width=self.size, margin=(2, 5))
         self._layout = pn.Column(
-            self._sketch,
+            self._sketch, self._legend,
             pn.Row(pn.widgets.FloatSlider.from_param(self.param.azimuth, step=5, width=self.size // 2 - 10),
                    pn.widgets.FloatSlider.from_param(self.param.elevation, step=5, width=self.size // 2 - 10)),
         )

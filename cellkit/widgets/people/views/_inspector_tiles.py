@@ -3,6 +3,8 @@ caption under a status line; a click picks a camera. One message per frame step 
 
 With pictures at URLs (`cellkit.widgets.people.views.tile_route`) the browser also loads and decodes the
 pictures of ``ahead`` (the frames one may step to next) and keeps them, so a step shows pictures it has.
+The grid says how far that is, for tests and benchmarks to wait on: ``data-ahead-wanted`` (pictures of the
+frame shown's ``ahead``), ``data-ahead-asked`` (of them, asked for) and ``data-ahead-ready`` (decoded).
 """
 
 from __future__ import annotations
@@ -81,12 +83,21 @@ class InspectorTiles(JSComponent):
         });
       }
       const held = new Map();  // URL -> decoded Image, oldest first: the browser's memory cache keeps them
+      const ready = new Set();  // the URLs of held whose picture is decoded
+      function count() {  // how far the frame shown's ahead is (application state to wait on, not time)
+        const urls = shown.ahead.filter((u) => !u.startsWith('data:'));
+        root.dataset.aheadWanted = urls.length;
+        root.dataset.aheadAsked = urls.filter((u) => held.has(u)).length;
+        root.dataset.aheadReady = urls.filter((u) => ready.has(u)).length;
+      }
       function fetchAhead() {
         for (const url of shown.ahead) {
           if (held.has(url) || url.startsWith('data:')) continue;
           const im = new Image();
           im.src = url;
-          im.decode().catch(() => {});
+          // a failed or cancelled one is forgotten, so the next fetchAhead asks again
+          im.decode().then(() => { if (held.get(url) === im) ready.add(url); },
+                           () => { if (held.get(url) === im) held.delete(url); }).finally(count);
           held.set(url, im);
         }
         const keep = 8 * Math.max(1, shown.tiles.length);
@@ -94,13 +105,15 @@ class InspectorTiles(JSComponent):
           if (held.size <= keep) break;
           if (!im.complete) im.src = '';
           held.delete(url);
+          ready.delete(url);
         }
+        count();
       }
       // the next frames' pictures are asked for once this frame is painted and the page is idle
       // (and after a second in any case: an idle callback was seen never to come on a loaded machine, and
       // fetchAhead asks only for what it does not hold)
       const later = window.requestIdleCallback || ((f) => setTimeout(f, 50));
-      const redraw = () => { draw(); later(fetchAhead, {timeout: 300}); setTimeout(fetchAhead, 1000); };
+      const redraw = () => { draw(); count(); later(fetchAhead, {timeout: 300}); setTimeout(fetchAhead, 1000); };
       model.on(['frame', 'n_cols', 'tile_width'], redraw);
       model.on(['camera'], redraw);
       redraw();

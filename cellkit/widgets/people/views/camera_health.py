@@ -7,16 +7,29 @@ import html
 import numpy as np
 import panel as pn
 import param
-from bokeh.models import ColumnDataSource, FixedTicker, LinearColorMapper, Range1d
+from bokeh.models import ColorBar, ColumnDataSource, FixedTicker, LinearColorMapper, Range1d
 from bokeh.palettes import Viridis256
 from bokeh.plotting import figure
 from panel.viewable import Viewer
 
 from cellkit.core.errors import CellkitError
-from cellkit.core.people.drift import MOVED, NO_EVIDENCE, SUSPECT, DriftReport, detect_drift
+from cellkit.core.people.drift import MOVED, NO_EVIDENCE, STEADY, SUSPECT, DriftReport, detect_drift
 
 STATUS_COLOR = {MOVED: "#d01c1c", SUSPECT: "#b35900", NO_EVIDENCE: "#888888"}
 FLAG_COLOR, MISMATCH_COLOR = "#d01c1c", "#555555"
+STEADY_COLOR = "#1a7f37"
+# What the table's columns and statuses mean (shown under the table).
+COLUMNS = (("status", "the verdict, one of the statuses below"),
+           ("first flagged frame", "the frame by which the move was first seen"),
+           ("rotation deg, translation mm", "how far the camera turned and its centre moved (– : not estimated; "
+                                            "a translation too uncertain is left out)"),
+           ("shift px", "how far that move displaces the camera's detections (RMS)"),
+           ("usable frames", "frames with this camera's operator and the others' triangulation both there"),
+           ("other person picked", "frames set aside: this camera's operator skeleton did not match the others'"))
+STATUSES = ((MOVED, "the camera moved after its calibration: recalibrate it"),
+            (SUSPECT, "a burst of frames looked like a move, then the camera was back: look at the frames"),
+            (STEADY, "where its calibration says"),
+            (NO_EVIDENCE, "too few usable frames to tell"))
 
 
 def health_report(session, keypoints: np.ndarray, window: int = 30) -> tuple[DriftReport | None, str]:
@@ -53,8 +66,9 @@ class CameraHealthMonitor(Viewer):
         self._busy = pn.indicators.Progress(value=-1, active=True, width=300, visible=False,
                                             css_classes=["ck-camera-health-progress"])
         super().__init__(**params)
+        self._legend = pn.pane.HTML("", css_classes=["ck-health-legend"], sizing_mode="stretch_width")
         self._layout = pn.Column(pn.pane.Markdown("#### Camera health (drift check)"), pn.Row(self._note, self._busy),
-                                 self._plot, self._table, sizing_mode="stretch_width")
+                                 self._plot, self._table, self._legend, sizing_mode="stretch_width")
         self._show()
 
     @param.depends("checking", watch=True)
@@ -66,10 +80,11 @@ class CameraHealthMonitor(Viewer):
         self._note.object = self.message
         self._show_checking()
         if self.report is None:
-            self._plot.object, self._table.object = None, ""
+            self._plot.object, self._table.object, self._legend.object = None, "", ""
             return
         self._plot.object = self._strips(self.report)
         self._table.object = self._verdicts(self.report)
+        self._legend.object = legend_html()
 
     @param.depends("message", watch=True)
     def _show_message(self) -> None:
@@ -95,6 +110,8 @@ class CameraHealthMonitor(Viewer):
         top = np.nanpercentile(rows, 95) if np.isfinite(rows).any() else 1.0
         mapper = LinearColorMapper(palette=Viridis256, low=0.0, high=float(max(top, 1e-6)), nan_color="#f4f4f4")
         fig.image(image=[rows], x=-0.5, y=-0.5, dw=F, dh=C, color_mapper=mapper, name="ck-health-residual")
+        fig.add_layout(ColorBar(color_mapper=mapper, width=10, title="px", title_text_font_size="10px",
+                                major_label_text_font_size="10px", name="ck-health-colorbar"), "right")
         for kind, mask, offset, color in (("flagged", report.flagged, 0.32, FLAG_COLOR),
                                           ("mismatch", report.mismatch, -0.32, MISMATCH_COLOR)):
             c, f = np.nonzero(mask)
@@ -111,7 +128,7 @@ class CameraHealthMonitor(Viewer):
                 "<th>translation mm</th><th>shift px</th><th>usable frames</th><th>other person picked</th></tr>")
         rows = []
         for cam in report.cameras:
-            color = STATUS_COLOR.get(cam.status, "#1a7f37")
+            color = STATUS_COLOR.get(cam.status, STEADY_COLOR)
             rows.append(f"<tr title='{html.escape(cam.reason)}'><td>{html.escape(cam.name)}</td>"
                         f"<td style='color:{color};font-weight:bold'>{cam.status}</td>"
                         f"<td>{self._frame(cam.first_flagged)}</td><td>{_number(cam.rotation_deg)}</td>"
@@ -121,3 +138,16 @@ class CameraHealthMonitor(Viewer):
 
     def __panel__(self):
         return self._layout
+
+
+def legend_html() -> str:
+    """What the strips' colours, the table's columns and its statuses mean (static text)."""
+    tick = "<span style='display:inline-block;width:8px;height:8px;background:{c};margin:0 3px'></span>"
+    strips = ("<b>Strips</b>: one per camera, colour = its median residual per frame (px, the bar beside them; "
+              f"darker = smaller) · {tick.format(c=FLAG_COLOR)} above: a window counted as a move · "
+              f"{tick.format(c=MISMATCH_COLOR)} below: another person picked")
+    columns = " · ".join(f"<b>{html.escape(name)}</b>: {html.escape(text)}" for name, text in COLUMNS)
+    statuses = " · ".join(f"<span class='ck-health-status' style='color:{STATUS_COLOR.get(name, STEADY_COLOR)};"
+                          f"font-weight:bold'>{name}</span>: {html.escape(text)}" for name, text in STATUSES)
+    return (f"<div class='ck-health-key' style='font:12px sans-serif;color:#333;line-height:1.6'>"
+            f"<div>{strips}</div><div><b>Columns</b> · {columns}</div><div><b>Status</b> · {statuses}</div></div>")

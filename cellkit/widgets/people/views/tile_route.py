@@ -63,9 +63,12 @@ class _NearestFirst:
             while not self._jobs:
                 self._more.wait()
 
-            def distance(job):  # to the frame its page shows now (a gone page's first: it fails fast)
-                maker = job[1]()
-                return (abs(job[3] - maker.current_frame) if maker is not None else -1, job[0])
+            def distance(job):  # to the frame its page shows now, round the clip's end as the keys step
+                maker = job[1]()  # (a gone page's first: it fails fast)
+                if maker is None:
+                    return (-1, job[0])
+                d = abs(job[3] - maker.current_frame)
+                return (min(d, maker.n_frames - d), job[0])
 
             job = min(self._jobs, key=distance)
             self._jobs.remove(job)
