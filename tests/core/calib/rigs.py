@@ -161,6 +161,23 @@ BOARD = Board(7, 4, 25.0)
 OPENCV_STEREO = Path(__file__).resolve().parents[3] / "sample_data" / "opencv_stereo"
 
 
+def side_by_side_rig(K_of, tilt_deg, n_sets=16, n_closeups=8, seed=0, board=None):
+    """Two cameras 300 mm apart looking the same way (camera i has matrix ``K_of(i)``), every board within
+    ``tilt_deg`` of facing them, 0.2 px noise, close-ups as tilted: (cameras, Observations)."""
+    board = board or BOARD
+    rng = np.random.default_rng(seed)
+    cams = [TrueCamera(f"cam{i + 1}", K_of(i), DIST, np.eye(3), np.array([-300.0 * i, 0, 0])) for i in range(2)]
+    centre = board.object_points().mean(axis=0)
+    Rs, ts = [], []
+    for _ in range(n_sets):
+        R = rotvec_to_matrix(np.r_[rng.uniform(-1, 1, 2) * np.radians(tilt_deg), rng.uniform(-0.3, 0.3)])
+        Rs.append(R)
+        ts.append(np.r_[rng.uniform(-100, 400), rng.uniform(-150, 150), rng.uniform(700, 1300)] - R @ centre)
+    o = synthetic_rig(board, cams, np.array(Rs), np.array(ts), 0.2, rng).observations
+    closeups = {c.name: closeup_views(board, c.K, c.dist, n_closeups, 0.2, rng, tilt_deg=tilt_deg)[0] for c in cams}
+    return cams, Observations(o.cameras, o.image_sizes, o.corners, o.set_times_ms, closeups)
+
+
 def opencv_stereo_views() -> tuple[np.ndarray, np.ndarray, dict]:
     """OpenCV's stereo sample corners as (13, 54, 2) left and right views in one consistent order.
 

@@ -180,7 +180,9 @@ def test_fix_intrinsics_per_camera(rig):
     assert not np.allclose(result.K[0], start["K0"][0])
 
 
-def test_analytic_jacobian_matches_finite_differences():
+@pytest.mark.parametrize("simpler", [{}, {"square_pixels": [True, False, True], "centred": [False, False, True]}],
+                         ids=["free", "square pixels and a held principal point"])
+def test_analytic_jacobian_matches_finite_differences(simpler):
     from cellkit.core.calib.adjustment import bundle as bundle_module
 
     small = make_rig(n_cam=3, n_sets=4, n_closeups=2, seed=5)
@@ -195,11 +197,15 @@ def test_analytic_jacobian_matches_finite_differences():
     bundle_module.solve_levenberg_marquardt = capture
     try:
         with pytest.raises(StopIteration):
-            adjust(start, fit_k3=True)
+            adjust(start, fit_k3=True, **simpler)
     finally:
         bundle_module.solve_levenberg_marquardt = original
     problem, x = captured["problem"], captured["x"]
     assert jacobian_mismatch(problem, x) < 1e-5
+    if simpler:  # fy is fx (one column), the held principal point has none
+        intr, _, _ = problem.unpack(x)
+        assert intr[0, 0] == intr[0, 1] and intr[2, 0] == intr[2, 1] and intr[1, 0] != intr[1, 1]
+        assert problem.intr_col[0, 1] == problem.intr_col[0, 0] and (problem.intr_col[2, 2:4] == -1).all()
     analytic = problem.jacobian(x).toarray()
     # The Schur-complement step equals the dense Gauss-Newton step.
     weights = np.ones(len(problem.uv))

@@ -16,8 +16,8 @@ from cellkit.core.calib.report import format_report
 from cellkit.core.calib.adjustment.uncertainty import TILT_SPREAD_MIN_DEG, tilt_spread_deg
 from cellkit.core.errors import CalibrationError
 from cellkit.core.geometry import matrix_to_rotvec, rotvec_to_matrix
-from rigs import (BOARD, DIST, TrueCamera, board_poses_facing, closeup_views, intrinsic_matrix, ring_cameras,
-                  synthetic_rig)
+from rigs import (BOARD, DIST, board_poses_facing, closeup_views, intrinsic_matrix, ring_cameras,
+                  side_by_side_rig, synthetic_rig)
 
 NOISE = 0.3
 
@@ -29,18 +29,7 @@ def _with_closeups(rig, closeups):
 
 def parallel_rig(tilt_deg, n_sets=16, n_closeups=8, seed=0):
     """Two cameras side by side looking the same way; every board within ``tilt_deg`` of facing them."""
-    rng = np.random.default_rng(seed)
-    cams = [TrueCamera(f"cam{i + 1}", intrinsic_matrix(900.0 + 3 * i), DIST, np.eye(3), np.array([-300.0 * i, 0, 0]))
-            for i in range(2)]
-    centre = BOARD.object_points().mean(axis=0)
-    Rs, ts = [], []
-    for _ in range(n_sets):
-        R = rotvec_to_matrix(np.r_[rng.uniform(-1, 1, 2) * np.radians(tilt_deg), rng.uniform(-0.3, 0.3)])
-        Rs.append(R)
-        ts.append(np.r_[rng.uniform(-100, 400), rng.uniform(-150, 150), rng.uniform(700, 1300)] - R @ centre)
-    rig = synthetic_rig(BOARD, cams, np.array(Rs), np.array(ts), 0.2, rng)
-    closeups = {c.name: closeup_views(BOARD, c.K, c.dist, n_closeups, 0.2, rng, tilt_deg=tilt_deg)[0] for c in cams}
-    return cams, _with_closeups(rig, closeups)
+    return side_by_side_rig(lambda i: intrinsic_matrix(900.0 + 3 * i), tilt_deg, n_sets, n_closeups, seed)
 
 
 def test_reported_std_matches_the_spread_over_noisy_trials():

@@ -247,7 +247,8 @@ def joint_sensor_problem(problem, x, sensors, set_slot, n_cam: int, noise: np.nd
     weight = 1.0 / (np.maximum(level * sigma, 1e-9) ** 2 * G)
     robust = np.isin(kind % 16, [k for s in sensors for k in s.robust_kinds])
     joint = SparseProblem(problem.points, problem.uv, problem.index, intr, cam, board, problem.intr_free,
-                          problem.pose_free, np.concatenate([problem.obs_weight, weight]), problem.models, rows)
+                          problem.pose_free, np.concatenate([problem.obs_weight, weight]), problem.models, rows,
+                          problem.tied)
     if robust.any():
         joint.robust_scale = np.concatenate([np.full(len(problem.uv), np.nan),
                                              np.where(robust, 2.0 / np.sqrt(G), np.nan)])

@@ -151,7 +151,7 @@ def _layout(problem: BundleProblem) -> _Layout:
     index = tuple(np.concatenate(i) for i in (rows.cam_idx, rows.pose_idx, rows.board_idx))
     sparse = SparseProblem(np.concatenate(rows.points), np.concatenate(rows.uv), index, intr0, cam_pose,
                            np.concatenate(rows.board_poses), problem.free_intrinsics(intr0.shape[1]), pose_free,
-                           models=problem.models)
+                           models=problem.models, tied=problem.square_pixels)
     return _Layout(sparse, seen, used, set_slot, closeup_slices)
 
 

@@ -184,11 +184,19 @@ class SparseProblem:
         Prior weight of each observation (1 / its noise variance, up to a common scale); default 1.
     models : sequence of str, length C, optional
         Lens model of each camera; all radtan by default.
+    tied : bool ndarray, shape (C,), optional
+        Cameras with square pixels: fy is fx (one column; ``intr_free`` must hold fy and free fx).
     """
 
     def __init__(self, points, uv, index, intr, cam_pose, board_pose, intr_free, pose_free, obs_weight=None,
-                 models=None, sensors=None):
+                 models=None, sensors=None, tied=None):
         self.models = tuple(models or (DEFAULT_MODEL,) * len(intr))
+        self.tied = np.zeros(len(intr), dtype=bool) if tied is None else np.asarray(tied, dtype=bool)
+        if self.tied.any():
+            if (intr_free[self.tied, 1] | ~intr_free[self.tied, 0]).any():
+                raise ValueError("a camera with square pixels needs fx free and fy held")
+            intr = intr.copy()
+            intr[self.tied, 1] = intr[self.tied, 0]
         self.points, self.uv, self.index = points, uv, index
         self.sensors = sensors  # SensorRows (`cellkit.core.calib.adjustment.sensor_residuals`) or None: colour corners only
         n_rows = len(uv) + (0 if sensors is None else len(sensors))
@@ -202,6 +210,7 @@ class SparseProblem:
         self.n_global = n_i + n_c + n_s
         intr_col = np.full(intr.shape, -1)
         intr_col[intr_free] = np.arange(n_i)
+        intr_col[self.tied, 1] = intr_col[self.tied, 0]  # fy's derivatives add to fx's column (the chain rule)
         pose_col = np.full(cam_pose.shape, -1)
         pose_col[pose_free] = n_i + np.arange(n_c)
         board_col = self.n_global + np.arange(board_pose.size).reshape(board_pose.shape)
@@ -241,6 +250,7 @@ class SparseProblem:
         n_c = n_i + int(self.pose_free.sum())
         intr = self.intr.copy()
         intr[self.intr_free] = x[:n_i]
+        intr[self.tied, 1] = intr[self.tied, 0]
         cam_pose = self.cam_pose.copy()
         cam_pose[self.pose_free] = x[n_i:n_c]
         return intr, cam_pose, x[self.n_global :].reshape(self.board_pose.shape)
@@ -277,6 +287,8 @@ class SparseProblem:
         _, d_intr, d_cam, d_board = self.project(x, with_jacobian=True)
         data = np.concatenate([d_intr, d_cam, d_board], axis=2)[self._keep]
         J = scipy.sparse.csr_matrix((data, self._indices, self._indptr), shape=(2 * len(self.uv), self.n_params))
+        if self.tied.any():
+            J.sum_duplicates()  # a tied camera's fx and fy entries share a column
         if self.sensors is None:
             return J
         _, d_sensor, d_cam, d_board = self._sensor_terms(x, True)
@@ -338,7 +350,7 @@ class SparseProblem:
             sensors = self.sensors.take(rows[len(self.uv):], self.unpack_sensors(x))
         index = tuple(i[corners] for i in self.index)
         problem = SparseProblem(self.points[corners], self.uv[corners], index, intr, cam, board, self.intr_free,
-                                self.pose_free, self.obs_weight[rows], self.models, sensors)
+                                self.pose_free, self.obs_weight[rows], self.models, sensors, self.tied)
         if self.robust_scale is not None:
             problem.robust_scale = self.robust_scale[rows]
         return problem

@@ -100,6 +100,10 @@ class BundleProblem:
         Lens model of each camera; all radtan by default.
     sensors : sequence of PointSensor
         Point sensors on the cameras; their blocks join the problem.
+    square_pixels : bool or ndarray (C,) of bool
+        Estimate one focal length (fx = fy) for all or the flagged cameras, from the mean of K0's.
+    centred : bool or ndarray (C,) of bool
+        Hold the principal point of all or the flagged cameras at K0's (the caller puts it at the centre).
     """
 
     corners: np.ndarray
@@ -116,6 +120,8 @@ class BundleProblem:
     fit_k3: bool | np.ndarray = False
     models: Sequence[str] | None = None
     sensors: Sequence = ()
+    square_pixels: bool | np.ndarray = False
+    centred: bool | np.ndarray = False
 
     @property
     def n_cameras(self) -> int:
@@ -148,9 +154,14 @@ class BundleProblem:
                                    f"got {board_R0.shape}/{board_t0.shape}")
         held = np.broadcast_to(np.asarray(self.held, dtype=bool), (n_cam,))
         fit_k3 = np.broadcast_to(np.asarray(self.fit_k3, dtype=bool), (n_cam,))
+        square = np.broadcast_to(np.asarray(self.square_pixels, dtype=bool), (n_cam,)) & ~held
+        centred = np.broadcast_to(np.asarray(self.centred, dtype=bool), (n_cam,)) & ~held
+        if square.any():
+            K0 = K0.copy()
+            K0[square, 0, 0] = K0[square, 1, 1] = 0.5 * (K0[square, 0, 0] + K0[square, 1, 1])
         return replace(self, corners=corners, K0=K0, dist0=dist0, R0=R0, t0=t0, board_R0=board_R0, board_t0=board_t0,
                        closeups=dict(self.closeups or {}), held=held, fit_k3=fit_k3, models=models,
-                       sensors=tuple(self.sensors or ()))
+                       sensors=tuple(self.sensors or ()), square_pixels=square, centred=centred)
 
     def free_intrinsics(self, width: int) -> np.ndarray:
         """Which intrinsics entries are estimated, (C, width) bool in the `intrinsics_vector` layout
@@ -166,6 +177,8 @@ class BundleProblem:
                 # that valley (three-camera wide-angle rig: no convergence in 400 iterations, the cost
                 # changing by 1e-5 px^2 per step; with k6 alone held, still not for one noise draw in two).
                 free[c, 9:12] = False
+        free[self.square_pixels, 1] = False  # fy follows fx (`SparseProblem.tied`)
+        free[self.centred, 2:4] = False
         return free
 
     def describe(self) -> str:
@@ -175,7 +188,8 @@ class BundleProblem:
         lines = [f"{self.n_cameras} cameras, reference {self.reference} (its pose held: the world frame)"]
         for c, model in enumerate(self.models):
             closeups = len(self.closeups[c][0]) if c in self.closeups else 0
-            lines.append(f"  camera {c}: {model} intrinsics {'held' if self.held[c] else 'estimated'}; "
+            simpler = "".join([", fx = fy"] * bool(self.square_pixels[c]) + [", principal point held"] * bool(self.centred[c]))
+            lines.append(f"  camera {c}: {model} intrinsics {'held' if self.held[c] else 'estimated'}{simpler}; "
                          f"{int(views[c].sum())} set views ({int(seen[c].sum())} corners), {closeups} close-ups")
         lines.append(f"{int(views.any(axis=0).sum())} board poses (one per set seen)"
                      + (f"; {len(self.sensors)} point sensor(s)" if self.sensors else ""))

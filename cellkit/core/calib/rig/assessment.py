@@ -37,6 +37,8 @@ def assess_rig(problem: RigProblem, intrinsics: tuple, turns: HalfTurns, chained
     spread = _tilt_spreads(obs, board, refined.K, refined.dist, refined.outliers, held, problem.models)
     warnings = (uncertainty_warnings(cams, spread) + stereo_warnings(chained.rig, problem.method)
                 + half_turn_warnings(turns, names))
+    if refined.simpler is not None:
+        warnings += refined.simpler.messages(names, [c.n_views for c in cams])
     lens_metrics = lens_fit_metrics(obs, board, cams, intrinsics, refined.residuals, refined.outliers,
                                     refined.closeup_residuals)
     warnings += lens_warnings(cams, [lens_metrics["radial_residual_px"][n] for n in names],

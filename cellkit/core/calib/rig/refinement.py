@@ -8,7 +8,7 @@ from cellkit.core.calib.metrics import per_set_rms
 
 
 def bundle_with_view_rejection(corners, board, K0, dist0, rig, closeups, ref, fix_intrinsics, fit_k3,
-                               sigma: float = 5.0, rounds: int = 2, models=None):
+                               sigma: float = 5.0, rounds: int = 2, models=None, simpler=(False, False)):
     """Bundle adjustment, then drop whole views whose RMS is an outlier among the camera's views and refine again.
 
     A view can be consistently off by a pixel (a small, oblique board that the detector places with a
@@ -29,7 +29,8 @@ def bundle_with_view_rejection(corners, board, K0, dist0, rig, closeups, ref, fi
     rejected: list[tuple[int, int, float]] = []
     for round_ in range(rounds + 1):
         result = bundle_adjust(BundleProblem(corners, board, *start, closeups=closeups, reference=ref,
-                                             held=fix_intrinsics, fit_k3=fit_k3, models=models))
+                                             held=fix_intrinsics, fit_k3=fit_k3, models=models,
+                                             square_pixels=simpler[0], centred=simpler[1]))
         if round_ == rounds:
             break
         view_rms = per_set_rms(result.residuals)
@@ -51,7 +52,7 @@ def bundle_with_view_rejection(corners, board, K0, dist0, rig, closeups, ref, fi
 
 
 def bundle_with_sensors(result, rejected, point_sensors, sensor_pass, cameras, corners, board, closeups, ref, held,
-                        fit_k3, models):
+                        fit_k3, models, simpler=(False, False)):
     """The colour solution ``result`` refined once more with the point sensors ``point_sensors(cameras(result),
     board_R, board_t)`` returns (``result`` itself when none), the views ``rejected`` left out."""
     from cellkit.core.calib.adjustment.bundle import bundle_adjust
@@ -64,6 +65,7 @@ def bundle_with_sensors(result, rejected, point_sensors, sensor_pass, cameras, c
     for c, k, _ in rejected:  # the views the colour refinement rejected stay out
         kept[c, k] = np.nan
     problem = BundleProblem(kept, board, result.K, result.dist, result.R, result.t, result.board_R, result.board_t,
-                            closeups=closeups, reference=ref, held=held, fit_k3=fit_k3, models=models, sensors=sensors)
+                            closeups=closeups, reference=ref, held=held, fit_k3=fit_k3, models=models, sensors=sensors,
+                            square_pixels=simpler[0], centred=simpler[1])
     return bundle_adjust(problem, BundleOptions(sensor_pass=sensor_pass))
 

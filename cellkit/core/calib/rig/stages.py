@@ -22,6 +22,7 @@ from cellkit.core.calib.intrinsics import IntrinsicsResult, calibrate_intrinsics
 from cellkit.core.calib.lens_fit import pinhole_view
 from cellkit.core.calib.metrics import per_camera_rms
 from cellkit.core.calib.observations import Observations
+from cellkit.core.calib.rig.evidence import simpler_where_weak
 from cellkit.core.calib.rig.refinement import bundle_with_sensors, bundle_with_view_rejection
 from cellkit.core.errors import CalibrationError
 from cellkit.core.lens import DEFAULT_MODEL
@@ -189,6 +190,8 @@ class RefinedRig:
         Views rejected whole.
     bundle : BundleResult or None
         The bundle adjustment's result (None for the particle swarm).
+    simpler : SimplerModels or None
+        Which weakly determined cameras got fx = fy and a centred principal point (`cellkit.core.calib.rig.evidence`).
     """
 
     K: np.ndarray
@@ -202,6 +205,7 @@ class RefinedRig:
     outliers: np.ndarray
     rejected: list
     bundle: object | None
+    simpler: object | None = None
 
     @property
     def closeup_residuals(self) -> dict:
@@ -234,15 +238,26 @@ def refine_rig(problem: RigProblem, intrinsics: tuple[IntrinsicsResult, ...], ch
     fit_k3 = np.array([m == "radtan" and d[4] != 0 for m, d in zip(problem.models, chained.dist0)])
     args = (obs.corners, problem.board, chained.K0, chained.dist0, chained.rig, closeups, problem.ref, problem.held)
     result, rejected = bundle_with_view_rejection(*args, fit_k3=fit_k3, models=problem.models)
+    kept = obs.corners.copy()
+    for c, k, _ in rejected:
+        kept[c, k] = np.nan
+
+    def refit(K0, square, centred):  # the rig again from the full fit, the weak cameras' intrinsics simpler
+        return bundle_with_view_rejection(kept, problem.board, K0, result.dist, result, closeups, problem.ref,
+                                          problem.held, fit_k3, rounds=0, models=problem.models,
+                                          simpler=(square, centred))[0]
+
+    result, simpler = simpler_where_weak(result, problem.held, obs.image_sizes, refit)
+    flags = simpler.flags
     if point_sensors is not None:
         cameras = lambda r: tuple(camera_models_of(obs, r.K, r.dist, r.R, r.t, intrinsics))  # noqa: E731
         result = bundle_with_sensors(result, rejected, point_sensors, sensor_pass, cameras, obs.corners, problem.board,
-                                     closeups, problem.ref, problem.held, fit_k3, problem.models)
+                                     closeups, problem.ref, problem.held, fit_k3, problem.models, flags)
     outliers = result.outliers.copy()
     for c, k, _ in rejected:
         outliers[c, k] = True
     return RefinedRig(result.K, result.dist, result.R, result.t, result.std, result.board_R, result.board_t,
-                      result.residuals, outliers, rejected, result)
+                      result.residuals, outliers, rejected, result, simpler)
 
 
 def closeup_count(observations: Observations, name: str) -> int:
