@@ -65,8 +65,11 @@ class SimplerModels:
 
     def messages(self, names: Sequence[str], n_views: Sequence[int]) -> list[dict]:
         """One ``{"camera", "kind": "simpler_intrinsics", "message"}`` per camera tried."""
-        costs = ", ".join(f"{name}: {d:.1f} for {CANDIDATES[name][2] * int(self.tried.sum())} parameters"
-                          for name, d in self.delta_chi2.items())
+        def removed(name):
+            n = CANDIDATES[name][2] * int(self.tried.sum())
+            return f"{n} parameter{'s' if n > 1 else ''}"
+
+        costs = ", ".join(f"{name}: {d:.1f} for {removed(name)}" for name, d in self.delta_chi2.items())
         out = []
         for c in np.flatnonzero(self.tried):
             why = (f"its {n_views[c]} views do not pin them (focal 1 sigma {100 * self.focal_relative[c]:.1f} %, "
