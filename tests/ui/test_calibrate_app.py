@@ -305,6 +305,8 @@ def test_a_bulk_action_is_previewed_confirmed_and_undone_and_names_the_cameras_i
     page.locator(".bk-tab", has_text="Curate").click()
     page.get_by_role("button", name="Undo").click()
     wait_for(lambda: store(rig_session).decisions() == Decisions(), what="the second undo")
+    # the page shows it too before the test ends (the server is still writing to a page closed earlier)
+    page.locator(".ck-bulk-done", has_text="Undone: Keep best 2 per cell (23 views back").wait_for()
 
 
 def page_observations(root):
