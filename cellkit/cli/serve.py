@@ -163,7 +163,7 @@ def run_serve_zones(args) -> int:
 
     from cellkit.widgets.people.zones.zones_page import open_zones, zones_app
 
-    from cellkit.core.people.zones import clean_name
+    from cellkit.core.people.labeling.zones import clean_name
 
     coordinators = [clean_name(name, "coordinator name") for name in args.coordinator]
     pn.extension()

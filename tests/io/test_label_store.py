@@ -10,7 +10,7 @@ import time
 import pytest
 
 from cellkit.core.errors import InputError
-from cellkit.core.people.zones import Zone
+from cellkit.core.people.labeling.zones import Zone
 from cellkit.io.people._label_schema import database_url
 from cellkit.io.people.label_store import LabelStore
 from label_workers import labeller

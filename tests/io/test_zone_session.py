@@ -10,7 +10,7 @@ import pytest
 from people_sessions import people_session
 
 from cellkit.core.errors import InputError
-from cellkit.core.people.zones import PLAN, Zone
+from cellkit.core.people.labeling.zones import PLAN, Zone
 from cellkit.io.people.keypoints import read_labels, read_zone_map
 from cellkit.io.people.zone_labels import export_rows, labels_csv, write_labels_csv
 from cellkit.io.people.zone_session import ZoneSession

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from people_sessions import people_session
 
-from cellkit.core.people.zones import Zone
+from cellkit.core.people.labeling.zones import Zone
 from cellkit.io.people.label_store import LabelStore, StoreError
 from cellkit.io.people.zone_session import ZoneSession
 from cellkit.io.people.zones_file import read_zones

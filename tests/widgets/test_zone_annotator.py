@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from people_sessions import people_session
 
-from cellkit.core.people.agreement import cohen_kappa, confusion_matrix
+from cellkit.core.people.labeling.agreement import cohen_kappa, confusion_matrix
 from cellkit.io.people.keypoints import read_labels
 from cellkit.io.people.label_store import LabelStore
 from cellkit.widgets.people.zones.agreement_report import AgreementReport
@@ -49,7 +49,7 @@ def test_the_page_follows_other_pages_and_gives_frames_back_when_it_closes(opene
     other.record_label("bob", 7, "2")
     assert any("alice" in who for who in store.holders().values())
     other.set_overlap(2)  # raised: the frames held go back, to be handed out again
-    from cellkit.core.people.zones import Zone
+    from cellkit.core.people.labeling.zones import Zone
 
     other.save_zone(Zone("door", ("cam1",)))
     assert app.poll()

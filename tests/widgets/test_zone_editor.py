@@ -7,7 +7,7 @@ import json
 import pytest
 from people_sessions import people_session
 
-from cellkit.core.people.zones import PLAN
+from cellkit.core.people.labeling.zones import PLAN
 from cellkit.io.people.keypoints import read_zone_map
 from cellkit.io.people.label_store import LabelStore
 from cellkit.io.people.zone_session import ZoneSession

@@ -15,7 +15,7 @@ from bisect import bisect_left
 from sqlalchemy import and_, case, delete, func, insert, select
 
 from cellkit.core.errors import InputError
-from cellkit.core.people.handout import next_block
+from cellkit.core.people.labeling.handout import next_block
 from cellkit.io.people._label_schema import LABELS, LEASE_RENEW, LEASES
 
 AHEAD = 4  # blocks' worth of frames the hand-out reads ahead of the annotator's place first

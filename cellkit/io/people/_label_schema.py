@@ -15,7 +15,7 @@ from sqlalchemy.engine import Engine, make_url
 from sqlalchemy.exc import ArgumentError, DBAPIError, DisconnectionError, NoSuchModuleError
 
 from cellkit.core.errors import InputError
-from cellkit.core.people.zones import Zone
+from cellkit.core.people.labeling.zones import Zone
 
 META = MetaData()
 INFO = Table("ck_label_store", META, Column("key", String(40), primary_key=True), Column("value", Text, nullable=False))

@@ -7,7 +7,7 @@ import time
 from sqlalchemy import delete, func, insert, select, update
 
 from cellkit.core.errors import InputError
-from cellkit.core.people.zones import Zone
+from cellkit.core.people.labeling.zones import Zone
 from cellkit.io.people._label_schema import EVENTS, LABELS, ZONES, zone_from, zone_row
 
 

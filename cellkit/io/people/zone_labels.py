@@ -17,7 +17,7 @@ import io
 from pathlib import Path
 from typing import Callable
 
-from cellkit.core.people.agreement import consensus_labels
+from cellkit.core.people.labeling.agreement import consensus_labels
 from cellkit.io.writing import replacing
 
 COLUMNS = ("frame", "user", "zone", "annotator")

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from cellkit.core.errors import InputError
-from cellkit.core.people.zones import Zone
+from cellkit.core.people.labeling.zones import Zone
 from cellkit.io.writing import replacing
 from cellkit.io.people.keypoints import read_zone_map
 from cellkit.io.paths import refuse_outside
@@ -113,7 +113,7 @@ def write_zones(root: str | Path, zones: list[Zone], plan_axes: np.ndarray | Non
     ----------
     zones : list of Zone
     plan_axes : ndarray (3, 3), optional
-        The plan's axes (`cellkit.core.people.zones.plan_basis`), recorded so the polygons can be read
+        The plan's axes (`cellkit.core.people.labeling.zones.plan_basis`), recorded so the polygons can be read
         back into world coordinates.
 
     Returns

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cellkit.core.people.handout import next_block
-from cellkit.core.people.label_coverage import coverage_strip, frame_runs, label_counts
+from cellkit.core.people.labeling.handout import next_block
+from cellkit.core.people.labeling.label_coverage import coverage_strip, frame_runs, label_counts
 
 ORDER = list(range(10))
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from cellkit.core.errors import InputError
-from cellkit.core.people.zones import (PLAN, Zone, camera_wedges, clean_name, contains, key_for_zone, next_zone_name,
+from cellkit.core.people.labeling.zones import (PLAN, Zone, camera_wedges, clean_name, contains, key_for_zone, next_zone_name,
                                        plan_basis, polygon_centroid, to_plan, zone_for_key, zone_order)
 
 

@@ -13,7 +13,7 @@ import numpy as np
 from bokeh.models import ColumnDataSource, LabelSet, PanTool, PolyEditTool
 from bokeh.plotting import figure
 
-from cellkit.core.people.zones import PLAN, Zone, camera_wedges, plan_basis, polygon_centroid
+from cellkit.core.people.labeling.zones import PLAN, Zone, camera_wedges, plan_basis, polygon_centroid
 from cellkit.widgets.people.zones._zone_tiles import zone_hex
 
 DRAFT_COLOR = "#d6336c"

@@ -12,7 +12,7 @@ import param
 from panel.viewable import Viewer
 
 from cellkit.core.errors import CellkitError
-from cellkit.core.people.agreement import agreement, cohen_kappa, confusion_matrix, ratings_table
+from cellkit.core.people.labeling.agreement import agreement, cohen_kappa, confusion_matrix, ratings_table
 from cellkit.io.people.zone_labels import export_rows, labels_csv, write_labels_csv
 from cellkit.widgets.people.zones._zone_tiles import zone_hex
 

@@ -10,7 +10,7 @@ import param
 from panel.viewable import Viewer
 
 from cellkit.core.errors import CellkitError
-from cellkit.core.people.zones import Zone, key_for_zone, zone_for_key
+from cellkit.core.people.labeling.zones import Zone, key_for_zone, zone_for_key
 from cellkit.widgets._tile_grid import TileGrid
 from cellkit.widgets.people.zones._labeler_tiles import LabelerTiles
 from cellkit.widgets.people.zones._zone_tiles import zone_hex

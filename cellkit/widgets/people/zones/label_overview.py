@@ -9,7 +9,7 @@ import panel as pn
 import param
 from panel.viewable import Viewer
 
-from cellkit.core.people.label_coverage import coverage_strip, frame_runs, label_counts
+from cellkit.core.people.labeling.label_coverage import coverage_strip, frame_runs, label_counts
 
 STRIP_BINS = 240
 STRIP_PX = (480, 14)

@@ -25,7 +25,7 @@ import param
 from panel.viewable import Viewer
 
 from cellkit.core.errors import CellkitError
-from cellkit.core.people.zones import zone_order
+from cellkit.core.people.labeling.zones import zone_order
 from cellkit.widgets.people.zones.agreement_report import AgreementReport
 from cellkit.widgets.people.zones.frame_labeler import KEYS, FrameLabeler
 from cellkit.widgets.people.zones.label_keys import LabelKeys

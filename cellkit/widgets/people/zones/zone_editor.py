@@ -14,7 +14,7 @@ from bokeh.events import Tap
 from panel.viewable import Viewer
 
 from cellkit.core.errors import CellkitError
-from cellkit.core.people.zones import PLAN, Zone, clean_name, next_zone_name, zone_order
+from cellkit.core.people.labeling.zones import PLAN, Zone, clean_name, next_zone_name, zone_order
 from cellkit.io.people.zones_file import write_zones
 from cellkit.widgets._images import jpeg_data_url
 from cellkit.widgets.people.zones._zone_plan import camera_figure, plan_figure, plan_geometry

@@ -17,7 +17,7 @@ from pathlib import Path
 import panel as pn
 
 from cellkit.core.errors import CellkitError
-from cellkit.core.people.zones import clean_name
+from cellkit.core.people.labeling.zones import clean_name
 
 _OPEN_LOCK = threading.Lock()
 

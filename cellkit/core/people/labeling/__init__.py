@@ -1,0 +1,1 @@
+"""Zone labelling by a team of annotators: the zones and their plan, handing out frames, who labelled what, agreement."""
