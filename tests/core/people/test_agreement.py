@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cellkit.core.people.labeling.agreement import (agreement, category_kappas, cohen_kappa, confusion_matrix, consensus,
-                                           fleiss_kappa, rating_counts, specific_agreement)
+from cellkit.core.people.labeling.agreement import (agreement, category_kappas, cohen_kappa, confusion_matrix,
+                                                    consensus, fleiss_kappa, rating_counts, specific_agreement)
 
 # Wikipedia, "Fleiss' kappa", worked example: 10 subjects, 14 raters each, 5 categories.
 FLEISS_TABLE = np.array([

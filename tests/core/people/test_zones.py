@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from cellkit.core.errors import InputError
-from cellkit.core.people.labeling.zones import (PLAN, Zone, camera_wedges, clean_name, contains, key_for_zone, next_zone_name,
-                                       plan_basis, polygon_centroid, to_plan, zone_for_key, zone_order)
+from cellkit.core.people.labeling.zones import (PLAN, Zone, camera_wedges, clean_name, contains, key_for_zone,
+                                                next_zone_name, plan_basis, polygon_centroid, to_plan, zone_for_key,
+                                                zone_order)
 
 
 def test_names_are_cleaned_and_bad_ones_refused():
