@@ -39,6 +39,14 @@ KEY_HELPERS_JS = """
         return [['shiftKey', 'shift'], ['ctrlKey', 'ctrl'], ['altKey', 'alt'], ['metaKey', 'meta']]
           .filter(([flag]) => e[flag]).map(([, name]) => name);
       }
+      // A key this component takes (not typed into a field, one of model.keys when any): its default is prevented.
+      function captured(e) {
+        if (typing(e)) return false;
+        const keys = model.keys;
+        if (keys.length && !keys.includes(e.key)) return false;
+        e.preventDefault();
+        return true;
+      }
 """
 
 
@@ -80,10 +88,7 @@ class KeyListener(JSComponent):
       }
       __KEY_HELPERS__
       function onKey(e) {
-        if (typing(e)) return;
-        const keys = model.keys;
-        if (keys.length && !keys.includes(e.key)) return;
-        e.preventDefault();
+        if (!captured(e)) return;
         seq += 1;
         sent.set(seq, performance.now());
         const mods = modifiers(e);

@@ -19,7 +19,6 @@ import numpy as np
 
 from cellkit.core.errors import InputError
 from cellkit.core.people.estimators import MoveNet, detect_tracked
-from cellkit.core.people.operator import select_operator
 
 _END = object()
 
@@ -113,14 +112,11 @@ class ViewPoses:
         self._count = 0
 
     def _one(self, view: int, image: np.ndarray) -> np.ndarray:
-        if self.track is None:
-            people = self.estimator(image).keypoints
-            index = select_operator(people, self.rule) if len(people) else -1
-            operator = people[index] if index >= 0 else None
-        else:
-            previous = None if self.refresh and self._count % self.refresh == 0 else self._previous[view]
-            _, operator = detect_tracked(self.estimator, image, previous, crop_size=self.track, rule=self.rule)
-            self._previous[view] = operator
+        # without tracking (or on a refresh frame) there is no previous operator: the whole view is searched
+        fresh = self.track is None or (self.refresh and self._count % self.refresh == 0)
+        _, operator = detect_tracked(self.estimator, image, None if fresh else self._previous[view],
+                                     crop_size=self.track, rule=self.rule)
+        self._previous[view] = operator
         return np.zeros((len(self.estimator.schema.joints), 3)) if operator is None else operator
 
     def __call__(self, views: Sequence[np.ndarray]) -> np.ndarray:

@@ -61,11 +61,16 @@ def bundle_with_sensors(result, rejected, point_sensors, sensor_pass, cameras, c
     sensors = tuple(point_sensors(cameras(result), result.board_R, result.board_t) or ())
     if not sensors:
         return result
-    kept = corners.copy()
-    for c, k, _ in rejected:  # the views the colour refinement rejected stay out
-        kept[c, k] = np.nan
-    problem = BundleProblem(kept, board, result.K, result.dist, result.R, result.t, result.board_R, result.board_t,
+    problem = BundleProblem(without_views(corners, rejected), board, result.K, result.dist, result.R, result.t, result.board_R, result.board_t,
                             closeups=closeups, reference=ref, held=held, fit_k3=fit_k3, models=models, sensors=sensors,
                             square_pixels=simpler[0], centred=simpler[1])
     return bundle_adjust(problem, BundleOptions(sensor_pass=sensor_pass))
 
+
+
+def without_views(corners: np.ndarray, rejected) -> np.ndarray:
+    """``corners`` (C, S, P, 2) with the views ``rejected`` ((camera, set, rms) each) set to NaN: they stay out."""
+    kept = corners.copy()
+    for c, k, _ in rejected:
+        kept[c, k] = np.nan
+    return kept

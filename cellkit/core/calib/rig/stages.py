@@ -23,7 +23,7 @@ from cellkit.core.calib.lens_fit import pinhole_view
 from cellkit.core.calib.metrics import per_camera_rms
 from cellkit.core.calib.observations import Observations
 from cellkit.core.calib.rig.evidence import simpler_where_weak
-from cellkit.core.calib.rig.refinement import bundle_with_sensors, bundle_with_view_rejection
+from cellkit.core.calib.rig.refinement import bundle_with_sensors, bundle_with_view_rejection, without_views
 from cellkit.core.errors import CalibrationError
 from cellkit.core.lens import DEFAULT_MODEL
 
@@ -238,9 +238,7 @@ def refine_rig(problem: RigProblem, intrinsics: tuple[IntrinsicsResult, ...], ch
     fit_k3 = np.array([m == "radtan" and d[4] != 0 for m, d in zip(problem.models, chained.dist0)])
     args = (obs.corners, problem.board, chained.K0, chained.dist0, chained.rig, closeups, problem.ref, problem.held)
     result, rejected = bundle_with_view_rejection(*args, fit_k3=fit_k3, models=problem.models)
-    kept = obs.corners.copy()
-    for c, k, _ in rejected:
-        kept[c, k] = np.nan
+    kept = without_views(obs.corners, rejected)
 
     def refit(K0, square, centred):  # the rig again from the full fit, the weak cameras' intrinsics simpler
         return bundle_with_view_rejection(kept, problem.board, K0, result.dist, result, closeups, problem.ref,

@@ -159,10 +159,7 @@ class LabelKeys(KeyListener):
         }
       }
       function onKey(e) {
-        if (typing(e)) return;
-        const keys = model.keys;
-        if (keys.length && !keys.includes(e.key)) return;
-        e.preventDefault();
+        if (!captured(e)) return;
         lastKey = performance.now();
         const mods = modifiers(e);
         count += 1;
