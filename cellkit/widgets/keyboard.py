@@ -39,6 +39,14 @@ KEY_HELPERS_JS = """
         return [['shiftKey', 'shift'], ['ctrlKey', 'ctrl'], ['altKey', 'alt'], ['metaKey', 'meta']]
           .filter(([flag]) => e[flag]).map(([, name]) => name);
       }
+      window.cellkitKeyLatencies = window.cellkitKeyLatencies || [];
+      window.cellkitKeyAcks = window.cellkitKeyAcks || [];
+      // An acknowledged press, for tests and benchmarks: its round trip (ms) and the status it brought.
+      function logAck(n, t0, extra) {
+        const ms = performance.now() - t0;
+        window.cellkitKeyLatencies.push(ms);
+        window.cellkitKeyAcks.push({seq: n, status: model.status || '', ms: ms, ...extra});
+      }
       // A key this component takes (not typed into a field, one of model.keys when any): its default is prevented.
       function captured(e) {
         if (typing(e)) return false;
@@ -79,8 +87,6 @@ class KeyListener(JSComponent):
         'text-overflow:ellipsis;vertical-align:top';
       let seq = 0, acked = 0;
       const sent = new Map();
-      window.cellkitKeyLatencies = window.cellkitKeyLatencies || [];
-      window.cellkitKeyAcks = window.cellkitKeyAcks || [];
       function show() {
         badge.textContent = (seq > acked ? '… ' : '') + (model.status || 'keys ready');
         badge.title = model.status || '';
@@ -103,9 +109,7 @@ class KeyListener(JSComponent):
         acked = Math.max(acked, n);
         const t0 = sent.get(n);
         if (t0 !== undefined) {
-          const ms = performance.now() - t0;
-          window.cellkitKeyLatencies.push(ms);
-          window.cellkitKeyAcks.push({seq: n, status: model.status || '', ms: ms});
+          logAck(n, t0, {});
           sent.delete(n);
         }
         show();

@@ -117,8 +117,6 @@ class LabelKeys(KeyListener):
       let lastKey = -1e9, serverBack = false;
       const PAUSE_MS = 700;
       const sent = new Map();  // seq -> {t0, id}
-      window.cellkitKeyLatencies = window.cellkitKeyLatencies || [];
-      window.cellkitKeyAcks = window.cellkitKeyAcks || [];
 
       function keyName(k) { return k === ' ' ? 'Space' : k; }
       function waitingText() {
@@ -182,9 +180,7 @@ class LabelKeys(KeyListener):
           pending = pending.filter((p) => p.id !== s.id);
           save('pending', pending);
           if (!pending.length) replaying = false;
-          const ms = performance.now() - s.t0;
-          window.cellkitKeyLatencies.push(ms);
-          window.cellkitKeyAcks.push({seq: n, status: model.status || '', ms: ms, press: s.id});
+          logAck(n, s.t0, {press: s.id});
         }
         show();
       });
