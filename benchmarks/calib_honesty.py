@@ -27,7 +27,7 @@ correlated within a rig (fx with fy, every camera with the reference camera's in
 rough figure, the pooled ones are the measurement. Rigs the calibration refuses (not converged, a pair graph
 in pieces) are printed as such and left out.
 
-    python benchmarks/calib_honesty.py [--seeds 18] [--first-seed 0]
+    python benchmarks/calib_honesty.py [--seeds 18] [--first-seed 0] [--lens rational]
 """
 
 from __future__ import annotations
@@ -166,6 +166,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seeds", type=int, default=18, help="scenarios (one per seed)")
     parser.add_argument("--first-seed", type=int, default=0)
+    parser.add_argument("--lens", choices=LENSES, help="only the seeds of this lens model (it cycles with the seed)")
     args = parser.parse_args()
     print(header())
     done = []  # (scenario, errors and sigmas, flags)
@@ -173,6 +174,8 @@ def main() -> None:
     started = time.perf_counter()
     for seed in range(args.first_seed, args.first_seed + args.seeds):
         scn = draw_scenario(seed)
+        if args.lens and scn.lens != args.lens:
+            continue
         start = time.perf_counter()
         cell, obs = observe(scn)
         try:

@@ -39,7 +39,7 @@ from cellkit.core.calib.adjustment.jacobian import SparseProblem, intrinsics_vec
 from cellkit.core.calib.adjustment.problem import SENSOR_PASSES, BundleOptions, BundleProblem
 from cellkit.core.calib.pose import initial_board_poses  # noqa: F401  (its home was this module)
 from cellkit.core.calib.adjustment.solver import solve_levenberg_marquardt
-from cellkit.core.calib.adjustment.uncertainty import camera_std, covariance
+from cellkit.core.calib.adjustment.uncertainty import camera_std, covariance, widened_by_step
 
 
 def to_reference_frame(R, t, board_R, board_t, reference: int):
@@ -99,6 +99,11 @@ def bundle_adjust(problem: BundleProblem, options: BundleOptions = BundleOptions
     cov_problem, cov_x = _covariance_problem(final_problem, final.x, problem.uncertain_intrinsics(intr.shape[1]))
     cov, sigma2 = covariance(cov_problem, cov_x, final_problem.n_params)
     std = camera_std(cov, cov_problem.intr_col, cov_problem.pose_col[:n_cam], cam[:n_cam], problem.models)
+    if cov_problem is not final_problem:
+        # Values the solver held but the data chose (a rational lens's denominator): the estimate is not the full
+        # model's optimum, so its 1 sigma is widened by the shift towards it (`_shift_when_freed`).
+        shift = _shift_when_freed(cov_problem, cov_x)
+        std = widened_by_step(std, shift, cov_problem.intr_col, cov_problem.pose_col[:n_cam], cam[:n_cam])
     fits = () if not sensors else sensor_fits(sensors, layout.set_slot, n_cam, cov_problem, cov_x, cov, joint,
                                               options.outlier_sigma)
     result = assemble_result(full, sparse.index[0], inlier, intr, cam, board, first, final, problem.corners.shape,
@@ -118,6 +123,25 @@ def _covariance_problem(solved: SparseProblem, x: np.ndarray, free: np.ndarray) 
                             solved.obs_weight, solved.models, sensors, solved.tied)
     problem.robust_scale = solved.robust_scale
     return problem, problem.pack()
+
+
+#: Levenberg-Marquardt iterations of `_shift_when_freed` at most.
+FREED_ITERATIONS = 100
+
+
+def _shift_when_freed(problem: SparseProblem, x: np.ndarray) -> np.ndarray:
+    """How far the global parameters move from ``x`` when the entries the solver held are freed ((G,), their units).
+
+    The full model's optimum is what the held values' 1 sigma must reach: with a rational lens's denominator free,
+    numerator and denominator trade along a curved valley, where the undamped Gauss-Newton step from ``x`` raised
+    the weighted cost on 8 of 8 rational rigs of `benchmarks/calib_honesty.py` tried (by 1.7 to 1e5 where it
+    promised to lower it by 0-4.5), so the shift is walked by Levenberg-Marquardt, each step lowering the cost.
+    Capped at `FREED_ITERATIONS`, it may stop short of the optimum (a lower bound); the estimate stays the
+    solver's (freed, LM does not converge on one rig in three).
+    """
+    walk = _solve(problem, "linear", 1.0, None, "freed", FREED_ITERATIONS)
+    step = (walk.x - x)[: problem.n_global]
+    return np.where(np.isfinite(step), step, 0.0)
 
 
 @dataclass(frozen=True)

@@ -112,6 +112,45 @@ def camera_std(cov: np.ndarray, intr_col: np.ndarray, pose_col: np.ndarray,
     return tuple(out)
 
 
+def widened_by_step(stds: Sequence[CameraStd], step: np.ndarray, intr_col: np.ndarray, pose_col: np.ndarray,
+                    cam_pose: np.ndarray) -> tuple[CameraStd, ...]:
+    """Each camera's 1 sigma widened by a parameter shift: ``sqrt(std^2 + shift^2)`` per reported quantity.
+
+    The expected squared error of an estimate that lies ``shift`` from the maximum-likelihood one is the latter's
+    variance plus the shift's square (as `cellkit.core.calib.rig.evidence.widened_std` for a simpler model).
+
+    Parameters
+    ----------
+    stds : sequence of CameraStd, one per camera
+        `camera_std` of the covariance.
+    step : ndarray, shape (G,)
+        The shift of the global parameters (`cellkit.core.calib.adjustment.bundle._shift_when_freed`).
+    intr_col, pose_col, cam_pose : ndarray
+        As for `camera_std`: (C, W) and (C, 6) columns (-1 held), (C, 6) poses at the solution.
+
+    Returns
+    -------
+    tuple of CameraStd
+        Held entries stay NaN, the reference camera's pose 0.
+    """
+    padded = np.append(step, 0.0)
+    out = []
+    for c, s in enumerate(stds):
+        d = padded[np.where(intr_col[c] >= 0, intr_col[c], len(step))]
+        rot = trans = centre = np.zeros(3)
+        if (pose_col[c] >= 0).all():
+            dp = step[pose_col[c]]
+            r, t = cam_pose[c, :3], cam_pose[c, 3:]
+            R, J = rotvec_to_matrix(r), left_jacobian(r)
+            rot, trans = np.degrees(J @ dp[:3]), dp[3:]
+            centre = np.hstack([-R.T @ skew(t) @ J, -R.T]) @ dp  # centre = -R^T t, as in `_pose_std`
+        wide = lambda std, shift: tuple(map(float, np.hypot(std, np.asarray(shift)[: len(std)])))  # noqa: E731
+        out.append(CameraStd(*wide((s.fx, s.fy, s.cx, s.cy), d[:4]), dist=wide(s.dist, d[4:]),
+                             rotation_deg=wide(s.rotation_deg, rot), translation_mm=wide(s.translation_mm, trans),
+                             center_mm=wide(s.center_mm, centre)))
+    return tuple(out)
+
+
 def _pose_std(cov6: np.ndarray, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(rotation about the camera axes deg, t mm, camera centre mm) std from a (6, 6) pose covariance."""
     if not np.isfinite(np.diag(cov6)).all():
