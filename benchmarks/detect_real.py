@@ -3,8 +3,8 @@
 For every real checkerboard set in ``sample_data`` (OpenCV's stereo pairs, Pose2Sim's intrinsics photos,
 the ROS fisheye camera with its half-turn-symmetric 6 x 8 board), in this one process and one core:
 
-* cellkit: ``detect_corners(gray, board, thorough=True)`` (the cheap passes, then SB on the best crop,
-  then plain OpenCV's own full-frame call), as a one-camera session runs it;
+* cellkit: ``detect_corners(gray, board, thorough=True)`` (its own grid detector on two pyramid levels and
+  OpenCV's on one, then the full image, then the ROI passes), as a one-camera session runs it;
 * plain OpenCV: ``cv2.findChessboardCorners`` (ADAPTIVE_THRESH | NORMALIZE_IMAGE) then ``cv2.cornerSubPix``
   with a 5 x 5 half-window.
 
@@ -135,6 +135,10 @@ def main() -> None:
     print(f"{'set':28s} {'images':>6s} {'cellkit':>7s} {'plain':>5s} {'ms/img ck':>9s} {'ms/img cv':>9s} "
           f"{'speed':>6s} {'rms ck':>7s} {'rms cv':>7s}")
     totals = np.zeros(4)
+    _, first_board, first_files, _ = real_sets()[0]
+    warm = cv2.imread(str(first_files[0]), cv2.IMREAD_GRAYSCALE)
+    detect_corners(warm, first_board, thorough=True)  # first calls (imports, OpenCV's buffers) not timed
+    plain_opencv(warm, first_board)
     for name, board, files, fisheye in real_sets():
         images = [cv2.imread(str(f), cv2.IMREAD_GRAYSCALE) for f in files]
         size = (images[0].shape[1], images[0].shape[0])

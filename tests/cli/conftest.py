@@ -21,8 +21,8 @@ from cellkit.cli import main
 from cellkit.io.synth.session import write_synth_session
 
 # The synthetic cell is made for six cameras; three of them rarely see the board together (small, distant
-# boards, squares of 4-6 px). Seed 108 with 36 sets shows cam1-cam2 the board together in 5 sets and
-# cam2-cam3 in 3 (at least 3 make a pair-graph edge): a connected rig from ~130 images.
+# boards, squares of 4-6 px). Seed 108 with 36 sets gives the pairs cam1-cam2 4 shared sets, cam1-cam3 and
+# cam2-cam3 3 each (at least 3 make a pair-graph edge): a connected rig from ~130 images.
 SEED, N_SETS, N_CLOSEUPS, N_CAMERAS = 108, 36, 8, 3
 
 

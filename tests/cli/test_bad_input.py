@@ -164,7 +164,7 @@ def test_one_camera_calibrates_its_intrinsics(cli, cell):
 
 
 def test_disconnected_pair_graph_names_the_components_and_keeps_the_work(cli, cell, previous):
-    rc, _, err = cli("calibrate", cell, "--disable", "cam2-cam3")
+    rc, _, err = cli("calibrate", cell, "--disable", "cam2-cam3", "--disable", "cam1-cam3")
     _clear_error(rc, err, "disconnected", "{cam1, cam2}", "{cam3}")
     _assert_untouched(cell, previous)
     assert (cell / ".cellkit" / "detections.json").is_file()

@@ -59,7 +59,7 @@ def test_calibrate_writes_session_calibration_json_that_report_prints(cli, cell,
     assert f"overall reprojection RMS {calibration.metrics['rms_px']:.3f} px" in report
     for cam in calibration.cameras:
         assert f"{cam.K[0, 0]:.2f}" in report and cam.name in report
-    assert "spanning tree: cam1->cam2, cam2->cam3" in report
+    assert "spanning tree: cam1->cam2, cam1->cam3" in report
 
     rc, metrics, err = cli("report", written, "--json")
     assert rc == 0, err
@@ -154,8 +154,13 @@ def test_detect_out_writes_the_detections(cli, cell, tmp_path):
     assert doc["format"] == "cellkit.detections/1" and doc["cameras"] == CAMERAS
     assert doc["image_sizes"] == {c: [1280, 720] for c in CAMERAS}
     truth = read_synth_truth(cell).data
-    true_corners = {v["file"]: v["corners"] for s in truth["sets"] for v in s["views"].values() if v["visible"]}
-    n_found, errors = 0, []
+    views_of = {v["file"]: v for s in truth["sets"] for v in s["views"].values()}
+    true_corners = {f: v["corners"] for f, v in views_of.items() if v["visible"]}
+    # the renderer's "visible" also leaves out views more oblique than 55 deg: a board found there is scored too,
+    # and so must have every corner in the image
+    in_image = {f: v["corners"] for f, v in views_of.items() if v["facing"] and v.get("corners") is not None
+                and ((np.asarray(v["corners"], float) >= 0) & (np.asarray(v["corners"], float) < [1280, 720])).all()}
+    n_found, n_visible_found, errors = 0, 0, []
     for cam in CAMERAS:
         views = doc["views"][cam]
         assert len(views) == len(list((cell / cam).glob("*.png")))
@@ -163,13 +168,14 @@ def test_detect_out_writes_the_detections(cli, cell, tmp_path):
         assert f"{cam}: board in {len(found)} / {len(views)} captures" in stdout
         for view in found:
             key = Path(view["file"]).relative_to(cell).as_posix()
-            assert key in true_corners, f"{key}: found a board the renderer did not show whole"
-            error = np.linalg.norm(np.asarray(view["corners"]) - true_corners[key], axis=1)
+            assert key in in_image, f"{key}: found a board the renderer did not show whole"
+            error = np.linalg.norm(np.asarray(view["corners"]) - in_image[key], axis=1)
             assert np.sqrt(np.mean(error**2)) < 0.5 and error.max() < 2.5, key  # small, blurred boards
             errors.append(error)
+            n_visible_found += key in true_corners
         n_found += len(found)
         assert len(doc["closeups"][cam]) == 8 and all(v["found"] for v in doc["closeups"][cam])
-    assert n_found >= 0.8 * len(true_corners)  # recall on 4-6 px squares is the detector tests' subject
+    assert n_visible_found >= 0.8 * len(true_corners)  # recall on 4-6 px squares is the detector tests' subject
     assert np.sqrt(np.mean(np.concatenate(errors) ** 2)) < 0.3  # about 0.19 px on this session
 
 

@@ -102,7 +102,7 @@ def test_a_listed_camera_whose_folder_links_outside_is_an_error_naming_the_link(
     root, elsewhere = layout
     (root / "camx").symlink_to(elsewhere / "camx", target_is_directory=True)
     (root / "cellkit.toml").write_text('[rig]\ncameras = ["a", "camx"]\n')
-    with pytest.raises(InputError, match=rf"camera 'camx' is listed but .*camx: not read \(a link to .*elsewhere"):
+    with pytest.raises(InputError, match=r"camera 'camx' is listed but .*camx: not read \(a link to .*elsewhere"):
         read_session(root)
 
 

@@ -47,11 +47,11 @@ def _cheap(gray: np.ndarray, board: Board, first: str | None = None) -> tuple[De
     """
     if board.is_charuco:
         return detect_charuco(gray, board, first=first), None
-    det = detect_corners(gray, board, passes=CHEAP_PASSES[:1])  # the pyramid pass needs no candidates
-    if det.found:
+    det = detect_corners(gray, board, passes=CHEAP_PASSES[:-1])  # the passes before the ROI pass need no candidates
+    if det.found or det.partial:
         return det, None
     boxes = candidate_boxes(gray, board.n_corners)
-    return detect_corners(gray, board, passes=CHEAP_PASSES[1:], boxes=boxes), boxes
+    return detect_corners(gray, board, passes=CHEAP_PASSES[-1:], boxes=boxes), boxes
 
 
 def _detect_batch(items: list, board: Board) -> list[tuple]:

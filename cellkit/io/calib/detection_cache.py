@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 from dataclasses import asdict
 from pathlib import Path
 
@@ -14,7 +15,7 @@ from cellkit.core.calib.detection.detect import Detection, ViewQuality
 from cellkit.io.calib.session_detections import UNUSED_REASONS
 
 # Bump when detection results change, so stale caches are rebuilt instead of trusted.
-CACHE_FORMAT = "cellkit.detection_cache/5"  # 5: pyramid attempts, unrefined corners found again
+CACHE_FORMAT = "cellkit.detection_cache/6"  # 6: the grid passes, boards the image cuts off
 CACHE_NAME = "detections.json"
 EXPORT_FORMAT = "cellkit.detections/1"
 
@@ -175,11 +176,12 @@ def write_detections(detections, path: str | Path) -> Path:
 
 def _miss_reasons(detections, cam: str) -> list[tuple[str, int]]:
     """(reason, count) of a camera's captures and close-ups where the board was not found, commonest first;
-    the pass list of "no board found" is left out so that those misses count as one reason."""
+    a reason's closing details in brackets (the passes tried, how many corners a cut-off board showed) are
+    left out so that those misses count as one reason."""
     counts: dict[str, int] = {}
     for det in list(detections.detections[cam]) + list(detections.closeups.get(cam, ())):
         if det is not None and not det.found:
-            why = (det.reason or "not found").split(" (passes tried")[0]
+            why = re.sub(r" \([^()]*\)$", "", det.reason or "not found")
             counts[why] = counts.get(why, 0) + 1
     return sorted(counts.items(), key=lambda kv: -kv[1])
 

@@ -18,13 +18,19 @@ SB_MAX_UNEVENNESS = 0.4
 _PEAK_KERNEL = np.ones((5, 5), np.uint8)
 
 
-def saddle_points(gray: np.ndarray) -> np.ndarray:
-    """Integer (x, y) of strong saddle points (negative Hessian determinant maxima), shape (n, 2)."""
+def saddle_response(gray: np.ndarray) -> np.ndarray:
+    """Saddle strength (H, W) float32: minus the Hessian determinant of the lightly blurred image (> 0 at an
+    X-junction)."""
     blurred = cv2.GaussianBlur(gray, (0, 0), 1.2)
     ixx = cv2.Sobel(blurred, cv2.CV_16S, 2, 0, ksize=3)
     iyy = cv2.Sobel(blurred, cv2.CV_16S, 0, 2, ksize=3)
     ixy = cv2.Sobel(blurred, cv2.CV_16S, 1, 1, ksize=3)
-    s = cv2.subtract(cv2.multiply(ixy, ixy, dtype=cv2.CV_32F), cv2.multiply(ixx, iyy, dtype=cv2.CV_32F))
+    return cv2.subtract(cv2.multiply(ixy, ixy, dtype=cv2.CV_32F), cv2.multiply(ixx, iyy, dtype=cv2.CV_32F))
+
+
+def saddle_points(gray: np.ndarray) -> np.ndarray:
+    """Integer (x, y) of strong saddle points (negative Hessian determinant maxima), shape (n, 2)."""
+    s = saddle_response(gray)
     # a relative threshold: board X-junctions are among the strongest saddles in most scenes
     sample = s[::3, ::3].ravel()
     k = max(sample.size - max(sample.size // 5000, 1), 0)

@@ -2,6 +2,11 @@
 
 Passes (names in `Detection.pass_name`), in cascade order; ``benchmarks/detect.py`` measures them:
 
+``grid``, then ``grid_fine`` after ``small`` (cheap)
+    cellkit's own detector (`cellkit.core.calib.detection.saddle_grid`): a grid grown from saddle points on
+    the pyramid level <= 600 px, then on the level <= 1400 px, the corners refined on every finer level.
+    3-8 ms where OpenCV's own call takes 30-70 ms on 1920 x 1088 photos. A board the image border cuts off
+    (every missing corner row or column beyond it) ends the cascade, its reason ``partial: ...``.
 ``small`` (cheap)
     ``cv2.findChessboardCorners`` without thresholding on a pyramid level <= 600 px (`SMALL_ATTEMPTS`), the
     corners refined on every finer level: 1-4 ms, finds boards with squares of ~10 px and more.
@@ -44,16 +49,17 @@ from cellkit.core.calib.board import Board
 from cellkit.core.calib.detection.board_search import candidate_boxes, crop_for, looks_like_board, uncrop
 from cellkit.core.calib.detection.grid import implausible, order_corners, plausible, refine_corners
 from cellkit.core.calib.detection.quality import ViewQuality, corner_spacing, measure_quality
+from cellkit.core.calib.detection.saddle_grid import bounded_grid_shape, grow_grid
 
 __all__ = ["Detection", "ViewQuality", "detect_corners", "diagnose_board", "CHEAP_PASSES", "THOROUGH_PASSES",
            "EXPECTED_PASSES"]
 
-CHEAP_PASSES = ("small", "roi")
+CHEAP_PASSES = ("grid", "small", "grid_fine", "roi")  # the ROI pass last: only it needs the candidate regions
 # Plain OpenCV's own full-frame call ("classic") is no thorough pass: with "full" and the ROI passes it found no
 # board more on either corpus below, and on an image with a partial board or none it spent 250-500 ms (1920 x 1088)
 THOROUGH_PASSES = ("full", "roi_sb")
 # an image meant to show the board (``thorough=True``; a one-camera session): the full image before the ROI search
-EXPECTED_PASSES = ("small", "full", "roi", "roi_sb")
+EXPECTED_PASSES = ("grid", "small", "grid_fine", "full", "roi", "roi_sb")
 # close-ups are meant to show the board, so up to ~1.5 s more per miss is worth it there
 CLOSEUP_PASSES = ("full", "roi_sb", "sb", "classic")
 EXTRA_PASSES = ("sb", "sb_exhaustive", "classic")  # full-frame passes: rarely add a board, cost 0.2-1 s
@@ -67,6 +73,8 @@ EXTRA_PASSES = ("sb", "sb_exhaustive", "classic")  # full-frame passes: rarely a
 SMALL_ATTEMPTS = ((600, 0),)
 FULL_ATTEMPTS = ((1 << 30, cv2.CALIB_CB_ADAPTIVE_THRESH), (1 << 30, 0))
 _LEVEL_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.01)
+PARTIAL = "partial: "  # how `Detection.reason` starts for a board the image cuts off
+GRID_LEVELS_PX = (600, 1400)  # "grid" and "grid_fine" work on the finest pyramid level at most this long
 
 
 @dataclass(frozen=True)
@@ -83,7 +91,8 @@ class Detection:
     pass_name : str
         The cascade pass that found the board, or ``""`` when none did.
     thorough : bool
-        Whether the thorough passes were tried (so a cached miss is not retried needlessly).
+        Whether the thorough passes were tried, or need not be (a board the image cuts off), so that a
+        cached miss is not retried needlessly.
     reason : str
         Why the board was not found (``""`` when it was): no pass found a grid, or the grids found were
         refused (the first refusal is named).
@@ -98,6 +107,11 @@ class Detection:
     @property
     def found(self) -> bool:
         return self.corners is not None
+
+    @property
+    def partial(self) -> bool:
+        """Whether the image border cuts the board off (the grid passes saw part of it)."""
+        return self.reason.startswith(PARTIAL)
 
 
 def _find_sb(gray: np.ndarray, board: Board, flags: int = 0) -> np.ndarray | None:
@@ -191,6 +205,28 @@ def _up_the_pyramid(levels: list[tuple[np.ndarray, int]], corners: np.ndarray, s
     return pts.reshape(-1, 2).astype(np.float64)
 
 
+class _CutOff(Exception):
+    """The grid pass saw a board the image border cuts off: no pass can return all its corners."""
+
+
+def _pass_grid(gray: np.ndarray, board: Board, longest: int) -> np.ndarray | None:
+    """cellkit's own detector (`cellkit.core.calib.detection.saddle_grid`) on the finest pyramid level at most
+    ``longest`` px, the corners refined up the pyramid; raises `_CutOff` for a board the image cuts off."""
+    levels = [(gray, 1)]
+    while max(levels[-1][0].shape) > longest:
+        levels.append((cv2.pyrDown(levels[-1][0]), levels[-1][1] * 2))
+    level, scale = levels[-1]
+    grown = grow_grid(level, scale, board)
+    if grown is None:
+        return None
+    rows, cols = grown.corners.shape[:2]
+    if grown.cut_off:
+        raise _CutOff(f"{PARTIAL}the image border cuts the board off ({rows} x {cols} of its {board.rows} x "
+                      f"{board.cols} corners inside)")
+    full = _up_the_pyramid(levels, grown.corners.reshape(-1, 2) / scale, scale, board)
+    return full if plausible(gray, full, board) else None
+
+
 def _pass_classic(gray: np.ndarray, board: Board) -> np.ndarray | None:
     flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
     ok, corners = cv2.findChessboardCorners(gray, board.pattern_size, flags=flags)
@@ -202,13 +238,15 @@ _ROI_PASSES: dict[str, Callable[[np.ndarray, Board, list], np.ndarray | None]] =
     "roi_sb": _pass_roi_sb,
 }
 _PASSES: dict[str, Callable[[np.ndarray, Board], np.ndarray | None]] = {
+    "grid": lambda gray, board: _pass_grid(gray, board, GRID_LEVELS_PX[0]),
+    "grid_fine": lambda gray, board: _pass_grid(gray, board, GRID_LEVELS_PX[1]),
     "small": lambda gray, board: _pass_attempts(gray, board, SMALL_ATTEMPTS),
     "full": lambda gray, board: _pass_attempts(gray, board, FULL_ATTEMPTS),
     "sb": lambda gray, board: _find_sb(gray, board),
     "sb_exhaustive": lambda gray, board: _find_sb(gray, board, cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY),
     "classic": _pass_classic,
 }
-_CHECKED = ("small", "full", "roi", "roi_sb")  # passes that return only plausible grids (they choose among several)
+_CHECKED = ("grid", "grid_fine", "small", "full", "roi", "roi_sb")  # passes that return only plausible grids (they choose among several)
 
 
 def _raw(gray: np.ndarray, board: Board, name: str, regions: Callable[[], list]) -> np.ndarray | None:
@@ -217,7 +255,10 @@ def _raw(gray: np.ndarray, board: Board, name: str, regions: Callable[[], list])
 
 def _accepted(gray: np.ndarray, board: Board, name: str, regions: Callable[[], list]) -> np.ndarray | None:
     """Raw corners from pass ``name`` when they pass the plausibility checks, else None."""
-    raw = _raw(gray, board, name, regions)
+    try:
+        raw = _raw(gray, board, name, regions)
+    except _CutOff:
+        return None
     return raw if raw is not None and (name in _CHECKED or plausible(gray, raw, board)) else None
 
 
@@ -268,7 +309,10 @@ def detect_corners(gray: np.ndarray, board: Board, *, thorough: bool = False,
 
     refusal = ""
     for name in order:
-        raw = _raw(gray, board, name, regions)
+        try:
+            raw = _raw(gray, board, name, regions)
+        except _CutOff as cut:  # no pass can return the corners beyond the image: as good as thorough
+            return Detection(None, None, "", True, str(cut))
         why = implausible(gray, raw, board) if raw is not None and name not in _CHECKED else None
         if raw is None or why is not None:
             refusal = refusal or (f"a grid was found ({name} pass) but refused: {why}" if why else "")
@@ -287,7 +331,8 @@ COMMON_BOARDS = ((9, 6), (7, 4), (8, 6), (7, 5), (6, 4), (8, 5), (10, 7), (9, 7)
 
 
 def diagnose_board(gray: np.ndarray, board: Board) -> str | None:
-    """Explain why ``board`` is never found in an image by looking for other board sizes.
+    """Explain why ``board`` is never found in an image by looking for other board sizes: a whole board grown
+    from saddle points (any size), then the common sizes and the given one +- 1 each way.
 
     Parameters
     ----------
@@ -304,6 +349,13 @@ def diagnose_board(gray: np.ndarray, board: Board) -> str | None:
     """
     gray = np.ascontiguousarray(gray)
     given = tuple(sorted((board.cols, board.rows), reverse=True))
+    for longest in GRID_LEVELS_PX:  # a whole board grown from saddles tells its size at once, any size
+        level = gray
+        while max(level.shape) > longest:
+            level = cv2.pyrDown(level)
+        shape = bounded_grid_shape(level)
+        if shape is not None and tuple(sorted(shape, reverse=True)) != given:
+            return _size_hint(*sorted(shape, reverse=True), board)
     # squares counted instead of inner corners is the usual mistake: one less/more each way is tried too
     near = [(board.cols - 1, board.rows - 1), (board.cols + 1, board.rows + 1)]
     candidates = sorted(set(near + list(COMMON_BOARDS)), key=lambda b: (-b[0] * b[1], b))
@@ -312,7 +364,10 @@ def diagnose_board(gray: np.ndarray, board: Board) -> str | None:
             continue
         probe = Board(cols, rows, board.square_mm)
         boxes = candidate_boxes(gray, probe.n_corners)
-        if any(_accepted(gray, probe, name, lambda: boxes) is not None for name in CHEAP_PASSES):
-            return (f"found a {cols} x {rows} board (inner corners) where {board.cols} x {board.rows} was given: "
-                    "is --board wrong?")
+        if any(_accepted(gray, probe, name, lambda: boxes) is not None for name in ("small", "roi")):
+            return _size_hint(cols, rows, board)
     return None
+
+
+def _size_hint(cols: int, rows: int, board: Board) -> str:
+    return f"found a {cols} x {rows} board (inner corners) where {board.cols} x {board.rows} was given: is --board wrong?"

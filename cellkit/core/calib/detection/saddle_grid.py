@@ -1,0 +1,362 @@
+"""A checkerboard grown from saddle points: cellkit's own detector, cheaper than OpenCV's on large images.
+
+X-junctions are strong saddles of the intensity (negative Hessian determinant). From the likeliest one
+(`_Grower.seed_order`), a grid grows line by line: the first neighbours are the saddles joined to it by a
+black/white edge (a diagonal neighbour lies across one square's inside, so it is not), and each new row or
+column is predicted from the two before it and taken only when every corner of it is a saddle, on an edge from
+its neighbour, with four squares of alternating brightness around it. Growth stops at the board's margin
+(the T-junctions there are saddles too, but not X-junctions); a grid of the board's size is a detection. A smaller
+grid that stops at the image border is a board the image cuts off (`GrownGrid.cut_off`): no detector can
+return all its corners, so the costly passes need not try.
+
+It works on one pyramid level (`cellkit.core.calib.detection.detect` tries the level <= 600 px, then the one
+<= 1400 px): 3-8 ms per image, where OpenCV's own call takes 30-70 ms on Pose2Sim's 1920 x 1088 photos
+(`benchmarks/detect_real.py`). Every corner is a measured saddle (one per line may have lost one square's
+contrast to a highlight); every grid is still checked by `cellkit.core.calib.detection.grid.implausible` and
+refined at full resolution.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy.spatial import cKDTree
+
+from cellkit.core.calib.board import Board
+from cellkit.core.calib.detection.board_search import saddle_response
+
+_PEAK_KERNEL = np.ones((3, 3), np.uint8)
+_SNAP = 0.3  # a predicted corner takes the nearest saddle within this x its step from the last corner
+_MAX_SEEDS = 24
+_MIN_CONTRAST = 12.0  # grey levels across an edge between two corners, at least
+# a corner's saddle strength at least this x the grid's median (an X-junction's strength grows with the
+# square of its contrast; the weak saddles along edges measured < 0.3 x the corners', OpenCV's stereo set)
+_WEAKEST = 0.2
+
+
+@dataclass(frozen=True)
+class GrownGrid:
+    """The largest grid grown on one pyramid level.
+
+    Parameters
+    ----------
+    corners : ndarray, shape (n_rows, n_cols, 2), float64
+        Pixel (x, y) at full resolution of the level's saddles (not yet sub-pixel at full resolution).
+    cut_off : bool
+        Whether the grid is a board the image border cuts off: smaller than the board, with every missing
+        row and column beyond the border.
+    """
+
+    corners: np.ndarray
+    cut_off: bool
+
+
+def saddle_peaks(gray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Sub-pixel (x, y) of saddle maxima (n, 2) float64 and their strength (n,), strongest first."""
+    s = saddle_response(gray)
+    sample = s[::3, ::3].ravel()
+    k = max(sample.size - max(sample.size // 5000, 1), 0)
+    strong = float(np.partition(sample, k)[k]) if sample.size else 0.0
+    peak = cv2.compare(s, cv2.dilate(s, _PEAK_KERNEL), cv2.CMP_GE) & cv2.compare(s, max(0.08 * strong, 1e-6), cv2.CMP_GT)
+    peak[0, :] = peak[-1, :] = peak[:, 0] = peak[:, -1] = 0
+    found = cv2.findNonZero(peak)
+    if found is None:
+        return np.zeros((0, 2)), np.zeros(0)
+    xy = found.reshape(-1, 2)
+    x, y = xy[:, 0], xy[:, 1]
+    c, l, r, u, d = s[y, x], s[y, x - 1], s[y, x + 1], s[y - 1, x], s[y + 1, x]
+    # a parabola through each peak and its neighbours gives the sub-pixel offset
+    with np.errstate(divide="ignore", invalid="ignore"):
+        dx = np.nan_to_num(0.5 * (l - r) / (l - 2 * c + r))
+        dy = np.nan_to_num(0.5 * (u - d) / (u - 2 * c + d))
+    pts = np.column_stack([x + np.clip(dx, -0.5, 0.5), y + np.clip(dy, -0.5, 0.5)])
+    order = np.argsort(-c)
+    return pts[order], c[order]
+
+
+def _sample(img: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """Grey levels (...) int16 at the nearest pixels to ``xy`` (..., 2), clamped to the image."""
+    p = (xy + 0.5).astype(np.intp)  # floor(x + 0.5) for x >= 0; negatives are clamped to 0 anyway
+    np.maximum(p, 0, out=p)
+    np.minimum(p, (img.shape[1] - 1, img.shape[0] - 1), out=p)
+    return img[p[..., 1], p[..., 0]].astype(np.int16)
+
+
+# sample points of `_corner_contrast` as q + a t + b rot90(t) + c n: two across the middle of the edge from
+# the last corner, then the four squares around q in turn
+_ALONG_T = np.array([-0.5, -0.5, 0.25, 0.25, -0.25, -0.25])[:, None, None]
+_ACROSS_T = np.array([0.2, -0.2, 0.0, 0.0, 0.0, 0.0])[:, None, None]
+_ALONG_N = np.array([0.0, 0.0, 0.25, -0.25, -0.25, 0.25])[:, None, None]
+
+
+def _edge_contrast(img: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """|brightness difference| across the middle of each segment a -> b (n, 2): large on a checker edge, ~0
+    across a square's inside (a diagonal neighbour)."""
+    normal = (b - a)[:, ::-1] * (-0.2, 0.2)
+    mid = (a + b) / 2
+    v = _sample(img, np.stack([mid + normal, mid - normal]))
+    return np.abs(v[0] - v[1])
+
+
+def _corner_contrast(img: np.ndarray, last: np.ndarray, q: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """The smaller of two contrasts at each new corner q (m, 2), one step from ``last`` (m, 2), its neighbour
+    in its own line ``n`` (m, 2) away: across the edge last -> q (`_edge_contrast`), and the smallest
+    brightness difference between neighbouring squares around q, sampled at q +- (t +- n) / 4 for the step t.
+    The second is large at a checker X-junction and ~0 at the T-junctions where the outer squares meet the
+    board's margin (also saddles, and on an edge); a quarter step stays inside outer squares printed half as
+    wide (OpenCV's stereo board)."""
+    t = q - last
+    v = _sample(img, q + _ALONG_T * t + _ACROSS_T * (t[:, ::-1] * (-1.0, 1.0)) + _ALONG_N * n)
+    quad = v[2:]
+    x = np.abs(quad - quad[[3, 0, 1, 2]]).min(axis=0)
+    return np.minimum(np.abs(v[0] - v[1]), x)
+
+
+def _along_lines(q: np.ndarray, step: np.ndarray, lengths: list[int]) -> np.ndarray:
+    """Each corner's step to its neighbour in its own line, for lines of ``lengths`` corners stacked in q
+    (m, 2); a lone corner turns ``step`` by 90 deg."""
+    d = np.empty_like(q)
+    d[:-1] = q[1:] - q[:-1]
+    start = 0
+    for m in lengths:
+        end = start + m
+        if m < 2:
+            d[start] = step[start, ::-1] * (-1.0, 1.0)
+        else:
+            d[end - 1] = d[end - 2]  # the last corner of a line has no next one: its previous step
+        start = end
+    return d
+
+
+class _Grower:
+    """Grows grids over one level's saddles (``pts`` (n, 2) px, ``img`` the level's grey image)."""
+
+    def __init__(self, img: np.ndarray, pts: np.ndarray, strength: np.ndarray):
+        self.img, self.pts, self.strength = img, pts, strength
+        self.strength_pad = np.append(strength, -np.inf)  # index n: no neighbour found
+        self.tree = cKDTree(pts)
+        self.max_xy = np.array([img.shape[1] - 1, img.shape[0] - 1], np.float64)
+
+    def snap(self, lines: list[tuple[np.ndarray, np.ndarray]], threshold: float,
+             weakest: float) -> list[np.ndarray | None]:
+        """For each line of predicted corners (pred (m, 2), each ``step`` (m, 2) from the last corner), the
+        indices of the saddles there, or None when any is missing, weaker than ``weakest`` or not an
+        X-junction on an edge. Lines go together (one tree query, one image lookup): Python's overhead per
+        call, not the arithmetic, is what growing costs."""
+        pred = np.concatenate([p for p, _ in lines])
+        step = np.concatenate([t for _, t in lines])
+        reach = _SNAP * np.hypot(step[:, 0], step[:, 1])
+        dist, idx = self.tree.query(pred, k=4, distance_upper_bound=float(reach.max()))
+        # weak saddles line the edges between corners (blur, JPEG): the nearest strong one within reach
+        ok = (dist <= reach[:, None]) & (self.strength_pad[idx] >= weakest)
+        found = ok.any(axis=1)
+        idx = idx[np.arange(len(pred)), np.argmax(ok, axis=1)]
+        q = self.pts[np.minimum(idx, len(self.pts) - 1)]
+        bad = _corner_contrast(self.img, pred - step, q, _along_lines(q, step, [len(p) for p, _ in lines])) < threshold
+        out: list[np.ndarray | None] = []
+        start = 0
+        for p, _ in lines:
+            m, end = len(p), start + len(p)
+            miss = np.flatnonzero(bad[start:end])
+            # a highlight or a smudge may take one square's contrast away from one inner corner of a line:
+            # a saddle where it was predicted still counts
+            fine = found[start:end].all() and (len(miss) == 0 or (m >= 4 and len(miss) == 1 and 0 < miss[0] < m - 1))
+            out.append(idx[start:end] if fine else None)
+            start = end
+        return out
+
+    def seed_order(self) -> np.ndarray:
+        """Saddle indices, the likeliest board corners first: most neighbours joined by a strong edge (an
+        inner corner has 4, a diagonal neighbour none), then strongest. Scenes with blinds or shelves have
+        many stronger saddles than the board's (Pose2Sim: the board's strongest ranked 106th)."""
+        n = len(self.pts)
+        dist, idx = self.tree.query(self.pts, k=min(9, n))
+        nb = np.minimum(idx[:, 1:], n - 1)
+        ok = np.isfinite(dist[:, 1:]) & (self.strength[nb] >= _WEAKEST * self.strength[:, None])
+        a = np.repeat(self.pts, nb.shape[1], axis=0)
+        contrast = _edge_contrast(self.img, a, self.pts[nb.ravel()]).reshape(nb.shape)
+        contrast[~ok] = 0
+        edges = contrast >= np.maximum(0.5 * contrast.max(axis=1, keepdims=True), _MIN_CONTRAST)
+        return np.lexsort((-self.strength, -np.minimum(edges.sum(axis=1), 4)))
+
+    def seed(self, k: int) -> tuple[np.ndarray, float] | None:
+        """A 2 x 2 grid of saddle indices around saddle ``k`` and its edge contrast threshold, or None."""
+        s = self.pts[k]
+        dist, idx = self.tree.query(s, k=16)
+        ok = np.isfinite(dist) & (dist > 0)
+        ok[ok] &= self.strength[idx[ok]] >= _WEAKEST * self.strength[k]
+        dist, idx = dist[ok], idx[ok]
+        if len(idx) < 3:
+            return None
+        near = dist < 2.2 * dist[0]
+        idx = idx[near]
+        cand = self.pts[idx]
+        contrast = _edge_contrast(self.img, np.repeat(s[None], len(cand), 0), cand)
+        best = float(contrast.max())
+        if best < _MIN_CONTRAST:
+            return None
+        edges = [j for j in np.argsort(-contrast)[:4] if contrast[j] >= 0.5 * best]
+        threshold = max(_MIN_CONTRAST, 0.4 * best)
+        # a corner on the board's side has edge neighbours on one side only: try each square it touches
+        for a in edges:
+            for b in edges:
+                u, v = cand[a] - s, cand[b] - s
+                if abs(u @ v) >= 0.75 * np.linalg.norm(u) * np.linalg.norm(v) or a > b:
+                    continue
+                if _corner_contrast(self.img, (s + u)[None], s[None], v[None])[0] < threshold:
+                    return None
+                far = self.snap([((s + u + v)[None], v[None])], threshold, _WEAKEST * self.strength[k])[0]
+                if far is not None and len({k, idx[a], idx[b], int(far[0])}) == 4:
+                    return np.array([[k, idx[a]], [idx[b], far[0]]]), threshold
+        return None
+
+    def grow(self, grid: np.ndarray, threshold: float, limit: int) -> tuple[np.ndarray, list[str]]:
+        """Extend a grid of saddle indices (r, c) by whole rows and columns while every corner is found.
+
+        Returns the grid and how each side (last column, first column, last row, first row) ended:
+        ``"outside"`` (the next corners would lie beyond the image), ``"margin"`` (uniform beyond the last corners, as a board's
+        margin is) or ``"open"``.
+        """
+        ends = [""] * 4
+        used = np.zeros(len(self.pts), bool)
+        used[grid.ravel()] = True
+        weakest = _WEAKEST * float(np.median(self.strength[grid]))
+        while not all(ends):
+            for sides in ((0, 1), (2, 3)):  # both ends of one axis at once: their lines have one length
+                lines = []
+                for side in sides:
+                    if ends[side]:
+                        continue
+                    xy = self.pts[_side_view(grid, side)]  # the side's last line last
+                    step = xy[:, -1] - xy[:, -2]
+                    pred = xy[:, -1] + step
+                    if xy.shape[1] >= 3:  # half the change of step: perspective and lens bending
+                        pred += 0.5 * (step - (xy[:, -2] - xy[:, -3]))
+                    if not self._inside(pred):
+                        ends[side] = "outside"
+                    elif max(grid.shape) >= limit:
+                        ends[side] = self._end(xy[:, -1], step, threshold)
+                    else:
+                        lines.append((side, xy[:, -1], step, pred))
+                if not lines:
+                    continue
+                for (side, last, step, _), idx in zip(lines, self.snap([(p, t) for _, _, t, p in lines],
+                                                                       threshold, weakest)):
+                    if idx is None or used[idx].any() or len(set(idx.tolist())) < len(idx):
+                        ends[side] = self._end(last, step, threshold)
+                        continue
+                    used[idx] = True
+                    grid = _attach(grid, idx, side)
+                weakest = _WEAKEST * float(np.median(self.strength[grid]))
+        return grid, ends
+
+    def _end(self, last: np.ndarray, step: np.ndarray, threshold: float) -> str:
+        return "margin" if self._margin(last, step, threshold) else "open"
+
+    def _margin(self, last: np.ndarray, step: np.ndarray, threshold: float) -> bool:
+        """Whether the image is uniform across each line 1.25 steps beyond the last corners (m, 2), as on a
+        board's margin (outer squares full or half wide), for at least 3 in 4 of them."""
+        beyond = last + 1.25 * step
+        if not self._inside(beyond):
+            return False
+        return float(np.mean(_edge_contrast(self.img, beyond - 0.2 * step, beyond + 0.2 * step) < 0.5 * threshold)) >= 0.75
+
+    def _inside(self, xy: np.ndarray) -> bool:
+        return bool(xy.min() >= 0 and (xy <= self.max_xy).all())
+
+
+def _side_view(grid: np.ndarray, side: int) -> np.ndarray:
+    """The grid as lines ending at ``side``: (lines, steps) with the side's corners in the last column."""
+    return [grid, grid[:, ::-1], grid.T, grid.T[:, ::-1]][side]
+
+
+def _attach(grid: np.ndarray, idx: np.ndarray, side: int) -> np.ndarray:
+    if side == 0:
+        return np.column_stack([grid, idx])
+    if side == 1:
+        return np.column_stack([idx, grid])
+    if side == 2:
+        return np.vstack([grid, idx[None]])
+    return np.vstack([idx[None], grid])
+
+
+def grow_grid(level: np.ndarray, scale: int, board: Board) -> GrownGrid | None:
+    """The board's grid grown on one pyramid level, or the largest cut-off part of it, or None.
+
+    Parameters
+    ----------
+    level : ndarray, shape (h, w), uint8
+        The pyramid level (``cv2.pyrDown`` applied log2(scale) times to the image).
+    scale : int
+        The level's downscale factor; level pixel x is full-resolution pixel x * scale.
+    board : Board
+
+    Returns
+    -------
+    GrownGrid or None
+        ``corners`` (board.rows, board.cols, 2) when a grid of the board's size grew (either order of its
+        corners), else the largest cut-off grid, else None.
+    """
+    pts, strength = saddle_peaks(level)
+    if len(pts) < 4:
+        return None
+    grower = _Grower(level, pts, strength)
+    used = np.zeros(len(pts), bool)
+    best: GrownGrid | None = None
+    limit = max(board.rows, board.cols) + 1
+    for tried, k in enumerate(grower.seed_order()[:_MAX_SEEDS]):
+        if used[k]:
+            continue
+        start = grower.seed(int(k))
+        if start is None:
+            continue
+        grid, ends = grower.grow(*start, limit=limit)
+        used[grid.ravel()] = True
+        shape = grid.shape
+        if shape in ((board.rows, board.cols), (board.cols, board.rows)):
+            # OpenCV too takes a board whose outer squares the image border cuts (its threshold image gets a
+            # white frame); a larger board than --board, cut so, is its and this detector's blind spot
+            xy = pts[grid] * scale
+            return GrownGrid(xy if shape == (board.rows, board.cols) else xy.transpose(1, 0, 2), False)
+        if _cut_off(shape, ends, board) and (best is None or grid.size > best.corners.size // 2):
+            best = GrownGrid(pts[grid] * scale, True)
+    return best
+
+
+def bounded_grid_shape(level: np.ndarray, max_side: int = 30) -> tuple[int, int] | None:
+    """(rows, cols) of inner corners of the largest grid grown on ``level`` with a margin on all four sides (a
+    whole board of any size, for telling a user which board the images show), or None."""
+    pts, strength = saddle_peaks(level)
+    if len(pts) < 4:
+        return None
+    grower = _Grower(level, pts, strength)
+    used = np.zeros(len(pts), bool)
+    best: tuple[int, int] | None = None
+    for k in grower.seed_order()[:_MAX_SEEDS]:
+        start = None if used[k] else grower.seed(int(k))
+        if start is None:
+            continue
+        grid, ends = grower.grow(*start, limit=max_side)
+        used[grid.ravel()] = True
+        if ends == ["margin"] * 4 and min(grid.shape) >= 3 and (best is None or grid.size > best[0] * best[1]):
+            best = grid.shape
+    return best
+
+
+def _cut_off(shape: tuple[int, int], ends: list[str], board: Board) -> bool:
+    """Whether a grid of ``shape`` whose sides ended so (`_Grower.grow`) is a part of the board the image cuts
+    off: every side at the border or at a margin, in either orientation no larger than the board, and each
+    short dimension running out of the image."""
+    rows, cols = shape
+    if rows * cols < max(6, board.n_corners // 3) or any(end == "open" for end in ends):
+        return False
+    for want_r, want_c in ((board.rows, board.cols), (board.cols, board.rows)):
+        if rows > want_r or cols > want_c or (rows, cols) == (want_r, want_c):
+            continue
+        short_cols_ok = cols == want_c or "outside" in ends[:2]
+        short_rows_ok = rows == want_r or "outside" in ends[2:]
+        if short_cols_ok and short_rows_ok:
+            return True
+    return False
