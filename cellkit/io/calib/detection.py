@@ -48,10 +48,16 @@ def _cheap(gray: np.ndarray, board: Board, first: str | None = None) -> tuple[De
     if board.is_charuco:
         return detect_charuco(gray, board, first=first), None
     det = detect_corners(gray, board, passes=CHEAP_PASSES[:-1])  # the passes before the ROI pass need no candidates
-    if det.found or det.partial:
+    if det.found or det.thorough:  # thorough: a board the border cuts off, and no other grid seen
         return det, None
     boxes = candidate_boxes(gray, board.n_corners)
-    return detect_corners(gray, board, passes=CHEAP_PASSES[-1:], boxes=boxes), boxes
+    return _keep_partial(det, detect_corners(gray, board, passes=CHEAP_PASSES[-1:], boxes=boxes)), boxes
+
+
+def _keep_partial(before: Detection, after: Detection) -> Detection:
+    """``after``, a later round of passes on the same image; when it too missed and ``before`` saw a board the
+    border cuts off, that stays the reason."""
+    return replace(after, reason=before.reason) if not after.found and before.partial else after
 
 
 def _detect_batch(items: list, board: Board) -> list[tuple]:
@@ -228,7 +234,9 @@ def detect_session(session, board: Board, *, executor: Executor | None = None, p
         items = [(frames_of[k][c][i], passes[(k, c, i)], candidates.get((k, c, i))) for k, c, i in retry]
         total += len(items)
         for r, res in zip(retry, _run(items, board, executor, progress, done, total)):
-            results[r] = res[:3]
+            before = results[r][0]
+            results[r] = (_keep_partial(before, res[0]) if before is not None and res[0] is not None else res[0],
+                          *res[1:3])
     if progress:
         progress(total, total)
 

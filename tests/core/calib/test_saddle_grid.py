@@ -70,3 +70,47 @@ def test_diagnose_names_an_uncommon_board_size_from_the_grown_grid():
     assert not detect_corners(img, BOARD, thorough=True).found
     hint = diagnose_board(img, BOARD)
     assert hint is not None and "12 x 5" in hint, hint
+
+
+def _paper(H, cols, rows, size):
+    """Where a board rendered by `render` with homography H covers the image (its paper), (h, w) bool."""
+    outline = cv2.perspectiveTransform(np.array([[[-1.6, -1.6], [cols + 0.6, -1.6], [cols + 0.6, rows + 0.6],
+                                                  [-1.6, rows + 0.6]]]), H)[0]
+    mask = np.zeros(size[::-1], np.uint8)
+    cv2.fillConvexPoly(mask, np.round(outline).astype(np.int32), 1)
+    return mask.astype(bool)
+
+
+def test_a_board_cut_off_by_the_border_does_not_hide_a_whole_one_elsewhere():
+    # a cut-off board at the left edge and a small whole one at the bottom right: the cut-off verdict of one
+    # grid level may not end the cascade while another board can still be found
+    size = (640, 480)
+    H_cut = pose_homography(size, 40, 5, 0, (60, 170))
+    H_whole = pose_homography(size, 7, 20, 15, (470, 370))
+    cut, _ = render(H_cut, 7, 4, size, noise=0)
+    whole, truth = render(H_whole, 7, 4, size, noise=0, blur=1.2)
+    img = np.where(_paper(H_whole, 7, 4, size), whole, cut).astype(float)
+    img = np.clip(np.rint(img + np.random.default_rng(7).normal(0, 2.0, img.shape)), 0, 255).astype(np.uint8)
+    det = detect_corners(img, BOARD, thorough=True)
+    assert det.found, det.reason
+    err = np.linalg.norm(det.corners - truth, axis=1)
+    assert err.mean() < 0.25 and err.max() < 1.0, (err.mean(), err.max())  # 6.5 px squares, blurred
+
+
+@pytest.mark.parametrize("side", ["left", "right", "top", "bottom"])
+def test_a_whole_board_two_pixels_from_the_border_is_not_called_partial(side):
+    size = (640, 480)
+    H = pose_homography(size, 32, 15, 15, (320, 240))
+    corners = cv2.perspectiveTransform(np.array([[[i, j] for j in range(4) for i in range(7)]], float), H)[0]
+    shift = {"left": (2 - corners[:, 0].min(), 0), "right": (637 - corners[:, 0].max(), 0),
+             "top": (0, 2 - corners[:, 1].min()), "bottom": (0, 477 - corners[:, 1].max())}[side]
+    img, truth = render(np.array([[1, 0, shift[0]], [0, 1, shift[1]], [0, 0, 1.0]]) @ H, 7, 4, size, seed=2)
+    det = detect_corners(img, BOARD, thorough=True)
+    assert not det.partial, det.reason  # every corner is in the image
+    assert not det.found or np.linalg.norm(det.corners - truth, axis=1).max() < 1.0
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (2, 2), (5, 7), (1, 640)])
+def test_an_image_too_small_for_a_board_is_a_clear_miss(shape):
+    det = detect_corners(np.full(shape, 128, np.uint8), BOARD, thorough=True)
+    assert not det.found and "too small" in det.reason

@@ -28,15 +28,19 @@ def saddle_response(gray: np.ndarray) -> np.ndarray:
     return cv2.subtract(cv2.multiply(ixy, ixy, dtype=cv2.CV_32F), cv2.multiply(ixx, iyy, dtype=cv2.CV_32F))
 
 
-def saddle_points(gray: np.ndarray) -> np.ndarray:
-    """Integer (x, y) of strong saddle points (negative Hessian determinant maxima), shape (n, 2)."""
-    s = saddle_response(gray)
-    # a relative threshold: board X-junctions are among the strongest saddles in most scenes
+def saddle_peak_mask(s: np.ndarray, kernel: np.ndarray, fraction: float) -> np.ndarray:
+    """Local maxima of a saddle response ``s`` (H, W) over ``kernel`` that reach ``fraction`` of a strong
+    response (the top 1 / 5000 of a sample): (H, W) uint8, 255 at a peak. A relative threshold, because board
+    X-junctions are among the strongest saddles in most scenes."""
     sample = s[::3, ::3].ravel()
     k = max(sample.size - max(sample.size // 5000, 1), 0)
     strong = float(np.partition(sample, k)[k]) if sample.size else 0.0
-    peak = cv2.compare(s, cv2.dilate(s, _PEAK_KERNEL), cv2.CMP_GE) & cv2.compare(s, max(0.05 * strong, 1e-6), cv2.CMP_GT)
-    pts = cv2.findNonZero(peak)
+    return cv2.compare(s, cv2.dilate(s, kernel), cv2.CMP_GE) & cv2.compare(s, max(fraction * strong, 1e-6), cv2.CMP_GT)
+
+
+def saddle_points(gray: np.ndarray) -> np.ndarray:
+    """Integer (x, y) of strong saddle points (negative Hessian determinant maxima), shape (n, 2)."""
+    pts = cv2.findNonZero(saddle_peak_mask(saddle_response(gray), _PEAK_KERNEL, 0.05))
     return np.zeros((0, 2), np.int64) if pts is None else pts.reshape(-1, 2).astype(np.int64)
 
 

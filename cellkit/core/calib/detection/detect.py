@@ -6,7 +6,8 @@ Passes (names in `Detection.pass_name`), in cascade order; ``benchmarks/detect.p
     cellkit's own detector (`cellkit.core.calib.detection.saddle_grid`): a grid grown from saddle points on
     the pyramid level <= 600 px, then on the level <= 1400 px, the corners refined on every finer level.
     3-8 ms where OpenCV's own call takes 30-70 ms on 1920 x 1088 photos. A board the image border cuts off
-    (every missing corner row or column beyond it) ends the cascade, its reason ``partial: ...``.
+    (every missing corner row or column beyond it) is the reason ``partial: ...`` when no pass finds a board;
+    where the grid levels saw nothing else, the full-image passes are not tried.
 ``small`` (cheap)
     ``cv2.findChessboardCorners`` without thresholding on a pyramid level <= 600 px (`SMALL_ATTEMPTS`), the
     corners refined on every finer level: 1-4 ms, finds boards with squares of ~10 px and more.
@@ -47,7 +48,7 @@ import numpy as np
 
 from cellkit.core.calib.board import Board
 from cellkit.core.calib.detection.board_search import candidate_boxes, crop_for, looks_like_board, uncrop
-from cellkit.core.calib.detection.grid import implausible, order_corners, plausible, refine_corners
+from cellkit.core.calib.detection.grid import MIN_SPACING_PX, implausible, order_corners, plausible, refine_corners
 from cellkit.core.calib.detection.quality import ViewQuality, corner_spacing, measure_quality
 from cellkit.core.calib.detection.saddle_grid import bounded_grid_shape, grow_grid
 
@@ -206,7 +207,12 @@ def _up_the_pyramid(levels: list[tuple[np.ndarray, int]], corners: np.ndarray, s
 
 
 class _CutOff(Exception):
-    """The grid pass saw a board the image border cuts off: no pass can return all its corners."""
+    """A grid pass saw a board the image border cuts off (no pass can return all its corners); ``alone``: and
+    no other grid grew on its level, where another board might be."""
+
+    def __init__(self, reason: str, alone: bool):
+        super().__init__(reason)
+        self.alone = alone
 
 
 def _pass_grid(gray: np.ndarray, board: Board, longest: int) -> np.ndarray | None:
@@ -221,8 +227,8 @@ def _pass_grid(gray: np.ndarray, board: Board, longest: int) -> np.ndarray | Non
         return None
     rows, cols = grown.corners.shape[:2]
     if grown.cut_off:
-        raise _CutOff(f"{PARTIAL}the image border cuts the board off ({rows} x {cols} of its {board.rows} x "
-                      f"{board.cols} corners inside)")
+        raise _CutOff(f"{PARTIAL}the image border cuts the board off (a {rows} x {cols} part of its {board.rows} x "
+                      f"{board.cols} corners grown)", grown.alone)
     full = _up_the_pyramid(levels, grown.corners.reshape(-1, 2) / scale, scale, board)
     return full if plausible(gray, full, board) else None
 
@@ -307,12 +313,19 @@ def detect_corners(gray: np.ndarray, board: Board, *, thorough: bool = False,
             found_boxes = candidate_boxes(gray, board.n_corners)
         return found_boxes
 
-    refusal = ""
+    if min(gray.shape) < 3 * MIN_SPACING_PX:  # too small for any board (OpenCV's thresholding fails there)
+        return Detection(None, None, "", True, f"the image ({gray.shape[1]} x {gray.shape[0]} px) is too small for a board")
+    refusal = partial = ""
+    cuts: list[bool] = []  # per grid level that saw a board the border cuts off: whether no other grid grew there
     for name in order:
+        if name in THOROUGH_PASSES and cuts and all(cuts):
+            continue  # the grid levels saw only that board: the full-image passes cannot return it either
         try:
             raw = _raw(gray, board, name, regions)
-        except _CutOff as cut:  # no pass can return the corners beyond the image: as good as thorough
-            return Detection(None, None, "", True, str(cut))
+        except _CutOff as cut:  # another pass may still find another, whole board (a second board, a floor)
+            partial = partial or str(cut)
+            cuts.append(cut.alone)
+            continue
         why = implausible(gray, raw, board) if raw is not None and name not in _CHECKED else None
         if raw is None or why is not None:
             refusal = refusal or (f"a grid was found ({name} pass) but refused: {why}" if why else "")
@@ -321,8 +334,8 @@ def detect_corners(gray: np.ndarray, board: Board, *, thorough: bool = False,
         quality = measure_quality(gray, grid, board.object_points()[:, :2])
         return Detection(grid.reshape(-1, 2), quality, name, tried_thorough)
     passes_tried = ", ".join(order)
-    return Detection(None, None, "", tried_thorough,
-                     refusal or f"no {board.cols} x {board.rows} board found (passes tried: {passes_tried})")
+    return Detection(None, None, "", tried_thorough or bool(cuts and all(cuts)),
+                     partial or refusal or f"no {board.cols} x {board.rows} board found (passes tried: {passes_tried})")
 
 
 # Inner-corner sizes people commonly print, tried by `diagnose_board` (cols >= rows; OpenCV finds either way).
@@ -354,7 +367,11 @@ def diagnose_board(gray: np.ndarray, board: Board) -> str | None:
         while max(level.shape) > longest:
             level = cv2.pyrDown(level)
         shape = bounded_grid_shape(level)
-        if shape is not None and tuple(sorted(shape, reverse=True)) != given:
+        if shape is None or shape[0] == shape[1] or tuple(sorted(shape, reverse=True)) == given:
+            continue
+        # a glare passes for a margin: the size counts when a pass finds a whole, plausible board of it
+        probe = Board(shape[1], shape[0], board.square_mm)
+        if any(_accepted(gray, probe, name, lambda: []) is not None for name in ("grid", "grid_fine", "small")):
             return _size_hint(*sorted(shape, reverse=True), board)
     # squares counted instead of inner corners is the usual mistake: one less/more each way is tried too
     near = [(board.cols - 1, board.rows - 1), (board.cols + 1, board.rows + 1)]

@@ -7,7 +7,7 @@ column is predicted from the two before it and taken only when every corner of i
 its neighbour, with four squares of alternating brightness around it. Growth stops at the board's margin
 (the T-junctions there are saddles too, but not X-junctions); a grid of the board's size is a detection. A smaller
 grid that stops at the image border is a board the image cuts off (`GrownGrid.cut_off`): no detector can
-return all its corners, so the costly passes need not try.
+return all its corners, so where nothing else grew (`GrownGrid.alone`) the costly passes need not try.
 
 It works on one pyramid level (`cellkit.core.calib.detection.detect` tries the level <= 600 px, then the one
 <= 1400 px): 3-8 ms per image, where OpenCV's own call takes 30-70 ms on Pose2Sim's 1920 x 1088 photos
@@ -25,7 +25,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from cellkit.core.calib.board import Board
-from cellkit.core.calib.detection.board_search import saddle_response
+from cellkit.core.calib.detection.board_search import saddle_peak_mask, saddle_response
 
 _PEAK_KERNEL = np.ones((3, 3), np.uint8)
 _SNAP = 0.3  # a predicted corner takes the nearest saddle within this x its step from the last corner
@@ -34,6 +34,7 @@ _MIN_CONTRAST = 12.0  # grey levels across an edge between two corners, at least
 # a corner's saddle strength at least this x the grid's median (an X-junction's strength grows with the
 # square of its contrast; the weak saddles along edges measured < 0.3 x the corners', OpenCV's stereo set)
 _WEAKEST = 0.2
+_SATURATED = 250  # grey level: a margin is paper, a glare is white
 
 
 @dataclass(frozen=True)
@@ -43,23 +44,39 @@ class GrownGrid:
     Parameters
     ----------
     corners : ndarray, shape (n_rows, n_cols, 2), float64
-        Pixel (x, y) at full resolution of the level's saddles (not yet sub-pixel at full resolution).
+        Pixel (x, y) at full resolution of the level's saddles (not yet sub-pixel at full resolution), rows
+        along the board's rows (a cut-off grid: at most the board's rows and columns).
     cut_off : bool
         Whether the grid is a board the image border cuts off: smaller than the board, with every missing
         row and column beyond the border.
+    alone : bool
+        For a cut-off grid: whether no other grid of 6 corners or more grew elsewhere on the level (another
+        board may be there, which the other passes could find).
     """
 
     corners: np.ndarray
     cut_off: bool
+    alone: bool = True
 
 
 def saddle_peaks(gray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Sub-pixel (x, y) of saddle maxima (n, 2) float64 and their strength (n,), strongest first."""
+    """Saddle maxima of an image, strongest first.
+
+    Parameters
+    ----------
+    gray : ndarray, shape (H, W), uint8
+
+    Returns
+    -------
+    points : ndarray, shape (n, 2), float64
+        Sub-pixel (x, y) of each peak, pixels (a parabola through it and its 4 neighbours); none on the
+        outermost pixel rows and columns.
+    strength : ndarray, shape (n,), float32
+        The saddle response there (`board_search.saddle_response`, grey levels^2 per pixel^4).
+    """
     s = saddle_response(gray)
-    sample = s[::3, ::3].ravel()
-    k = max(sample.size - max(sample.size // 5000, 1), 0)
-    strong = float(np.partition(sample, k)[k]) if sample.size else 0.0
-    peak = cv2.compare(s, cv2.dilate(s, _PEAK_KERNEL), cv2.CMP_GE) & cv2.compare(s, max(0.08 * strong, 1e-6), cv2.CMP_GT)
+    # 3 x 3 maxima (board_search's 5 x 5 merges the corners of squares a few pixels wide)
+    peak = saddle_peak_mask(s, _PEAK_KERNEL, 0.08)
     peak[0, :] = peak[-1, :] = peak[:, 0] = peak[:, -1] = 0
     found = cv2.findNonZero(peak)
     if found is None:
@@ -234,8 +251,12 @@ class _Grower:
                     pred = xy[:, -1] + step
                     if xy.shape[1] >= 3:  # half the change of step: perspective and lens bending
                         pred += 0.5 * (step - (xy[:, -2] - xy[:, -3]))
-                    if not self._inside(pred):
-                        ends[side] = "outside"
+                    beyond = self._beyond(pred)
+                    if beyond > 0:
+                        # a corner line within a level pixel of the border is no saddle peak: only a prediction
+                        # clearly past the border says the board runs out of the image
+                        clear = beyond >= max(2.0, 0.25 * float(np.median(np.hypot(step[:, 0], step[:, 1]))))
+                        ends[side] = "outside" if clear else "open"
                     elif max(grid.shape) >= limit:
                         ends[side] = self._end(xy[:, -1], step, threshold)
                     else:
@@ -257,22 +278,29 @@ class _Grower:
 
     def _margin(self, last: np.ndarray, step: np.ndarray, threshold: float) -> bool:
         """Whether the image is uniform across each line 1.25 steps beyond the last corners (m, 2), as on a
-        board's margin (outer squares full or half wide), for at least 3 in 4 of them."""
+        board's margin (outer squares full or half wide), for at least 3 in 4 of them, and not saturated: a
+        glare across the squares is uniform too (it made a 7 x 4 board pass for a bounded 5 x 4 one)."""
         beyond = last + 1.25 * step
         if not self._inside(beyond):
             return False
-        return float(np.mean(_edge_contrast(self.img, beyond - 0.2 * step, beyond + 0.2 * step) < 0.5 * threshold)) >= 0.75
+        uniform = _edge_contrast(self.img, beyond - 0.2 * step, beyond + 0.2 * step) < 0.5 * threshold
+        return float(np.mean(uniform & (_sample(self.img, beyond) < _SATURATED))) >= 0.75
 
     def _inside(self, xy: np.ndarray) -> bool:
-        return bool(xy.min() >= 0 and (xy <= self.max_xy).all())
+        return self._beyond(xy) <= 0
+
+    def _beyond(self, xy: np.ndarray) -> float:
+        """How far the farthest of ``xy`` (m, 2) lies outside the image, level px (<= 0: all inside)."""
+        return float(max(-xy.min(), (xy - self.max_xy).max()))
 
 
 def _side_view(grid: np.ndarray, side: int) -> np.ndarray:
     """The grid as lines ending at ``side``: (lines, steps) with the side's corners in the last column."""
-    return [grid, grid[:, ::-1], grid.T, grid.T[:, ::-1]][side]
+    return grid if side == 0 else grid[:, ::-1] if side == 1 else grid.T if side == 2 else grid.T[:, ::-1]
 
 
 def _attach(grid: np.ndarray, idx: np.ndarray, side: int) -> np.ndarray:
+    """The grid with the line of saddle indices ``idx`` added at ``side`` (`_side_view`'s numbering)."""
     if side == 0:
         return np.column_stack([grid, idx])
     if side == 1:
@@ -292,6 +320,7 @@ def grow_grid(level: np.ndarray, scale: int, board: Board) -> GrownGrid | None:
     scale : int
         The level's downscale factor; level pixel x is full-resolution pixel x * scale.
     board : Board
+        The board sought (any checkerboard; a square one has no orientation, its grid comes as grown).
 
     Returns
     -------
@@ -304,9 +333,10 @@ def grow_grid(level: np.ndarray, scale: int, board: Board) -> GrownGrid | None:
         return None
     grower = _Grower(level, pts, strength)
     used = np.zeros(len(pts), bool)
-    best: GrownGrid | None = None
+    best: np.ndarray | None = None  # the largest cut-off grid, in the board's orientation
+    grown: list[np.ndarray] = []  # every grid of 6 corners or more, (n, 2) level px
     limit = max(board.rows, board.cols) + 1
-    for tried, k in enumerate(grower.seed_order()[:_MAX_SEEDS]):
+    for k in grower.seed_order()[:_MAX_SEEDS]:
         if used[k]:
             continue
         start = grower.seed(int(k))
@@ -320,14 +350,39 @@ def grow_grid(level: np.ndarray, scale: int, board: Board) -> GrownGrid | None:
             # white frame); a larger board than --board, cut so, is its and this detector's blind spot
             xy = pts[grid] * scale
             return GrownGrid(xy if shape == (board.rows, board.cols) else xy.transpose(1, 0, 2), False)
-        if _cut_off(shape, ends, board) and (best is None or grid.size > best.corners.size // 2):
-            best = GrownGrid(pts[grid] * scale, True)
-    return best
+        if grid.size >= 6:
+            grown.append(pts[grid.ravel()])
+        turned = _cut_off(shape, ends, board)
+        if turned is not None and (best is None or grid.size > best.size):
+            best = grid.T if turned else grid
+    if best is None:
+        return None
+    box = pts[best.ravel()]
+    reach = 1.5 * float(np.median(np.linalg.norm(np.diff(pts[best], axis=1), axis=-1))) if best.shape[1] > 1 else 0.0
+    lo, hi = box.min(axis=0) - reach, box.max(axis=0) + reach
+    return GrownGrid(pts[best] * scale, True, all(_within(g, lo, hi) for g in grown))
+
+
+def _within(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> bool:
+    """Whether most of ``points`` (n, 2) lie in the box lo..hi (2,): a grid grown on the same board."""
+    return bool(np.mean(((points >= lo) & (points <= hi)).all(axis=1)) >= 0.5)
 
 
 def bounded_grid_shape(level: np.ndarray, max_side: int = 30) -> tuple[int, int] | None:
-    """(rows, cols) of inner corners of the largest grid grown on ``level`` with a margin on all four sides (a
-    whole board of any size, for telling a user which board the images show), or None."""
+    """The size of the largest whole board grown on one pyramid level, to tell a user which board an image shows.
+
+    Parameters
+    ----------
+    level : ndarray, shape (h, w), uint8
+    max_side : int
+        Corners per line at most.
+
+    Returns
+    -------
+    (rows, cols) or None
+        Inner corners of the largest grid of at least 3 x 3 with a margin on all four sides (a glare can pass
+        for a margin: `cellkit.core.calib.detection.detect.diagnose_board` confirms the size before naming it).
+    """
     pts, strength = saddle_peaks(level)
     if len(pts) < 4:
         return None
@@ -345,18 +400,19 @@ def bounded_grid_shape(level: np.ndarray, max_side: int = 30) -> tuple[int, int]
     return best
 
 
-def _cut_off(shape: tuple[int, int], ends: list[str], board: Board) -> bool:
+def _cut_off(shape: tuple[int, int], ends: list[str], board: Board) -> bool | None:
     """Whether a grid of ``shape`` whose sides ended so (`_Grower.grow`) is a part of the board the image cuts
     off: every side at the border or at a margin, in either orientation no larger than the board, and each
-    short dimension running out of the image."""
+    short dimension running out of the image. None when it is not; else whether it lies turned against the
+    board (its rows along the board's columns)."""
     rows, cols = shape
     if rows * cols < max(6, board.n_corners // 3) or any(end == "open" for end in ends):
-        return False
-    for want_r, want_c in ((board.rows, board.cols), (board.cols, board.rows)):
+        return None
+    for turned, (want_r, want_c) in enumerate(((board.rows, board.cols), (board.cols, board.rows))):
         if rows > want_r or cols > want_c or (rows, cols) == (want_r, want_c):
             continue
         short_cols_ok = cols == want_c or "outside" in ends[:2]
         short_rows_ok = rows == want_r or "outside" in ends[2:]
         if short_cols_ok and short_rows_ok:
-            return True
-    return False
+            return bool(turned)
+    return None
