@@ -1,4 +1,5 @@
-"""Where a board may be: clusters of saddle points (X-junctions) on an image pyramid, and crops around them.
+"""Where a board may be: saddle points (X-junctions; `saddle_peaks` feeds cellkit's grid detector), clusters of
+them on an image pyramid, and crops around them.
 
 The ROI passes of `cellkit.core.calib.detection.detect` run the classic or SB detector on these crops instead of the
 whole frame, resampled so squares are about 11 px wide: small distant boards survive (a plain downscale
@@ -16,6 +17,7 @@ CORE_BOX_MAX_SCALE = 1
 # (and only classic missed) scored <= 0.36, while half of all best clusters, texture, score more
 SB_MAX_UNEVENNESS = 0.4
 _PEAK_KERNEL = np.ones((5, 5), np.uint8)
+_FINE_PEAK_KERNEL = np.ones((3, 3), np.uint8)  # `saddle_peaks`, for the grid detector
 
 
 def saddle_response(gray: np.ndarray) -> np.ndarray:
@@ -42,6 +44,40 @@ def saddle_points(gray: np.ndarray) -> np.ndarray:
     """Integer (x, y) of strong saddle points (negative Hessian determinant maxima), shape (n, 2)."""
     pts = cv2.findNonZero(saddle_peak_mask(saddle_response(gray), _PEAK_KERNEL, 0.05))
     return np.zeros((0, 2), np.int64) if pts is None else pts.reshape(-1, 2).astype(np.int64)
+
+
+def saddle_peaks(gray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Saddle maxima of an image, strongest first.
+
+    Parameters
+    ----------
+    gray : ndarray, shape (H, W), uint8
+
+    Returns
+    -------
+    points : ndarray, shape (n, 2), float64
+        Sub-pixel (x, y) of each peak, pixels (a parabola through it and its 4 neighbours); none on the
+        outermost pixel rows and columns.
+    strength : ndarray, shape (n,), float32
+        The saddle response there (`saddle_response`, grey levels^2 per pixel^4).
+    """
+    s = saddle_response(gray)
+    # 3 x 3 maxima (`saddle_points`' 5 x 5 merges the corners of squares a few pixels wide)
+    peak = saddle_peak_mask(s, _FINE_PEAK_KERNEL, 0.08)
+    peak[0, :] = peak[-1, :] = peak[:, 0] = peak[:, -1] = 0
+    found = cv2.findNonZero(peak)
+    if found is None:
+        return np.zeros((0, 2)), np.zeros(0)
+    xy = found.reshape(-1, 2)
+    x, y = xy[:, 0], xy[:, 1]
+    c, l, r, u, d = s[y, x], s[y, x - 1], s[y, x + 1], s[y - 1, x], s[y + 1, x]
+    # a parabola through each peak and its neighbours gives the sub-pixel offset
+    with np.errstate(divide="ignore", invalid="ignore"):
+        dx = np.nan_to_num(0.5 * (l - r) / (l - 2 * c + r))
+        dy = np.nan_to_num(0.5 * (u - d) / (u - 2 * c + d))
+    pts = np.column_stack([x + np.clip(dx, -0.5, 0.5), y + np.clip(dy, -0.5, 0.5)])
+    order = np.argsort(-c)
+    return pts[order], c[order]
 
 
 def candidate_boxes(gray: np.ndarray, n_points: int, max_boxes: int = 5) -> list[tuple[float, ...]]:

@@ -20,14 +20,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
 from cellkit.core.calib.board import Board
-from cellkit.core.calib.detection.board_search import saddle_peak_mask, saddle_response
+from cellkit.core.calib.detection.board_search import saddle_peaks
 
-_PEAK_KERNEL = np.ones((3, 3), np.uint8)
 _SNAP = 0.3  # a predicted corner takes the nearest saddle within this x its step from the last corner
 _MAX_SEEDS = 24
 _MIN_CONTRAST = 12.0  # grey levels across an edge between two corners, at least
@@ -57,40 +55,6 @@ class GrownGrid:
     corners: np.ndarray
     cut_off: bool
     alone: bool = True
-
-
-def saddle_peaks(gray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Saddle maxima of an image, strongest first.
-
-    Parameters
-    ----------
-    gray : ndarray, shape (H, W), uint8
-
-    Returns
-    -------
-    points : ndarray, shape (n, 2), float64
-        Sub-pixel (x, y) of each peak, pixels (a parabola through it and its 4 neighbours); none on the
-        outermost pixel rows and columns.
-    strength : ndarray, shape (n,), float32
-        The saddle response there (`board_search.saddle_response`, grey levels^2 per pixel^4).
-    """
-    s = saddle_response(gray)
-    # 3 x 3 maxima (board_search's 5 x 5 merges the corners of squares a few pixels wide)
-    peak = saddle_peak_mask(s, _PEAK_KERNEL, 0.08)
-    peak[0, :] = peak[-1, :] = peak[:, 0] = peak[:, -1] = 0
-    found = cv2.findNonZero(peak)
-    if found is None:
-        return np.zeros((0, 2)), np.zeros(0)
-    xy = found.reshape(-1, 2)
-    x, y = xy[:, 0], xy[:, 1]
-    c, l, r, u, d = s[y, x], s[y, x - 1], s[y, x + 1], s[y - 1, x], s[y + 1, x]
-    # a parabola through each peak and its neighbours gives the sub-pixel offset
-    with np.errstate(divide="ignore", invalid="ignore"):
-        dx = np.nan_to_num(0.5 * (l - r) / (l - 2 * c + r))
-        dy = np.nan_to_num(0.5 * (u - d) / (u - 2 * c + d))
-    pts = np.column_stack([x + np.clip(dx, -0.5, 0.5), y + np.clip(dy, -0.5, 0.5)])
-    order = np.argsort(-c)
-    return pts[order], c[order]
 
 
 def _sample(img: np.ndarray, xy: np.ndarray) -> np.ndarray:
