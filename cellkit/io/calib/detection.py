@@ -54,10 +54,12 @@ def _cheap(gray: np.ndarray, board: Board, first: str | None = None) -> tuple[De
     return _keep_partial(det, detect_corners(gray, board, passes=CHEAP_PASSES[-1:], boxes=boxes)), boxes
 
 
-def _keep_partial(before: Detection, after: Detection) -> Detection:
+def _keep_partial(before: Detection | None, after: Detection | None) -> Detection | None:
     """``after``, a later round of passes on the same image; when it too missed and ``before`` saw a board the
     border cuts off, that stays the reason."""
-    return replace(after, reason=before.reason) if not after.found and before.partial else after
+    if before is None or after is None or after.found or not before.partial:
+        return after
+    return replace(after, reason=before.reason)
 
 
 def _detect_batch(items: list, board: Board) -> list[tuple]:
@@ -234,9 +236,7 @@ def detect_session(session, board: Board, *, executor: Executor | None = None, p
         items = [(frames_of[k][c][i], passes[(k, c, i)], candidates.get((k, c, i))) for k, c, i in retry]
         total += len(items)
         for r, res in zip(retry, _run(items, board, executor, progress, done, total)):
-            before = results[r][0]
-            results[r] = (_keep_partial(before, res[0]) if before is not None and res[0] is not None else res[0],
-                          *res[1:3])
+            results[r] = (_keep_partial(results[r][0], res[0]), *res[1:3])
     if progress:
         progress(total, total)
 

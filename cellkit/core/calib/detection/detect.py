@@ -157,6 +157,14 @@ def _pass_roi_sb(gray: np.ndarray, board: Board, boxes: list, n_crops: int = 1) 
     return None
 
 
+def _pyramid(gray: np.ndarray, longest: int) -> list[tuple[np.ndarray, int]]:
+    """(level, scale) from the image itself (scale 1) down to the first level at most ``longest`` px long."""
+    levels = [(gray, 1)]
+    while max(levels[-1][0].shape) > longest:
+        levels.append((cv2.pyrDown(levels[-1][0]), levels[-1][1] * 2))
+    return levels
+
+
 def _pyramid_level(levels: list[tuple[np.ndarray, int]], longest: int) -> tuple[np.ndarray, int]:
     """The finest level whose longer side is at most ``longest`` (the coarsest when none is)."""
     fitting = [lv for lv in levels if max(lv[0].shape) <= longest]
@@ -171,9 +179,7 @@ def _pass_attempts(gray: np.ndarray, board: Board, attempts: tuple) -> np.ndarra
     spends ~100 ms failing on any image without a board. (Trying first the attempt that found a camera's
     previous board made no difference on the real sets: 1.41 against 1.36 x plain OpenCV.)
     """
-    levels = [(gray, 1)]
-    while max(levels[-1][0].shape) > min(longest for longest, _ in attempts):
-        levels.append((cv2.pyrDown(levels[-1][0]), levels[-1][1] * 2))
+    levels = _pyramid(gray, min(longest for longest, _ in attempts))
     tried = set()
     for longest, flags in attempts:
         small, scale = _pyramid_level(levels, longest)
@@ -218,9 +224,7 @@ class _CutOff(Exception):
 def _pass_grid(gray: np.ndarray, board: Board, longest: int) -> np.ndarray | None:
     """cellkit's own detector (`cellkit.core.calib.detection.saddle_grid`) on the finest pyramid level at most
     ``longest`` px, the corners refined up the pyramid; raises `_CutOff` for a board the image cuts off."""
-    levels = [(gray, 1)]
-    while max(levels[-1][0].shape) > longest:
-        levels.append((cv2.pyrDown(levels[-1][0]), levels[-1][1] * 2))
+    levels = _pyramid(gray, longest)
     level, scale = levels[-1]
     grown = grow_grid(level, scale, board)
     if grown is None:
@@ -363,10 +367,7 @@ def diagnose_board(gray: np.ndarray, board: Board) -> str | None:
     gray = np.ascontiguousarray(gray)
     given = tuple(sorted((board.cols, board.rows), reverse=True))
     for longest in GRID_LEVELS_PX:  # a whole board grown from saddles tells its size at once, any size
-        level = gray
-        while max(level.shape) > longest:
-            level = cv2.pyrDown(level)
-        shape = bounded_grid_shape(level)
+        shape = bounded_grid_shape(_pyramid(gray, longest)[-1][0])
         if shape is None or shape[0] == shape[1] or tuple(sorted(shape, reverse=True)) == given:
             continue
         # a glare passes for a margin: the size counts when a pass finds a whole, plausible board of it

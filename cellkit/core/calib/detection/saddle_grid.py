@@ -274,6 +274,23 @@ def _attach(grid: np.ndarray, idx: np.ndarray, side: int) -> np.ndarray:
     return np.vstack([idx[None], grid])
 
 
+def _grown_grids(level: np.ndarray, limit: int):
+    """Yield (saddle points (n, 2) level px, grid of their indices (r, c), how its sides ended) for each grid
+    grown on ``level`` from the likeliest seeds, each seed on no earlier grid; at most ``limit`` per line."""
+    pts, strength = saddle_peaks(level)
+    if len(pts) < 4:
+        return
+    grower = _Grower(level, pts, strength)
+    used = np.zeros(len(pts), bool)
+    for k in grower.seed_order()[:_MAX_SEEDS]:
+        start = None if used[k] else grower.seed(int(k))
+        if start is None:
+            continue
+        grid, ends = grower.grow(*start, limit=limit)
+        used[grid.ravel()] = True
+        yield pts, grid, ends
+
+
 def grow_grid(level: np.ndarray, scale: int, board: Board) -> GrownGrid | None:
     """The board's grid grown on one pyramid level, or the largest cut-off part of it, or None.
 
@@ -292,22 +309,10 @@ def grow_grid(level: np.ndarray, scale: int, board: Board) -> GrownGrid | None:
         ``corners`` (board.rows, board.cols, 2) when a grid of the board's size grew (either order of its
         corners), else the largest cut-off grid, else None.
     """
-    pts, strength = saddle_peaks(level)
-    if len(pts) < 4:
-        return None
-    grower = _Grower(level, pts, strength)
-    used = np.zeros(len(pts), bool)
     best: np.ndarray | None = None  # the largest cut-off grid, in the board's orientation
     grown: list[np.ndarray] = []  # every grid of 6 corners or more, (n, 2) level px
-    limit = max(board.rows, board.cols) + 1
-    for k in grower.seed_order()[:_MAX_SEEDS]:
-        if used[k]:
-            continue
-        start = grower.seed(int(k))
-        if start is None:
-            continue
-        grid, ends = grower.grow(*start, limit=limit)
-        used[grid.ravel()] = True
+    pts = np.zeros((0, 2))
+    for pts, grid, ends in _grown_grids(level, max(board.rows, board.cols) + 1):
         shape = grid.shape
         if shape in ((board.rows, board.cols), (board.cols, board.rows)):
             # OpenCV too takes a board whose outer squares the image border cuts (its threshold image gets a
@@ -347,18 +352,8 @@ def bounded_grid_shape(level: np.ndarray, max_side: int = 30) -> tuple[int, int]
         Inner corners of the largest grid of at least 3 x 3 with a margin on all four sides (a glare can pass
         for a margin: `cellkit.core.calib.detection.detect.diagnose_board` confirms the size before naming it).
     """
-    pts, strength = saddle_peaks(level)
-    if len(pts) < 4:
-        return None
-    grower = _Grower(level, pts, strength)
-    used = np.zeros(len(pts), bool)
     best: tuple[int, int] | None = None
-    for k in grower.seed_order()[:_MAX_SEEDS]:
-        start = None if used[k] else grower.seed(int(k))
-        if start is None:
-            continue
-        grid, ends = grower.grow(*start, limit=max_side)
-        used[grid.ravel()] = True
+    for _, grid, ends in _grown_grids(level, max_side):
         if ends == ["margin"] * 4 and min(grid.shape) >= 3 and (best is None or grid.size > best[0] * best[1]):
             best = grid.shape
     return best
