@@ -176,7 +176,8 @@ def main() -> None:
     lost = [r for r in rows if r["visible"] and r["cv"] is not None and r["ck"] is None]
     both = [r for r in rows if r["visible"] and r["cv"] is not None and r["ck"] is not None]
     print(f"visible boards plain OpenCV found and cellkit missed: {len(lost)}"
-          + "".join(f"\n    {r['board']} {r['lens']} {r['spacing']:.1f} px" for r in lost))
+          + "".join(f"\n    {r['board']} {r['lens']} {r['spacing']:.1f} px (plain's mean corner error "
+                    f"{r['cv'].mean():.2f} px)" for r in lost))
     for who, label in (("ck", "cellkit"), ("cv", "plain OpenCV")):
         means = np.array([r[who].mean() for r in both])
         print(f"on the {len(both)} boards both found, {label}: median {np.median(means):.3f}, "

@@ -15,7 +15,7 @@ from cellkit.core.calib.detection.detect import Detection, ViewQuality
 from cellkit.io.calib.session_detections import UNUSED_REASONS
 
 # Bump when detection results change, so stale caches are rebuilt instead of trusted.
-CACHE_FORMAT = "cellkit.detection_cache/6"  # 6: the grid passes, boards the image cuts off
+CACHE_FORMAT = "cellkit.detection_cache/7"  # 7: steep boards grown, a one-camera cascade without "full"
 CACHE_NAME = "detections.json"
 EXPORT_FORMAT = "cellkit.detections/1"
 

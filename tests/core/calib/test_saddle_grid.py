@@ -24,6 +24,18 @@ def test_grid_pass_finds_rendered_boards(square, tilt, roll, centre):
     assert err.mean() < 0.1 and err.max() < 0.35, (err.mean(), err.max())
 
 
+@pytest.mark.parametrize("square, tilt, roll", [(24, 70, 0), (24, 72, 30), (28, 74, 10)])
+def test_grid_passes_find_boards_seen_steeply(square, tilt, roll):
+    """Squares 3 x longer than wide (a board 70-74 deg off-axis): the third neighbour along the short step is
+    nearer than the first along the long one, and its edge has more contrast (the sweep's views only OpenCV's
+    full-image call found; two of these it misses)."""
+    img, truth = render(pose_homography((640, 480), square, tilt, roll, (320, 240)), 7, 4, (640, 480), seed=square)
+    det = detect_corners(img, BOARD, passes=("grid", "grid_fine"))
+    assert det.found, det.reason
+    err = np.linalg.norm(det.corners - truth, axis=1)
+    assert err.mean() < 0.2 and err.max() < 0.8, (err.mean(), err.max())
+
+
 def test_a_board_the_image_cuts_off_is_named_partial_and_stops_the_cascade():
     # the left two corner columns lie beyond the image: no detector can return all 28 corners
     img, truth = render(pose_homography((640, 480), 40, 5, 0, (60, 240)), 7, 4, (640, 480), seed=3)

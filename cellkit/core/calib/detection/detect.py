@@ -8,19 +8,22 @@ Passes (names in `Detection.pass_name`), in cascade order; ``benchmarks/detect.p
     3-8 ms where OpenCV's own call takes 30-70 ms on 1920 x 1088 photos. A board the image border cuts off
     (every missing corner row or column beyond it) is the reason ``partial: ...`` when no pass finds a board;
     where the grid levels saw nothing else, the full-image passes are not tried.
-``small`` (cheap)
-    ``cv2.findChessboardCorners`` without thresholding on a pyramid level <= 600 px (`SMALL_ATTEMPTS`), the
-    corners refined on every finer level: 1-4 ms, finds boards with squares of ~10 px and more.
+``small`` (cheap), ``small_thresh`` (after ``grid_fine``, where every image should show the board)
+    ``cv2.findChessboardCorners`` on a pyramid level <= 600 px, without thresholding (`SMALL_ATTEMPTS`) and then
+    with adaptive thresholding (`THRESH_ATTEMPTS`, a glare across the board), the corners refined on every
+    finer level: 1-4 and ~10 ms, finds boards with squares of ~10 px and more.
 ``roi`` (cheap)
     Clusters of saddle points on an image pyramid give candidate regions (`cellkit.core.calib.detection.board_search`);
     each is cropped and resampled so squares are ~11 px wide, and the classic detector runs on the crop
     (1-2 ms each). Small distant boards survive this, where a plain 0.5x downscale loses them.
 ``full``, then ``roi_sb`` (thorough)
-    ``cv2.findChessboardCorners`` on the image, with adaptive thresholding and then without (`FULL_ATTEMPTS`).
-    With the other passes it found every board plain OpenCV's call found on the real sets and on boards drawn
-    into real photographs (`benchmarks/detect_real.py`, `detect_sweep.py`). Then
-    ``cv2.findChessboardCornersSB`` on the most board-like crop (a second crop found no more boards), and
-    only when its saddles are even enough (`cellkit.core.calib.detection.board_search.looks_like_board`): texture is not.
+    ``cv2.findChessboardCorners`` on the image, with adaptive thresholding and then without (`FULL_ATTEMPTS`):
+    where a camera of a rig missed a board the others saw, and for close-ups. An image of a one-camera session
+    (`EXPECTED_PASSES`) skips it: since the grid passes grow boards seen steeply, it added no board plain
+    OpenCV found on the real sets or on 960 boards drawn into real photographs (`benchmarks/detect_real.py`,
+    `detect_sweep.py`, seeds 0-3), and it cost ~300 ms per miss. Then ``cv2.findChessboardCornersSB`` on the
+    most board-like crop (a second crop found no more boards), and only when its saddles are even enough
+    (`cellkit.core.calib.detection.board_search.looks_like_board`): texture is not.
 ``sb``, ``classic``, ``sb_exhaustive`` (close-ups, or by name)
     Full-frame SB, plain OpenCV's full-frame call (adaptive threshold, normalise), SB with ``CALIB_CB_EXHAUSTIVE |
     CALIB_CB_ACCURACY``: 0.2-1 s per image, and on the synthetic cells they found no board the passes
@@ -59,8 +62,8 @@ CHEAP_PASSES = ("grid", "small", "grid_fine", "roi")  # the ROI pass last: only 
 # Plain OpenCV's own full-frame call ("classic") is no thorough pass: with "full" and the ROI passes it found no
 # board more on either corpus below, and on an image with a partial board or none it spent 250-500 ms (1920 x 1088)
 THOROUGH_PASSES = ("full", "roi_sb")
-# an image meant to show the board (``thorough=True``; a one-camera session): the full image before the ROI search
-EXPECTED_PASSES = ("grid", "small", "grid_fine", "full", "roi", "roi_sb")
+# an image meant to show the board (``thorough=True``; a one-camera session): no "full" (see the module docstring)
+EXPECTED_PASSES = ("grid", "small", "grid_fine", "small_thresh", "roi", "roi_sb")
 # close-ups are meant to show the board, so up to ~1.5 s more per miss is worth it there
 CLOSEUP_PASSES = ("full", "roi_sb", "sb", "classic")
 EXTRA_PASSES = ("sb", "sb_exhaustive", "classic")  # full-frame passes: rarely add a board, cost 0.2-1 s
@@ -72,6 +75,8 @@ EXTRA_PASSES = ("sb", "sb_exhaustive", "classic")  # full-frame passes: rarely a
 # and then without found, with the ROI passes, every board plain OpenCV's call found on either. FAST_CHECK is
 # left out: there it made found boards slower (11 against 6 ms) and lost half the fisheye views at 400 px.
 SMALL_ATTEMPTS = ((600, 0),)
+# "small_thresh": the same level thresholded adaptively, a glare across the board (Pose2Sim cam03_06_int.jpg)
+THRESH_ATTEMPTS = ((600, cv2.CALIB_CB_ADAPTIVE_THRESH),)
 FULL_ATTEMPTS = ((1 << 30, cv2.CALIB_CB_ADAPTIVE_THRESH), (1 << 30, 0))
 _LEVEL_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.01)
 PARTIAL = "partial: "  # how `Detection.reason` starts for a board the image cuts off
@@ -251,12 +256,13 @@ _PASSES: dict[str, Callable[[np.ndarray, Board], np.ndarray | None]] = {
     "grid": lambda gray, board: _pass_grid(gray, board, GRID_LEVELS_PX[0]),
     "grid_fine": lambda gray, board: _pass_grid(gray, board, GRID_LEVELS_PX[1]),
     "small": lambda gray, board: _pass_attempts(gray, board, SMALL_ATTEMPTS),
+    "small_thresh": lambda gray, board: _pass_attempts(gray, board, THRESH_ATTEMPTS),
     "full": lambda gray, board: _pass_attempts(gray, board, FULL_ATTEMPTS),
     "sb": lambda gray, board: _find_sb(gray, board),
     "sb_exhaustive": lambda gray, board: _find_sb(gray, board, cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY),
     "classic": _pass_classic,
 }
-_CHECKED = ("grid", "grid_fine", "small", "full", "roi", "roi_sb")  # passes that return only plausible grids (they choose among several)
+_CHECKED = ("grid", "grid_fine", "small", "small_thresh", "full", "roi", "roi_sb")  # passes that return only plausible grids (they choose among several)
 
 
 def _raw(gray: np.ndarray, board: Board, name: str, regions: Callable[[], list]) -> np.ndarray | None:

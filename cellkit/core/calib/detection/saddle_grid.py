@@ -1,8 +1,9 @@
 """A checkerboard grown from saddle points: cellkit's own detector, cheaper than OpenCV's on large images.
 
 X-junctions are strong saddles of the intensity (negative Hessian determinant). From the likeliest one
-(`_Grower.seed_order`), a grid grows line by line: the first neighbours are the saddles joined to it by a
-black/white edge (a diagonal neighbour lies across one square's inside, so it is not), and each new row or
+(`_Grower.seed_order`, then the strongest), a grid grows line by line: the first neighbours are the nearest
+saddles in each direction joined to it by a black/white edge (a diagonal neighbour lies across one square's
+inside, so it is not; squares up to 5 x longer than wide: a board seen steeply), and each new row or
 column is predicted from the two before it and taken only when every corner of it is a saddle, on an edge from
 its neighbour, with four squares of alternating brightness around it. Growth stops at the board's margin
 (the T-junctions there are saddles too, but not X-junctions); a grid of the board's size is a detection. A smaller
@@ -27,7 +28,10 @@ from cellkit.core.calib.board import Board
 from cellkit.core.calib.detection.board_search import saddle_peaks
 
 _SNAP = 0.3  # a predicted corner takes the nearest saddle within this x its step from the last corner
-_MAX_SEEDS = 24
+_MAX_SEEDS = 24  # seeds by `_Grower.seed_order`, then the `_STRONGEST_SEEDS` strongest saddles
+_STRONGEST_SEEDS = 8
+_ASPECT = 5.0  # a seed's square may be this x longer than wide (boards ~70 deg off-axis: the sweep's steepest)
+_RING = 2.2  # a seed's nearest ring of neighbours: a square's 4 edges and 4 diagonals at up to ~60 deg
 _MIN_CONTRAST = 12.0  # grey levels across an edge between two corners, at least
 # a corner's saddle strength at least this x the grid's median (an X-junction's strength grows with the
 # square of its contrast; the weak saddles along edges measured < 0.3 x the corners', OpenCV's stereo set)
@@ -165,29 +169,32 @@ class _Grower:
     def seed(self, k: int) -> tuple[np.ndarray, float] | None:
         """A 2 x 2 grid of saddle indices around saddle ``k`` and its edge contrast threshold, or None."""
         s = self.pts[k]
-        dist, idx = self.tree.query(s, k=16)
+        dist, idx = self.tree.query(s, k=min(64, len(self.pts)))
         ok = np.isfinite(dist) & (dist > 0)
         ok[ok] &= self.strength[idx[ok]] >= _WEAKEST * self.strength[k]
         dist, idx = dist[ok], idx[ok]
         if len(idx) < 3:
             return None
-        near = dist < 2.2 * dist[0]
+        near = dist < _ASPECT * dist[0]
         idx = idx[near]
         cand = self.pts[idx]
         contrast = _edge_contrast(self.img, np.repeat(s[None], len(cand), 0), cand)
-        best = float(contrast.max())
+        # the contrast to expect of an edge, from the nearest ring only: farther segments sample farther from
+        # the edges they cross (3 steps along a line, 2 + 1 across), so on small blurred squares they score
+        # more than the true neighbours
+        best = float(contrast[dist[near] < _RING * dist[0]].max())
         if best < _MIN_CONTRAST:
             return None
-        edges = [j for j in np.argsort(-contrast)[:4] if contrast[j] >= 0.5 * best]
+        edges = _nearest_per_direction(cand - s, contrast >= 0.5 * best)[:4]
         threshold = max(_MIN_CONTRAST, 0.4 * best)
         # a corner on the board's side has edge neighbours on one side only: try each square it touches
         for a in edges:
             for b in edges:
                 u, v = cand[a] - s, cand[b] - s
-                if abs(u @ v) >= 0.75 * np.linalg.norm(u) * np.linalg.norm(v) or a > b:
+                if a > b or abs(u @ v) >= 0.75 * np.sqrt((u @ u) * (v @ v)):
                     continue
                 if _corner_contrast(self.img, (s + u)[None], s[None], v[None])[0] < threshold:
-                    return None
+                    continue  # not the square between u and v (another pair may be: a steep board has long diagonals)
                 far = self.snap([((s + u + v)[None], v[None])], threshold, _WEAKEST * self.strength[k])[0]
                 if far is not None and len({k, idx[a], idx[b], int(far[0])}) == 4:
                     return np.array([[k, idx[a]], [idx[b], far[0]]]), threshold
@@ -258,6 +265,17 @@ class _Grower:
         return float(max(-xy.min(), (xy - self.max_xy).max()))
 
 
+def _nearest_per_direction(offsets: np.ndarray, edge: np.ndarray) -> np.ndarray:
+    """The edge neighbours (``edge`` (m,) bool) among ``offsets`` (m, 2), nearest first, each the nearest in its
+    direction: every odd step along a grid line crosses an edge too, and on a steep board the third one along
+    the short step is as far as the first along the long one, with more contrast."""
+    length = np.hypot(offsets[:, 0], offsets[:, 1])
+    order = np.flatnonzero(edge)[np.argsort(length[edge])]
+    unit = offsets[order] / length[order, None]
+    behind = np.triu(unit @ unit.T >= 0.95, 1).any(axis=0)  # a nearer edge neighbour lies the same way
+    return order[~behind]
+
+
 def _side_view(grid: np.ndarray, side: int) -> np.ndarray:
     """The grid as lines ending at ``side``: (lines, steps) with the side's corners in the last column."""
     return grid if side == 0 else grid[:, ::-1] if side == 1 else grid.T if side == 2 else grid.T[:, ::-1]
@@ -282,12 +300,16 @@ def _grown_grids(level: np.ndarray, limit: int):
         return
     grower = _Grower(level, pts, strength)
     used = np.zeros(len(pts), bool)
-    for k in grower.seed_order()[:_MAX_SEEDS]:
+    # and the strongest saddles: on a board seen steeply, the nearest saddles all lie along the short step,
+    # so its corners have 2 edge neighbours where clutter has 3-5 (the sweep's oblique views)
+    seeds = np.concatenate([grower.seed_order()[:_MAX_SEEDS], np.arange(min(_STRONGEST_SEEDS, len(pts)))])
+    for k in seeds[np.sort(np.unique(seeds, return_index=True)[1])]:
         start = None if used[k] else grower.seed(int(k))
         if start is None:
             continue
         grid, ends = grower.grow(*start, limit=limit)
-        used[grid.ravel()] = True
+        # a grid stuck on a faint corner (small blurred squares) leaves its other corners to seed again
+        used[(start[0] if "open" in ends else grid).ravel()] = True
         yield pts, grid, ends
 
 
