@@ -126,3 +126,13 @@ def test_a_whole_board_two_pixels_from_the_border_is_not_called_partial(side):
 def test_an_image_too_small_for_a_board_is_a_clear_miss(shape):
     det = detect_corners(np.full(shape, 128, np.uint8), BOARD, thorough=True)
     assert not det.found and "too small" in det.reason
+
+
+def test_a_board_two_corners_wide_is_grown_and_a_miss_is_no_crash():
+    """OpenCV's detectors raise on a board with 2 corners a side; the grid passes find it, the others are skipped."""
+    board = Board(5, 2, 30.0)
+    img, truth = render(pose_homography((640, 480), 24, 30, 40, (320, 240)), 5, 2, (640, 480), seed=1)
+    det = detect_corners(img, board, thorough=True)
+    assert det.found and det.pass_name == "grid", det.reason
+    assert np.linalg.norm(det.corners - truth, axis=1).max() < 0.2
+    assert not detect_corners(np.full((480, 640), 128, np.uint8), board, thorough=True).found

@@ -21,7 +21,8 @@ Passes (names in `Detection.pass_name`), in cascade order; ``benchmarks/detect.p
     where a camera of a rig missed a board the others saw, and for close-ups. An image of a one-camera session
     (`EXPECTED_PASSES`) skips it: since the grid passes grow boards seen steeply, it added no board plain
     OpenCV found on the real sets or on 960 boards drawn into real photographs (`benchmarks/detect_real.py`,
-    `detect_sweep.py`, seeds 0-3), and it cost ~300 ms per miss. Then ``cv2.findChessboardCornersSB`` on the
+    `detect_sweep.py`, seeds 0-3); it found about 1 board in 240 views that plain OpenCV misses too (a
+    sheared board 67 deg off-axis) and cost 200-300 ms per miss. Then ``cv2.findChessboardCornersSB`` on the
     most board-like crop (a second crop found no more boards), and only when its saddles are even enough
     (`cellkit.core.calib.detection.board_search.looks_like_board`): texture is not.
 ``sb``, ``classic``, ``sb_exhaustive`` (close-ups, or by name)
@@ -75,8 +76,7 @@ EXTRA_PASSES = ("sb", "sb_exhaustive", "classic")  # full-frame passes: rarely a
 # and then without found, with the ROI passes, every board plain OpenCV's call found on either. FAST_CHECK is
 # left out: there it made found boards slower (11 against 6 ms) and lost half the fisheye views at 400 px.
 SMALL_ATTEMPTS = ((600, 0),)
-# "small_thresh": the same level thresholded adaptively, a glare across the board (Pose2Sim cam03_06_int.jpg)
-THRESH_ATTEMPTS = ((600, cv2.CALIB_CB_ADAPTIVE_THRESH),)
+THRESH_ATTEMPTS = ((600, cv2.CALIB_CB_ADAPTIVE_THRESH),)  # "small_thresh": a glare (Pose2Sim cam03_06_int.jpg)
 FULL_ATTEMPTS = ((1 << 30, cv2.CALIB_CB_ADAPTIVE_THRESH), (1 << 30, 0))
 _LEVEL_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.01)
 PARTIAL = "partial: "  # how `Detection.reason` starts for a board the image cuts off
@@ -266,6 +266,8 @@ _CHECKED = ("grid", "grid_fine", "small", "small_thresh", "full", "roi", "roi_sb
 
 
 def _raw(gray: np.ndarray, board: Board, name: str, regions: Callable[[], list]) -> np.ndarray | None:
+    if min(board.cols, board.rows) < 3 and not name.startswith("grid"):  # OpenCV's raise: 3 corners a side
+        return None
     return _ROI_PASSES[name](gray, board, regions()) if name in _ROI_PASSES else _PASSES[name](gray, board)
 
 

@@ -30,8 +30,8 @@ from cellkit.core.calib.detection.board_search import saddle_peaks
 _SNAP = 0.3  # a predicted corner takes the nearest saddle within this x its step from the last corner
 _MAX_SEEDS = 24  # seeds by `_Grower.seed_order`, then the `_STRONGEST_SEEDS` strongest saddles
 _STRONGEST_SEEDS = 8
-_ASPECT = 5.0  # a seed's square may be this x longer than wide (boards ~70 deg off-axis: the sweep's steepest)
-_RING = 2.2  # a seed's nearest ring of neighbours: a square's 4 edges and 4 diagonals at up to ~60 deg
+_ASPECT = 5.0  # a seed's square may be this x longer than wide (a board ~78 deg off-axis, or steep at a lens's rim)
+_RING = 2.2  # x the nearest: the ring holding a moderately tilted square's 4 edge and 4 diagonal neighbours
 _MIN_CONTRAST = 12.0  # grey levels across an edge between two corners, at least
 # a corner's saddle strength at least this x the grid's median (an X-junction's strength grows with the
 # square of its contrast; the weak saddles along edges measured < 0.3 x the corners', OpenCV's stereo set)
