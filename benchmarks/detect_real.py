@@ -3,8 +3,8 @@
 For every real checkerboard set in ``sample_data`` (OpenCV's stereo pairs, Pose2Sim's intrinsics photos,
 the ROS fisheye camera with its half-turn-symmetric 6 x 8 board), in this one process and one core:
 
-* cellkit: ``detect_corners(gray, board, thorough=True)`` (its own grid detector on two pyramid levels and
-  OpenCV's on one, then the full image, then the ROI passes), as a one-camera session runs it;
+* cellkit: ``detect_corners(gray, board, thorough=True)`` (its own grid detector on two pyramid levels,
+  OpenCV's on one, plain and thresholded, then the ROI passes), as a one-camera session runs it;
 * plain OpenCV: ``cv2.findChessboardCorners`` (ADAPTIVE_THRESH | NORMALIZE_IMAGE) then ``cv2.cornerSubPix``
   with a 5 x 5 half-window.
 

@@ -63,8 +63,7 @@ CHEAP_PASSES = ("grid", "small", "grid_fine", "roi")  # the ROI pass last: only 
 # Plain OpenCV's own full-frame call ("classic") is no thorough pass: with "full" and the ROI passes it found no
 # board more on either corpus below, and on an image with a partial board or none it spent 250-500 ms (1920 x 1088)
 THOROUGH_PASSES = ("full", "roi_sb")
-# an image meant to show the board (``thorough=True``; a one-camera session): no "full" (see the module docstring)
-EXPECTED_PASSES = ("grid", "small", "grid_fine", "small_thresh", "roi", "roi_sb")
+EXPECTED_PASSES = ("grid", "small", "grid_fine", "small_thresh", "roi", "roi_sb")  # thorough=True: no "full"
 # close-ups are meant to show the board, so up to ~1.5 s more per miss is worth it there
 CLOSEUP_PASSES = ("full", "roi_sb", "sb", "classic")
 EXTRA_PASSES = ("sb", "sb_exhaustive", "classic")  # full-frame passes: rarely add a board, cost 0.2-1 s
@@ -262,12 +261,13 @@ _PASSES: dict[str, Callable[[np.ndarray, Board], np.ndarray | None]] = {
     "sb_exhaustive": lambda gray, board: _find_sb(gray, board, cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY),
     "classic": _pass_classic,
 }
-_CHECKED = ("grid", "grid_fine", "small", "small_thresh", "full", "roi", "roi_sb")  # passes that return only plausible grids (they choose among several)
+_GRID_PASSES = ("grid", "grid_fine")  # cellkit's own detector; the others are OpenCV's
+_CHECKED = (*_GRID_PASSES, "small", "small_thresh", "full", "roi", "roi_sb")  # they return only plausible grids
 
 
 def _raw(gray: np.ndarray, board: Board, name: str, regions: Callable[[], list]) -> np.ndarray | None:
-    if min(board.cols, board.rows) < 3 and not name.startswith("grid"):  # OpenCV's raise: 3 corners a side
-        return None
+    if min(board.cols, board.rows) < 3 and name not in _GRID_PASSES:
+        return None  # OpenCV's detectors raise on a board with 2 corners a side
     return _ROI_PASSES[name](gray, board, regions()) if name in _ROI_PASSES else _PASSES[name](gray, board)
 
 
@@ -380,7 +380,7 @@ def diagnose_board(gray: np.ndarray, board: Board) -> str | None:
             continue
         # a glare passes for a margin: the size counts when a pass finds a whole, plausible board of it
         probe = Board(shape[1], shape[0], board.square_mm)
-        if any(_accepted(gray, probe, name, lambda: []) is not None for name in ("grid", "grid_fine", "small")):
+        if any(_accepted(gray, probe, name, lambda: []) is not None for name in (*_GRID_PASSES, "small")):
             return _size_hint(*sorted(shape, reverse=True), board)
     # squares counted instead of inner corners is the usual mistake: one less/more each way is tried too
     near = [(board.cols - 1, board.rows - 1), (board.cols + 1, board.rows + 1)]
