@@ -126,6 +126,7 @@ _ZONE_JS = """
 (name) => {
   for (const v of Bokeh.index.all_views()) {
     if (v.model.type !== 'Figure' || !v.model.title.text.startsWith('plan')) continue;
+    if (v.el && !v.el.isConnected) continue;  // a figure replaced by a newer one (bokeh#10670) is not shown
     for (const r of v.model.renderers) {
       const data = r.data_source && r.data_source.data;
       if (!data || !data.name || !data.xs) continue;
