@@ -12,11 +12,16 @@ Prints boards found by each, the time ratio, and the corner quality as each view
 its own plain PnP pose with the set's intrinsics fitted by plain OpenCV on each corner set (lower is
 better: the corners agree better with one rigid board). Targets (issue 18): found >= plain; speed >= 5x.
 
+With ``--floor`` it also times, per set, only the OpenCV calls cellkit's grid pass cannot do without (the pyramid
+down to its level, the saddle filter and peak mask there, one ``cv2.cornerSubPix`` per level from there up on
+each found board's corners), and prints the speed that would leave if every other step cost nothing: where it
+is under 5x, the 5x target needs another design, not faster Python (OpenCV's 640 x 480 stereo images).
+
 With ``--session`` it also times what ``cellkit detect`` does: each set copied into a one-camera session and
 detected by ``detect_session`` (images read in the workers, all cores, no cache) on a process pool started
 once before timing (its start is printed apart), against the plain loop reading the same files.
 
-    python benchmarks/detect_real.py [--repeat 1] [--session] [--jobs N]
+    python benchmarks/detect_real.py [--repeat 1] [--floor] [--session] [--jobs N]
 """
 
 from __future__ import annotations
@@ -38,7 +43,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from cellkit.core.calib.board import Board  # noqa: E402
-from cellkit.core.calib.detection.detect import detect_corners  # noqa: E402
+from cellkit.core.calib.detection.board_search import saddle_peak_mask, saddle_response  # noqa: E402
+from cellkit.core.calib.detection.detect import GRID_LEVELS_PX, detect_corners  # noqa: E402
 
 SAMPLE = Path(__file__).resolve().parents[1] / "sample_data"
 PLAIN_FLAGS = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
@@ -78,6 +84,24 @@ def view_rms(views: list[np.ndarray], board: Board, size: tuple[int, int], fishe
         rms, *_ = cv2.calibrateCamera([obj.astype(np.float32)] * len(views), [v.astype(np.float32) for v in views],
                                       size, None, None)
     return float(rms)
+
+
+def primitives_floor(images: list[np.ndarray], found: list[np.ndarray | None]) -> float:
+    """Seconds the OpenCV calls of the grid pass alone take on ``images``: the pyramid to the level <= 600 px,
+    the saddle filter and its peak mask there, and for each found board (n, 2) one 5 x 5 ``cornerSubPix`` per
+    level from there up to the image."""
+    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.01)
+    t0 = time.perf_counter()
+    for gray, corners in zip(images, found):
+        levels = [gray]
+        while max(levels[-1].shape) > GRID_LEVELS_PX[0]:
+            levels.append(cv2.pyrDown(levels[-1]))
+        saddle_peak_mask(saddle_response(levels[-1]), np.ones((3, 3), np.uint8), 0.05)
+        if corners is not None:
+            pts = (corners / 2 ** (len(levels) - 1)).reshape(-1, 1, 2).astype(np.float32)
+            for k, level in enumerate(reversed(levels)):
+                pts = cv2.cornerSubPix(level, pts * (2 if k else 1), (5, 5), (-1, -1), criteria)
+    return time.perf_counter() - t0
 
 
 def _as_session(name: str, board: Board, files: list[Path], root: Path) -> Path:
@@ -128,6 +152,7 @@ def _warm(_: int) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--repeat", type=int, default=1, help="time each loop this many times (best kept)")
+    parser.add_argument("--floor", action="store_true", help="also time the grid pass's OpenCV calls alone")
     parser.add_argument("--session", action="store_true", help="also time detect_session on a process pool")
     parser.add_argument("--jobs", type=int, default=os.cpu_count() or 1, help="processes for --session")
     args = parser.parse_args()
@@ -159,6 +184,10 @@ def main() -> None:
               f"{view_rms(found_cv, board, size, fisheye):7.3f}")
         for line in misses:
             print(f"    cellkit missed {line}")
+        if args.floor:
+            t_floor = min(primitives_floor(images, [d.corners for d in ours]) for _ in range(args.repeat))
+            print(f"    floor: the grid pass's OpenCV calls alone {1e3 * t_floor / len(images):.2f} ms/img, "
+                  f"so at most {t_cv / t_floor:.1f}x plain with every other step free")
     print(f"{'all':28s} {'':6s} {int(totals[0]):7d} {int(totals[1]):5d} {'':9s} {'':9s} {totals[3] / totals[2]:5.2f}x")
     if args.session:
         sessions(args.jobs)

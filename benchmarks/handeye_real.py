@@ -25,7 +25,10 @@ Per method, with the robot poses as reported (no corrections):
   for each method's X (least squares, X and the robot poses held), so each X is judged by its best chain.
 
 Then the spread between the closed forms, cellkit's 1 sigma, and whether 3 sigma covers the distance from
-cellkit's X to the closed form with the lowest chain reprojection ("the best other result").
+cellkit's X to the closed form with the lowest chain reprojection ("the best other result"). With the robot
+poses as reported, the chain figure is the closed forms' own criterion: a fit that corrects the robot poses
+(cellkit's, the published one of kuka_1) pays for that there. So kuka_1 is also set against its published
+result in that result's own figures: the mean reprojection with the robot poses corrected, and |X t|.
 
     python benchmarks/handeye_real.py [--kuka DIR] [--jobs 2]
 """
@@ -61,6 +64,8 @@ PUBLISHED = {
     "kuka": "calibration-rs (vision-calibration docs, same 30 images): fx 2057.8, fy 2058.4, cx 962.1, cy 609.9, "
             "reprojection 0.1346 px (mean, with robot-pose corrections up to 0.17 deg / 1.5 mm), |t| 280.6 mm",
 }
+# the published figures cellkit's own are set against: mean reprojection (px, robot poses corrected), |X t| (mm)
+PUBLISHED_FIGURES = {"kuka": {"mean_px": 0.1346, "t_norm_mm": 280.6}}
 
 
 def kuka_session(source: Path, into: Path) -> tuple[Path, Path]:
@@ -179,6 +184,23 @@ def report(res: dict) -> None:
           f"translation {d_t.round(2)} mm ({np.linalg.norm(d_t):.2f}); per axis in sigmas "
           f"{np.abs(d_rot / s_rot).round(2)} / {np.abs(d_t / s_t).round(2)}: 3 sigma covers it: {covered}")
     print(f"published: {PUBLISHED[res['name']]}")
+    if res["name"] in PUBLISHED_FIGURES:
+        against_published(fit, PUBLISHED_FIGURES[res["name"]])
+
+
+def against_published(fit, published: dict) -> None:
+    """cellkit's fit set against a published result in the figures it gives: the mean reprojection with the
+    robot poses corrected (both fits correct them) and |X t|, with cellkit's 1 sigma of |X t| from its
+    covariance (along t)."""
+    ratio = fit.mean_px / published["mean_px"]
+    norm = float(np.linalg.norm(fit.t))
+    along = fit.t / norm
+    sigma = float(np.sqrt(along @ fit.X_cov[3:, 3:] @ along))
+    off = norm - published["t_norm_mm"]
+    print(f"against the published result: reprojection (robot poses corrected, mean) cellkit {fit.mean_px:.4f} px, "
+          f"published {published['mean_px']:.4f} px (ratio {ratio:.3f}); |X t| cellkit {norm:.2f} mm, published "
+          f"{published['t_norm_mm']:.1f} mm: {off:+.2f} mm = {abs(off) / sigma:.2f} sigma (1 sigma {sigma:.2f} mm): "
+          f"3 sigma covers it: {abs(off) <= 3 * sigma}")
 
 
 def main() -> None:

@@ -64,7 +64,7 @@ class HandEyeResult:
     model : str
         Their lens model.
     rms_px : float
-        Reprojection RMS of all corners at the solution.
+        Reprojection RMS of all corners at the solution (robot poses corrected), px.
     corner_sigma_px : float
         The median over views of the corner noise the corners were weighted with (px per axis).
     view_sigma_px : ndarray, shape (n_views,)
@@ -89,6 +89,12 @@ class HandEyeResult:
     robot_sigma_fitted : tuple of (float, float)
         The robot noise the fit weighted the robot poses with (rad, mm per axis): estimated from the data
         (`fit_robot_noise`), else the one given.
+    mean_px : float
+        Mean reprojection distance of all corners at the solution (robot poses corrected), px: the figure
+        other tools publish.
+    X_cov : ndarray, shape (6, 6), or None
+        Covariance of ``R`` (rotation about the camera's axes, rad) and ``t`` (mm), whose diagonal gives
+        ``rotation_std_deg`` and ``translation_std_mm``.
     """
 
     mode: str
@@ -114,6 +120,8 @@ class HandEyeResult:
     remaining_decrease: float
     robot_sigma_given: tuple[float, float] = (np.nan, np.nan)
     robot_sigma_fitted: tuple[float, float] = (np.nan, np.nan)
+    mean_px: float = np.nan
+    X_cov: np.ndarray | None = None
 
     @property
     def robot_noisier_than_given(self) -> bool:
@@ -308,7 +316,8 @@ def calibrate_hand_eye(views: np.ndarray, board: Board, K: np.ndarray, dist: np.
         corrections=local.copy(),
         start_method=start_method, starts=starts, n_views=int(len(views)), cost=float(fit.cost),
         remaining_decrease=_remaining_decrease(fit), robot_sigma_given=tuple(map(float, robot_sigma)),
-        robot_sigma_fitted=(float(problem.prior_sigma[0]), float(problem.prior_sigma[3])))
+        robot_sigma_fitted=(float(problem.prior_sigma[0]), float(problem.prior_sigma[3])),
+        mean_px=float(np.mean(np.hypot(pix[:, 0], pix[:, 1]))), X_cov=cov[:6, :6].copy())
 
 
 def robot_noise_components(problem: HandEyeProblem, fit: _Solution) -> tuple[np.ndarray, np.ndarray]:

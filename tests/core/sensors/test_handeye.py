@@ -41,6 +41,9 @@ def test_noisy_fit_is_close_to_truth_with_honest_uncertainty(noisy):
     assert np.all(r.translation_std_mm < 5.0) and np.all(r.rotation_std_deg < 0.2)
     assert 0.25 < r.corner_sigma_px < 0.36  # measured from per-view PnP residuals: 0.3 px was added
     assert r.rms_px < 0.7
+    # the mean distance of 2-D Gaussian residuals is sqrt(pi) / 2 = 0.886 x their RMS; the covariance gives the sigmas
+    assert 0.8 < r.mean_px / r.rms_px < 0.95
+    np.testing.assert_allclose(np.sqrt(np.diag(r.X_cov)), [*np.radians(r.rotation_std_deg), *r.translation_std_mm])
 
 
 def test_modelling_robot_noise_beats_treating_poses_as_exact():
