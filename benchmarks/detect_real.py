@@ -44,7 +44,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from cellkit.core.calib.board import Board  # noqa: E402
 from cellkit.core.calib.detection.board_search import saddle_peak_mask, saddle_response  # noqa: E402
-from cellkit.core.calib.detection.detect import GRID_LEVELS_PX, detect_corners  # noqa: E402
+from cellkit.core.calib.detection.detect import GRID_LEVELS_PX, _pyramid, detect_corners  # noqa: E402
 
 SAMPLE = Path(__file__).resolve().parents[1] / "sample_data"
 PLAIN_FLAGS = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
@@ -93,9 +93,7 @@ def primitives_floor(images: list[np.ndarray], found: list[np.ndarray | None]) -
     criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.01)
     t0 = time.perf_counter()
     for gray, corners in zip(images, found):
-        levels = [gray]
-        while max(levels[-1].shape) > GRID_LEVELS_PX[0]:
-            levels.append(cv2.pyrDown(levels[-1]))
+        levels = [level for level, _ in _pyramid(gray, GRID_LEVELS_PX[0])]  # the grid pass's own pyramid
         saddle_peak_mask(saddle_response(levels[-1]), np.ones((3, 3), np.uint8), 0.05)
         if corners is not None:
             pts = (corners / 2 ** (len(levels) - 1)).reshape(-1, 1, 2).astype(np.float32)
